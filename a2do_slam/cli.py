@@ -1,0 +1,140 @@
+"""The `a2do-slam` command line. Library code raises; only this module decides exit codes."""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from a2do_slam.errors import A2doError
+
+app = typer.Typer(
+    add_completion=False,
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    help="Hybrid LiDAR-visual-inertial SLAM with a learned A2DO frontend and a GTSAM backend.",
+)
+
+EXIT_USER_ERROR = 2
+
+
+def _setup_logging(verbose: bool) -> None:
+    logging.basicConfig(
+        level=logging.INFO if verbose else logging.WARNING,
+        format="%(levelname)s: %(message)s",
+        stream=sys.stderr,
+        force=True,
+    )
+
+
+def _fail(message: str) -> None:
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(EXIT_USER_ERROR)
+
+
+def _dataset_config(kind: str, calib: Optional[Path], gt: Optional[Path], oxts: Optional[Path]):
+    from a2do_slam.config import DatasetConfig
+
+    return DatasetConfig(
+        kind=kind,
+        calib_file=None if calib is None else str(calib),
+        gt_file=None if gt is None else str(gt),
+        oxts_dir=None if oxts is None else str(oxts),
+    )
+
+
+@app.command()
+def info(
+    path: Path = typer.Argument(..., help="A dataset folder (KITTI odometry sequence, EuRoC)."),
+    kind: str = typer.Option("auto", help="Reader: auto, kitti, euroc."),
+    calib: Optional[Path] = typer.Option(None, help="Calibration file to use instead of the folder's own."),
+    gt: Optional[Path] = typer.Option(None, help="Ground-truth trajectory file."),
+    oxts: Optional[Path] = typer.Option(None, help="KITTI raw OXTS folder to attach as the IMU."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+    verbose: bool = typer.Option(False, "--verbose", "-v"),
+) -> None:
+    """Summarise a dataset: frames, sensors, image size, points per scan, IMU rate, ground truth."""
+    _setup_logging(verbose)
+    from a2do_slam.datasets import open_sequence
+    from a2do_slam.info import format_summary, summarize_sequence
+
+    try:
+        seq = open_sequence(path, _dataset_config(kind, calib, gt, oxts))
+        summary = summarize_sequence(seq)
+    except A2doError as err:
+        _fail(str(err))
+    typer.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
+
+
+@app.command()
+def evaluate(
+    gt: Path = typer.Option(..., "--gt", help="Reference trajectory (KITTI, indexed KITTI or TUM)."),
+    est: Path = typer.Option(..., "--est", help="Estimated trajectory (KITTI, indexed KITTI or TUM)."),
+    align: str = typer.Option("se3", help="Alignment of est onto gt: none, se3, sim3."),
+    gt_times: Optional[Path] = typer.Option(None, help="times.txt giving a KITTI reference its stamps."),
+    est_times: Optional[Path] = typer.Option(None, help="times.txt giving a KITTI estimate its stamps."),
+    rpe_delta_frames: int = typer.Option(1, help="Frame delta of the RPE."),
+    rpe_delta_m: float = typer.Option(100.0, help="Distance delta (m) of the distance-based RPE."),
+    out: Optional[Path] = typer.Option(None, help="Also write the metrics as JSON to this file."),
+    as_json: bool = typer.Option(False, "--json", help="Print JSON."),
+    verbose: bool = typer.Option(False, "--verbose", "-v"),
+) -> None:
+    """APE, RPE and KITTI t_rel / r_rel of an estimate against a reference."""
+    _setup_logging(verbose)
+    from a2do_slam.metrics import evaluate as evaluate_metrics
+    from a2do_slam.report import format_metrics, write_json
+    from a2do_slam.trajectory_io import read_trajectory
+
+    try:
+        traj_ref = read_trajectory(gt, times_path=gt_times)
+        traj_est = read_trajectory(est, times_path=est_times)
+        if traj_ref.frame_indices is None or traj_est.frame_indices is None:
+            # Match by time: a KITTI side without times cannot take part.
+            if traj_ref.stamps_ns is None or traj_est.stamps_ns is None:
+                _fail("one trajectory has stamps and the other only frame indices: pass --gt-times / --est-times")
+            traj_ref.frame_indices = None
+            traj_est.frame_indices = None
+        result = evaluate_metrics(traj_ref, traj_est, align, rpe_delta_frames, rpe_delta_m)
+        if out is not None:
+            write_json(out, result)
+    except A2doError as err:
+        _fail(str(err))
+    typer.echo(json.dumps(result, indent=2) if as_json else format_metrics(result))
+
+
+@app.command("dump-config")
+def dump_config_cmd(
+    config: Optional[Path] = typer.Option(None, "--config", help="YAML overrides."),
+    set_: list[str] = typer.Option([], "--set", help="key=value override, repeatable."),
+) -> None:
+    """Print the resolved configuration (defaults, then the YAML file, then --set)."""
+    _setup_logging(False)
+    from a2do_slam.config import dump_config, load_config
+
+    try:
+        resolved = load_config(config, set_)
+    except A2doError as err:
+        _fail(str(err))
+    typer.echo(dump_config(resolved), nl=False)
+
+
+@app.command()
+def demo() -> None:
+    """The built-in demo: simulate a drive and run hybrid SLAM on it (not built yet)."""
+    typer.echo("a2do-slam demo: not yet built (it needs the simulator and the run pipeline).")
+
+
+def main() -> None:
+    try:
+        app()
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        sys.exit(130)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,106 @@
+"""Typed configuration: defaults in code, overrides from YAML files and `key=value` settings.
+
+Every section rejects unknown keys by name, so a typo in a YAML file is an error, not a silently
+ignored setting. The resolved config is what a run saves next to its results.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from a2do_slam.errors import ConfigError
+
+
+class Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class DatasetConfig(Section):
+    """How a sequence is opened. `kind: auto` picks the reader from the folder's layout."""
+
+    kind: Literal["auto", "kitti", "euroc"] = "auto"
+    calib_file: str | None = None
+    gt_file: str | None = None
+    oxts_dir: str | None = None
+    max_frames: int | None = None
+
+
+class EvaluationConfig(Section):
+    align: Literal["none", "se3", "sim3"] = "se3"
+    rpe_delta_frames: int = 1
+    rpe_delta_m: float = 100.0
+
+
+class Config(Section):
+    dataset: DatasetConfig = DatasetConfig()
+    evaluation: EvaluationConfig = EvaluationConfig()
+
+
+def _describe_validation_error(err: ValidationError, source: str) -> str:
+    first = err.errors()[0]
+    where = ".".join(str(p) for p in first["loc"])
+    if first["type"] == "extra_forbidden":
+        return f"{source}: unknown config key '{where}'"
+    return f"{source}: invalid value for '{where}': {first['msg']}"
+
+
+def _merge(base: dict, override: dict) -> dict:
+    out = dict(base)
+    for key, value in override.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def parse_override(text: str) -> dict:
+    """'a.b.c=value' -> {'a': {'b': {'c': value}}}, the value parsed as YAML."""
+    if "=" not in text:
+        raise ConfigError(f"override '{text}': expected key=value")
+    key, _, raw = text.partition("=")
+    parts = [p for p in key.strip().split(".") if p]
+    if not parts:
+        raise ConfigError(f"override '{text}': empty key")
+    value: Any = yaml.safe_load(raw) if raw.strip() else None
+    for part in reversed(parts):
+        value = {part: value}
+    return value
+
+
+def load_config(path: Path | str | None = None, overrides: list[str] | None = None) -> Config:
+    """Defaults, then the YAML file at `path`, then each `key=value` override, validated."""
+    data: dict = {}
+    source = "defaults"
+    if path is not None:
+        path = Path(path)
+        source = str(path)
+        if not path.is_file():
+            raise ConfigError(f"{path}: config file not found")
+        try:
+            loaded = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"{path}: not valid YAML ({exc.__class__.__name__})") from None
+        if not isinstance(loaded, dict):
+            raise ConfigError(f"{path}: the top level must be a mapping of sections")
+        data = loaded
+    try:
+        Config.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_describe_validation_error(err, source)) from None
+    for text in overrides or []:
+        data = _merge(data, parse_override(text))
+        try:
+            Config.model_validate(data)
+        except ValidationError as err:
+            raise ConfigError(_describe_validation_error(err, f"override '{text}'")) from None
+    return Config.model_validate(data)
+
+
+def dump_config(config: Config) -> str:
+    """The config as YAML, every value resolved."""
+    return yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)

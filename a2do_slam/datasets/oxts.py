@@ -1,0 +1,130 @@
+"""KITTI raw OXTS records (`oxts/data/*.txt` + `timestamps.txt`) as an IMU stream.
+
+Each record has 30 numbers (see KITTI's dataformat.txt). The IMU frame is the OXTS vehicle frame
+(x forward, y left, z up): accelerations ax, ay, az and angular rates wx, wy, wz are measured in it.
+The af/al/au and wf/wl/wu columns are in a levelled frame and are not used as IMU measurements.
+"""
+
+from __future__ import annotations
+
+import calendar
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+
+from a2do_slam.errors import DataError
+from a2do_slam.types import ImuSamples
+
+log = logging.getLogger(__name__)
+
+OXTS_FIELDS = 30
+COL_VF, COL_VL, COL_VU = 8, 9, 10
+COL_AX, COL_AY, COL_AZ = 11, 12, 13
+COL_WX, COL_WY, COL_WZ = 17, 18, 19
+
+# KITTI raw calib_imu_to_velo.txt (2011_09_26; reported the same for the other dates):
+# X_velo = R X_imu + T.
+DEFAULT_T_VELO_IMU = np.array(
+    [
+        [9.999976e-01, 7.553071e-04, -2.035826e-03, -8.086759e-01],
+        [-7.854027e-04, 9.998898e-01, -1.482298e-02, 3.195559e-01],
+        [2.024406e-03, 1.482454e-02, 9.998881e-01, -7.997231e-01],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+)
+
+
+def parse_oxts_timestamp_ns(text: str) -> int:
+    """'2011-09-30 12:40:25.563828560' -> ns since the epoch (the clock's own zone; only
+    differences are used)."""
+    date_time, _, frac = text.strip().partition(".")
+    seconds = calendar.timegm(time.strptime(date_time, "%Y-%m-%d %H:%M:%S"))
+    return seconds * 1_000_000_000 + int((frac + "000000000")[:9])
+
+
+def find_oxts_dir(path: Path) -> Path:
+    """The folder holding data/ and timestamps.txt (accepts the drive folder or its oxts/)."""
+    path = Path(path)
+    for candidate in (path, path / "oxts"):
+        if (candidate / "data").is_dir() and (candidate / "timestamps.txt").is_file():
+            return candidate
+    raise DataError(path, "not an OXTS folder: expected data/*.txt and timestamps.txt")
+
+
+def read_calib_imu_to_velo(path: Path) -> np.ndarray:
+    """T_velo_imu from a KITTI raw calib_imu_to_velo.txt ('R: 9 numbers', 'T: 3 numbers')."""
+    values = {}
+    for line in Path(path).read_text().splitlines():
+        key, sep, rest = line.partition(":")
+        if sep and key.strip() in ("R", "T"):
+            values[key.strip()] = np.array([float(v) for v in rest.split()])
+    if "R" not in values or "T" not in values or values["R"].size != 9 or values["T"].size != 3:
+        raise DataError(path, "expected lines 'R:' with 9 numbers and 'T:' with 3")
+    T = np.eye(4)
+    T[:3, :3] = values["R"].reshape(3, 3)
+    T[:3, 3] = values["T"]
+    return T
+
+
+def read_oxts(path: Path | str) -> tuple[ImuSamples, np.ndarray]:
+    """All OXTS records as ImuSamples (absolute stamps) plus the record index of each sample.
+
+    Records with a stamp not after the previous one are skipped with a warning.
+    """
+    oxts_dir = find_oxts_dir(Path(path))
+    stamps_file = oxts_dir / "timestamps.txt"
+    stamp_lines = [s for s in stamps_file.read_text().splitlines() if s.strip()]
+    files = sorted((oxts_dir / "data").glob("*.txt"))
+    if len(files) != len(stamp_lines):
+        raise DataError(stamps_file, f"{len(stamp_lines)} timestamps for {len(files)} records in data/")
+    stamps_ns = np.empty(len(files), dtype=np.int64)
+    rows = np.empty((len(files), OXTS_FIELDS))
+    for i, (file, stamp_text) in enumerate(zip(files, stamp_lines)):
+        try:
+            stamps_ns[i] = parse_oxts_timestamp_ns(stamp_text)
+        except ValueError:
+            raise DataError(stamps_file, f"line {i + 1}: not a timestamp: {stamp_text!r}") from None
+        fields = file.read_text().split()
+        if len(fields) != OXTS_FIELDS:
+            raise DataError(file, f"{len(fields)} fields, an OXTS record has {OXTS_FIELDS}", frame=i)
+        rows[i] = [float(v) for v in fields]
+        if not np.all(np.isfinite(rows[i])):
+            raise DataError(file, "NaN or Inf in the record", frame=i)
+    keep = np.ones(len(files), dtype=bool)
+    last = None
+    for i, stamp in enumerate(stamps_ns):
+        if last is not None and stamp <= last:
+            keep[i] = False
+            log.warning("%s: record %d has a stamp not after the previous one; skipped", stamps_file, i)
+        else:
+            last = stamp
+    records = np.nonzero(keep)[0]
+    rows = rows[keep]
+    imu = ImuSamples(
+        stamps_ns=stamps_ns[keep],
+        gyro_rad_s=rows[:, [COL_WX, COL_WY, COL_WZ]],
+        accel_m_s2=rows[:, [COL_AX, COL_AY, COL_AZ]],
+        reference_velocity_m_s=rows[:, [COL_VF, COL_VL, COL_VU]],
+    )
+    return imu, records
+
+
+def oxts_T_velo_imu(path: Path) -> np.ndarray:
+    """The IMU-to-LiDAR extrinsic: calib_imu_to_velo.txt beside the OXTS folder, else KITTI's value."""
+    oxts_dir = find_oxts_dir(Path(path))
+    for candidate in (oxts_dir / "calib_imu_to_velo.txt", oxts_dir.parent / "calib_imu_to_velo.txt"):
+        if candidate.is_file():
+            return read_calib_imu_to_velo(candidate)
+    log.info("%s: no calib_imu_to_velo.txt, using KITTI raw's published IMU-to-Velodyne extrinsic", oxts_dir)
+    return DEFAULT_T_VELO_IMU.copy()
+
+
+def attach_oxts_clock(imu: ImuSamples, records: np.ndarray, frame_stamps_ns: np.ndarray, first_record: int = 0) -> ImuSamples:
+    """Move OXTS stamps into a sequence's clock: record `first_record` is the sequence's frame 0."""
+    if first_record not in set(records.tolist()):
+        raise DataError("oxts", f"record {first_record} (the sequence's frame 0) is missing")
+    anchor = imu.stamps_ns[int(np.nonzero(records == first_record)[0][0])]
+    shifted = imu.stamps_ns - anchor + int(frame_stamps_ns[0])
+    return ImuSamples(shifted, imu.gyro_rad_s, imu.accel_m_s2, imu.reference_velocity_m_s)

@@ -1,0 +1,54 @@
+"""A small explicit registry of dataset readers, and `open_sequence` that picks one."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from a2do_slam.config import DatasetConfig
+from a2do_slam.errors import DataError
+from a2do_slam.types import Sequence
+
+
+@dataclass(frozen=True)
+class Reader:
+    name: str
+    detect: Callable[[Path], bool]
+    open: Callable[[Path, DatasetConfig], Sequence]
+    description: str
+
+
+READERS: dict[str, Reader] = {}
+
+
+def register_reader(name: str, detect: Callable[[Path], bool], description: str):
+    """Decorator: register `open(path, config) -> Sequence` under `name`."""
+
+    def wrap(open_fn: Callable[[Path, DatasetConfig], Sequence]):
+        READERS[name] = Reader(name, detect, open_fn, description)
+        return open_fn
+
+    return wrap
+
+
+def detect_kind(path: Path) -> str:
+    for reader in READERS.values():
+        if reader.detect(path):
+            return reader.name
+    known = ", ".join(f"{r.name} ({r.description})" for r in READERS.values())
+    raise DataError(path, f"no reader recognises this layout; known: {known}")
+
+
+def open_sequence(path: Path | str, config: DatasetConfig | None = None) -> Sequence:
+    """Open the sequence at `path` with the reader named in config (or detected)."""
+    from a2do_slam.datasets import euroc, kitti  # noqa: F401  (registers the readers)
+
+    config = config or DatasetConfig()
+    path = Path(path)
+    if not path.exists():
+        raise DataError(path, "no such file or directory")
+    kind = detect_kind(path) if config.kind == "auto" else config.kind
+    if kind not in READERS:
+        raise DataError(path, f"unknown dataset kind '{kind}'; known: {', '.join(READERS)}")
+    return READERS[kind].open(path, config)

@@ -1,0 +1,71 @@
+"""`a2do-slam info`: what a dataset holds, as a dict (for --json) or a few readable lines."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from a2do_slam.types import Sequence
+
+MAX_SAMPLED_FRAMES = 10
+
+
+def summarize_sequence(seq: Sequence) -> dict:
+    """Frames, sensors, image size, points per scan (sampled), IMU rate, ground truth."""
+    n = len(seq)
+    sample = np.unique(np.linspace(0, n - 1, min(n, MAX_SAMPLED_FRAMES)).round().astype(int))
+    points_per_scan = []
+    image_size = None
+    dropped = 0
+    for i in sample:
+        frame = seq[int(i)]
+        if frame.points is not None:
+            points_per_scan.append(len(frame.points))
+            dropped += frame.dropped_points
+        if frame.image is not None and image_size is None:
+            image_size = [int(frame.image.shape[1]), int(frame.image.shape[0])]
+    duration_s = float((seq.stamps_ns[-1] - seq.stamps_ns[0]) / 1e9) if n > 1 else 0.0
+    imu = seq.imu
+    gt = seq.ground_truth
+    return {
+        "name": seq.name,
+        "reader": type(seq).__name__,
+        "frames": n,
+        "duration_s": duration_s,
+        "frame_rate_hz": (n - 1) / duration_s if duration_s > 0 else None,
+        "sensors": {"lidar": seq.has_lidar, "camera": seq.has_camera, "imu": imu is not None and len(imu) > 0},
+        "image_size": image_size,
+        "points_per_scan": None
+        if not points_per_scan
+        else {
+            "mean": float(np.mean(points_per_scan)),
+            "min": int(np.min(points_per_scan)),
+            "max": int(np.max(points_per_scan)),
+            "sampled_frames": len(points_per_scan),
+            "dropped_non_finite": int(dropped),
+        },
+        "imu_rate_hz": imu.rate_hz if imu is not None and len(imu) > 1 else None,
+        "imu_samples": len(imu) if imu is not None else 0,
+        "ground_truth": None
+        if gt is None
+        else {"poses": len(gt), "path_length_m": gt.path_length_m},
+    }
+
+
+def format_summary(summary: dict) -> str:
+    s = summary
+    lines = [f"{s['name']} ({s['reader']}): {s['frames']} frames over {s['duration_s']:.2f} s"]
+    sensors = [k for k, v in s["sensors"].items() if v]
+    lines.append(f"  sensors: {', '.join(sensors) if sensors else 'none'}")
+    if s["points_per_scan"]:
+        p = s["points_per_scan"]
+        lines.append(f"  lidar: {p['mean']:.0f} points per scan (min {p['min']}, max {p['max']}, {p['sampled_frames']} frames sampled)")
+    if s["image_size"]:
+        lines.append(f"  camera: {s['image_size'][0]}x{s['image_size'][1]} images")
+    if s["imu_rate_hz"]:
+        lines.append(f"  imu: {s['imu_samples']} samples at {s['imu_rate_hz']:.1f} Hz")
+    if s["ground_truth"]:
+        g = s["ground_truth"]
+        lines.append(f"  ground truth: {g['poses']} poses, {g['path_length_m']:.1f} m")
+    else:
+        lines.append("  ground truth: none")
+    return "\n".join(lines)
