@@ -122,9 +122,34 @@ def oxts_T_velo_imu(path: Path) -> np.ndarray:
 
 
 def attach_oxts_clock(imu: ImuSamples, records: np.ndarray, frame_stamps_ns: np.ndarray, first_record: int = 0) -> ImuSamples:
-    """Move OXTS stamps into a sequence's clock: record `first_record` is the sequence's frame 0."""
+    """Move OXTS stamps into a sequence's clock; record `first_record` is the sequence's frame 0.
+
+    The 10 Hz "synced" OXTS has one record per frame by construction, while its own stamps jitter
+    by a few ms against times.txt; there, record first_record + i takes frame i's stamp (records past
+    the last frame keep their own spacing). Any other stream (the 100 Hz extract) is shifted by one
+    clock offset.
+    """
     if first_record not in set(records.tolist()):
         raise DataError("oxts", f"record {first_record} (the sequence's frame 0) is missing")
     anchor = imu.stamps_ns[int(np.nonzero(records == first_record)[0][0])]
     shifted = imu.stamps_ns - anchor + int(frame_stamps_ns[0])
+    frame_period_ns = float(np.median(np.diff(frame_stamps_ns))) if len(frame_stamps_ns) > 1 else 0.0
+    imu_period_ns = float(np.median(np.diff(imu.stamps_ns))) if len(imu) > 1 else 0.0
+    synced = frame_period_ns > 0 and abs(imu_period_ns - frame_period_ns) < 0.2 * frame_period_ns
+    if synced:
+        frame_of_record = records - first_record
+        in_range = (frame_of_record >= 0) & (frame_of_record < len(frame_stamps_ns))
+        stamps = shifted.copy()
+        stamps[in_range] = frame_stamps_ns[frame_of_record[in_range]]
+        last_in = int(np.nonzero(in_range)[0][-1])
+        after = np.arange(len(stamps)) > last_in
+        stamps[after] = shifted[after] - shifted[last_in] + stamps[last_in]
+        before = np.arange(len(stamps)) < int(np.nonzero(in_range)[0][0])
+        stamps[before] = shifted[before] - shifted[~before][0] + stamps[~before][0]
+        keep = np.concatenate([[True], np.diff(stamps) > 0])
+        if not keep.all():
+            log.warning("oxts: %d records out of order after syncing to the frame clock; skipped", int((~keep).sum()))
+        shifted = stamps
+        return ImuSamples(shifted[keep], imu.gyro_rad_s[keep], imu.accel_m_s2[keep],
+                          None if imu.reference_velocity_m_s is None else imu.reference_velocity_m_s[keep])
     return ImuSamples(shifted, imu.gyro_rad_s, imu.accel_m_s2, imu.reference_velocity_m_s)

@@ -1,0 +1,44 @@
+"""Shared fixtures: the real data snippets in ../shared/data (read-only, never copied here)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+SHARED_DATA = Path(os.environ.get("A2DO_SHARED_DATA", REPO_ROOT.parent / "shared" / "data"))
+
+
+def shared_path(*parts: str) -> Path:
+    """A path inside the shared data folder; skips the test when it is absent."""
+    path = SHARED_DATA.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(f"real data not available: {path} is absent (set A2DO_SHARED_DATA)")
+    return path
+
+
+@pytest.fixture
+def kitti07() -> Path:
+    return shared_path("kitti_odometry_seq07_first10", "sequences", "07")
+
+
+@pytest.fixture
+def kitti00() -> Path:
+    return shared_path("kitti_odometry_seq00_first10", "sequences", "00")
+
+
+@pytest.fixture
+def oxts07() -> Path:
+    return shared_path("kitti_raw_oxts", "2011_09_30_drive_0027_oxts")
+
+
+@pytest.fixture
+def kitti_gt_poses() -> Path:
+    return shared_path("kitti_odometry_poses", "poses")
+
+
+@pytest.fixture
+def euroc_micro() -> Path:
+    return shared_path("euroc_v101_micro")

@@ -1,0 +1,125 @@
+"""Bad input: one clear line naming the file and the problem, no traceback, nothing half-written."""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from a2do_slam.config import DatasetConfig
+from a2do_slam.datasets import open_sequence
+from a2do_slam.errors import DataError
+
+
+def run_cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "a2do_slam.cli", *map(str, args)], capture_output=True, text=True)
+
+
+def assert_one_line_error(result: subprocess.CompletedProcess, *fragments: str) -> None:
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("error: ")
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+def make_sequence(tmp_path: Path, source: Path, n: int = 3) -> Path:
+    """A small KITTI sequence of links to the real snippet's files (nothing copied into the repo)."""
+    seq = tmp_path / "07"
+    (seq / "velodyne").mkdir(parents=True)
+    (seq / "image_2").mkdir()
+    for i in range(n):
+        (seq / "velodyne" / f"{i:06d}.bin").symlink_to(source / "velodyne" / f"{i:06d}.bin")
+        (seq / "image_2" / f"{i:06d}.png").symlink_to(source / "image_2" / f"{i:06d}.png")
+    (seq / "calib.txt").symlink_to(source / "calib_with_Tr.txt")
+    (seq / "times.txt").symlink_to(source / "times.txt")
+    return seq
+
+
+def test_bin_size_not_multiple_of_16(tmp_path, kitti07):
+    seq = make_sequence(tmp_path, kitti07)
+    bad = seq / "velodyne" / "000001.bin"
+    bad.unlink()
+    bad.write_bytes(b"\0" * 100)
+    assert_one_line_error(run_cli("info", seq), "000001.bin", "frame 1", "not a multiple of 16")
+
+
+def test_missing_times(tmp_path, kitti07):
+    seq = make_sequence(tmp_path, kitti07)
+    (seq / "times.txt").unlink()
+    assert_one_line_error(run_cli("info", seq), "times.txt", "missing")
+
+
+def test_fewer_poses_than_frames(tmp_path, kitti07):
+    seq = make_sequence(tmp_path, kitti07)
+    short_gt = tmp_path / "short.txt"
+    short_gt.write_text("\n".join((kitti07 / "poses.txt").read_text().splitlines()[:2]) + "\n")
+    assert_one_line_error(run_cli("info", seq, "--gt", short_gt), "short.txt", "2 poses", "fewer poses than frames")
+
+
+def test_calib_without_tr(tmp_path, kitti07):
+    seq = make_sequence(tmp_path, kitti07)
+    (seq / "calib.txt").unlink()
+    (seq / "calib.txt").symlink_to(kitti07 / "calib.txt")
+    assert_one_line_error(run_cli("info", seq), "calib.txt", "no 'Tr' line", "--calib")
+    # Given explicitly, a calibration with Tr is used.
+    assert run_cli("info", seq, "--calib", kitti07 / "calib_with_Tr.txt").returncode == 0
+
+
+def test_nan_points_are_dropped_counted_and_warned(tmp_path, kitti07, caplog):
+    seq = make_sequence(tmp_path, kitti07)
+    points = np.fromfile(kitti07 / "velodyne" / "000002.bin", dtype="<f4").reshape(-1, 4).copy()
+    points[::1000, 0] = np.nan
+    points[5::1000, 2] = np.inf
+    expected_dropped = len(points[::1000]) + len(points[5::1000])
+    target = seq / "velodyne" / "000002.bin"
+    target.unlink()
+    points.tofile(target)
+    sequence = open_sequence(seq, DatasetConfig())
+    with caplog.at_level(logging.WARNING):
+        frame = sequence[2]
+    assert frame.dropped_points == expected_dropped
+    assert np.all(np.isfinite(frame.points))
+    assert len(frame.points) == len(points) - expected_dropped
+    assert any("000002.bin (frame 2)" in r.getMessage() and f"dropped {expected_dropped}" in r.getMessage() for r in caplog.records)
+    # The CLI goes on and says so on stderr.
+    result = run_cli("info", seq)
+    assert result.returncode == 0
+    assert f"dropped {expected_dropped} points with NaN/Inf" in result.stderr
+
+
+def test_unknown_config_key(tmp_path):
+    cfg = tmp_path / "typo.yaml"
+    cfg.write_text("evaluation:\n  algin: sim3\n")
+    assert_one_line_error(run_cli("dump-config", "--config", cfg), "typo.yaml", "unknown config key 'evaluation.algin'")
+
+
+def test_non_existent_path(tmp_path):
+    assert_one_line_error(run_cli("info", tmp_path / "nowhere"), "nowhere", "no such file or directory")
+    assert_one_line_error(
+        run_cli("evaluate", "--gt", tmp_path / "gt.txt", "--est", tmp_path / "est.txt"), "gt.txt", "not found"
+    )
+
+
+def test_evaluate_writes_nothing_on_bad_input(tmp_path, kitti_gt_poses):
+    bad_est = tmp_path / "est.txt"
+    bad_est.write_text("0 1 2\n")
+    out = tmp_path / "metrics.json"
+    assert_one_line_error(run_cli("evaluate", "--gt", kitti_gt_poses / "07.txt", "--est", bad_est, "--out", out), "est.txt")
+    assert not out.exists()
+
+
+def test_unreadable_image_names_frame(tmp_path, kitti07):
+    seq = make_sequence(tmp_path, kitti07)
+    bad = seq / "image_2" / "000002.png"
+    bad.unlink()
+    bad.write_bytes(b"not a png")
+    sequence = open_sequence(seq, DatasetConfig())
+    with pytest.raises(DataError, match=r"000002.png \(frame 2\): cannot decode image"):
+        sequence[2]

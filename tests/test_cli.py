@@ -1,0 +1,50 @@
+"""The CLI's happy paths: info and evaluate print what the user asked for."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from tests.conftest import shared_path
+from tests.test_bad_input import run_cli
+
+
+def test_evaluate_json_keys_and_values(tmp_path):
+    gt = shared_path("kitti_odometry_poses", "poses", "10.txt")
+    est = shared_path("kitti_odom_eval_example0", "results", "10.txt")
+    out = tmp_path / "m.json"
+    result = run_cli("evaluate", "--gt", gt, "--est", est, "--align", "sim3", "--json", "--out", out)
+    assert result.returncode == 0, result.stderr
+    printed = json.loads(result.stdout)
+    assert json.loads(out.read_text()) == printed
+    for key in ("ape_rmse_m", "rpe_trans_m", "rpe_rot_deg", "t_rel_pct", "r_rel_deg_per_100m"):
+        assert isinstance(printed[key], float), key
+    assert printed["t_rel_pct"] == pytest.approx(3.297839536933298, rel=1e-5)
+    assert printed["matched_poses"] == 1197
+
+
+def test_evaluate_tum_against_tum(tmp_path):
+    gt = shared_path("euroc_v101_micro", "evo_trajectories", "V101_gt.txt")
+    est = shared_path("euroc_v101_micro", "evo_trajectories", "V101_openvins.txt")
+    result = run_cli("evaluate", "--gt", gt, "--est", est, "--json")
+    assert result.returncode == 0, result.stderr
+    m = json.loads(result.stdout)
+    # OpenVINS starts after the 95 images; its poses at 10 Hz-ish match GT stamps within 10 ms.
+    assert m["matched_poses"] > 2000
+    assert 0.0 < m["ape_rmse_m"] < 0.5
+
+
+def test_info_json(tmp_path):
+    seq = shared_path("kitti_odometry_seq07_first10", "sequences", "07")
+    result = run_cli("info", seq, "--calib", seq / "calib_with_Tr.txt", "--json")
+    assert result.returncode == 0, result.stderr
+    s = json.loads(result.stdout)
+    assert s["frames"] == 10 and s["image_size"] == [1226, 370]
+
+
+def test_help_lists_commands():
+    result = run_cli("--help")
+    assert result.returncode == 0
+    for command in ("info", "evaluate", "dump-config"):
+        assert command in result.stdout

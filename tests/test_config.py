@@ -1,0 +1,42 @@
+import pytest
+
+from a2do_slam.config import Config, dump_config, load_config
+from a2do_slam.errors import ConfigError
+
+
+def test_defaults_and_overrides(tmp_path):
+    cfg_file = tmp_path / "c.yaml"
+    cfg_file.write_text("evaluation:\n  align: sim3\n")
+    cfg = load_config(cfg_file, ["evaluation.rpe_delta_m=50", "dataset.max_frames=20"])
+    assert cfg.evaluation.align == "sim3"
+    assert cfg.evaluation.rpe_delta_m == 50.0
+    assert cfg.dataset.max_frames == 20
+    assert load_config().evaluation.align == "se3"
+
+
+def test_dump_round_trips(tmp_path):
+    cfg = load_config(None, ["evaluation.align=none"])
+    path = tmp_path / "resolved.yaml"
+    path.write_text(dump_config(cfg))
+    assert load_config(path) == cfg
+    assert isinstance(cfg, Config)
+
+
+def test_unknown_key_is_named(tmp_path):
+    cfg_file = tmp_path / "typo.yaml"
+    cfg_file.write_text("evaluation:\n  algin: sim3\n")
+    with pytest.raises(ConfigError, match=r"typo.yaml: unknown config key 'evaluation.algin'"):
+        load_config(cfg_file)
+    with pytest.raises(ConfigError, match=r"unknown config key 'nonsense'"):
+        load_config(None, ["nonsense.value=1"])
+
+
+def test_bad_value_and_bad_yaml(tmp_path):
+    with pytest.raises(ConfigError, match=r"invalid value for 'evaluation.align'"):
+        load_config(None, ["evaluation.align=sideways"])
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("evaluation: [unclosed\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(bad)
+    with pytest.raises(ConfigError, match="config file not found"):
+        load_config(tmp_path / "absent.yaml")

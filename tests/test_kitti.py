@@ -1,0 +1,111 @@
+"""The KITTI odometry reader and the OXTS IMU on the real snippets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from a2do_slam import geometry
+from a2do_slam.config import DatasetConfig
+from a2do_slam.datasets import open_sequence
+from a2do_slam.info import summarize_sequence
+from a2do_slam.trajectory_io import read_trajectory
+
+
+@pytest.fixture
+def seq07(kitti07, oxts07, kitti_gt_poses):
+    return open_sequence(
+        kitti07,
+        DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt"), oxts_dir=str(oxts07), gt_file=str(kitti_gt_poses / "07.txt")),
+    )
+
+
+def test_info_on_seq07(kitti07):
+    seq = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt")))
+    s = summarize_sequence(seq)
+    assert s["frames"] == 10
+    assert s["image_size"] == [1226, 370]
+    assert 115_000 < s["points_per_scan"]["mean"] < 125_000
+    assert s["points_per_scan"]["min"] == 122297 and s["points_per_scan"]["max"] == 122662
+    assert s["sensors"] == {"lidar": True, "camera": True, "imu": False}
+
+
+def test_frames_in_order_with_rgb_images(seq07):
+    frames = list(seq07.frames)
+    assert [f.index for f in frames] == list(range(10))
+    assert np.all(np.diff([f.stamp_ns for f in frames]) > 0)
+    assert frames[3].points.dtype == np.float32 and frames[3].points.shape[1] == 4
+    assert frames[3].image.shape == (370, 1226, 3) and frames[3].image.dtype == np.uint8
+    # OXTS is 10 Hz, synced: one sample per frame.
+    assert all(len(f.imu) == 1 for f in frames[1:])
+
+
+def test_ground_truth_is_in_the_lidar_frame(seq07):
+    # The car drives forward: in the Velodyne frame that is +x. The source's ICP check gives
+    # 0.087 / 0.112 / 0.161 m for frame pairs 0-1, 4-5, 8-9, the GT 0.092 / 0.114 / 0.165 m.
+    G = seq07.ground_truth.poses_T_world_body
+    for (a, b), want in zip([(0, 1), (4, 5), (8, 9)], [0.092, 0.114, 0.165]):
+        step = geometry.relative(G[a], G[b])[:3, 3]
+        assert np.linalg.norm(step) == pytest.approx(want, abs=0.001)
+        assert step[0] > 0.98 * np.linalg.norm(step)
+    np.testing.assert_allclose(G[0], np.eye(4), atol=1e-9)
+
+
+def test_camera_model_reproduces_kitti_projection(seq07, kitti07):
+    # Projecting with T_body_cam and K must equal KITTI's P2 @ Tr on the same points.
+    calib = seq07.calibration
+    rows = {line.split(":")[0]: np.array(line.split(":")[1].split(), float) for line in (kitti07 / "calib_with_Tr.txt").read_text().splitlines() if ":" in line}
+    P2 = rows["P2"].reshape(3, 4)
+    Tr = np.vstack([rows["Tr"].reshape(3, 4), [0, 0, 0, 1]])
+    points = seq07[0].points[:, :3].astype(np.float64)
+    points = points[points[:, 0] > 5]
+    uvw = (P2 @ Tr @ np.c_[points, np.ones(len(points))].T).T
+    pix_kitti = uvw[:, :2] / uvw[:, 2:]
+    p_cam = geometry.transform_points(geometry.inverse(calib.T_body_cam), points)
+    pix_ours = (calib.camera.K @ p_cam.T).T
+    pix_ours = pix_ours[:, :2] / pix_ours[:, 2:]
+    np.testing.assert_allclose(pix_ours, pix_kitti, atol=1e-4)
+    inside = (pix_ours[:, 0] >= 0) & (pix_ours[:, 0] < 1226) & (pix_ours[:, 1] >= 0) & (pix_ours[:, 1] < 370)
+    assert inside.mean() > 0.15
+
+
+def test_oxts_speed_agrees_with_ground_truth(seq07, kitti07, kitti_gt_poses):
+    # Over the whole drive (1101 GT frames): GT speed from consecutive poses and times.txt.
+    gt = seq07.ground_truth
+    dt_s = np.diff(gt.stamps_ns) / 1e9
+    speed_gt = np.linalg.norm(np.diff(gt.positions_xyz, axis=0), axis=1) / dt_s
+    imu = seq07.imu
+    speed_oxts = np.linalg.norm(imu.reference_velocity_m_s, axis=1)
+    # Synced OXTS: record i is frame i; compare at the middle of each GT step.
+    n = len(speed_gt)
+    mid_oxts = 0.5 * (speed_oxts[:n] + speed_oxts[1 : n + 1])
+    diff = np.abs(mid_oxts - speed_gt)
+    assert np.median(diff) < 0.1
+    assert np.corrcoef(mid_oxts, speed_gt)[0, 1] > 0.99
+
+
+def test_oxts_measures_gravity_and_yaw_in_the_imu_frame(seq07):
+    imu = seq07.imu
+    # Specific force: about +9.8 m/s^2 along z (up) of the vehicle frame.
+    assert np.mean(imu.accel_m_s2[:, 2]) == pytest.approx(9.8, abs=0.15)
+    # Total heading change of drive 07 is +6.47 rad (counter-clockwise, about z up).
+    dt_s = np.diff(imu.stamps_ns) / 1e9
+    assert np.sum(imu.gyro_rad_s[:-1, 2] * dt_s) == pytest.approx(6.47, abs=0.2)
+    assert seq07.calibration.T_body_imu[0, 3] == pytest.approx(-0.8086759)
+
+
+def test_seq00_with_explicit_calib(kitti00):
+    seq = open_sequence(kitti00, DatasetConfig(calib_file=str(kitti00 / "calib_with_Tr.txt")))
+    assert len(seq) == 10
+    assert seq[0].image.shape == (376, 1241, 3)
+    # The in-folder poses.txt (SemanticKITTI) is the default reference: 0.673 m for pair 0-1.
+    G = seq.ground_truth.poses_T_world_body
+    assert np.linalg.norm(geometry.relative(G[0], G[1])[:3, 3]) == pytest.approx(0.673, abs=0.002)
+    ref = read_trajectory(kitti00 / "poses.txt")
+    assert len(seq.ground_truth) == len(ref)
+
+
+def test_max_frames(kitti07):
+    seq = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt"), max_frames=4))
+    assert len(seq) == 4
+    assert len(list(seq.frames)) == 4
