@@ -35,9 +35,58 @@ class EvaluationConfig(Section):
     rpe_delta_m: float = 100.0
 
 
+class SmootherConfig(Section):
+    """The iSAM2 smoother. QR factorisation by default: Cholesky fails on long IMU+odometry chains."""
+
+    use_imu: bool = True
+    factorization: Literal["QR", "CHOLESKY"] = "QR"
+    relinearize_threshold: float = 0.1
+    relinearize_skip: int = 1
+    extra_iterations: int = 0
+    gravity_m_s2: float = 9.81
+    prior_rot_sigma_rad: float = 1.0e-3
+    prior_trans_sigma_m: float = 1.0e-3
+    prior_velocity_sigma_m_s: float = 5.0
+    prior_bias_gyro_sigma_rad_s: float = 1.0e-2
+    prior_bias_accel_sigma_m_s2: float = 1.0e-1
+    imu_integration_sigma: float = 1.0e-4
+    robust_kernel: Literal["none", "huber", "cauchy"] = "huber"
+    robust_k: float = 2.0
+    gap_rot_sigma_rad: float = 0.5
+    gap_trans_sigma_m: float = 10.0
+    imu_gap_velocity_sigma_m_s: float = 2.0
+    min_rot_sigma_rad: float = 1.0e-5
+    min_trans_sigma_m: float = 1.0e-4
+
+
+class CrossCheckConfig(Section):
+    """Chi-square consistency test between odometry sources and the IMU prediction."""
+
+    enabled: bool = True
+    chi2_threshold: float = 22.458  # chi-square, 6 degrees of freedom, p = 0.999
+    imu_velocity_sigma_m_s: float = 0.3
+    downweight_max: float = 100.0
+
+
+class KissIcpConfig(Section):
+    """KISS-ICP as a geometric odometry source. The voxel size is always set explicitly."""
+
+    voxel_size_m: float = 1.0
+    max_range_m: float = 100.0
+    min_range_m: float = 0.0
+    max_points_per_voxel: int = 20
+    deskew: bool = True
+    max_threads: int = 0
+    covariance_scale: float = 1.0
+    covariance_neighbours: int = 8
+
+
 class Config(Section):
     dataset: DatasetConfig = DatasetConfig()
     evaluation: EvaluationConfig = EvaluationConfig()
+    smoother: SmootherConfig = SmootherConfig()
+    crosscheck: CrossCheckConfig = CrossCheckConfig()
+    kiss_icp: KissIcpConfig = KissIcpConfig()
 
 
 def _describe_validation_error(err: ValidationError, source: str) -> str:

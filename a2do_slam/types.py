@@ -202,3 +202,22 @@ class Sequence:
     @property
     def has_camera(self) -> bool:
         return self.calibration.camera is not None
+
+
+@dataclass
+class Motion:
+    """A relative body motion from one odometry source.
+
+    T_prev_curr: 4x4 pose of the current body frame in the previous one. covariance: 6x6 in
+    GTSAM's Pose3 tangent order (rotation first, then translation), rad^2 and m^2.
+    diagnostics: source-specific values (keep probabilities, ICP residuals, ...).
+    """
+
+    T_prev_curr: np.ndarray
+    covariance: np.ndarray
+    source: str
+    stamp_ns: int = 0
+    diagnostics: dict = field(default_factory=dict)
+
+    def is_finite(self) -> bool:
+        return bool(np.all(np.isfinite(self.T_prev_curr)) and np.all(np.isfinite(self.covariance)))

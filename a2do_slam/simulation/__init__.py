@@ -1,0 +1,1 @@
+"""The simulator: vehicle motion with an exact IMU (and, later, the town, sensors, degradations)."""

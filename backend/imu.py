@@ -1,0 +1,87 @@
+"""IMU preintegration (GTSAM's combined factor) with input guards and gravity-based attitude."""
+
+from __future__ import annotations
+
+import logging
+
+import gtsam
+import numpy as np
+
+from a2do_slam import geometry
+from a2do_slam.config import SmootherConfig
+from a2do_slam.types import ImuNoise, ImuSamples
+
+log = logging.getLogger(__name__)
+
+
+def preintegration_params(noise: ImuNoise, T_body_imu: np.ndarray, config: SmootherConfig) -> gtsam.PreintegrationCombinedParams:
+    """Continuous-time densities squared as covariances; the body-sensor transform maps the IMU
+    measurements so that the graph's poses are the body (reference sensor) frame."""
+    params = gtsam.PreintegrationCombinedParams.MakeSharedU(config.gravity_m_s2)
+    params.setGyroscopeCovariance(np.eye(3) * noise.gyro_noise_density_rad_s_sqrt_hz**2)
+    params.setAccelerometerCovariance(np.eye(3) * noise.accel_noise_density_m_s2_sqrt_hz**2)
+    params.setBiasOmegaCovariance(np.eye(3) * noise.gyro_random_walk_rad_s2_sqrt_hz**2)
+    params.setBiasAccCovariance(np.eye(3) * noise.accel_random_walk_m_s3_sqrt_hz**2)
+    params.setIntegrationCovariance(np.eye(3) * config.imu_integration_sigma**2)
+    params.setBodyPSensor(gtsam.Pose3(T_body_imu))
+    return params
+
+
+def gravity_aligned_rotation(mean_specific_force_imu: np.ndarray) -> np.ndarray:
+    """R_world_imu with world z up and zero yaw, from the specific force of a (near) static IMU."""
+    f = np.asarray(mean_specific_force_imu, dtype=np.float64)
+    up_imu = f / np.linalg.norm(f)
+    # Rotate the IMU's measured "up" onto world z; keep yaw at zero.
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(up_imu, z)
+    s = np.linalg.norm(axis)
+    c = float(np.dot(up_imu, z))
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else geometry.so3_exp([np.pi, 0.0, 0.0])
+    R = geometry.so3_exp(axis / s * np.arctan2(s, c))
+    yaw = np.arctan2(R[1, 0], R[0, 0])
+    return geometry.so3_exp([0.0, 0.0, -yaw]) @ R
+
+
+class ImuIntegrator:
+    """Integrates samples into the current preintegrated measurement (midpoint rule between
+    samples, the last sample held up to a keyframe stamp that falls between samples). Samples that are not finite or not after the last one are skipped with a warning."""
+
+    def __init__(self, params: gtsam.PreintegrationCombinedParams, bias: gtsam.imuBias.ConstantBias):
+        self.pim = gtsam.PreintegratedCombinedMeasurements(params, bias)
+        self.last_stamp_ns: int | None = None
+        self.last_gyro = None
+        self.last_accel = None
+        self.skipped = 0
+
+    def add(self, imu: ImuSamples) -> int:
+        """Integrate the samples; returns how many were skipped."""
+        skipped = 0
+        for stamp, gyro, accel in zip(imu.stamps_ns, imu.gyro_rad_s, imu.accel_m_s2):
+            stamp = int(stamp)
+            if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel))):
+                skipped += 1
+                continue
+            if self.last_stamp_ns is not None and stamp <= self.last_stamp_ns:
+                skipped += 1
+                continue
+            if self.last_stamp_ns is not None and self.last_gyro is not None:
+                # Midpoint rule between consecutive samples (second order in dt).
+                self.pim.integrateMeasurement(
+                    0.5 * (self.last_accel + accel), 0.5 * (self.last_gyro + gyro), (stamp - self.last_stamp_ns) * 1e-9
+                )
+            self.last_stamp_ns, self.last_gyro, self.last_accel = stamp, gyro, accel
+        if skipped:
+            log.warning("IMU: skipped %d samples (non-finite, or stamp not after the previous one)", skipped)
+            self.skipped += skipped
+        return skipped
+
+    def close_interval(self, stamp_ns: int) -> float:
+        """Integrate the held sample up to the keyframe stamp; returns the interval's length (s)."""
+        if self.last_stamp_ns is not None and self.last_gyro is not None and stamp_ns > self.last_stamp_ns:
+            self.pim.integrateMeasurement(self.last_accel, self.last_gyro, (stamp_ns - self.last_stamp_ns) * 1e-9)
+            self.last_stamp_ns = stamp_ns
+        return float(self.pim.deltaTij())
+
+    def reset(self, bias: gtsam.imuBias.ConstantBias) -> None:
+        self.pim.resetIntegrationAndSetBias(bias)

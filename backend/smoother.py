@@ -1,0 +1,326 @@
+"""The incremental smoother over gtsam.ISAM2.
+
+One keyframe per call: pose X(k) of the body, and with an IMU velocity V(k) and bias B(k), joined
+by a combined IMU preintegration factor; a BetweenFactorPose3 per odometry motion that passes the
+cross-check; loop constraints between any two keyframes. Each update gives iSAM2 only the new
+factors and values. An update that fails (IndeterminantLinearSystem and the like) is retried
+without its odometry and loop factors, and if that fails too the smoother re-anchors on the
+latest estimate; every such event is kept in `events`.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, V, X
+
+from a2do_slam import geometry
+from a2do_slam.config import CrossCheckConfig, SmootherConfig
+from a2do_slam.trajectory import Trajectory
+from a2do_slam.types import Calibration, ImuSamples, Motion
+from backend import noise
+from backend.crosscheck import IMU_WITNESS, CrossCheckDecision, cross_check
+from backend.imu import ImuIntegrator, gravity_aligned_rotation, preintegration_params
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class SmootherState:
+    keyframe: int
+    stamp_ns: int
+    T_world_body: np.ndarray
+    velocity_world_m_s: np.ndarray | None = None
+    bias_gyro_rad_s: np.ndarray | None = None
+    bias_accel_m_s2: np.ndarray | None = None
+
+
+@dataclass
+class KeyframeResult:
+    state: SmootherState
+    decision: CrossCheckDecision
+    update_s: float = 0.0
+    events: list[dict] = field(default_factory=list)
+
+
+class Smoother:
+    """Fuses IMU, odometry motions and loop constraints into T_world_body per keyframe."""
+
+    def __init__(
+        self,
+        calibration: Calibration,
+        config: SmootherConfig | None = None,
+        crosscheck: CrossCheckConfig | None = None,
+        initial_T_world_body: np.ndarray | None = None,
+    ):
+        self.initial_T_world_body = initial_T_world_body
+        self.sources_seen: set[str] = set()
+        self.config = config or SmootherConfig()
+        self.crosscheck_config = crosscheck or CrossCheckConfig()
+        self.calibration = calibration
+        self.use_imu = self.config.use_imu and calibration.T_body_imu is not None
+        self._params = preintegration_params(calibration.imu_noise, calibration.T_body_imu, self.config) if self.use_imu else None
+        self._integrator = ImuIntegrator(self._params, gtsam.imuBias.ConstantBias()) if self.use_imu else None
+        self._pre_init_accel: list[np.ndarray] = []
+        self.isam = self._new_isam()
+        self.stamps_ns: list[int] = []
+        self.events: list[dict] = []
+        self._frozen: dict[int, np.ndarray] = {}  # poses of keyframes before a re-anchor
+        self._first_live = 0
+        self._last: SmootherState | None = None
+        self._last_motion = np.eye(4)
+
+    def _new_isam(self) -> gtsam.ISAM2:
+        params = gtsam.ISAM2Params()
+        params.setFactorization(self.config.factorization)
+        params.relinearizeSkip = self.config.relinearize_skip
+        params.setRelinearizeThreshold(self.config.relinearize_threshold)
+        return gtsam.ISAM2(params)
+
+    def _event(self, kind: str, **details) -> dict:
+        event = {"kind": kind, "keyframe": len(self.stamps_ns), **details}
+        self.events.append(event)
+        log.warning("smoother: %s %s", kind, details)
+        return event
+
+    # --- inputs -------------------------------------------------------------------------------
+
+    def add_imu(self, imu: ImuSamples) -> None:
+        """IMU samples up to the next keyframe's stamp (any count, including none)."""
+        if not self.use_imu or len(imu) == 0:
+            return
+        if self._last is None:
+            finite = np.all(np.isfinite(imu.accel_m_s2), axis=1)
+            self._pre_init_accel.extend(imu.accel_m_s2[finite])
+        skipped = self._integrator.add(imu)
+        if skipped:
+            self._event("imu_samples_skipped", count=skipped)
+
+    def add_keyframe(
+        self,
+        stamp_ns: int,
+        motions: list[Motion] | None = None,
+        pose_prior: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> KeyframeResult:
+        """A new keyframe at stamp_ns with zero or more relative motions from the previous one,
+        and optionally an absolute pose measurement (T_world_body, 6x6 covariance), e.g. GNSS."""
+        import time
+
+        motions = [m for m in (motions or []) if self._valid_motion(m)]
+        k = len(self.stamps_ns)
+        events_before = len(self.events)
+        if self._last is not None and stamp_ns <= self._last.stamp_ns:
+            self._event("keyframe_skipped", reason="stamp not after the previous keyframe", stamp_ns=int(stamp_ns))
+            return KeyframeResult(self._last, CrossCheckDecision(stamp_ns=int(stamp_ns), reason="skipped"), 0.0, self.events[events_before:])
+        t0 = time.perf_counter()
+        if self._last is None:
+            decision = CrossCheckDecision(stamp_ns=int(stamp_ns), reason="first keyframe")
+            self._initialize(stamp_ns, self.initial_T_world_body)
+        else:
+            decision = self._add_between(k, stamp_ns, motions, pose_prior)
+            # A source that has spoken before and is silent now is flagged as missing.
+            present = {m.source for m in motions}
+            decision.missing = sorted(self.sources_seen - present)
+            self.sources_seen |= present
+        self.stamps_ns.append(int(stamp_ns))
+        self._last = self._read_state(k, stamp_ns)
+        if self.use_imu:
+            # Preintegrate the next interval around the newest bias estimate.
+            self._integrator.reset(gtsam.imuBias.ConstantBias(self._last.bias_accel_m_s2, self._last.bias_gyro_rad_s))
+        return KeyframeResult(self._last, decision, time.perf_counter() - t0, self.events[events_before:])
+
+    def _valid_motion(self, m: Motion) -> bool:
+        if m.is_finite() and m.T_prev_curr.shape == (4, 4) and m.covariance.shape == (6, 6):
+            return True
+        self._event("motion_skipped", source=m.source, reason="non-finite or malformed")
+        return False
+
+    def add_loop(self, keyframe_a: int, keyframe_b: int, T_a_b: np.ndarray, covariance: np.ndarray) -> bool:
+        """A loop constraint between two existing keyframes (robust kernel). False if rejected."""
+        if not (self._first_live <= keyframe_a < len(self.stamps_ns) and self._first_live <= keyframe_b < len(self.stamps_ns)):
+            self._event("loop_skipped", a=keyframe_a, b=keyframe_b, reason="keyframe not in the live graph")
+            return False
+        graph = gtsam.NonlinearFactorGraph()
+        model = noise.noise_from_covariance(self._regularize(covariance), "cauchy", 1.0)
+        graph.add(gtsam.BetweenFactorPose3(X(keyframe_a), X(keyframe_b), gtsam.Pose3(T_a_b), model))
+        try:
+            self.isam.update(graph, gtsam.Values())
+            for _ in range(self.config.extra_iterations + 2):
+                self.isam.update()
+        except RuntimeError as err:
+            self._event("loop_dropped", a=keyframe_a, b=keyframe_b, error=str(err).splitlines()[0])
+            return False
+        self._last = self._read_state(len(self.stamps_ns) - 1, self.stamps_ns[-1])
+        return True
+
+    # --- graph building -----------------------------------------------------------------------
+
+    def _regularize(self, covariance: np.ndarray) -> np.ndarray:
+        return noise.regularize_covariance(covariance, self.config.min_rot_sigma_rad, self.config.min_trans_sigma_m)
+
+    def _initialize(self, stamp_ns: int, T_world_body: np.ndarray | None = None) -> None:
+        if T_world_body is None:
+            T_world_body = np.eye(4)
+            if self.use_imu and self._pre_init_accel:
+                R_world_imu = gravity_aligned_rotation(np.mean(self._pre_init_accel, axis=0))
+                T_world_body = geometry.make_pose(R_world_imu @ self.calibration.T_body_imu[:3, :3].T, np.zeros(3))
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        self._add_priors(graph, values, 0, T_world_body, np.zeros(3), gtsam.imuBias.ConstantBias(), self.config.prior_velocity_sigma_m_s)
+        self.isam.update(graph, values)
+
+    def _add_priors(self, graph, values, k: int, T_world_body, velocity, bias, velocity_sigma: float) -> None:
+        c = self.config
+        graph.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(T_world_body), noise.pose_noise(c.prior_rot_sigma_rad, c.prior_trans_sigma_m)))
+        values.insert(X(k), gtsam.Pose3(T_world_body))
+        if self.use_imu:
+            graph.add(gtsam.PriorFactorVector(V(k), velocity, gtsam.noiseModel.Isotropic.Sigma(3, velocity_sigma)))
+            bias_sigmas = np.r_[np.full(3, c.prior_bias_accel_sigma_m_s2), np.full(3, c.prior_bias_gyro_sigma_rad_s)]
+            graph.add(gtsam.PriorFactorConstantBias(B(k), bias, gtsam.noiseModel.Diagonal.Sigmas(bias_sigmas)))
+            values.insert(V(k), velocity)
+            values.insert(B(k), bias)
+            self._integrator.reset(bias)
+
+    def _imu_prediction(self, stamp_ns: int) -> tuple[Motion | None, gtsam.NavState | None]:
+        """The IMU's relative motion since the last keyframe, as a witness Motion."""
+        dt_s = self._integrator.close_interval(stamp_ns)
+        if dt_s <= 0.0:
+            return None, None
+        prev = self._last
+        nav_prev = gtsam.NavState(gtsam.Pose3(prev.T_world_body), prev.velocity_world_m_s)
+        bias = gtsam.imuBias.ConstantBias(prev.bias_accel_m_s2, prev.bias_gyro_rad_s)
+        nav_pred = self._integrator.pim.predict(nav_prev, bias)
+        T_prev_curr = geometry.inverse(prev.T_world_body) @ nav_pred.pose().matrix()
+        cov = np.array(self._integrator.pim.preintMeasCov())[:6, :6].copy()
+        cov[3:6, 3:6] += np.eye(3) * (self.crosscheck_config.imu_velocity_sigma_m_s * dt_s) ** 2
+        return Motion(T_prev_curr, self._regularize(cov), IMU_WITNESS, int(stamp_ns)), nav_pred
+
+    def _add_between(self, k: int, stamp_ns: int, motions: list[Motion], pose_prior=None) -> CrossCheckDecision:
+        c = self.config
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        prev = self._last
+        imu_witness, nav_pred = (None, None)
+        if self.use_imu:
+            imu_witness, nav_pred = self._imu_prediction(stamp_ns)
+        kept, decision = cross_check(motions, imu_witness, self.crosscheck_config, int(stamp_ns))
+        # Initial value: IMU prediction, else the first kept motion, else constant velocity.
+        if nav_pred is not None:
+            T_init = nav_pred.pose().matrix()
+        elif kept:
+            T_init = prev.T_world_body @ kept[0].T_prev_curr
+        else:
+            T_init = prev.T_world_body @ self._last_motion
+        values.insert(X(k), gtsam.Pose3(T_init))
+        odometry_factors = gtsam.NonlinearFactorGraph()
+        robust = None if c.robust_kernel == "none" else c.robust_kernel
+        for m in kept:
+            model = noise.noise_from_covariance(self._regularize(m.covariance), robust, c.robust_k)
+            odometry_factors.add(gtsam.BetweenFactorPose3(X(k - 1), X(k), gtsam.Pose3(m.T_prev_curr), model))
+        if self.use_imu:
+            bias_prev = gtsam.imuBias.ConstantBias(prev.bias_accel_m_s2, prev.bias_gyro_rad_s)
+            if nav_pred is not None:
+                graph.add(gtsam.CombinedImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k), self._integrator.pim))
+                values.insert(V(k), nav_pred.velocity())
+            else:
+                # No IMU samples for this keyframe: keep velocity and bias continuous, loosely.
+                self._event("imu_gap", stamp_ns=int(stamp_ns))
+                dt_s = (stamp_ns - prev.stamp_ns) * 1e-9
+                graph.add(gtsam.BetweenFactorVector(V(k - 1), V(k), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, c.imu_gap_velocity_sigma_m_s)))
+                rw = self.calibration.imu_noise
+                bias_sigmas = np.sqrt(max(dt_s, 1e-3)) * np.r_[np.full(3, rw.accel_random_walk_m_s3_sqrt_hz), np.full(3, rw.gyro_random_walk_rad_s2_sqrt_hz)]
+                graph.add(gtsam.BetweenFactorConstantBias(B(k - 1), B(k), gtsam.imuBias.ConstantBias(), gtsam.noiseModel.Diagonal.Sigmas(bias_sigmas)))
+                values.insert(V(k), prev.velocity_world_m_s)
+            values.insert(B(k), bias_prev)
+        if pose_prior is not None:
+            T_meas, cov = pose_prior
+            graph.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(T_meas), noise.noise_from_covariance(self._regularize(cov))))
+        if not kept and pose_prior is None and (not self.use_imu or nav_pred is None):
+            # Nothing measured this motion: a loose constant-velocity factor keeps the system posed.
+            self._event("odometry_gap", stamp_ns=int(stamp_ns))
+            odometry_factors.add(gtsam.BetweenFactorPose3(X(k - 1), X(k), gtsam.Pose3(self._last_motion), noise.pose_noise(c.gap_rot_sigma_rad, c.gap_trans_sigma_m)))
+        full = gtsam.NonlinearFactorGraph()
+        full.push_back(graph)
+        full.push_back(odometry_factors)
+        self._update(k, full, graph, values, T_init, nav_pred)
+        return decision
+
+    def _update(self, k, full, without_odometry, values, T_init, nav_pred) -> None:
+        """iSAM2 update with recovery: drop the odometry factors, then re-anchor."""
+        try:
+            self.isam.update(full, values)
+            for _ in range(self.config.extra_iterations):
+                self.isam.update()
+            return
+        except RuntimeError as err:
+            first_error = str(err).splitlines()[0]
+        if without_odometry.size() > 0:
+            try:
+                self.isam.update(without_odometry, values)
+                self._event("recovered", action="dropped the odometry factors", error=first_error)
+                return
+            except RuntimeError:
+                pass
+        self._reanchor(k, T_init, nav_pred, first_error)
+
+    def _reanchor(self, k: int, T_init: np.ndarray, nav_pred, error: str) -> None:
+        """Start a fresh iSAM2 at keyframe k from the latest estimate; earlier poses are kept."""
+        estimate = self._safe_estimate()
+        for i in range(self._first_live, k):
+            if estimate is not None and estimate.exists(X(i)):
+                self._frozen[i] = estimate.atPose3(X(i)).matrix()
+        prev = self._last
+        velocity = nav_pred.velocity() if nav_pred is not None else (prev.velocity_world_m_s if prev.velocity_world_m_s is not None else np.zeros(3))
+        bias = gtsam.imuBias.ConstantBias(
+            prev.bias_accel_m_s2 if prev.bias_accel_m_s2 is not None else np.zeros(3),
+            prev.bias_gyro_rad_s if prev.bias_gyro_rad_s is not None else np.zeros(3),
+        )
+        self.isam = self._new_isam()
+        self._first_live = k
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        self._add_priors(graph, values, k, T_init, velocity, bias, self.config.imu_gap_velocity_sigma_m_s)
+        self.isam.update(graph, values)
+        self._event("reanchored", error=error)
+
+    def _safe_estimate(self) -> gtsam.Values | None:
+        try:
+            return self.isam.calculateEstimate()
+        except RuntimeError:
+            return None
+
+    # --- outputs ------------------------------------------------------------------------------
+
+    def _read_state(self, k: int, stamp_ns: int) -> SmootherState:
+        pose = self.isam.calculateEstimatePose3(X(k)).matrix()
+        state = SmootherState(k, int(stamp_ns), pose)
+        if self.use_imu:
+            state.velocity_world_m_s = np.asarray(self.isam.calculateEstimateVector(V(k)))
+            bias = self.isam.calculateEstimateConstantBias(B(k))
+            state.bias_accel_m_s2, state.bias_gyro_rad_s = bias.accelerometer(), bias.gyroscope()
+        self._last_motion = geometry.inverse(self._last.T_world_body) @ pose if self._last is not None and k > 0 else np.eye(4)
+        if not np.all(np.isfinite(pose)):
+            raise FloatingPointError(f"smoother produced a non-finite pose at keyframe {k}")
+        return state
+
+    def state_at(self, k: int) -> SmootherState:
+        """The smoothed state of a keyframe still in the live graph."""
+        pose = self.isam.calculateEstimatePose3(X(k)).matrix()
+        state = SmootherState(k, self.stamps_ns[k], pose)
+        if self.use_imu:
+            state.velocity_world_m_s = np.asarray(self.isam.calculateEstimateVector(V(k)))
+            bias = self.isam.calculateEstimateConstantBias(B(k))
+            state.bias_accel_m_s2, state.bias_gyro_rad_s = bias.accelerometer(), bias.gyroscope()
+        return state
+
+    @property
+    def state(self) -> SmootherState | None:
+        return self._last
+
+    def trajectory(self) -> Trajectory:
+        """The optimised T_world_body of every keyframe so far."""
+        estimate = self.isam.calculateEstimate()
+        poses = []
+        for k in range(len(self.stamps_ns)):
+            poses.append(self._frozen[k] if k < self._first_live else estimate.atPose3(X(k)).matrix())
+        return Trajectory(np.array(poses).reshape(-1, 4, 4), np.array(self.stamps_ns, dtype=np.int64), np.arange(len(self.stamps_ns)))

@@ -1,0 +1,188 @@
+"""The iSAM2 smoother against simulated truth (exact IMU plus known noise) and real EuRoC IMU."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import pytest
+
+from a2do_slam import geometry, metrics
+from a2do_slam.config import DatasetConfig, SmootherConfig
+from a2do_slam.datasets import open_sequence
+from a2do_slam.trajectory import Trajectory
+from a2do_slam.types import ImuSamples, Motion
+from backend import noise
+from backend.smoother import Smoother
+from tests.sim_backend import make_case, noisy_motion, run_smoother
+
+
+@pytest.fixture(scope="module")
+def moving_case():
+    # The car is already doing 8 m/s when the smoother starts; its prior says 0 +- 5 m/s, and
+    # the IMU biases (0.5 mrad/s, 0.04 m/s^2) start at 0 in the graph: perturbed initial values.
+    return make_case(60.0, seed=0, initial_speed_m_s=8.0)
+
+
+def composed(case, motions) -> Trajectory:
+    poses = [case.gt.poses_T_world_body[0]]
+    for k in range(1, len(case.gt)):
+        poses.append(poses[-1] @ motions[k].T_prev_curr)
+    return Trajectory(np.array(poses), case.gt.stamps_ns)
+
+
+def test_recovers_truth_from_imu_and_noisy_odometry(moving_case):
+    case = moving_case
+    rng = np.random.default_rng(1)
+    motions = {k: noisy_motion(case.true_motion(k), 1e-4, 0.005, rng, "learned") for k in range(1, len(case.gt))}
+    smoother = Smoother(case.calibration, initial_T_world_body=case.gt.poses_T_world_body[0])
+    results = run_smoother(case, smoother, lambda k: [motions[k]])
+    est = smoother.trajectory()
+    fused_ape = metrics.ape_translation(case.gt, est).rmse
+    odometry_ape = metrics.ape_translation(case.gt, composed(case, motions)).rmse
+    assert case.gt.path_length_m > 400
+    # Stated tolerances: 0.1 % of the path, and clearly better than the odometry alone.
+    assert fused_ape < 0.001 * case.gt.path_length_m
+    assert fused_ape < 0.5 * odometry_ape
+    velocity = np.array([r.state.velocity_world_m_s for r in results])
+    velocity_true = case.drive.velocities_world(case.gt.stamps_ns)
+    assert np.median(np.linalg.norm(velocity - velocity_true, axis=1)) < 0.06
+    # The smoothed start velocity: 8 m/s recovered from a 0 prior.
+    assert np.linalg.norm(smoother.state_at(0).velocity_world_m_s - velocity_true[0]) < 0.2
+    final = results[-1].state
+    np.testing.assert_allclose(final.bias_accel_m_s2, case.bias_accel[-1], atol=0.01)
+    assert final.bias_gyro_rad_s[2] == pytest.approx(case.bias_gyro[-1, 2], abs=1e-4)
+    assert not smoother.events
+
+
+def test_pure_odometry_chain_is_the_composition(moving_case):
+    case = moving_case
+    rng = np.random.default_rng(2)
+    motions = {k: noisy_motion(case.true_motion(k), 1e-3, 0.02, rng, "icp") for k in range(1, len(case.gt))}
+    smoother = Smoother(case.calibration, SmootherConfig(use_imu=False), initial_T_world_body=case.gt.poses_T_world_body[0])
+    run_smoother(case, smoother, lambda k: [motions[k]])
+    np.testing.assert_allclose(smoother.trajectory().poses_T_world_body, composed(case, motions).poses_T_world_body, atol=1e-6)
+
+
+def test_imu_only_stretch_and_odometry_gap(moving_case):
+    case = moving_case
+    rng = np.random.default_rng(3)
+    gap = range(200, 230)  # 3 s without any odometry
+    motions = {k: noisy_motion(case.true_motion(k), 1e-4, 0.005, rng, "learned") for k in range(1, len(case.gt))}
+    smoother = Smoother(case.calibration, initial_T_world_body=case.gt.poses_T_world_body[0])
+    results = run_smoother(case, smoother, lambda k: [] if k in gap else [motions[k]])
+    err = np.linalg.norm(smoother.trajectory().positions_xyz - case.gt.positions_xyz, axis=1)
+    assert err[gap.stop] < 0.5
+    assert all(r.decision.missing == ["learned"] for r in results[gap.start : gap.stop])
+    # Without an IMU the same gap is bridged by a loose constant-velocity factor, and said so.
+    no_imu = Smoother(case.calibration, SmootherConfig(use_imu=False), initial_T_world_body=case.gt.poses_T_world_body[0])
+    run_smoother(case, no_imu, lambda k: [] if k in gap else [motions[k]])
+    assert sum(e["kind"] == "odometry_gap" for e in no_imu.events) == len(gap)
+    assert np.all(np.isfinite(no_imu.trajectory().poses_T_world_body))
+
+
+def test_long_chain_with_qr_never_fails():
+    case = make_case(100.0, seed=4)
+    rng = np.random.default_rng(4)
+    smoother = Smoother(case.calibration, SmootherConfig(factorization="QR"), initial_T_world_body=case.gt.poses_T_world_body[0])
+    run_smoother(case, smoother, lambda k: [noisy_motion(case.true_motion(k), 5e-4, 0.02, rng, "learned")])
+    assert len(smoother.stamps_ns) == 1001
+    assert not [e for e in smoother.events if e["kind"] in ("recovered", "reanchored")]
+
+
+def test_recovers_from_a_failing_update(moving_case, monkeypatch, caplog):
+    case = moving_case
+    rng = np.random.default_rng(5)
+    smoother = Smoother(case.calibration, initial_T_world_body=case.gt.poses_T_world_body[0])
+    failures = {"left": 0}
+    real_update = smoother.isam.update.__func__ if hasattr(smoother.isam.update, "__func__") else None
+
+    class FlakyIsam:
+        """Wraps the real ISAM2 and raises like GTSAM does on an indeterminant system."""
+
+        def __init__(self, inner):
+            self.inner = inner
+
+        def update(self, *args):
+            if failures["left"] > 0 and args:
+                failures["left"] -= 1
+                raise RuntimeError("Indeterminant linear system detected while working near variable 7 (Symbol: x7).")
+            return self.inner.update(*args)
+
+        def __getattr__(self, name):
+            return getattr(self.inner, name)
+
+    smoother.isam = FlakyIsam(smoother.isam)
+    stamps = case.gt.stamps_ns
+    with caplog.at_level(logging.WARNING):
+        for k, stamp in enumerate(stamps[:120]):
+            smoother.add_imu(case.imu.between(None if k == 0 else int(stamps[k - 1]), int(stamp)))
+            if k == 40:
+                failures["left"] = 1  # the retry without odometry succeeds
+            if k == 80:
+                failures["left"] = 2  # the retry fails too: re-anchor
+            smoother.add_keyframe(int(stamp), [] if k == 0 else [noisy_motion(case.true_motion(k), 1e-4, 0.005, rng, "learned")])
+    kinds = [e["kind"] for e in smoother.events]
+    assert kinds == ["recovered", "reanchored"]
+    assert "Indeterminant" in smoother.events[0]["error"]
+    assert any("reanchored" in r.getMessage() for r in caplog.records)
+    traj = smoother.trajectory()
+    assert len(traj) == 120 and np.all(np.isfinite(traj.poses_T_world_body))
+    err = np.linalg.norm(traj.positions_xyz - case.gt.positions_xyz[:120], axis=1)
+    assert err.max() < 0.5
+    del real_update
+
+
+def test_input_guards_never_put_nan_in_the_state(moving_case, caplog):
+    case = moving_case
+    rng = np.random.default_rng(6)
+    smoother = Smoother(case.calibration, initial_T_world_body=case.gt.poses_T_world_body[0])
+    stamps = case.gt.stamps_ns
+    with caplog.at_level(logging.WARNING):
+        for k, stamp in enumerate(stamps[:60]):
+            imu = case.imu.between(None if k == 0 else int(stamps[k - 1]), int(stamp))
+            if k == 10:
+                imu.gyro_rad_s[3] = np.nan  # a NaN sample
+                imu.accel_m_s2[5] = np.inf
+            if k == 20 and len(imu) > 2:
+                imu = ImuSamples(np.r_[imu.stamps_ns, imu.stamps_ns[:2]], np.r_[imu.gyro_rad_s, imu.gyro_rad_s[:2]], np.r_[imu.accel_m_s2, imu.accel_m_s2[:2]])
+            smoother.add_imu(imu)
+            motions = [] if k == 0 else [noisy_motion(case.true_motion(k), 1e-4, 0.005, rng, "learned")]
+            if k == 30:
+                motions.append(Motion(np.full((4, 4), np.nan), np.eye(6), "broken"))
+            smoother.add_keyframe(int(stamp), motions)
+            if k == 40:
+                # A keyframe whose stamp does not move forward (dt <= 0).
+                smoother.add_keyframe(int(stamp), motions)
+    kinds = [e["kind"] for e in smoother.events]
+    assert kinds.count("imu_samples_skipped") == 2
+    assert "motion_skipped" in kinds and "keyframe_skipped" in kinds
+    assert len(smoother.stamps_ns) == 60
+    state = smoother.state
+    assert np.all(np.isfinite(state.T_world_body)) and np.all(np.isfinite(state.velocity_world_m_s))
+    assert np.all(np.isfinite(state.bias_gyro_rad_s)) and np.all(np.isfinite(state.bias_accel_m_s2))
+    assert any("skipped" in r.getMessage() for r in caplog.records)
+
+
+def test_euroc_real_imu_with_pose_factors_every_half_second(euroc_micro):
+    # Keyframes at 10 Hz over the whole 145 s of V1_01; a GT pose factor (5 cm, 1 deg) every 0.5 s
+    # and nothing else, so between factors the real IMU alone carries the trajectory.
+    seq = open_sequence(euroc_micro, DatasetConfig(gt_file=str(euroc_micro / "evo_trajectories" / "V101_gt.txt")))
+    gt_key = seq.ground_truth.select(np.arange(0, len(seq.ground_truth), 2))
+    config = SmootherConfig(prior_velocity_sigma_m_s=1.0, prior_bias_gyro_sigma_rad_s=0.1)
+    smoother = Smoother(seq.calibration, config, initial_T_world_body=gt_key.poses_T_world_body[0])
+    cov = noise.pose_covariance(np.radians(1.0), 0.05)
+    results = []
+    for j, stamp in enumerate(gt_key.stamps_ns):
+        smoother.add_imu(seq.imu.between(None if j == 0 else int(gt_key.stamps_ns[j - 1]), int(stamp)))
+        prior = (gt_key.poses_T_world_body[j], cov) if j % 5 == 0 else None
+        results.append(smoother.add_keyframe(int(stamp), [], pose_prior=prior))
+    assert len(results) > 1400
+    for r in results:
+        assert np.all(np.isfinite(r.state.velocity_world_m_s)) and np.all(np.isfinite(r.state.bias_accel_m_s2))
+        assert np.all(np.isfinite(r.state.bias_gyro_rad_s))
+    err = np.linalg.norm(smoother.trajectory().positions_xyz - gt_key.positions_xyz, axis=1)
+    assert err.max() < 0.1
+    # The gyro bias the graph finds is the one a static start shows (about 0.079 rad/s about z).
+    assert results[-1].state.bias_gyro_rad_s[2] == pytest.approx(seq.imu.gyro_rad_s[:200, 2].mean(), abs=0.005)
+    assert not [e for e in smoother.events if e["kind"] in ("recovered", "reanchored")]
