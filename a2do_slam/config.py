@@ -40,8 +40,15 @@ class SmootherConfig(Section):
 
     use_imu: bool = True
     factorization: Literal["QR", "CHOLESKY"] = "QR"
-    relinearize_threshold: float = 0.1
+    # Relinearisation thresholds per variable type. A correction of the global heading moves far
+    # poses by metres while their relative geometry is unchanged; translations enter the factors
+    # almost linearly, so only rotations, velocities and biases trigger relinearisation by default.
+    relinearize_threshold_rot_rad: float = 0.1
+    relinearize_threshold_trans_m: float = 1.0e3
+    relinearize_threshold_velocity_m_s: float = 1.0
+    relinearize_threshold_bias: float = 0.1
     relinearize_skip: int = 1
+    wildfire_threshold: float = 0.1
     extra_iterations: int = 0
     gravity_m_s2: float = 9.81
     prior_rot_sigma_rad: float = 1.0e-3

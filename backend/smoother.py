@@ -77,7 +77,17 @@ class Smoother:
         params = gtsam.ISAM2Params()
         params.setFactorization(self.config.factorization)
         params.relinearizeSkip = self.config.relinearize_skip
-        params.setRelinearizeThreshold(self.config.relinearize_threshold)
+        params.enablePartialRelinearizationCheck = True
+        # The newest keyframe sits in the root clique and is always solved exactly; the wildfire
+        # threshold only bounds how far back small changes are propagated each update (the final
+        # trajectory is back-substituted in full).
+        params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(self.config.wildfire_threshold))
+        c = self.config
+        thresholds = gtsam.ISAM2ThresholdMap()
+        thresholds.insert(("x", np.r_[np.full(3, c.relinearize_threshold_rot_rad), np.full(3, c.relinearize_threshold_trans_m)]))
+        thresholds.insert(("v", np.full(3, c.relinearize_threshold_velocity_m_s)))
+        thresholds.insert(("b", np.full(6, c.relinearize_threshold_bias)))
+        params.setRelinearizeThreshold(thresholds)
         return gtsam.ISAM2(params)
 
     def _event(self, kind: str, **details) -> dict:
@@ -319,7 +329,7 @@ class Smoother:
 
     def trajectory(self) -> Trajectory:
         """The optimised T_world_body of every keyframe so far."""
-        estimate = self.isam.calculateEstimate()
+        estimate = self.isam.calculateBestEstimate()
         poses = []
         for k in range(len(self.stamps_ns)):
             poses.append(self._frozen[k] if k < self._first_live else estimate.atPose3(X(k)).matrix())
