@@ -123,6 +123,46 @@ def dump_config_cmd(
 
 
 @app.command()
+def simulate(
+    scenario: str = typer.Option("demo", help="Scenario preset (see --list)."),
+    frames: int = typer.Option(300, help="Frames at 10 Hz."),
+    seed: int = typer.Option(0, help="Random seed: the same seed gives the same bytes."),
+    out: Optional[Path] = typer.Option(None, help="Output folder (KITTI odometry layout + imu.csv)."),
+    list_: bool = typer.Option(False, "--list", help="List the scenario presets and exit."),
+    preview: Optional[Path] = typer.Option(None, help="Write a contact sheet PNG of every condition instead."),
+    verbose: bool = typer.Option(False, "--verbose", "-v"),
+) -> None:
+    """Render a simulated drive (LiDAR, camera, IMU, ground truth) with degradations."""
+    _setup_logging(verbose)
+    from a2do_slam.simulation.scenarios import HELD_OUT_TOWN, SCENARIOS
+
+    if list_:
+        for name, sc in SCENARIOS.items():
+            held = " (held out)" if sc.town == HELD_OUT_TOWN else ""
+            typer.echo(f"{name:36s} {sc.style:9s} {'dynamic' if sc.dynamic else 'static':8s} {sc.weather}{held}")
+        return
+    if scenario not in SCENARIOS:
+        _fail(f"unknown scenario '{scenario}'; `a2do-slam simulate --list` shows the presets")
+    if preview is not None:
+        from a2do_slam.simulation.preview import contact_sheet
+
+        path = contact_sheet(preview, scenario if scenario != "demo" else "Town05_dynamic_clear_noon", seed)
+        typer.echo(f"contact sheet: {path}")
+        return
+    if out is None:
+        _fail("--out is required to simulate a drive")
+    if frames < 2:
+        _fail(f"--frames must be at least 2, got {frames}")
+    from tqdm import tqdm
+
+    from a2do_slam.simulation.writer import simulate as run_simulation
+
+    with tqdm(total=frames, desc=f"simulate {scenario}", unit="frame") as bar:
+        path = run_simulation(SCENARIOS[scenario], frames, seed, out, progress=bar.update)
+    typer.echo(f"wrote {frames} frames to {path}")
+
+
+@app.command()
 def demo() -> None:
     """The built-in demo: simulate a drive and run hybrid SLAM on it (not built yet)."""
     typer.echo("a2do-slam demo: not yet built (it needs the simulator and the run pipeline).")

@@ -27,6 +27,10 @@ class DatasetConfig(Section):
     gt_file: str | None = None
     oxts_dir: str | None = None
     max_frames: int | None = None
+    # Per-point LiDAR times: 'azimuth' recovers them from each point's azimuth (a clockwise sweep
+    # cut behind the sensor, as the simulator and a Velodyne record); 'auto' does so for simulated
+    # drives (a scenario.json beside the scans) and leaves real KITTI scans without times.
+    point_times: Literal["auto", "none", "azimuth"] = "auto"
 
 
 class EvaluationConfig(Section):

@@ -23,6 +23,13 @@ from a2do_slam.trajectory import Trajectory
 from a2do_slam.trajectory_io import read_kitti_times, read_trajectory
 from a2do_slam.types import CameraIntrinsics, Calibration, Frame, ImuSamples, LidarModel, Sequence
 
+
+def point_times_from_azimuth(points: np.ndarray, sweep_s: float) -> np.ndarray:
+    """Per-point time (s, relative to the frame stamp) of a clockwise sweep centred on the stamp
+    that starts and ends behind the sensor, recovered from each point's azimuth."""
+    azimuth = np.arctan2(points[:, 1], points[:, 0])
+    return ((np.pi - azimuth) / (2 * np.pi) - 0.5) * sweep_s
+
 log = logging.getLogger(__name__)
 
 POINT_BYTES = 16  # x, y, z, intensity as float32
@@ -106,6 +113,9 @@ class KittiSequence(Sequence):
         imu = self._read_imu(root, config, all_stamps_ns)
         if imu is not None and calibration.T_body_imu is None:
             raise DataError(root, "an IMU stream is present but no IMU extrinsic is known")
+        self.point_times = config.point_times
+        if self.point_times == "auto":
+            self.point_times = "azimuth" if (root / "scenario.json").is_file() else "none"
         super().__init__(root.name, calibration, all_stamps_ns[self.frame_ids], imu, ground_truth)
 
     @staticmethod
@@ -187,6 +197,8 @@ class KittiSequence(Sequence):
         frame = Frame(index=frame_id, stamp_ns=int(self.stamps_ns[i]))
         if frame_id in self.velodyne_files:
             frame.points, frame.dropped_points = read_velodyne_bin(self.velodyne_files[frame_id], frame_id)
+            if self.point_times == "azimuth":
+                frame.point_times_s = point_times_from_azimuth(frame.points, 1.0 / self.calibration.lidar.scan_rate_hz).astype(np.float32)
         if frame_id in self.image_files:
             frame.image = read_image_rgb(self.image_files[frame_id], frame_id)
         return frame

@@ -1,0 +1,72 @@
+"""Scenario presets mirroring CARLA-Loc: towns x {static, dynamic} x {clear noon, foggy noon,
+rainy night}, one town held out for testing, and long drives with revisits for mapping."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from a2do_slam.simulation.conditions import CLEAR_NOON, Conditions, Segment, Timeline
+
+# Town name -> (style, seed). Town05 is held out, as CARLA-Loc holds out its map 05.
+TOWNS = {
+    "Town01": ("downtown", 101),
+    "Town02": ("suburb", 102),
+    "Town03": ("highway", 103),
+    "Town04": ("downtown", 104),
+    "Town05": ("suburb", 105),
+    "Town06": ("highway", 106),
+    "Town07": ("downtown", 107),
+}
+HELD_OUT_TOWN = "Town05"
+TRAINING_TOWNS = tuple(t for t in TOWNS if t != HELD_OUT_TOWN)
+WEATHERS = ("clear_noon", "foggy_noon", "rainy_night")
+MAX_SPEED_M_S = {"downtown": 11.0, "suburb": 13.0, "highway": 20.0}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    town: str
+    style: str
+    town_seed: int
+    dynamic: bool
+    weather: str
+    route_length_m: float | None = None  # long drives fix the route length; else it follows the frames
+    onset_fraction: float | None = None  # a condition change midway (the demo drive)
+
+    def timeline(self, duration_s: float) -> Timeline:
+        """The weather over the drive, with a denser stretch (a fog bank, a downpour) midway."""
+        if self.weather == "clear_noon":
+            return Timeline(CLEAR_NOON)
+        if self.weather == "foggy_noon":
+            base, peak = Conditions(fog_beta_per_m=0.02), Conditions(fog_beta_per_m=0.05)
+        else:
+            base, peak = Conditions(night=1.0, rain=0.5, glare=0.15), Conditions(night=1.0, rain=1.0, glare=0.4, lens_occlusion=0.3)
+        if self.onset_fraction is not None:
+            start = self.onset_fraction * duration_s
+            return Timeline(CLEAR_NOON, (Segment(start, duration_s + 60.0, base, ramp_s=min(4.0, 0.05 * duration_s)),))
+        return Timeline(base, (Segment(0.4 * duration_s, 0.7 * duration_s, peak, ramp_s=min(5.0, 0.05 * duration_s)),))
+
+
+def _build() -> dict[str, Scenario]:
+    out = {}
+    for town, (style, seed) in TOWNS.items():
+        for dynamic in (False, True):
+            for weather in WEATHERS:
+                name = f"{town}_{'dynamic' if dynamic else 'static'}_{weather}"
+                out[name] = Scenario(name, town, style, seed, dynamic, weather)
+    for town in ("Town01", "Town02", "Town05"):
+        style, seed = TOWNS[town]
+        name = f"{town}_long_drive"
+        out[name] = Scenario(name, town, style, seed, True, "clear_noon", route_length_m=6000.0)
+    out["demo"] = Scenario("demo", HELD_OUT_TOWN, TOWNS[HELD_OUT_TOWN][0], TOWNS[HELD_OUT_TOWN][1], True, "foggy_noon", onset_fraction=0.5)
+    return out
+
+
+SCENARIOS = _build()
+
+
+def get_scenario(name: str) -> Scenario:
+    if name not in SCENARIOS:
+        raise KeyError(name)
+    return SCENARIOS[name]
