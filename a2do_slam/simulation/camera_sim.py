@@ -111,10 +111,13 @@ class CameraSimulator:
             k = int(1 + 4 * c.rain) * 2 + 1
             img = cv2.GaussianBlur(img.astype(np.float32), (k, k), 0)
         if c.glare > 0:
+            # By day the low sun with a veil over the image; at night oncoming headlights.
             yy, xx = np.mgrid[0:H, 0:W]
-            cx, cy = W * 0.62, H * 0.35
-            blob = np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * (0.12 * W) ** 2))
-            img = img + c.glare * (2.5 * blob[..., None] + 0.25)
+            cx, cy = (W * 0.62, H * 0.35) if c.night < 0.5 else (W * 0.56, H * 0.52)
+            width = 0.12 * W if c.night < 0.5 else 0.035 * W
+            blob = np.exp(-((xx - cx) ** 2 + (yy - cy) ** 2) / (2 * width**2))
+            veil = 0.25 * (1.0 - c.night)
+            img = img + c.glare * (2.5 * blob[..., None] + veil)
         if c.lens_occlusion > 0:
             mask = np.zeros((H, W), np.float32)
             cv2.ellipse(mask, (int(W * 0.3), int(H * 0.7)), (int(W * 0.25 * c.lens_occlusion) + 1, int(H * 0.5 * c.lens_occlusion) + 1), 15, 0, 360, 1.0, -1)

@@ -45,12 +45,13 @@ class TownStyle:
     tree_spacing_m: float
     pole_spacing_m: float
     parked_car_probability: float
+    guardrail: bool = False
 
 
 STYLES = {
     "downtown": TownStyle("downtown", (4, 4), 90.0, 6.0, 3.5, (12.0, 45.0), (8.0, 22.0), (0.0, 1.5), 0.05, 0.0, 22.0, 0.5),
     "suburb": TownStyle("suburb", (4, 3), 120.0, 5.0, 2.5, (5.0, 9.0), (9.0, 16.0), (5.0, 12.0), 0.35, 9.0, 35.0, 0.3),
-    "highway": TownStyle("highway", (3, 2), 260.0, 8.0, 1.5, (6.0, 14.0), (20.0, 60.0), (15.0, 35.0), 0.55, 25.0, 50.0, 0.05),
+    "highway": TownStyle("highway", (3, 2), 260.0, 8.0, 1.5, (6.0, 14.0), (20.0, 60.0), (10.0, 30.0), 0.45, 11.0, 30.0, 0.05, guardrail=True),
 }
 
 
@@ -232,6 +233,18 @@ def generate_town(style_name: str, seed: int, roughness_m: float = 0.03) -> Town
                         crown.apply_scale([1.0, 1.0, rng.uniform(0.8, 1.3)])
                         crown.apply_translation([p[0], p[1], h + 1.5])
                         builder.add(crown, "foliage")
+                if style.guardrail:
+                    # A guardrail on posts every 4 m, with a sign gantry post now and then.
+                    rail = start - outward * (sw - 0.25)
+                    mid = rail + direction * length / 2
+                    builder.box(np.r_[mid, 0.85], (length if abs(direction[0]) > 0 else 0.1, 0.1 if abs(direction[0]) > 0 else length, 0.3), "pole")
+                    for s in np.arange(2.0, length, 4.0):
+                        p = rail + direction * s
+                        builder.box((p[0], p[1], 0.45), (0.12, 0.12, 0.9), "pole")
+                    for s in np.arange(rng.uniform(20, 60), length, rng.uniform(60, 120)):
+                        p = rail + direction * s + outward * 1.0
+                        builder.box((p[0], p[1], 2.5), (0.4, 0.4, 5.0), "pole")
+                        builder.box((p[0], p[1], 5.5), (2.5 if abs(direction[0]) > 0 else 0.2, 0.2 if abs(direction[0]) > 0 else 2.5, 1.2), "facade")
                 # Parked cars in the lane next to the curb.
                 lane = start - outward * (sw + 1.1)
                 for s in np.arange(rng.uniform(5, 12), length - 5, 7.0):

@@ -1,0 +1,25 @@
+"""Checkpoints carry the model config (and the fitted covariance scale), so they rebuild their model."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from frontend.model import A2do, A2doConfig
+
+
+def save_checkpoint(path: Path | str, model: A2do, covariance_scale: float = 1.0, extra: dict | None = None) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"config": model.config.as_dict(), "state_dict": model.state_dict(), "covariance_scale": float(covariance_scale), "extra": extra or {}}, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: Path | str, device: str | torch.device = "cpu") -> tuple[A2do, dict]:
+    blob = torch.load(Path(path), map_location=device, weights_only=False)
+    model = A2do(A2doConfig.from_dict(blob["config"])).to(device)
+    model.load_state_dict(blob["state_dict"])
+    model.eval()
+    return model, blob

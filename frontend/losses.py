@@ -1,0 +1,83 @@
+"""A2DO's loss: homoscedastic (Kendall) weighting of local and global translation and rotation
+errors with learnable s1, s2, the usage penalty on the temporal decisions, and a Gaussian NLL
+that calibrates the per-frame log-variance."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+
+def so3_exp(rotvec: torch.Tensor) -> torch.Tensor:
+    """Rodrigues: (..., 3) rotation vectors -> (..., 3, 3) rotation matrices."""
+    theta2 = (rotvec**2).sum(-1, keepdim=True)
+    theta = torch.sqrt(theta2 + 1e-12)
+    x, y, z = rotvec.unbind(-1)
+    zero = torch.zeros_like(x)
+    K = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], dim=-1).reshape(*rotvec.shape[:-1], 3, 3)
+    small = theta2 < 1e-8
+    a = torch.where(small, 1.0 - theta2 / 6.0, torch.sin(theta) / theta)[..., None]
+    b = torch.where(small, 0.5 - theta2 / 24.0, (1.0 - torch.cos(theta)) / theta2.clamp(min=1e-12))[..., None]
+    eye = torch.eye(3, dtype=rotvec.dtype, device=rotvec.device).expand_as(K)
+    return eye + a * K + b * (K @ K)
+
+
+def so3_log(R: torch.Tensor) -> torch.Tensor:
+    """(..., 3, 3) -> (..., 3) rotation vectors (angles below pi)."""
+    cos = ((R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1.0) / 2.0).clamp(-1 + 1e-7, 1 - 1e-7)
+    theta = torch.acos(cos)
+    w = torch.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], dim=-1)
+    scale = torch.where(theta < 1e-4, 0.5 + theta**2 / 12.0, theta / (2.0 * torch.sin(theta)))
+    return w * scale[..., None]
+
+
+def accumulate(poses6: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Compose relative motions (B, T, 6) [rotvec, t] from the window start: (R (B,T,3,3), t (B,T,3))."""
+    B, T, _ = poses6.shape
+    R_rel = so3_exp(poses6[..., :3])
+    R = torch.eye(3, dtype=poses6.dtype, device=poses6.device).expand(B, 3, 3)
+    t = poses6.new_zeros(B, 3)
+    Rs, ts = [], []
+    for k in range(T):
+        t = t + (R @ poses6[:, k, 3:, None])[..., 0]
+        R = R @ R_rel[:, k]
+        Rs.append(R)
+        ts.append(t)
+    return torch.stack(Rs, 1), torch.stack(ts, 1)
+
+
+@dataclass
+class LossWeights:
+    usage_lidar: float = 0.0
+    usage_visual: float = 0.0
+    usage_imu: float = 0.0
+    nll: float = 0.1
+
+
+class A2doLoss(nn.Module):
+    def __init__(self, weights: LossWeights | None = None):
+        super().__init__()
+        self.weights = weights or LossWeights()
+        # Learnable homoscedastic log-variances: s1 for translation, s2 for rotation.
+        self.s1 = nn.Parameter(torch.tensor(0.0))
+        self.s2 = nn.Parameter(torch.tensor(-3.0))
+
+    def forward(self, out: dict, target: torch.Tensor) -> dict[str, torch.Tensor]:
+        """out: the model's window output; target: (B, T, 6) true relative motions."""
+        pred = out["pose"]
+        local_t = ((pred[..., 3:] - target[..., 3:]) ** 2).sum(-1).mean()
+        local_r = ((pred[..., :3] - target[..., :3]) ** 2).sum(-1).mean()
+        R_p, t_p = accumulate(pred)
+        R_g, t_g = accumulate(target)
+        global_t = ((t_p - t_g) ** 2).sum(-1).mean()
+        global_r = (so3_log(R_g.transpose(-1, -2) @ R_p) ** 2).sum(-1).mean()
+        pose = (local_t + global_t) * torch.exp(-self.s1) + self.s1 + (local_r + global_r) * torch.exp(-self.s2) + self.s2
+        w = self.weights
+        usage_rates = out["keep"].mean(dim=(0, 1))  # (M,) share of frames each modality is kept
+        usage = w.usage_lidar * usage_rates[0] + w.usage_visual * usage_rates[1] + w.usage_imu * usage_rates[2]
+        err2 = (pred - target) ** 2
+        nll = 0.5 * (err2.detach() * torch.exp(-out["logvar"]) + out["logvar"]).sum(-1).mean()
+        total = pose + usage + w.nll * nll
+        return {"total": total, "pose": pose, "local_t": local_t, "local_r": local_r, "global_t": global_t, "global_r": global_r, "usage": usage, "nll": nll}

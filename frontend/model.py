@@ -1,0 +1,339 @@
+"""The A2DO network (Lai et al., arXiv 2502.20767), written here in plain torch.
+
+Per time step the inputs are two consecutive frames stacked on channels (previous, current):
+vertex and normal images (6 channels each), RGB (6 channels) and the IMU samples between them.
+
+    vertex, normal --ResNet18 (shared)--+                      +-- pooled --> f_L
+                      SelectFusion mask | per scale: Transformer over pooled L and V tokens,
+    rgb -----------ResNet34-------------+ upsampled and added back (residual)  -- pooled --> f_V
+    imu ----------- LSTM ------------------------------------------------------------------> f_I
+    temporal filter: MHA(query f_m(t), key/value tokens of h(t-1)) -> keep/drop per modality
+    spatial filter: self-attention over F_t -> per-channel keep mask
+    decoder: LSTM -> 6-DoF relative pose (rotation vector, translation) + log-variance per DoF
+
+Hard decisions come from Gumbel-softmax (straight-through) in training and argmax at inference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+MODALITIES = ("lidar", "visual", "imu")
+
+
+@dataclass
+class A2doConfig:
+    """Model config, saved in every checkpoint so the checkpoint can rebuild its model."""
+
+    size: str = "compact"  # "paper" or "compact"
+    variant: str = "lvio"  # "lvio", "vio", "lio"
+    ablation: str = "full"  # "base", "tf" (temporal filter), "sf" (spatial filter), "full"
+    lidar_hw: tuple[int, int] = (32, 256)
+    rgb_hw: tuple[int, int] = (64, 208)
+    widths: tuple[int, int, int, int] = (16, 32, 64, 96)
+    lidar_blocks: tuple[int, int, int, int] = (1, 1, 1, 1)
+    rgb_blocks: tuple[int, int, int, int] = (1, 1, 1, 1)
+    imu_samples: int = 10
+    imu_hidden: int = 64
+    feature_dim: int = 64
+    token_grid: tuple[int, int] = (2, 8)
+    transformer_heads: int = 4
+    transformer_layers: int = 1
+    filter_heads: int = 4
+    hidden_tokens: int = 4
+    decoder_hidden: int = 128
+    decoder_layers: int = 2
+    gumbel_tau: float = 1.0
+    dropout: float = 0.0
+
+    @classmethod
+    def paper(cls, **overrides) -> "A2doConfig":
+        """ResNet18 / ResNet34 widths and depths and full-size inputs."""
+        base = dict(
+            size="paper", lidar_hw=(64, 1024), rgb_hw=(192, 640), widths=(64, 128, 256, 512),
+            lidar_blocks=(2, 2, 2, 2), rgb_blocks=(3, 4, 6, 3), imu_hidden=128, feature_dim=256,
+            token_grid=(2, 8), transformer_heads=4, decoder_hidden=512,
+        )
+        base.update(overrides)
+        return cls(**base)
+
+    @classmethod
+    def compact(cls, **overrides) -> "A2doConfig":
+        return cls(**overrides)
+
+    @property
+    def uses(self) -> dict[str, bool]:
+        return {"lidar": self.variant in ("lvio", "lio"), "visual": self.variant in ("lvio", "vio"), "imu": True}
+
+    @property
+    def temporal_filter(self) -> bool:
+        return self.ablation in ("tf", "full")
+
+    @property
+    def spatial_filter(self) -> bool:
+        return self.ablation in ("sf", "full")
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "A2doConfig":
+        d = dict(d)
+        for k in ("lidar_hw", "rgb_hw", "widths", "lidar_blocks", "rgb_blocks", "token_grid"):
+            if k in d:
+                d[k] = tuple(d[k])
+        return cls(**d)
+
+
+# --- ResNet encoders -----------------------------------------------------------------------
+
+
+class BasicBlock(nn.Module):
+    def __init__(self, cin: int, cout: int, stride: int):
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride, 1, bias=False)
+        self.bn1 = nn.BatchNorm2d(cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, 1, 1, bias=False)
+        self.bn2 = nn.BatchNorm2d(cout)
+        self.down = None
+        if stride != 1 or cin != cout:
+            self.down = nn.Sequential(nn.Conv2d(cin, cout, 1, stride, bias=False), nn.BatchNorm2d(cout))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        y = F.relu(self.bn1(self.conv1(x)))
+        y = self.bn2(self.conv2(y))
+        return F.relu(y + (x if self.down is None else self.down(x)))
+
+
+class ResNetEncoder(nn.Module):
+    """A ResNet feature extractor (stem + 4 stages of basic blocks), run stage by stage.
+    With widths (64, 128, 256, 512) and blocks (2, 2, 2, 2) it is ResNet18's, with (3, 4, 6, 3)
+    ResNet34's (the stem takes `in_channels` instead of 3)."""
+
+    def __init__(self, in_channels: int, widths, blocks):
+        super().__init__()
+        self.stem = nn.Sequential(
+            nn.Conv2d(in_channels, widths[0], 7, 2, 3, bias=False), nn.BatchNorm2d(widths[0]), nn.ReLU(inplace=True), nn.MaxPool2d(3, 2, 1)
+        )
+        stages = []
+        cin = widths[0]
+        for i, (w, n) in enumerate(zip(widths, blocks)):
+            layers = [BasicBlock(cin, w, 1 if i == 0 else 2)] + [BasicBlock(w, w, 1) for _ in range(n - 1)]
+            stages.append(nn.Sequential(*layers))
+            cin = w
+        self.stages = nn.ModuleList(stages)
+
+
+class SelectFusion(nn.Module):
+    """MLP channel attention: a soft mask over the concatenated vertex and normal features."""
+
+    def __init__(self, channels: int):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(2 * channels, channels // 2 + 1), nn.ReLU(inplace=True), nn.Linear(channels // 2 + 1, 2 * channels))
+
+    def forward(self, f_vertex: torch.Tensor, f_normal: torch.Tensor) -> torch.Tensor:
+        C = f_vertex.shape[1]
+        pooled = torch.cat([f_vertex.mean(dim=(2, 3)), f_normal.mean(dim=(2, 3))], dim=1)  # (B, 2C)
+        mask = torch.sigmoid(self.mlp(pooled))[:, :, None, None]  # (B, 2C, 1, 1)
+        return f_vertex * mask[:, :C] + f_normal * mask[:, C:]
+
+
+class TokenFusion(nn.Module):
+    """TransFuser-style fusion at one scale: both feature maps are average-pooled to a token grid,
+    given positional and modality-type embeddings, mixed by a Transformer, then upsampled
+    bilinearly and added back to each map."""
+
+    def __init__(self, channels: int, grid: tuple[int, int], heads: int, layers: int, dropout: float):
+        super().__init__()
+        self.grid = grid
+        n = grid[0] * grid[1]
+        self.pos = nn.Parameter(torch.zeros(1, 2 * n, channels))
+        self.modality_type = nn.Parameter(torch.zeros(2, channels))
+        nn.init.normal_(self.pos, std=0.02)
+        nn.init.normal_(self.modality_type, std=0.02)
+        heads = max(1, min(heads, channels // 8))
+        while channels % heads:
+            heads -= 1
+        layer = nn.TransformerEncoderLayer(channels, heads, 2 * channels, dropout, batch_first=True, norm_first=True)
+        self.transformer = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+
+    def forward(self, f_a: torch.Tensor, f_b: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        B, C = f_a.shape[:2]
+        n = self.grid[0] * self.grid[1]
+        ta = F.adaptive_avg_pool2d(f_a, self.grid).flatten(2).transpose(1, 2) + self.modality_type[0]  # (B, n, C)
+        tb = F.adaptive_avg_pool2d(f_b, self.grid).flatten(2).transpose(1, 2) + self.modality_type[1]  # (B, n, C)
+        out = self.transformer(torch.cat([ta, tb], dim=1) + self.pos)  # (B, 2n, C)
+        oa = out[:, :n].transpose(1, 2).reshape(B, C, *self.grid)
+        ob = out[:, n:].transpose(1, 2).reshape(B, C, *self.grid)
+        return (
+            f_a + F.interpolate(oa, size=f_a.shape[2:], mode="bilinear", align_corners=False),
+            f_b + F.interpolate(ob, size=f_b.shape[2:], mode="bilinear", align_corners=False),
+        )
+
+
+class ImuEncoder(nn.Module):
+    def __init__(self, hidden: int):
+        super().__init__()
+        self.lstm = nn.LSTM(12, hidden, num_layers=2, batch_first=True)
+
+    def forward(self, imu: torch.Tensor) -> torch.Tensor:
+        """imu: (B, 2, samples, 6) previous and current interval -> (B, hidden)."""
+        B, _, S, _ = imu.shape
+        x = imu.permute(0, 2, 1, 3).reshape(B, S, 12)  # both intervals side by side per instant
+        out, _ = self.lstm(x)
+        return out[:, -1]
+
+
+def gumbel_decision(logits: torch.Tensor, tau: float, training: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """(hard decision in {0, 1} for 'keep', keep probability) from (..., 2) logits [drop, keep].
+
+    Training: straight-through Gumbel-softmax (hard forward, soft gradient). Eval: argmax.
+    """
+    prob_keep = torch.softmax(logits, dim=-1)[..., 1]
+    if training:
+        hard = F.gumbel_softmax(logits, tau=tau, hard=True)[..., 1]
+    else:
+        hard = (logits[..., 1] > logits[..., 0]).to(logits.dtype)
+    return hard, prob_keep
+
+
+class TemporalFilter(nn.Module):
+    """Keep or drop each modality: multi-head attention of the modality features at t (queries)
+    over the decoder's previous hidden state split into tokens (keys and values)."""
+
+    def __init__(self, dim: int, decoder_hidden: int, tokens: int, heads: int):
+        super().__init__()
+        self.tokens = tokens
+        self.h_proj = nn.Linear(decoder_hidden, tokens * dim)
+        heads = max(1, min(heads, dim // 8))
+        self.attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        self.head = nn.Sequential(nn.Linear(2 * dim, dim), nn.ReLU(inplace=True), nn.Linear(dim, 2))
+        nn.init.constant_(self.head[-1].bias, 0.0)
+        with torch.no_grad():
+            self.head[-1].bias[1] = 2.0  # start by keeping everything
+
+    def forward(self, feats: torch.Tensor, h_prev: torch.Tensor) -> torch.Tensor:
+        """feats: (B, M, dim), h_prev: (B, decoder_hidden) -> logits (B, M, 2)."""
+        B, M, D = feats.shape
+        kv = self.h_proj(h_prev).reshape(B, self.tokens, D)  # (B, tokens, dim)
+        ctx, _ = self.attn(feats, kv, kv)  # (B, M, dim)
+        return self.head(torch.cat([feats, ctx], dim=-1))
+
+
+class SpatialFilter(nn.Module):
+    """Per-channel keep mask over F_t from self-attention across the modality tokens."""
+
+    def __init__(self, dim: int, modalities: int, heads: int):
+        super().__init__()
+        heads = max(1, min(heads, dim // 8))
+        self.attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        self.logits = nn.Linear(dim, 2 * dim)
+        nn.init.zeros_(self.logits.weight)
+        with torch.no_grad():
+            self.logits.bias.zero_()
+            self.logits.bias[1::2] = 2.0
+
+    def forward(self, tokens: torch.Tensor) -> torch.Tensor:
+        """tokens: (B, M, dim) -> channel logits (B, M, dim, 2)."""
+        B, M, D = tokens.shape
+        ctx, _ = self.attn(tokens, tokens, tokens)
+        return self.logits(ctx + tokens).reshape(B, M, D, 2)
+
+
+class A2do(nn.Module):
+    def __init__(self, config: A2doConfig):
+        super().__init__()
+        self.config = c = config
+        w = c.widths
+        self.lidar_encoder = ResNetEncoder(6, w, c.lidar_blocks)
+        self.rgb_encoder = ResNetEncoder(6, w, c.rgb_blocks)
+        self.select_fusion = nn.ModuleList([SelectFusion(ch) for ch in w])
+        self.token_fusion = nn.ModuleList([TokenFusion(ch, c.token_grid, c.transformer_heads, c.transformer_layers, c.dropout) for ch in w])
+        self.imu_encoder = ImuEncoder(c.imu_hidden)
+        D = c.feature_dim
+        self.proj = nn.ModuleDict({"lidar": nn.Linear(w[-1], D), "visual": nn.Linear(w[-1], D), "imu": nn.Linear(c.imu_hidden, D)})
+        self.temporal = TemporalFilter(D, c.decoder_hidden, c.hidden_tokens, c.filter_heads)
+        self.spatial = SpatialFilter(D, len(MODALITIES), c.filter_heads)
+        self.decoder = nn.LSTM(len(MODALITIES) * D, c.decoder_hidden, num_layers=c.decoder_layers, batch_first=True)
+        self.pose_head = nn.Linear(c.decoder_hidden, 6)
+        self.logvar_head = nn.Linear(c.decoder_hidden, 6)
+        nn.init.zeros_(self.pose_head.weight)
+        nn.init.zeros_(self.pose_head.bias)
+        nn.init.zeros_(self.logvar_head.weight)
+        nn.init.constant_(self.logvar_head.bias, -4.0)
+        self.register_buffer("use_mask", torch.tensor([float(c.uses[m]) for m in MODALITIES]))
+
+    def encode(self, vertex, normal, rgb, imu) -> torch.Tensor:
+        """One step's features (B, M, D): vertex/normal (B, 6, H, W), rgb (B, 6, h, w), imu (B, 2, S, 6)."""
+        le, re = self.lidar_encoder, self.rgb_encoder
+        fv, fn, fr = le.stem(vertex), le.stem(normal), re.stem(rgb)
+        fl = None
+        for k in range(4):
+            fv, fn, fr = le.stages[k](fv), le.stages[k](fn), re.stages[k](fr)
+            fl = self.select_fusion[k](fv, fn)
+            fl_new, fr = self.token_fusion[k](fl, fr)
+            delta = fl_new - fl
+            fv, fn, fl = fv + delta, fn + delta, fl_new
+        feats = torch.stack(
+            [self.proj["lidar"](fl.mean(dim=(2, 3))), self.proj["visual"](fr.mean(dim=(2, 3))), self.proj["imu"](self.imu_encoder(imu))],
+            dim=1,
+        )  # (B, M, D)
+        return feats
+
+    def step(self, feats: torch.Tensor, present: torch.Tensor, state=None) -> dict:
+        """One decoder step from features (B, M, D), with present (B, M) marking modalities the
+        frame actually has. state: the decoder LSTM (h, c) or None."""
+        B, M, D = feats.shape
+        c = self.config
+        if state is None:
+            h0 = feats.new_zeros(c.decoder_layers, B, c.decoder_hidden)
+            state = (h0, h0.clone())
+        available = present * self.use_mask  # (B, M)
+        if c.temporal_filter:
+            logits = self.temporal(feats, state[0][-1])
+            hard, prob = gumbel_decision(logits, c.gumbel_tau, self.training)
+        else:
+            prob = torch.ones(B, M, device=feats.device)
+            hard = prob
+        keep = hard * available  # missing or unused modalities are dropped
+        x = feats * keep[..., None]  # F_t with dropped features zeroed, (B, M, D)
+        if c.spatial_filter:
+            ch_hard, ch_prob = gumbel_decision(self.spatial(x), c.gumbel_tau, self.training)  # (B, M, D)
+            x = x * ch_hard
+            keep_ratio = (ch_hard * keep[..., None]).sum(dim=(1, 2)) / (keep.sum(dim=1) * D).clamp(min=1.0)
+        else:
+            keep_ratio = torch.ones(B, device=feats.device)
+        out, state = self.decoder(x.reshape(B, 1, M * D), state)
+        h = out[:, 0]
+        return {
+            "pose": self.pose_head(h),  # (B, 6): rotation vector (rad), translation (m)
+            "logvar": self.logvar_head(h).clamp(-16.0, 6.0),  # (B, 6), same order
+            "keep": keep,
+            "keep_prob": prob * available,
+            "spatial_keep_ratio": keep_ratio,
+            "state": state,
+        }
+
+    def forward(self, vertex, normal, rgb, imu, present) -> dict:
+        """A window: vertex/normal (B, T, 6, H, W), rgb (B, T, 6, h, w), imu (B, T, 2, S, 6),
+        present (B, T, M). Returns poses (B, T, 6), logvars (B, T, 6), keeps (B, T, M)."""
+        B, T = vertex.shape[:2]
+        flat = lambda x: x.reshape(B * T, *x.shape[2:])  # noqa: E731
+        feats = self.encode(flat(vertex), flat(normal), flat(rgb), flat(imu)).reshape(B, T, len(MODALITIES), -1)
+        state = None
+        outs = []
+        for t in range(T):
+            o = self.step(feats[:, t], present[:, t], state)
+            state = o["state"]
+            outs.append(o)
+        return {
+            "pose": torch.stack([o["pose"] for o in outs], 1),
+            "logvar": torch.stack([o["logvar"] for o in outs], 1),
+            "keep": torch.stack([o["keep"] for o in outs], 1),
+            "keep_prob": torch.stack([o["keep_prob"] for o in outs], 1),
+            "spatial_keep_ratio": torch.stack([o["spatial_keep_ratio"] for o in outs], 1),
+        }

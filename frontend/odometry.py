@@ -1,0 +1,80 @@
+"""The learned odometry source: `A2doOdometry.step(frame) -> Motion | None`.
+
+Keeps the previous frame's processed inputs and the decoder's LSTM state between calls. A frame
+without an image or with an empty scan has that modality dropped (not a crash).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from a2do_slam import geometry
+from a2do_slam.types import Frame, Motion
+from frontend.model import MODALITIES, A2do
+from frontend.projection import ProjectionConfig, imu_tensor, lidar_tensor, rgb_tensor
+
+SOURCE_NAME = "learned"
+
+
+class A2doOdometry:
+    name = SOURCE_NAME
+
+    def __init__(self, model: A2do, covariance_scale: float = 1.0, device: str | torch.device = "cpu", projection: ProjectionConfig | None = None):
+        self.model = model.to(device).eval()
+        self.device = torch.device(device)
+        self.covariance_scale = float(covariance_scale)
+        c = model.config
+        self.projection = projection or ProjectionConfig(height=c.lidar_hw[0], width=c.lidar_hw[1])
+        self._prev = None
+        self._prev_stamp_ns: int | None = None
+        self._state = None
+
+    @classmethod
+    def from_checkpoint(cls, path, device="cpu") -> "A2doOdometry":
+        from frontend.checkpoint import load_checkpoint
+
+        model, blob = load_checkpoint(path, device)
+        return cls(model, blob.get("covariance_scale", 1.0), device)
+
+    def reset(self) -> None:
+        self._prev, self._prev_stamp_ns, self._state = None, None, None
+
+    def _inputs(self, frame: Frame) -> dict:
+        c = self.model.config
+        vertex, normal, has_lidar = lidar_tensor(frame.points, self.projection)
+        rgb, has_image = rgb_tensor(frame.image, *c.rgb_hw)
+        t0 = self._prev_stamp_ns if self._prev_stamp_ns is not None else frame.stamp_ns - 100_000_000
+        imu, has_imu = imu_tensor(frame.imu.stamps_ns, frame.imu.gyro_rad_s, frame.imu.accel_m_s2, t0, frame.stamp_ns, c.imu_samples)
+        return {"vertex": vertex, "normal": normal, "rgb": rgb, "imu": imu, "present": torch.tensor([has_lidar, has_image, has_imu], dtype=torch.float32)}
+
+    @torch.no_grad()
+    def step(self, frame: Frame) -> Motion | None:
+        current = self._inputs(frame)
+        prev, self._prev = self._prev, current
+        prev_stamp, self._prev_stamp_ns = self._prev_stamp_ns, int(frame.stamp_ns)
+        if prev is None:
+            return None
+        d = self.device
+        # Stack previous and current frames on channels: (1, 6, H, W); IMU (1, 2, S, 6).
+        vertex = torch.cat([prev["vertex"], current["vertex"]], 0)[None].to(d)
+        normal = torch.cat([prev["normal"], current["normal"]], 0)[None].to(d)
+        rgb = torch.cat([prev["rgb"], current["rgb"]], 0)[None].to(d)
+        imu = torch.stack([prev["imu"], current["imu"]], 0)[None].to(d)
+        present = (prev["present"] * current["present"])[None].to(d)
+        feats = self.model.encode(vertex, normal, rgb, imu)
+        out = self.model.step(feats, present, self._state)
+        self._state = out["state"]
+        pose = out["pose"][0].double().cpu().numpy()
+        logvar = out["logvar"][0].double().cpu().numpy()
+        T_prev_curr = geometry.make_pose(geometry.so3_exp(pose[:3]), pose[3:])
+        covariance = np.diag(np.exp(logvar)) * self.covariance_scale  # rotation first, as GTSAM
+        keep = out["keep"][0].cpu().numpy()
+        keep_prob = out["keep_prob"][0].cpu().numpy()
+        diagnostics = {
+            "keep_prob": {m: float(keep_prob[i]) for i, m in enumerate(MODALITIES)},
+            "keep": {m: bool(keep[i] > 0.5) for i, m in enumerate(MODALITIES)},
+            "spatial_keep_ratio": float(out["spatial_keep_ratio"][0]),
+            "present": {m: bool(present[0, i] > 0.5) for i, m in enumerate(MODALITIES)},
+        }
+        return Motion(T_prev_curr, covariance, SOURCE_NAME, int(frame.stamp_ns), diagnostics)

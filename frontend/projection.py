@@ -1,0 +1,103 @@
+"""The data processor: spherical projection of a scan into vertex and normal images
+(RangeNet++ style), RGB normalisation and resizing, and IMU resampling, all as tensors."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+
+# ImageNet statistics, the usual normalisation for ResNet encoders.
+RGB_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+RGB_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+IMU_ACCEL_SCALE_M_S2 = 9.81
+IMU_GYRO_SCALE_RAD_S = 1.0
+
+
+@dataclass(frozen=True)
+class ProjectionConfig:
+    height: int = 64
+    width: int = 1024
+    fov_up_deg: float = 3.0
+    fov_down_deg: float = -25.0
+    max_range_m: float = 120.0
+
+
+def spherical_projection(points: np.ndarray, cfg: ProjectionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex image (H, W, 3) float32 (x, y, z per pixel, 0 where empty) and mask (H, W) bool.
+
+    Column 0 looks backwards and columns advance clockwise (KITTI's Velodyne order); row 0 is
+    the top of the field of view. Where several points fall in a pixel the nearest wins.
+    """
+    H, W = cfg.height, cfg.width
+    vertex = np.zeros((H, W, 3), np.float32)
+    mask = np.zeros((H, W), bool)
+    if points is None or len(points) == 0:
+        return vertex, mask
+    xyz = points[:, :3].astype(np.float32)
+    r = np.linalg.norm(xyz, axis=1)
+    keep = (r > 1e-3) & (r < cfg.max_range_m)
+    xyz, r = xyz[keep], r[keep]
+    yaw = np.arctan2(xyz[:, 1], xyz[:, 0])
+    pitch = np.arcsin(np.clip(xyz[:, 2] / r, -1.0, 1.0))
+    fov_up, fov_down = np.radians(cfg.fov_up_deg), np.radians(cfg.fov_down_deg)
+    u = np.floor(0.5 * (1.0 - yaw / np.pi) * W).astype(np.int64) % W
+    v = np.floor((fov_up - pitch) / (fov_up - fov_down) * H).astype(np.int64)
+    inside = (v >= 0) & (v < H)
+    u, v, xyz, r = u[inside], v[inside], xyz[inside], r[inside]
+    order = np.argsort(-r)  # far first, so the nearest point is written last
+    vertex[v[order], u[order]] = xyz[order]
+    mask[v[order], u[order]] = True
+    return vertex, mask
+
+
+def normals_from_vertex(vertex: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Normal image (H, W, 3): cross product of the horizontal and vertical neighbour
+    differences, oriented towards the sensor; zero where a neighbour is missing."""
+    right = np.roll(vertex, -1, axis=1)
+    left = np.roll(vertex, 1, axis=1)
+    down = np.pad(vertex[1:], ((0, 1), (0, 0), (0, 0)))
+    up = np.pad(vertex[:-1], ((1, 0), (0, 0), (0, 0)))
+    m_right, m_left = np.roll(mask, -1, axis=1), np.roll(mask, 1, axis=1)
+    m_down = np.pad(mask[1:], ((0, 1), (0, 0)))
+    m_up = np.pad(mask[:-1], ((1, 0), (0, 0)))
+    n = np.cross(right - left, down - up)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    valid = mask & m_right & m_left & m_down & m_up & (norm[..., 0] > 1e-9)
+    n = np.where(valid[..., None], n / np.maximum(norm, 1e-9), 0.0)
+    flip = np.sum(n * vertex, axis=-1) > 0
+    n[flip] *= -1
+    return n.astype(np.float32)
+
+
+def lidar_tensor(points: np.ndarray | None, cfg: ProjectionConfig) -> tuple[torch.Tensor, torch.Tensor, bool]:
+    """(vertex (3, H, W), normal (3, H, W)) tensors scaled for the network, and whether the scan
+    had any point. Vertex coordinates are divided by the max range."""
+    vertex, mask = spherical_projection(points if points is not None else np.zeros((0, 4), np.float32), cfg)
+    normal = normals_from_vertex(vertex, mask)
+    v = torch.from_numpy(np.ascontiguousarray(vertex.transpose(2, 0, 1) / cfg.max_range_m))
+    n = torch.from_numpy(np.ascontiguousarray(normal.transpose(2, 0, 1)))
+    return v, n, bool(mask.any())
+
+
+def rgb_tensor(image: np.ndarray | None, height: int, width: int) -> tuple[torch.Tensor, bool]:
+    """(3, height, width) normalised RGB, and whether there was an image (zeros when not)."""
+    if image is None:
+        return torch.zeros(3, height, width), False
+    resized = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
+    normed = (resized - RGB_MEAN) / RGB_STD
+    return torch.from_numpy(np.ascontiguousarray(normed.transpose(2, 0, 1))), True
+
+
+def imu_tensor(stamps_ns: np.ndarray, gyro: np.ndarray, accel: np.ndarray, t0_ns: int, t1_ns: int, count: int) -> tuple[torch.Tensor, bool]:
+    """The IMU samples of (t0, t1] resampled to `count` evenly spaced instants by linear
+    interpolation and normalised: (count, 6) = gyro / 1 rad/s, accel / g. Zeros without samples."""
+    if len(stamps_ns) == 0:
+        return torch.zeros(count, 6), False
+    t = np.linspace(t0_ns, t1_ns, count + 1)[1:]
+    s = stamps_ns.astype(np.float64)
+    g = np.stack([np.interp(t, s, gyro[:, k]) for k in range(3)], axis=1) / IMU_GYRO_SCALE_RAD_S
+    a = np.stack([np.interp(t, s, accel[:, k]) for k in range(3)], axis=1) / IMU_ACCEL_SCALE_M_S2
+    return torch.from_numpy(np.concatenate([g, a], axis=1).astype(np.float32)), True

@@ -1,0 +1,219 @@
+"""The A2DO network: shapes, parameter counts, gradients, Gumbel decisions, filters, losses,
+checkpoints, projection, and the streaming odometry source."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from a2do_slam import geometry
+from a2do_slam.types import Frame, ImuSamples
+from frontend.checkpoint import load_checkpoint, save_checkpoint
+from frontend.losses import A2doLoss, LossWeights, accumulate, so3_exp, so3_log
+from frontend.model import A2do, A2doConfig, gumbel_decision
+from frontend.odometry import A2doOdometry
+from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
+
+TINY = dict(lidar_hw=(16, 64), rgb_hw=(32, 64), widths=(8, 16, 16, 32), feature_dim=32, imu_hidden=32, decoder_hidden=64)
+
+# ResNet feature extractors (no fc): torchvision's counts, plus the stem's 3 extra input channels.
+RESNET18_FEATURES = 11_176_512
+RESNET34_FEATURES = 21_284_672
+EXTRA_STEM = 64 * 3 * 7 * 7
+
+
+def batch(cfg: A2doConfig, B=2, T=3, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    H, W = cfg.lidar_hw
+    h, w = cfg.rgb_hw
+    return {
+        "vertex": torch.randn(B, T, 6, H, W, generator=g),
+        "normal": torch.randn(B, T, 6, H, W, generator=g),
+        "rgb": torch.randn(B, T, 6, h, w, generator=g),
+        "imu": torch.randn(B, T, 2, cfg.imu_samples, 6, generator=g),
+        "present": torch.ones(B, T, 3),
+    }
+
+
+@pytest.mark.parametrize("variant", ["lvio", "vio", "lio"])
+@pytest.mark.parametrize("ablation", ["base", "tf", "sf", "full"])
+def test_output_shapes_for_every_variant(variant, ablation):
+    cfg = A2doConfig.compact(variant=variant, ablation=ablation, **TINY)
+    model = A2do(cfg).eval()
+    out = model(**batch(cfg))
+    assert out["pose"].shape == (2, 3, 6) and out["logvar"].shape == (2, 3, 6)
+    assert out["keep"].shape == (2, 3, 3)
+    # Unused modalities are never kept.
+    assert (out["keep"][..., 0] == 0).all() if variant == "vio" else True
+    assert (out["keep"][..., 1] == 0).all() if variant == "lio" else True
+
+
+def test_both_sizes_run():
+    for cfg in (A2doConfig.compact(), A2doConfig.paper(lidar_hw=(64, 256), rgb_hw=(96, 320))):
+        out = A2do(cfg).eval()(**batch(cfg, B=1, T=1))
+        assert out["pose"].shape == (1, 1, 6)
+
+
+def test_paper_encoders_have_resnet_parameter_counts():
+    model = A2do(A2doConfig.paper())
+    count = lambda m: sum(p.numel() for p in m.parameters())  # noqa: E731
+    assert count(model.lidar_encoder) == RESNET18_FEATURES + EXTRA_STEM
+    assert count(model.rgb_encoder) == RESNET34_FEATURES + EXTRA_STEM
+
+
+def test_gradients_reach_every_parameter():
+    cfg = A2doConfig.compact(**TINY)
+    model = A2do(cfg).train()
+    loss_fn = A2doLoss(LossWeights(usage_lidar=0.1, usage_visual=0.1, usage_imu=0.1))
+    out = model(**batch(cfg))
+    target = torch.randn(2, 3, 6) * 0.1
+    loss_fn(out, target)["total"].backward()
+    missing = [n for n, p in list(model.named_parameters()) + list(loss_fn.named_parameters()) if p.grad is None or not torch.isfinite(p.grad).all()]
+    assert not missing
+
+
+def test_gumbel_decisions_are_hard_straight_through_and_deterministic_in_eval():
+    logits = torch.tensor([[0.3, 0.1], [-1.0, 2.0], [0.5, 0.4]], requires_grad=True)
+    hard, prob = gumbel_decision(logits, 1.0, training=True)
+    assert set(hard.tolist()) <= {0.0, 1.0}
+    hard.sum().backward()
+    assert logits.grad is not None and logits.grad.abs().sum() > 0  # the soft path carries gradient
+    e1, _ = gumbel_decision(logits.detach(), 1.0, training=False)
+    e2, _ = gumbel_decision(logits.detach(), 1.0, training=False)
+    assert torch.equal(e1, e2) and e1.tolist() == [0.0, 1.0, 0.0]
+    # Eval of the whole model is deterministic too.
+    cfg = A2doConfig.compact(**TINY)
+    model = A2do(cfg).eval()
+    b = batch(cfg)
+    assert torch.equal(model(**b)["pose"], model(**b)["pose"])
+
+
+def train(model, loss_fn, batches, steps, lr=3e-3):
+    opt = torch.optim.Adam(list(model.parameters()) + list(loss_fn.parameters()), lr=lr)
+    model.train()
+    history = []
+    for k in range(steps):
+        inputs, target = batches[k % len(batches)]
+        losses = loss_fn(model(**inputs), target)
+        opt.zero_grad()
+        losses["total"].backward()
+        opt.step()
+        history.append(float(losses["pose"].detach()))
+    return history
+
+
+def toy_batches(cfg, n=4, B=4, T=3, seed=0, noisy_visual=True):
+    """Motion encoded in the IMU input (clean) while the camera input is pure noise."""
+    g = torch.Generator().manual_seed(seed)
+    out = []
+    for _ in range(n):
+        b = batch(cfg, B, T, seed=int(torch.randint(0, 10_000, (1,), generator=g)))
+        target = torch.randn(B, T, 6, generator=g) * 0.3
+        b["imu"] = target[:, :, None, None, :].expand(B, T, 2, cfg.imu_samples, 6).clone()
+        b["vertex"] = b["vertex"] * 0.0
+        b["normal"] = b["normal"] * 0.0
+        out.append((b, target))
+    return out
+
+
+def test_one_batch_can_be_overfitted():
+    torch.manual_seed(0)
+    cfg = A2doConfig.compact(ablation="base", **TINY)
+    model = A2do(cfg)
+    batches = toy_batches(cfg, n=1)
+    history = train(model, A2doLoss(), batches, 150)
+    assert history[-1] < 0.05 * history[0]
+
+
+def trained_keep_rates(usage: float, lr: float, steps: int) -> torch.Tensor:
+    """Keep rate per modality (lidar, visual, imu) after a short training on the toy task, on
+    fresh data (fresh noise every step, so the camera cannot be memorised)."""
+    torch.manual_seed(1)
+    cfg = A2doConfig.compact(ablation="tf", **TINY)
+    model = A2do(cfg)
+    loss_fn = A2doLoss(LossWeights(usage_lidar=usage, usage_visual=usage, usage_imu=usage))
+    train(model, loss_fn, toy_batches(cfg, n=steps), steps, lr=lr)
+    model.eval()
+    with torch.no_grad():
+        return torch.cat([model(**b)["keep"].reshape(-1, 3) for b, _ in toy_batches(cfg, n=8, seed=99)]).mean(0)
+
+
+def test_usage_penalty_lowers_keep_rate():
+    assert trained_keep_rates(0.1, 3e-3, 120).sum() < trained_keep_rates(0.0, 3e-3, 120).sum()
+
+
+def test_noise_modality_is_dropped_more_often_than_a_clean_one():
+    keep = trained_keep_rates(0.02, 1e-2, 150)
+    assert keep[1] < 0.5 < keep[2]  # camera (pure noise) mostly dropped, IMU (the motion) kept
+
+
+def test_checkpoint_rebuilds_an_identical_model(tmp_path):
+    cfg = A2doConfig.compact(variant="lio", **TINY)
+    model = A2do(cfg).eval()
+    save_checkpoint(tmp_path / "m.pt", model, covariance_scale=2.5)
+    rebuilt, blob = load_checkpoint(tmp_path / "m.pt")
+    assert rebuilt.config == cfg and blob["covariance_scale"] == 2.5
+    b = batch(cfg)
+    assert torch.equal(model(**b)["pose"], rebuilt(**b)["pose"])
+
+
+def test_projection_puts_known_points_in_known_pixels():
+    cfg = ProjectionConfig(height=64, width=1024, fov_up_deg=3.0, fov_down_deg=-25.0)
+    # Straight ahead at the top of the field of view -> row 0, the middle column.
+    p_ahead = np.array([[10.0, 0.0, 10.0 * np.tan(np.radians(2.9)), 0.5]], np.float32)
+    vertex, mask = spherical_projection(p_ahead, cfg)
+    assert mask.sum() == 1 and mask[0, 512]
+    # To the left (azimuth +90 deg) -> a quarter of the way round.
+    _, mask = spherical_projection(np.array([[0.0, 10.0, 0.0, 0.1]], np.float32), cfg)
+    row = int((3.0 - 0.0) / 28.0 * 64)
+    assert mask[row, 256]
+    # Behind, just left of the seam is column 0; just right of it, the last column.
+    _, mask = spherical_projection(np.array([[-10.0, 1e-4, 0.0, 0.1]], np.float32), cfg)
+    assert mask[row, 0]
+    _, mask = spherical_projection(np.array([[-10.0, -1e-4, 0.0, 0.1]], np.float32), cfg)
+    assert mask[row, 1023]
+    # Two points in one pixel: the nearer wins.
+    vertex, mask = spherical_projection(np.array([[20.0, 0.0, 0.0, 0], [10.0, 0.0, 0.0, 0]], np.float32), cfg)
+    assert vertex[mask][0, 0] == pytest.approx(10.0)
+
+
+def test_normals_of_a_plane_are_its_normal():
+    cfg = ProjectionConfig(height=64, width=1024)
+    # A dense wall x = 8 m in front of the sensor.
+    y, z = np.meshgrid(np.linspace(-6, 6, 800), np.linspace(-3, 0.3, 300))
+    pts = np.stack([np.full(y.size, 8.0), y.ravel(), z.ravel(), np.zeros(y.size)], 1).astype(np.float32)
+    vertex, mask = spherical_projection(pts, cfg)
+    n = normals_from_vertex(vertex, mask)
+    valid = np.linalg.norm(n, axis=-1) > 0
+    assert valid.sum() > 500
+    np.testing.assert_allclose(np.median(n[valid], axis=0), [-1.0, 0.0, 0.0], atol=1e-3)
+    assert np.mean(np.abs(n[valid][:, 0] + 1.0) < 1e-3) > 0.95
+
+
+def test_so3_helpers_and_accumulation():
+    v = torch.tensor([[0.1, -0.2, 0.3]], dtype=torch.float64)
+    np.testing.assert_allclose(so3_exp(v)[0].numpy(), geometry.so3_exp(v[0].numpy()), atol=1e-12)
+    np.testing.assert_allclose(so3_log(so3_exp(v)).numpy(), v.numpy(), atol=1e-9)
+    steps = torch.tensor([[[0.0, 0.0, np.pi / 2, 1.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0, 0.0, 0.0]]], dtype=torch.float64)
+    R, t = accumulate(steps)
+    np.testing.assert_allclose(t[0, -1].numpy(), [1.0, 1.0, 0.0], atol=1e-12)
+
+
+def test_streaming_odometry_handles_missing_modalities():
+    cfg = A2doConfig.compact(**TINY)
+    odo = A2doOdometry(A2do(cfg), covariance_scale=3.0)
+    rng = np.random.default_rng(0)
+    points = np.c_[rng.uniform(-30, 30, (5000, 3)), rng.uniform(0, 1, 5000)].astype(np.float32)
+    image = rng.integers(0, 255, (120, 200, 3), dtype=np.uint8)
+    imu = ImuSamples(np.arange(1, 11) * 10_000_000, np.zeros((10, 3)), np.tile([0, 0, 9.81], (10, 1)))
+    assert odo.step(Frame(0, 0, points=points, image=image)) is None
+    m = odo.step(Frame(1, 100_000_000, points=points, image=image, imu=imu))
+    assert m.source == "learned" and m.T_prev_curr.shape == (4, 4) and m.covariance.shape == (6, 6)
+    assert np.all(np.linalg.eigvalsh(m.covariance) > 0)
+    assert set(m.diagnostics["keep_prob"]) == {"lidar", "visual", "imu"}
+    # No image and an empty scan: both dropped, no crash.
+    m = odo.step(Frame(2, 200_000_000, points=np.zeros((0, 4), np.float32), image=None, imu=imu))
+    assert m.diagnostics["keep"]["visual"] is False and m.diagnostics["keep"]["lidar"] is False
+    assert m.diagnostics["present"] == {"lidar": False, "visual": False, "imu": True}
+    assert np.all(np.isfinite(m.T_prev_curr))
