@@ -50,7 +50,7 @@ def _dataset_config(kind: str, calib: Optional[Path], gt: Optional[Path], oxts: 
 @app.command()
 def info(
     path: Path = typer.Argument(..., help="A dataset folder (KITTI odometry sequence, EuRoC)."),
-    kind: str = typer.Option("auto", help="Reader: auto, kitti, euroc."),
+    kind: str = typer.Option("auto", help="Reader: auto, kitti, euroc, bag."),
     calib: Optional[Path] = typer.Option(None, help="Calibration file to use instead of the folder's own."),
     gt: Optional[Path] = typer.Option(None, help="Ground-truth trajectory file."),
     oxts: Optional[Path] = typer.Option(None, help="KITTI raw OXTS folder to attach as the IMU."),
@@ -130,6 +130,7 @@ def simulate(
     out: Optional[Path] = typer.Option(None, help="Output folder (KITTI odometry layout + imu.csv)."),
     list_: bool = typer.Option(False, "--list", help="List the scenario presets and exit."),
     preview: Optional[Path] = typer.Option(None, help="Write a contact sheet PNG of every condition instead."),
+    workers: int = typer.Option(2, help="Processes rendering frames in parallel (the bytes do not depend on it)."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
     """Render a simulated drive (LiDAR, camera, IMU, ground truth) with degradations."""
@@ -158,8 +159,39 @@ def simulate(
     from a2do_slam.simulation.writer import simulate as run_simulation
 
     with tqdm(total=frames, desc=f"simulate {scenario}", unit="frame") as bar:
-        path = run_simulation(SCENARIOS[scenario], frames, seed, out, progress=bar.update)
+        path = run_simulation(SCENARIOS[scenario], frames, seed, out, progress=bar.update, workers=workers)
     typer.echo(f"wrote {frames} frames to {path}")
+
+
+@app.command()
+def convert(
+    path: Path = typer.Argument(..., help="Any dataset a reader opens (KITTI, simulated, EuRoC, bag)."),
+    out: Path = typer.Option(..., help="Output ROS 2 bag folder (MCAP storage)."),
+    kind: str = typer.Option("auto", help="Reader: auto, kitti, euroc, bag."),
+    calib: Optional[Path] = typer.Option(None, help="Calibration file to use instead of the folder's own."),
+    gt: Optional[Path] = typer.Option(None, help="Ground-truth trajectory file."),
+    oxts: Optional[Path] = typer.Option(None, help="KITTI raw OXTS folder to attach as the IMU."),
+    storage: str = typer.Option("mcap", help="ROS 2 storage: mcap or sqlite3."),
+    verbose: bool = typer.Option(False, "--verbose", "-v"),
+) -> None:
+    """Write a dataset as a ROS 2 bag (MCAP) that ROS tools, Foxglove and our reader open."""
+    _setup_logging(verbose)
+    from tqdm import tqdm
+
+    from a2do_slam.datasets import open_sequence
+    from a2do_slam.datasets.bag_writer import write_sequence_bag
+
+    if storage not in ("mcap", "sqlite3"):
+        _fail(f"--storage must be mcap or sqlite3, got '{storage}'")
+    if out.exists():
+        _fail(f"{out}: already exists; choose a new output path")
+    try:
+        seq = open_sequence(path, _dataset_config(kind, calib, gt, oxts))
+        with tqdm(total=len(seq), desc="convert", unit="frame") as bar:
+            write_sequence_bag(seq, out, storage=storage, progress=bar.update)
+    except A2doError as err:
+        _fail(str(err))
+    typer.echo(f"wrote {len(seq)} frames to {out}")
 
 
 @app.command()

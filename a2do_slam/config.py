@@ -22,7 +22,7 @@ class Section(BaseModel):
 class DatasetConfig(Section):
     """How a sequence is opened. `kind: auto` picks the reader from the folder's layout."""
 
-    kind: Literal["auto", "kitti", "euroc"] = "auto"
+    kind: Literal["auto", "kitti", "euroc", "bag"] = "auto"
     calib_file: str | None = None
     gt_file: str | None = None
     oxts_dir: str | None = None
@@ -31,6 +31,15 @@ class DatasetConfig(Section):
     # cut behind the sensor, as the simulator and a Velodyne record); 'auto' does so for simulated
     # drives (a scenario.json beside the scans) and leaves real KITTI scans without times.
     point_times: Literal["auto", "none", "azimuth"] = "auto"
+    # ROS bags and MCAP: topics are found by message type unless named; header stamps unless
+    # record time is asked for; a preset fills in the topics of a known dataset.
+    bag_preset: Literal["none", "carla_loc", "snail_radar"] = "none"
+    lidar_topic: str | None = None
+    image_topic: str | None = None
+    imu_topic: str | None = None
+    gt_topic: str | None = None
+    use_record_time: bool = False
+    point_time_unit: Literal["auto", "s", "ms", "us", "ns"] = "auto"
 
 
 class EvaluationConfig(Section):

@@ -38,6 +38,16 @@ def main() -> None:
         world.render_frame(i, rng)
     world.drive.imu(IMU_RATE_HZ, default_T_body_imu(), ImuNoise(), rng)
     full_s = time.perf_counter() - t0
+    # The whole writer (render, encode, write) with frames rendered by 2 processes.
+    import tempfile
+    from pathlib import Path
+
+    from a2do_slam.simulation.writer import simulate
+
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        simulate(SCENARIOS[args.scenario], args.frames, 0, Path(tmp) / "drive", workers=2)
+        writer_s = time.perf_counter() - t0
     print(json.dumps({
         "bench": "simulator_speed",
         "scenario": args.scenario,
@@ -48,6 +58,7 @@ def main() -> None:
         "world_build_s": build_s,
         "lidar_only_fps": args.frames / lidar_s,
         "lidar_camera_imu_fps": args.frames / full_s,
+        "simulate_to_disk_fps_2_workers": args.frames / writer_s,
         "goal_fps": {"lidar_only": 30, "lidar_camera_imu": 5},
     }, indent=2))
 

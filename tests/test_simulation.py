@@ -148,8 +148,8 @@ def test_rain_adds_spurious_returns_and_night_darkens(world):
 
 def test_written_drive_is_consistent_and_reproducible(tmp_path):
     scenario = SCENARIOS["Town05_dynamic_foggy_noon"]
-    a = simulate(scenario, 4, 7, tmp_path / "a")
-    b = simulate(scenario, 4, 7, tmp_path / "b")
+    a = simulate(scenario, 4, 7, tmp_path / "a", workers=2)
+    b = simulate(scenario, 4, 7, tmp_path / "b", workers=1)  # the same bytes whatever the workers
     c = simulate(scenario, 4, 8, tmp_path / "c")
 
     def digest(folder):

@@ -42,7 +42,7 @@ def detect_kind(path: Path) -> str:
 
 def open_sequence(path: Path | str, config: DatasetConfig | None = None) -> Sequence:
     """Open the sequence at `path` with the reader named in config (or detected)."""
-    from a2do_slam.datasets import euroc, kitti  # noqa: F401  (registers the readers)
+    from a2do_slam.datasets import bags, euroc, kitti  # noqa: F401  (registers the readers)
 
     config = config or DatasetConfig()
     path = Path(path)

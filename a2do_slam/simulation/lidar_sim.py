@@ -68,7 +68,8 @@ class LidarSimulator:
         B, W = self.model.beams, self.columns
         R = poses_T_world_lidar[:, :3, :3]  # (W, 3, 3)
         origins = np.broadcast_to(poses_T_world_lidar[None, :, :3, 3], (B, W, 3)).reshape(-1, 3)
-        dirs_world = np.einsum("wij,bwj->bwi", R, self.directions_local).reshape(-1, 3)
+        # Rotate each column's rays by its own pose: (W, B, 3) @ (W, 3, 3) -> (B, W, 3).
+        dirs_world = np.matmul(self.directions_local.transpose(1, 0, 2), R.transpose(0, 2, 1)).transpose(1, 0, 2).reshape(-1, 3)
         hits: Hits = cast(origins, dirs_world)
         rng_m = hits.range_m.reshape(B, W).copy()
         material = hits.material.reshape(B, W)

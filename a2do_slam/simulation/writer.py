@@ -119,8 +119,40 @@ def _calib_text() -> str:
     return "\n".join(lines) + "\n"
 
 
+_WORLD: World | None = None  # the world a forked worker renders from
+
+
+def frame_rng(seed: int, i: int) -> np.random.Generator:
+    """Each frame's own random stream: the bytes do not depend on the order frames render in."""
+    return np.random.default_rng([seed, 2, i])
+
+
+def _render_and_encode(args: tuple[int, int]) -> tuple[int, bytes, bytes, np.ndarray, dict]:
+    i, seed = args
+    frame = _WORLD.render_frame(i, frame_rng(seed, i))
+    ok, png = cv2.imencode(".png", cv2.cvtColor(frame["image"], cv2.COLOR_RGB2BGR))
+    if not ok:
+        raise RuntimeError(f"PNG encoding failed for frame {i}")
+    return i, frame["points"].astype("<f4").tobytes(), png.tobytes(), frame["T_world_lidar"], frame["conditions"].as_dict()
+
+
+def _rendered_frames(world: World, frames: int, seed: int, workers: int):
+    """Frames in order, rendered by `workers` forked processes (or in this one)."""
+    global _WORLD
+    _WORLD = world
+    jobs = [(i, seed) for i in range(frames)]
+    if workers <= 1:
+        yield from map(_render_and_encode, jobs)
+        return
+    import multiprocessing
+
+    with multiprocessing.get_context("fork").Pool(workers) as pool:
+        yield from pool.imap(_render_and_encode, jobs, chunksize=1)
+
+
 def simulate(
-    scenario: Scenario, frames: int, seed: int, out_dir: Path, progress: Callable[[int], None] | None = None, lidar_columns: int = 1024
+    scenario: Scenario, frames: int, seed: int, out_dir: Path, progress: Callable[[int], None] | None = None,
+    lidar_columns: int = 1024, workers: int = 2,
 ) -> Path:
     """Render `frames` frames of `scenario` into out_dir (replaced if it exists)."""
     if frames < 2:
@@ -132,20 +164,18 @@ def simulate(
     (tmp / "velodyne").mkdir(parents=True)
     (tmp / "image_2").mkdir()
     world = build_world(scenario, frames, seed, lidar_columns)
-    rng = np.random.default_rng(seed + 2)
     T_cam0_velo = T_CAM0_VELO
     poses_lines = []
     timeline = []
-    for i in range(frames):
-        frame = world.render_frame(i, rng)
-        frame["points"].astype("<f4").tofile(tmp / "velodyne" / f"{i:06d}.bin")
-        cv2.imwrite(str(tmp / "image_2" / f"{i:06d}.png"), cv2.cvtColor(frame["image"], cv2.COLOR_RGB2BGR))
+    for i, points_bytes, png_bytes, T_world_lidar, conditions in _rendered_frames(world, frames, seed, workers):
+        (tmp / "velodyne" / f"{i:06d}.bin").write_bytes(points_bytes)
+        (tmp / "image_2" / f"{i:06d}.png").write_bytes(png_bytes)
         # KITTI ground truth: T_w_cam0 with the world at cam0 of frame 0.
         if i == 0:
-            T_w0_world = T_cam0_velo @ geometry.inverse(frame["T_world_lidar"])
-        T_w_cam0 = T_w0_world @ frame["T_world_lidar"] @ geometry.inverse(T_cam0_velo)
+            T_w0_world = T_cam0_velo @ geometry.inverse(T_world_lidar)
+        T_w_cam0 = T_w0_world @ T_world_lidar @ geometry.inverse(T_cam0_velo)
         poses_lines.append(" ".join(f"{v:.12e}" for v in T_w_cam0[:3].reshape(-1)))
-        timeline.append(frame["conditions"].as_dict())
+        timeline.append(conditions)
         if progress is not None:
             progress(1)
     (tmp / "times.txt").write_text("".join(f"{s / 1e9:.6f}\n" for s in world.stamps_ns))

@@ -1,0 +1,330 @@
+"""ROS 1 bags, ROS 2 bag folders (sqlite3 or mcap storage) and plain ROS 2 MCAP files.
+
+Topics are found by message type (one point cloud, one image, one IMU, optionally one
+odometry/pose topic as ground truth) unless named; a preset names them for a known dataset.
+Frames are the point clouds (the images when there is no LiDAR), stamped with the header stamp
+(or the record time on request); images and IMU samples are matched to them by time. Extrinsics
+come from a calibration YAML, else from /tf_static when it holds the frames.
+
+Presets (neither dataset can be fetched here, so they follow the datasets' documentation):
+- carla_loc: CARLA-Loc ROS 1 bags, `/velodyne` (x y z intensity, no per-point time), `/imu`,
+  `/cam0_raw` (its `/cam1_raw` twin is the right camera, unused). A run comes as a `LIO_*` and a
+  `VIO_*` bag: give either and its partner is opened too.
+- snail_radar: Snail-Radar ROS 1 bag per sequence, `/hesai/pandar` (x y z intensity timestamp
+  ring), `/x36d/imu_raw`, `/zed2i/zed_node/left/image_rect_color/compressed`.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from a2do_slam import geometry
+from a2do_slam.config import DatasetConfig
+from a2do_slam.datasets.registry import register_reader
+from a2do_slam.datasets.ros_messages import (
+    MessageError, decode_image, decode_pointcloud2, pose_to_matrix, stamp_ns, transform_to_matrix,
+)
+from a2do_slam.errors import DataError
+from a2do_slam.trajectory import Trajectory
+from a2do_slam.types import CameraIntrinsics, Calibration, Frame, ImuSamples, LidarModel, Sequence
+
+log = logging.getLogger(__name__)
+
+CLOUD_TYPES = {"sensor_msgs/msg/PointCloud2"}
+IMAGE_TYPES = {"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"}
+IMU_TYPES = {"sensor_msgs/msg/Imu"}
+GT_TYPES = {"nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped"}
+INFO_TYPES = {"sensor_msgs/msg/CameraInfo"}
+TF_TYPES = {"tf2_msgs/msg/TFMessage"}
+PRESETS = {
+    "carla_loc": {"lidar_topic": "/velodyne", "imu_topic": "/imu", "image_topic": "/cam0_raw"},
+    "snail_radar": {"lidar_topic": "/hesai/pandar", "imu_topic": "/x36d/imu_raw", "image_topic": "/zed2i/zed_node/left/image_rect_color/compressed"},
+}
+
+
+def normalize_type(msgtype: str) -> str:
+    """'sensor_msgs/PointCloud2' (ROS 1) -> 'sensor_msgs/msg/PointCloud2'."""
+    parts = msgtype.split("/")
+    return f"{parts[0]}/msg/{parts[-1]}" if len(parts) == 2 else msgtype
+
+
+def _is_plain_mcap(path: Path) -> bool:
+    return path.is_file() and path.suffix == ".mcap"
+
+
+def _is_bag(path: Path) -> bool:
+    return (path.is_file() and path.suffix == ".bag") or _is_plain_mcap(path) or (path.is_dir() and (path / "metadata.yaml").is_file())
+
+
+class _Messages:
+    """(topic, normalised type, record time ns, decoded message) from any supported container.
+    Reading stops with a warning at a truncated or corrupt end; what came before is kept."""
+
+    def __init__(self, paths: list[Path]):
+        self.paths = paths
+
+    def topics(self) -> dict[str, str]:
+        out = {}
+        for path in self.paths:
+            if _is_plain_mcap(path):
+                for topic, msgtype, _, _ in self._iter_mcap(path, None, decode=False):
+                    out[topic] = msgtype
+            else:
+                with self._any_reader(path) as reader:
+                    for c in reader.connections:
+                        out[c.topic] = normalize_type(c.msgtype)
+        return out
+
+    @staticmethod
+    def _any_reader(path: Path):
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+
+        try:
+            return AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        except Exception as err:
+            raise DataError(path, f"cannot open as a ROS bag: {err}") from None
+
+    @staticmethod
+    def _iter_mcap(path: Path, topics, decode: bool = True):
+        """Records in file order (no index needed, so a truncated file reads up to its cut)."""
+        from mcap.reader import NonSeekingReader
+        from mcap_ros2.decoder import DecoderFactory
+
+        count = 0
+        with open(path, "rb") as f:
+            reader = NonSeekingReader(f, decoder_factories=[DecoderFactory()])
+            try:
+                if decode:
+                    for schema, channel, message, ros_msg in reader.iter_decoded_messages(topics=topics, log_time_order=False):
+                        yield channel.topic, normalize_type(schema.name), int(message.log_time), ros_msg
+                        count += 1
+                else:
+                    for schema, channel, message in reader.iter_messages(topics=topics, log_time_order=False):
+                        yield channel.topic, normalize_type(schema.name), int(message.log_time), None
+                        count += 1
+            except Exception as err:  # a truncated or corrupt end
+                log.warning("%s: stopped after %d messages, the rest is unreadable (%s)", path, count, type(err).__name__)
+
+    def read(self, topics: set[str]):
+        for path in self.paths:
+            if _is_plain_mcap(path):
+                yield from self._iter_mcap(path, list(topics))
+                continue
+            count = 0
+            try:
+                with self._any_reader(path) as reader:
+                    conns = [c for c in reader.connections if c.topic in topics]
+                    for conn, t, raw in reader.messages(connections=conns):
+                        yield conn.topic, normalize_type(conn.msgtype), int(t), reader.deserialize(raw, conn.msgtype)
+                        count += 1
+            except DataError:
+                raise
+            except Exception as err:
+                log.warning("%s: stopped after %d messages, the rest is unreadable (%s)", path, count, type(err).__name__)
+
+
+def _pick(topics: dict[str, str], types: set[str], wanted: str | None, what: str, path: Path, required: bool) -> str | None:
+    if wanted is not None:
+        if wanted not in topics:
+            raise DataError(path, f"no topic '{wanted}' for the {what}; topics: {', '.join(sorted(topics))}")
+        if topics[wanted] not in types:
+            raise DataError(path, f"topic '{wanted}' is {topics[wanted]}, not a {what} type ({', '.join(sorted(types))})")
+        return wanted
+    found = sorted(t for t, ty in topics.items() if ty in types)
+    if len(found) > 1:
+        raise DataError(path, f"{len(found)} candidate {what} topics ({', '.join(found)}): choose one with --{what.replace(' ', '-')}-topic")
+    if not found and required:
+        raise DataError(path, f"no {what} topic; topics: {', '.join(f'{t} ({ty})' for t, ty in sorted(topics.items()))}")
+    return found[0] if found else None
+
+
+def _partner_bags(path: Path) -> list[Path]:
+    """CARLA-Loc splits a run into LIO_* and VIO_* bags: open both."""
+    name = path.name
+    for a, b in (("LIO_", "VIO_"), ("VIO_", "LIO_")):
+        if name.startswith(a) and (path.parent / name.replace(a, b, 1)).exists():
+            return [path, path.parent / name.replace(a, b, 1)]
+    return [path]
+
+
+def _tf_tree(transforms: list[tuple[str, str, np.ndarray]]):
+    """T_parent_child edges -> a function giving T_a_b between any two connected frames."""
+    edges = defaultdict(list)
+    for parent, child, T in transforms:
+        edges[parent].append((child, T))
+        edges[child].append((parent, geometry.inverse(T)))
+
+    def lookup(a: str, b: str) -> np.ndarray | None:
+        stack = [(a, np.eye(4))]
+        seen = {a}
+        while stack:
+            frame, T_a_frame = stack.pop()
+            if frame == b:
+                return T_a_frame
+            for nxt, T in edges[frame]:
+                if nxt not in seen:
+                    seen.add(nxt)
+                    stack.append((nxt, T_a_frame @ T))
+        return None
+
+    return lookup
+
+
+def read_calibration_yaml(path: Path) -> dict:
+    """T_body_imu / T_body_cam (4x4 nested lists) and camera {fx, fy, cx, cy, width, height}."""
+    try:
+        data = yaml.safe_load(Path(path).read_text()) or {}
+    except (OSError, yaml.YAMLError) as err:
+        raise DataError(path, f"cannot read the calibration YAML ({type(err).__name__})") from None
+    out = {}
+    for key in ("T_body_imu", "T_body_cam"):
+        if key in data:
+            T = np.asarray(data[key], dtype=np.float64)
+            if T.shape != (4, 4):
+                raise DataError(path, f"'{key}' must be a 4x4 matrix, got shape {T.shape}")
+            out[key] = T
+    if "camera" in data:
+        c = data["camera"]
+        try:
+            out["camera"] = CameraIntrinsics(float(c["fx"]), float(c["fy"]), float(c["cx"]), float(c["cy"]), int(c["width"]), int(c["height"]))
+        except KeyError as err:
+            raise DataError(path, f"camera needs fx, fy, cx, cy, width, height (missing {err})") from None
+    return out
+
+
+class BagSequence(Sequence):
+    def __init__(self, path: Path, config: DatasetConfig):
+        path = Path(path)
+        if not _is_bag(path):
+            raise DataError(path, "not a ROS 1 .bag, a ROS 2 bag folder (metadata.yaml) or an .mcap file")
+        preset = PRESETS.get(config.bag_preset, {})
+        paths = _partner_bags(path) if config.bag_preset == "carla_loc" else [path]
+        messages = _Messages(paths)
+        topics = messages.topics()
+        lidar_topic = _pick(topics, CLOUD_TYPES, config.lidar_topic or preset.get("lidar_topic"), "lidar", path, required=False)
+        image_topic = _pick(topics, IMAGE_TYPES, config.image_topic or preset.get("image_topic"), "image", path, required=False)
+        if lidar_topic is None and image_topic is None:
+            raise DataError(path, f"no point cloud topic and no image topic; topics: {', '.join(f'{t} ({ty})' for t, ty in sorted(topics.items()))}")
+        imu_topic = _pick(topics, IMU_TYPES, config.imu_topic or preset.get("imu_topic"), "imu", path, required=False)
+        gt_topic = _pick(topics, GT_TYPES, config.gt_topic, "gt", path, required=False)
+        info_topics = [t for t, ty in topics.items() if ty in INFO_TYPES]
+        tf_topics = [t for t, ty in topics.items() if ty in TF_TYPES and t == "/tf_static"]
+        wanted = {t for t in (lidar_topic, image_topic, imu_topic, gt_topic) if t} | set(info_topics) | set(tf_topics)
+        clouds, images, imu_rows, gt_rows, transforms = [], [], [], [], []
+        frame_ids, camera_info = {}, None
+        for topic, msgtype, record_ns, msg in messages.read(wanted):
+            header_ns = stamp_ns(msg.header) if hasattr(msg, "header") else record_ns
+            t_ns = record_ns if config.use_record_time else header_ns
+            if topic == lidar_topic:
+                try:
+                    points, times, dropped = decode_pointcloud2(msg, config.point_time_unit)
+                except MessageError as err:
+                    raise DataError(path, f"{topic}: {err}", frame=len(clouds)) from None
+                if dropped:
+                    log.warning("%s %s (frame %d): dropped %d non-finite points", path, topic, len(clouds), dropped)
+                clouds.append((t_ns, points, times, dropped))
+                frame_ids["lidar"] = msg.header.frame_id
+            elif topic == image_topic:
+                try:
+                    images.append((t_ns, decode_image(msg, msgtype)))
+                except MessageError as err:
+                    raise DataError(path, f"{topic}: {err}", frame=len(images)) from None
+                frame_ids["camera"] = msg.header.frame_id
+            elif topic == imu_topic:
+                w, a = msg.angular_velocity, msg.linear_acceleration
+                imu_rows.append((t_ns, w.x, w.y, w.z, a.x, a.y, a.z))
+                frame_ids["imu"] = msg.header.frame_id
+            elif topic == gt_topic:
+                pose = msg.pose.pose if msgtype.endswith("Odometry") else msg.pose
+                gt_rows.append((t_ns, pose_to_matrix(pose)))
+            elif topic in info_topics and camera_info is None:
+                K = np.asarray(msg.k if hasattr(msg, "k") else msg.K, dtype=np.float64).reshape(3, 3)
+                camera_info = CameraIntrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], int(msg.width), int(msg.height))
+            elif topic in tf_topics:
+                for tf in msg.transforms:
+                    transforms.append((tf.header.frame_id, tf.child_frame_id, transform_to_matrix(tf.transform)))
+        reference = clouds if lidar_topic else images
+        if not reference:
+            raise DataError(path, f"topic {lidar_topic or image_topic} has no readable message")
+        order = np.argsort([r[0] for r in reference], kind="stable")
+        reference = [reference[i] for i in order]
+        stamps = np.array([r[0] for r in reference], dtype=np.int64)
+        keep = np.concatenate([[True], np.diff(stamps) > 0])
+        if not keep.all():
+            log.warning("%s: %d frames with a stamp not after the previous one skipped", path, int((~keep).sum()))
+        reference = [r for r, k in zip(reference, keep) if k]
+        stamps = stamps[keep]
+        self._clouds = reference if lidar_topic else None
+        self._images_by_frame = self._match_images(images, stamps) if lidar_topic else [img for _, img in reference]
+        imu = None
+        if imu_rows:
+            rows = np.array(sorted(imu_rows, key=lambda r: r[0]))
+            s = rows[:, 0].astype(np.int64)
+            ok = np.concatenate([[True], np.diff(s) > 0]) & np.all(np.isfinite(rows[:, 1:]), axis=1)
+            if not ok.all():
+                log.warning("%s: %d IMU samples skipped (non-finite or out of order)", path, int((~ok).sum()))
+            imu = ImuSamples(s[ok], rows[ok, 1:4], rows[ok, 4:7])
+        gt = None
+        if gt_rows:
+            gt_rows.sort(key=lambda r: r[0])
+            gt = Trajectory(np.array([T for _, T in gt_rows]), np.array([t for t, _ in gt_rows], dtype=np.int64))
+        calibration = self._calibration(path, config, lidar_topic is not None, images, frame_ids, transforms, camera_info, imu is not None)
+        self.source_path = path
+        super().__init__(path.stem, calibration, stamps, imu, gt)
+
+    @staticmethod
+    def _match_images(images: list, stamps: np.ndarray) -> list:
+        """The image nearest each frame, within half a frame period (else None)."""
+        if not images:
+            return [None] * len(stamps)
+        images = sorted(images, key=lambda r: r[0])
+        t = np.array([r[0] for r in images], dtype=np.int64)
+        tol = 0.5 * float(np.median(np.diff(stamps))) if len(stamps) > 1 else 5e7
+        out = []
+        for s in stamps:
+            k = int(np.clip(np.searchsorted(t, s), 1, len(t) - 1)) if len(t) > 1 else 0
+            best = k if len(t) == 1 or abs(t[k] - s) < abs(t[k - 1] - s) else k - 1
+            out.append(images[best][1] if abs(t[best] - s) <= tol else None)
+        return out
+
+    @staticmethod
+    def _calibration(path, config, has_lidar, images, frame_ids, transforms, camera_info, has_imu) -> Calibration:
+        cal = read_calibration_yaml(Path(config.calib_file)) if config.calib_file else {}
+        lookup = _tf_tree(transforms)
+        body = frame_ids.get("lidar") if has_lidar else frame_ids.get("camera")
+        T_body_imu, T_body_cam = cal.get("T_body_imu"), cal.get("T_body_cam")
+        if T_body_imu is None and has_imu and body and frame_ids.get("imu"):
+            T_body_imu = np.eye(4) if frame_ids["imu"] == body else lookup(body, frame_ids["imu"])
+        if T_body_cam is None and images and body and frame_ids.get("camera"):
+            T_body_cam = np.eye(4) if frame_ids["camera"] == body else lookup(body, frame_ids["camera"])
+        if has_imu and T_body_imu is None:
+            log.warning("%s: no IMU extrinsic in a calibration YAML or /tf_static; the IMU is taken as the body frame", path)
+            T_body_imu = np.eye(4)
+        camera = cal.get("camera") or camera_info
+        if camera is None and images:
+            h, w = images[0][1].shape[:2]
+            camera = None
+            log.info("%s: no camera intrinsics (calibration YAML or CameraInfo); image size %dx%d", path, w, h)
+        return Calibration(T_body_imu=T_body_imu, T_body_cam=T_body_cam, camera=camera, lidar=LidarModel() if has_lidar else None)
+
+    @property
+    def has_camera(self) -> bool:
+        return any(img is not None for img in self._images_by_frame)
+
+    def _load_frame(self, i: int) -> Frame:
+        frame = Frame(index=i, stamp_ns=int(self.stamps_ns[i]), image=self._images_by_frame[i])
+        if self._clouds is not None:
+            _, points, times, dropped = self._clouds[i]
+            frame.points, frame.point_times_s, frame.dropped_points = points, times, dropped
+        return frame
+
+
+@register_reader("bag", _is_bag, "ROS 1 .bag, ROS 2 bag folder or .mcap file")
+def open_bag(path: Path, config: DatasetConfig) -> Sequence:
+    return BagSequence(path, config)

@@ -1,0 +1,145 @@
+"""ROS 1 bags, ROS 2 bags (sqlite3, mcap) and plain MCAP: written from simulated and real data,
+read back identical; per-point times in every unit; NaN points; clear errors."""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from a2do_slam.config import DatasetConfig
+from a2do_slam.datasets import open_sequence
+from a2do_slam.datasets.bag_writer import BagWriter, write_sequence_bag
+from a2do_slam.errors import DataError
+from a2do_slam.simulation.scenarios import SCENARIOS
+from a2do_slam.simulation.writer import simulate
+
+
+@pytest.fixture(scope="module")
+def sim_drive(tmp_path_factory):
+    return simulate(SCENARIOS["Town05_dynamic_clear_noon"], 4, 11, tmp_path_factory.mktemp("sim") / "drive")
+
+
+def assert_same_frames(a, b):
+    assert len(a) == len(b)
+    np.testing.assert_array_equal(a.stamps_ns, b.stamps_ns)
+    for fa, fb in zip(a.frames, b.frames):
+        if fa.points is not None:
+            np.testing.assert_array_equal(fa.points, fb.points)
+        if fa.point_times_s is not None:
+            np.testing.assert_allclose(fa.point_times_s, fb.point_times_s, atol=1e-6)
+        if fa.image is not None:
+            np.testing.assert_array_equal(fa.image, fb.image)
+        np.testing.assert_array_equal(fa.imu.stamps_ns, fb.imu.stamps_ns)
+        np.testing.assert_allclose(fa.imu.gyro_rad_s, fb.imu.gyro_rad_s)
+        np.testing.assert_allclose(fa.imu.accel_m_s2, fb.imu.accel_m_s2)
+
+
+@pytest.mark.parametrize("ros1, storage", [(True, None), (False, "sqlite3"), (False, "mcap")])
+def test_simulated_drive_round_trips(sim_drive, tmp_path, ros1, storage):
+    source = open_sequence(sim_drive, DatasetConfig())
+    bag = tmp_path / ("drive.bag" if ros1 else "drive_bag")
+    write_sequence_bag(source, bag, ros1=ros1, storage=storage or "mcap")
+    back = open_sequence(bag, DatasetConfig())
+    assert_same_frames(source, back)
+    np.testing.assert_allclose(back.calibration.T_body_imu, source.calibration.T_body_imu, atol=1e-9)
+    np.testing.assert_allclose(back.calibration.T_body_cam, source.calibration.T_body_cam, atol=1e-9)
+    np.testing.assert_allclose(back.ground_truth.poses_T_world_body, source.ground_truth.poses_T_world_body, atol=1e-9)
+
+
+def test_plain_mcap_file(sim_drive, tmp_path):
+    source = open_sequence(sim_drive, DatasetConfig())
+    folder = tmp_path / "drive_bag"
+    write_sequence_bag(source, folder, storage="mcap")
+    mcap_file = next(folder.glob("*.mcap"))
+    back = open_sequence(mcap_file, DatasetConfig())
+    assert_same_frames(source, back)
+
+
+@pytest.mark.parametrize(
+    "field, unit, absolute",
+    [(("t", "u4", "ns"), "ns", False), (("time", "f4", "s"), "s", False), (("timestamp", "f8", "s"), "s", True), (("offset_time", "u4", "us"), "us", False)],
+)
+def test_point_times_in_every_unit_and_nan_points(tmp_path, field, unit, absolute, caplog):
+    rng = np.random.default_rng(0)
+    path = tmp_path / "cloud.bag"
+    stamps = [1_700_000_000_000_000_000 + k * 100_000_000 for k in range(3)]
+    clouds = []
+    with BagWriter(path, ros1=True) as w:
+        for s in stamps:
+            pts = np.c_[rng.uniform(-20, 20, (500, 3)), rng.uniform(0, 1, 500)].astype(np.float32)
+            times = np.sort(rng.uniform(0.0, 0.1, 500))  # after the header stamp (sweep start), as drivers write them
+            clouds.append((pts, times))
+            w.write("/lidar", "sensor_msgs/msg/PointCloud2", s, w.factory.pointcloud2(s, pts, times, field, nan_rows=37, absolute=absolute))
+    with caplog.at_level(logging.WARNING):
+        seq = open_sequence(path, DatasetConfig())
+    for k, frame in enumerate(seq.frames):
+        pts, times = clouds[k]
+        np.testing.assert_array_equal(frame.points, pts)  # NaN points gone, the rest in order
+        assert frame.dropped_points == 37
+        tol = {"ns": 1e-8, "us": 1e-6, "s": 1e-6}[unit]
+        np.testing.assert_allclose(frame.point_times_s, times, atol=tol)
+    assert any("dropped 37 non-finite points" in r.getMessage() for r in caplog.records)
+
+
+def test_euroc_micro_bag_equals_the_direct_reader(euroc_micro, tmp_path):
+    direct = open_sequence(euroc_micro, DatasetConfig())
+    write_sequence_bag(direct, tmp_path / "v101")
+    back = open_sequence(tmp_path / "v101", DatasetConfig())
+    assert_same_frames(direct, back)
+    np.testing.assert_allclose(back.calibration.T_body_imu, direct.calibration.T_body_imu, atol=1e-9)
+
+
+def _imu_only_bag(path):
+    with BagWriter(path, ros1=True) as w:
+        for k in range(5):
+            s = 1_000_000_000 + k * 10_000_000
+            w.write("/imu", "sensor_msgs/msg/Imu", s, w.factory.imu(s, [0, 0, 0], [0, 0, 9.8]))
+
+
+def test_errors_are_clear(tmp_path, sim_drive):
+    _imu_only_bag(tmp_path / "imu.bag")
+    with pytest.raises(DataError, match="no point cloud topic and no image topic"):
+        open_sequence(tmp_path / "imu.bag", DatasetConfig())
+    # Two candidate point cloud topics without a choice; then with one.
+    path = tmp_path / "two.bag"
+    pts = np.zeros((200, 4), np.float32) + 1.0
+    with BagWriter(path, ros1=True) as w:
+        for topic in ("/velodyne_front", "/velodyne_rear"):
+            w.write(topic, "sensor_msgs/msg/PointCloud2", 1_000, w.factory.pointcloud2(1_000, pts))
+    with pytest.raises(DataError, match=r"2 candidate lidar topics \(/velodyne_front, /velodyne_rear\)"):
+        open_sequence(path, DatasetConfig())
+    assert len(open_sequence(path, DatasetConfig(lidar_topic="/velodyne_rear"))) == 1
+    # A named topic of the wrong type.
+    with pytest.raises(DataError, match="topic '/imu' is sensor_msgs/msg/Imu, not a lidar type"):
+        open_sequence(tmp_path / "imu.bag", DatasetConfig(lidar_topic="/imu"))
+    with pytest.raises(DataError, match="no topic '/nothing'"):
+        open_sequence(path, DatasetConfig(lidar_topic="/nothing"))
+
+
+def test_truncated_bag_keeps_what_was_readable(sim_drive, tmp_path, caplog):
+    source = open_sequence(sim_drive, DatasetConfig())
+    folder = tmp_path / "drive_bag"
+    write_sequence_bag(source, folder, storage="mcap")
+    mcap_file = next(folder.glob("*.mcap"))
+    data = mcap_file.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.7)])
+    with caplog.at_level(logging.WARNING):
+        seq = open_sequence(cut, DatasetConfig())
+    assert 1 <= len(seq) < len(source)
+    assert any("stopped after" in r.getMessage() and "unreadable" in r.getMessage() for r in caplog.records)
+
+
+def test_convert_cli(euroc_micro, tmp_path):
+    out = tmp_path / "v101_bag"
+    r = subprocess.run([sys.executable, "-m", "a2do_slam.cli", "convert", str(euroc_micro), "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (out / "metadata.yaml").is_file() and list(out.glob("*.mcap"))
+    r = subprocess.run([sys.executable, "-m", "a2do_slam.cli", "info", str(out), "--json"], capture_output=True, text=True)
+    assert r.returncode == 0 and '"frames": 95' in r.stdout
+    r = subprocess.run([sys.executable, "-m", "a2do_slam.cli", "convert", str(euroc_micro), "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 2 and "already exists" in r.stderr
