@@ -163,6 +163,36 @@ def simulate(
     typer.echo(f"wrote {frames} frames to {path}")
 
 
+@app.command("train")
+def train_cmd(
+    config: Path = typer.Option(..., "--config", help="YAML with a `training:` section."),
+    set_: list[str] = typer.Option([], "--set", help="key=value override, repeatable."),
+    init: Optional[Path] = typer.Option(None, "--init", help="Start from this checkpoint's weights (fine-tuning)."),
+    resume: bool = typer.Option(False, help="Continue from out_dir/last.pt if it exists."),
+    verbose: bool = typer.Option(False, "--verbose", "-v"),
+) -> None:
+    """Train the A2DO network (run under torchrun for several processes or GPUs)."""
+    _setup_logging(verbose)
+    from a2do_slam.config import dump_config, load_config
+
+    try:
+        resolved = load_config(config, set_)
+    except A2doError as err:
+        _fail(str(err))
+    if not resolved.training.train_sequences:
+        _fail(f"{config}: training.train_sequences is empty")
+    from frontend.train import train
+
+    out_dir = Path(resolved.training.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "config.yaml").write_text(dump_config(resolved))
+    try:
+        path = train(resolved.training, init=init, resume=resume)
+    except A2doError as err:
+        _fail(str(err))
+    typer.echo(f"checkpoint: {path}")
+
+
 @app.command()
 def convert(
     path: Path = typer.Argument(..., help="Any dataset a reader opens (KITTI, simulated, EuRoC, bag)."),

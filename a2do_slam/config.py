@@ -101,8 +101,41 @@ class KissIcpConfig(Section):
     covariance_neighbours: int = 8
 
 
+class TrainingConfig(Section):
+    """`a2do-slam train`: the paper's schedule (Adam 1e-3, batch 32, windows of 11 frames, a
+    warm-up with a fixed 50 % frame-rejection probability, then Gumbel-softmax with a decaying
+    temperature)."""
+
+    train_sequences: list[str] = []
+    val_sequences: list[str] = []
+    out_dir: str = "runs/train"
+    cache_dir: str = "cache/train"
+    size: Literal["compact", "paper"] = "compact"
+    variant: Literal["lvio", "vio", "lio"] = "lvio"
+    ablation: Literal["base", "tf", "sf", "full"] = "full"
+    model_overrides: dict[str, Any] = {}  # any A2doConfig field, e.g. lidar_hw: [16, 64]
+    window: int = 11
+    stride: int = 5
+    batch_size: int = 32
+    lr: float = 1.0e-3
+    epochs: int = 10
+    warmup_epochs: int = 2
+    warmup_rejection_probability: float = 0.5
+    tau_start: float = 1.0
+    tau_end: float = 0.2
+    usage_lidar: float = 0.002
+    usage_visual: float = 0.002
+    usage_imu: float = 0.001
+    nll_weight: float = 0.1
+    max_steps_per_epoch: int | None = None
+    seed: int = 0
+    num_workers: int = 0
+    device: str = "cpu"
+
+
 class Config(Section):
     dataset: DatasetConfig = DatasetConfig()
+    training: TrainingConfig = TrainingConfig()
     evaluation: EvaluationConfig = EvaluationConfig()
     smoother: SmootherConfig = SmootherConfig()
     crosscheck: CrossCheckConfig = CrossCheckConfig()

@@ -126,7 +126,7 @@ def read_trajectory(path: Path | str, fmt: str = "auto", times_path: Path | str 
     return traj
 
 
-def _atomic_write(path: Path, text: str) -> None:  # noqa: D103
+def _atomic_write(path: Path, text: str) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)

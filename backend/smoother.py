@@ -11,6 +11,7 @@ latest estimate; every such event is kept in `events`.
 from __future__ import annotations
 
 import logging
+import time
 from dataclasses import dataclass, field
 
 import gtsam
@@ -117,8 +118,6 @@ class Smoother:
     ) -> KeyframeResult:
         """A new keyframe at stamp_ns with zero or more relative motions from the previous one,
         and optionally an absolute pose measurement (T_world_body, 6x6 covariance), e.g. GNSS."""
-        import time
-
         motions = [m for m in (motions or []) if self._valid_motion(m)]
         k = len(self.stamps_ns)
         events_before = len(self.events)

@@ -16,7 +16,7 @@ import torch
 
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import build_world
-from a2do_slam.types import Frame, ImuSamples
+from a2do_slam.types import Frame
 from frontend.model import A2do, A2doConfig
 from frontend.odometry import A2doOdometry
 

@@ -16,7 +16,7 @@ Hard decisions come from Gumbel-softmax (straight-through) in training and argma
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn.functional as F
@@ -284,9 +284,10 @@ class A2do(nn.Module):
         )  # (B, M, D)
         return feats
 
-    def step(self, feats: torch.Tensor, present: torch.Tensor, state=None) -> dict:
+    def step(self, feats: torch.Tensor, present: torch.Tensor, state=None, forced_keep: torch.Tensor | None = None) -> dict:
         """One decoder step from features (B, M, D), with present (B, M) marking modalities the
-        frame actually has. state: the decoder LSTM (h, c) or None."""
+        frame actually has. state: the decoder LSTM (h, c) or None. forced_keep (B, M): decisions
+        imposed from outside (the warm-up's random frame rejection) instead of the filter's."""
         B, M, D = feats.shape
         c = self.config
         if state is None:
@@ -296,6 +297,8 @@ class A2do(nn.Module):
         if c.temporal_filter:
             logits = self.temporal(feats, state[0][-1])
             hard, prob = gumbel_decision(logits, c.gumbel_tau, self.training)
+            if forced_keep is not None:
+                hard = forced_keep
         else:
             prob = torch.ones(B, M, device=feats.device)
             hard = prob
@@ -318,7 +321,7 @@ class A2do(nn.Module):
             "state": state,
         }
 
-    def forward(self, vertex, normal, rgb, imu, present) -> dict:
+    def forward(self, vertex, normal, rgb, imu, present, forced_keep=None) -> dict:
         """A window: vertex/normal (B, T, 6, H, W), rgb (B, T, 6, h, w), imu (B, T, 2, S, 6),
         present (B, T, M). Returns poses (B, T, 6), logvars (B, T, 6), keeps (B, T, M)."""
         B, T = vertex.shape[:2]
@@ -327,7 +330,7 @@ class A2do(nn.Module):
         state = None
         outs = []
         for t in range(T):
-            o = self.step(feats[:, t], present[:, t], state)
+            o = self.step(feats[:, t], present[:, t], state, None if forced_keep is None else forced_keep[:, t])
             state = o["state"]
             outs.append(o)
         return {

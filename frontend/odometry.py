@@ -52,7 +52,7 @@ class A2doOdometry:
     def step(self, frame: Frame) -> Motion | None:
         current = self._inputs(frame)
         prev, self._prev = self._prev, current
-        prev_stamp, self._prev_stamp_ns = self._prev_stamp_ns, int(frame.stamp_ns)
+        self._prev_stamp_ns = int(frame.stamp_ns)
         if prev is None:
             return None
         d = self.device

@@ -7,7 +7,7 @@ import logging
 import numpy as np
 import pytest
 
-from a2do_slam import geometry, metrics
+from a2do_slam import metrics
 from a2do_slam.config import DatasetConfig, SmootherConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.trajectory import Trajectory
@@ -95,7 +95,6 @@ def test_recovers_from_a_failing_update(moving_case, monkeypatch, caplog):
     rng = np.random.default_rng(5)
     smoother = Smoother(case.calibration, initial_T_world_body=case.gt.poses_T_world_body[0])
     failures = {"left": 0}
-    real_update = smoother.isam.update.__func__ if hasattr(smoother.isam.update, "__func__") else None
 
     class FlakyIsam:
         """Wraps the real ISAM2 and raises like GTSAM does on an indeterminant system."""
@@ -130,7 +129,6 @@ def test_recovers_from_a_failing_update(moving_case, monkeypatch, caplog):
     assert len(traj) == 120 and np.all(np.isfinite(traj.poses_T_world_body))
     err = np.linalg.norm(traj.positions_xyz - case.gt.positions_xyz[:120], axis=1)
     assert err.max() < 0.5
-    del real_update
 
 
 def test_input_guards_never_put_nan_in_the_state(moving_case, caplog):

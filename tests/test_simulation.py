@@ -12,7 +12,6 @@ from a2do_slam import geometry
 from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.simulation.conditions import CLEAR_NOON, Conditions
-from a2do_slam.simulation.lidar_sim import LidarNoise
 from a2do_slam.simulation.scenarios import HELD_OUT_TOWN, SCENARIOS, TRAINING_TOWNS
 from a2do_slam.simulation.writer import T_CAM0_VELO, build_world, simulate
 from a2do_slam.simulation.drive import default_T_body_imu

@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from a2do_slam import geometry
 from a2do_slam.simulation.conditions import CLEAR_NOON, Conditions
 from a2do_slam.simulation.scenarios import get_scenario
-from a2do_slam.simulation.writer import build_world
+from a2do_slam.simulation.writer import T_CAM0_VELO, build_world
 
 PREVIEW_CONDITIONS = {
     "clear noon": CLEAR_NOON,
@@ -41,9 +41,6 @@ def contact_sheet(out_png: Path, scenario_name: str = "Town05_dynamic_clear_noon
     for label, conditions in PREVIEW_CONDITIONS.items():
         rng = np.random.default_rng(seed)
         T_world_lidar = world.T_world_lidar(np.array([stamp]))[0]
-        from a2do_slam import geometry
-        from a2do_slam.simulation.writer import T_CAM0_VELO
-
         image, _ = world.camera.render(cast, T_world_lidar @ geometry.inverse(T_CAM0_VELO), conditions, rng, world.street_lights)
         points, _ = world.lidar.scan(cast, world.T_world_lidar(stamp + world.lidar.column_offsets_ns()), conditions, rng)
         bev = bird_eye_view(points, image.shape[0])

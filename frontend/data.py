@@ -1,0 +1,102 @@
+"""Training data: sequences turned into per-frame network inputs once (cached on disk), then
+windows of S frames (S - 1 steps of consecutive pairs) with the true relative motions."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from a2do_slam import geometry
+from a2do_slam.types import Sequence
+from frontend.model import A2doConfig
+from frontend.projection import ProjectionConfig, imu_tensor, lidar_tensor, rgb_tensor
+
+log = logging.getLogger(__name__)
+
+
+def _cache_key(seq: Sequence, source: str, cfg: A2doConfig) -> str:
+    text = json.dumps({"source": source, "frames": len(seq), "lidar_hw": cfg.lidar_hw, "rgb_hw": cfg.rgb_hw, "imu": cfg.imu_samples, "v": 1}, sort_keys=True)
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+def true_relative_motions(seq: Sequence) -> np.ndarray:
+    """(N - 1, 6) [rotation vector, translation] of T_prev_curr from the ground truth."""
+    gt = seq.ground_truth
+    if gt is None:
+        raise ValueError(f"sequence {seq.name} has no ground truth to train on")
+    if gt.stamps_ns is not None:
+        poses = gt.interpolate(seq.stamps_ns).poses_T_world_body
+    else:
+        poses = gt.poses_T_world_body[: len(seq)]
+    rel = geometry.relative(poses[:-1], poses[1:])
+    return np.array([np.r_[geometry.so3_log(T[:3, :3]), T[:3, 3]] for T in rel], dtype=np.float32)
+
+
+def prepare_sequence(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Path | None) -> dict[str, torch.Tensor]:
+    """Per-frame tensors: vertex, normal (N, 3, H, W) float16, rgb (N, 3, h, w) float16,
+    imu (N, S, 6), present (N, 3), and motion (N - 1, 6)."""
+    path = None
+    if cache_dir is not None:
+        path = Path(cache_dir) / f"{seq.name}-{_cache_key(seq, source, cfg)}.pt"
+        if path.is_file():
+            return torch.load(path, weights_only=True)
+    proj = ProjectionConfig(height=cfg.lidar_hw[0], width=cfg.lidar_hw[1])
+    cols = {k: [] for k in ("vertex", "normal", "rgb", "imu", "present")}
+    prev_stamp = None
+    for frame in seq.frames:
+        v, n, has_l = lidar_tensor(frame.points, proj)
+        rgb, has_v = rgb_tensor(frame.image, *cfg.rgb_hw)
+        t0 = prev_stamp if prev_stamp is not None else frame.stamp_ns - 100_000_000
+        imu, has_i = imu_tensor(frame.imu.stamps_ns, frame.imu.gyro_rad_s, frame.imu.accel_m_s2, t0, frame.stamp_ns, cfg.imu_samples)
+        prev_stamp = frame.stamp_ns
+        cols["vertex"].append(v.half())
+        cols["normal"].append(n.half())
+        cols["rgb"].append(rgb.half())
+        cols["imu"].append(imu)
+        cols["present"].append(torch.tensor([has_l, has_v, has_i], dtype=torch.float32))
+    data = {k: torch.stack(v) for k, v in cols.items()}
+    data["motion"] = torch.from_numpy(true_relative_motions(seq))
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        torch.save(data, tmp)
+        tmp.replace(path)
+    return data
+
+
+class WindowDataset(Dataset):
+    """Windows of `window` frames every `stride` frames over prepared sequences. An item is the
+    model's window input (T = window - 1 steps, two frames stacked per step) and the targets."""
+
+    def __init__(self, prepared: list[dict[str, torch.Tensor]], window: int, stride: int):
+        self.prepared = prepared
+        self.window = window
+        self.index = [(s, start) for s, d in enumerate(prepared) for start in range(0, len(d["present"]) - window + 1, stride)]
+        if not self.index:
+            raise ValueError(f"no window of {window} frames fits the training sequences")
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        s, a = self.index[i]
+        d = self.prepared[s]
+        b = a + self.window
+
+        def pairs(x):  # (W, C, H, W) frames -> (W - 1, 2C, H, W) consecutive pairs
+            return torch.cat([x[a : b - 1], x[a + 1 : b]], dim=1).float()
+
+        return {
+            "vertex": pairs(d["vertex"]),
+            "normal": pairs(d["normal"]),
+            "rgb": pairs(d["rgb"]),
+            "imu": torch.stack([d["imu"][a : b - 1], d["imu"][a + 1 : b]], dim=1),  # (T, 2, S, 6)
+            "present": d["present"][a : b - 1] * d["present"][a + 1 : b],
+            "motion": d["motion"][a : b - 1],
+        }

@@ -1,0 +1,175 @@
+"""Training: the paper's two phases over windows of simulated or real drives, validation each
+epoch, checkpoints with resume, fine-tuning from a checkpoint, DistributedDataParallel.
+
+Phase 1 (warm-up): every modality of every frame is rejected with a fixed probability (50 %),
+so the decoder learns to cope with missing inputs. Phase 2: the filters decide by
+Gumbel-softmax, with the temperature decaying from tau_start to tau_end. After each epoch the
+covariance scale is fitted on validation data (mean of error^2 / predicted variance, as TLIO
+scales its covariance) and stored in the checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import nn
+from torch.utils.data import DataLoader, DistributedSampler
+
+from a2do_slam.config import DatasetConfig, TrainingConfig
+from a2do_slam.datasets import open_sequence
+from frontend.checkpoint import load_checkpoint
+from frontend.data import WindowDataset, prepare_sequence
+from frontend.losses import A2doLoss, LossWeights
+from frontend.model import MODALITIES, A2do, A2doConfig
+
+log = logging.getLogger(__name__)
+
+
+class TrainModule(nn.Module):
+    """Model and loss together, so DistributedDataParallel syncs the learnable s1, s2 too."""
+
+    def __init__(self, model: A2do, loss: A2doLoss):
+        super().__init__()
+        self.model = model
+        self.loss = loss
+
+    def forward(self, batch: dict, forced_keep=None) -> tuple[dict, dict]:
+        out = self.model(batch["vertex"], batch["normal"], batch["rgb"], batch["imu"], batch["present"], forced_keep)
+        return out, self.loss(out, batch["motion"])
+
+
+def model_config(cfg: TrainingConfig) -> A2doConfig:
+    """The size's defaults, then the overrides, then the variant and ablation."""
+    base = A2doConfig.paper() if cfg.size == "paper" else A2doConfig.compact()
+    return A2doConfig.from_dict(base.as_dict() | dict(cfg.model_overrides) | {"variant": cfg.variant, "ablation": cfg.ablation})
+
+
+def _prepared(paths: list[str], mcfg: A2doConfig, cache_dir: str) -> list[dict]:
+    out = []
+    for p in paths:
+        seq = open_sequence(p, DatasetConfig())
+        out.append(prepare_sequence(seq, str(Path(p).resolve()), mcfg, Path(cache_dir)))
+    return out
+
+
+def _distributed() -> tuple[int, int]:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and not dist.is_initialized():
+        dist.init_process_group("gloo" if not torch.cuda.is_available() else "nccl")
+    return (dist.get_rank(), world) if world > 1 else (0, 1)
+
+
+def _to(batch: dict, device) -> dict:
+    return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
+
+
+def fit_covariance_scale(module: TrainModule, loader, device) -> tuple[float, dict]:
+    """The scale s making mean(err^2 / (s sigma^2)) = 1 on held-out windows, and the coverage of
+    the translation errors at 1 and 2 sigma after scaling."""
+    module.eval()
+    ratios, trans_err, trans_sigma = [], [], []
+    with torch.no_grad():
+        for batch in loader:
+            batch = _to(batch, device)
+            out, _ = module(batch)
+            err2 = (out["pose"] - batch["motion"]) ** 2
+            var = torch.exp(out["logvar"])
+            ratios.append((err2 / var).reshape(-1, 6).cpu())
+            trans_err.append(err2[..., 3:].reshape(-1, 3).sqrt().cpu())
+            trans_sigma.append(var[..., 3:].reshape(-1, 3).sqrt().cpu())
+    r = torch.cat(ratios)
+    scale = float(r.mean())
+    e, s = torch.cat(trans_err), torch.cat(trans_sigma) * np.sqrt(scale)
+    return scale, {"coverage_1sigma": float((e <= s).float().mean()), "coverage_2sigma": float((e <= 2 * s).float().mean())}
+
+
+def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, progress: bool = True) -> Path:
+    """Run the schedule; returns the final checkpoint path (written by rank 0)."""
+    rank, world = _distributed()
+    torch.manual_seed(cfg.seed + rank)
+    device = torch.device(cfg.device)
+    out_dir = Path(cfg.out_dir)
+    ckpt_path = out_dir / "last.pt"
+    mcfg = model_config(cfg)
+    model = A2do(mcfg).to(device)
+    loss_fn = A2doLoss(LossWeights(cfg.usage_lidar, cfg.usage_visual, cfg.usage_imu, cfg.nll_weight)).to(device)
+    module = TrainModule(model, loss_fn)
+    opt = torch.optim.Adam(module.parameters(), lr=cfg.lr)
+    start_epoch, history = 0, []
+    if resume and ckpt_path.is_file():
+        blob = torch.load(ckpt_path, map_location=device, weights_only=False)
+        model.load_state_dict(blob["state_dict"])
+        loss_fn.load_state_dict(blob["extra"]["loss_state"])
+        opt.load_state_dict(blob["extra"]["optimizer"])
+        start_epoch, history = blob["extra"]["epoch"] + 1, blob["extra"]["history"]
+    elif init is not None:
+        init_model, _ = load_checkpoint(init, device)
+        model.load_state_dict(init_model.state_dict())
+    train_set = WindowDataset(_prepared(cfg.train_sequences, mcfg, cfg.cache_dir), cfg.window, cfg.stride)
+    val_set = WindowDataset(_prepared(cfg.val_sequences or cfg.train_sequences, mcfg, cfg.cache_dir), cfg.window, cfg.window)
+    sampler = DistributedSampler(train_set, world, rank, shuffle=True, seed=cfg.seed) if world > 1 else None
+    loader = DataLoader(train_set, batch_size=cfg.batch_size, shuffle=sampler is None, sampler=sampler, num_workers=cfg.num_workers, drop_last=False)
+    val_loader = DataLoader(val_set, batch_size=cfg.batch_size)
+    ddp = nn.parallel.DistributedDataParallel(module, find_unused_parameters=True) if world > 1 else module
+    scale, coverage = 1.0, {}
+    for epoch in range(start_epoch, cfg.epochs):
+        if sampler is not None:
+            sampler.set_epoch(epoch)
+        warmup = epoch < cfg.warmup_epochs
+        frac = 0.0 if cfg.epochs - cfg.warmup_epochs <= 1 else max(0, epoch - cfg.warmup_epochs) / (cfg.epochs - cfg.warmup_epochs - 1)
+        model.config.gumbel_tau = cfg.tau_start * (cfg.tau_end / cfg.tau_start) ** frac
+        module.train()
+        sums, steps = {}, 0
+        bar = None
+        if progress and rank == 0:
+            from tqdm import tqdm
+
+            bar = tqdm(total=min(len(loader), cfg.max_steps_per_epoch or len(loader)), desc=f"epoch {epoch + 1}/{cfg.epochs}{' warm-up' if warmup else ''}", unit="batch", leave=False)
+        for batch in loader:
+            batch = _to(batch, device)
+            forced = None
+            if warmup:
+                B, T = batch["present"].shape[:2]
+                forced = (torch.rand(B, T, len(MODALITIES), device=device) >= cfg.warmup_rejection_probability).float()
+            out, losses = ddp(batch, forced)
+            opt.zero_grad()
+            losses["total"].backward()
+            opt.step()
+            steps += 1
+            for k, v in losses.items():
+                sums[k] = sums.get(k, 0.0) + float(v.detach())
+            keep = out["keep"].detach().mean(dim=(0, 1)).cpu().numpy()
+            for m, kv in zip(MODALITIES, keep):
+                sums[f"keep_{m}"] = sums.get(f"keep_{m}", 0.0) + float(kv)
+            if bar is not None:
+                bar.set_postfix({k: f"{sums[k] / steps:.3g}" for k in ("total", "local_t", "local_r", "keep_lidar", "keep_visual", "keep_imu")})
+                bar.update(1)
+            if cfg.max_steps_per_epoch and steps >= cfg.max_steps_per_epoch:
+                break
+        if bar is not None:
+            bar.close()
+        scale, coverage = fit_covariance_scale(module, val_loader, device)
+        record = {"epoch": epoch, "warmup": warmup, "tau": model.config.gumbel_tau, **{k: v / max(steps, 1) for k, v in sums.items()}, "covariance_scale": scale, **coverage}
+        history.append(record)
+        if rank == 0:
+            log.info("epoch %d: %s", epoch, json.dumps(record))
+            _save(ckpt_path, model, loss_fn, opt, scale, epoch, history, cfg)
+    if world > 1:
+        dist.barrier()
+    return ckpt_path
+
+
+def _save(path: Path, model, loss_fn, opt, scale, epoch, history, cfg) -> None:
+    from frontend.checkpoint import save_checkpoint
+
+    save_checkpoint(path, model, scale, extra={
+        "epoch": epoch, "history": history, "optimizer": opt.state_dict(), "loss_state": loss_fn.state_dict(),
+        "training_config": cfg.model_dump(mode="json"),
+    })
+    (path.parent / "history.json").write_text(json.dumps(history, indent=1) + "\n")
