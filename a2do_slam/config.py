@@ -97,7 +97,10 @@ class KissIcpConfig(Section):
     max_points_per_voxel: int = 20
     deskew: bool = True
     max_threads: int = 0
-    covariance_scale: float = 1.0
+    # The point-to-plane covariance is optimistic (errors of neighbouring points correlate): on the
+    # real KITTI 07 snippet the mean of error^2 / predicted variance over its 9 motions and 6 DoF
+    # is 5.5 (measured with scale 1; see the README), hence 5.
+    covariance_scale: float = 5.0
     covariance_neighbours: int = 8
 
 

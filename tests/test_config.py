@@ -40,3 +40,9 @@ def test_bad_value_and_bad_yaml(tmp_path):
         load_config(bad)
     with pytest.raises(ConfigError, match="config file not found"):
         load_config(tmp_path / "absent.yaml")
+
+
+def test_shipped_default_yaml_is_the_defaults():
+    from pathlib import Path
+
+    assert load_config(Path(__file__).resolve().parents[1] / "configs" / "default.yaml") == Config()
