@@ -131,6 +131,7 @@ def simulate(
     list_: bool = typer.Option(False, "--list", help="List the scenario presets and exit."),
     preview: Optional[Path] = typer.Option(None, help="Write a contact sheet PNG of every condition instead."),
     workers: int = typer.Option(2, help="Processes rendering frames in parallel (the bytes do not depend on it)."),
+    camera: bool = typer.Option(True, "--camera/--no-camera", help="Render the camera too (off: LiDAR + IMU only)."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
     """Render a simulated drive (LiDAR, camera, IMU, ground truth) with degradations."""
@@ -159,7 +160,7 @@ def simulate(
     from a2do_slam.simulation.writer import simulate as run_simulation
 
     with tqdm(total=frames, desc=f"simulate {scenario}", unit="frame") as bar:
-        path = run_simulation(SCENARIOS[scenario], frames, seed, out, progress=bar.update, workers=workers)
+        path = run_simulation(SCENARIOS[scenario], frames, seed, out, progress=bar.update, workers=workers, camera=camera)
     typer.echo(f"wrote {frames} frames to {path}")
 
 

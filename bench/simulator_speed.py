@@ -48,6 +48,9 @@ def main() -> None:
         t0 = time.perf_counter()
         simulate(SCENARIOS[args.scenario], args.frames, 0, Path(tmp) / "drive", workers=2)
         writer_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        simulate(SCENARIOS[args.scenario], args.frames, 0, Path(tmp) / "lidar_only", workers=2, camera=False)
+        writer_lidar_s = time.perf_counter() - t0
     print(json.dumps({
         "bench": "simulator_speed",
         "scenario": args.scenario,
@@ -59,6 +62,7 @@ def main() -> None:
         "lidar_only_fps": args.frames / lidar_s,
         "lidar_camera_imu_fps": args.frames / full_s,
         "simulate_to_disk_fps_2_workers": args.frames / writer_s,
+        "simulate_to_disk_lidar_imu_fps_2_workers": args.frames / writer_lidar_s,
         "goal_fps": {"lidar_only": 30, "lidar_camera_imu": 5},
     }, indent=2))
 

@@ -170,6 +170,13 @@ def test_written_drive_is_consistent_and_reproducible(tmp_path):
     assert step[0] > 0.9 * np.linalg.norm(step) > 0.5
 
 
+def test_lidar_only_drive(tmp_path):
+    path = simulate(SCENARIOS["Town03_static_clear_noon"], 3, 1, tmp_path / "lidar", camera=False)
+    assert not (path / "image_2").exists()
+    seq = open_sequence(path, DatasetConfig())
+    assert len(seq) == 3 and seq[1].image is None and len(seq[1].points) > 10_000
+
+
 def test_presets_hold_out_one_town():
     assert HELD_OUT_TOWN == "Town05" and HELD_OUT_TOWN not in TRAINING_TOWNS
     for town in TRAINING_TOWNS + (HELD_OUT_TOWN,):

@@ -63,7 +63,7 @@ class World:
         dynamic = self.traffic.scene_at(stamp_ns) if self.traffic is not None else None
         return make_cast(self.scene, dynamic)
 
-    def render_frame(self, i: int, rng: np.random.Generator) -> dict:
+    def render_frame(self, i: int, rng: np.random.Generator, camera: bool = True) -> dict:
         stamp = int(self.stamps_ns[i])
         conditions = self.scenario.timeline(self.duration_s).at(stamp * 1e-9)
         cast = self.cast_at(stamp)
@@ -71,7 +71,7 @@ class World:
         points, times = self.lidar.scan(cast, column_poses, conditions, rng)
         T_world_lidar = self.T_world_lidar(np.array([stamp]))[0]
         T_world_cam = T_world_lidar @ geometry.inverse(T_CAM0_VELO)
-        image, depth = self.camera.render(cast, T_world_cam, conditions, rng, self.street_lights)
+        image, depth = self.camera.render(cast, T_world_cam, conditions, rng, self.street_lights) if camera else (None, None)
         return {"stamp_ns": stamp, "points": points, "point_times_s": times, "image": image, "depth": depth, "conditions": conditions, "T_world_lidar": T_world_lidar, "T_world_cam": T_world_cam}
 
 
@@ -127,20 +127,23 @@ def frame_rng(seed: int, i: int) -> np.random.Generator:
     return np.random.default_rng([seed, 2, i])
 
 
-def _render_and_encode(args: tuple[int, int]) -> tuple[int, bytes, bytes, np.ndarray, dict]:
-    i, seed = args
-    frame = _WORLD.render_frame(i, frame_rng(seed, i))
-    ok, png = cv2.imencode(".png", cv2.cvtColor(frame["image"], cv2.COLOR_RGB2BGR))
-    if not ok:
-        raise RuntimeError(f"PNG encoding failed for frame {i}")
-    return i, frame["points"].astype("<f4").tobytes(), png.tobytes(), frame["T_world_lidar"], frame["conditions"].as_dict()
+def _render_and_encode(args: tuple[int, int, bool]) -> tuple[int, bytes, bytes | None, np.ndarray, dict]:
+    i, seed, camera = args
+    frame = _WORLD.render_frame(i, frame_rng(seed, i), camera)
+    png = None
+    if camera:
+        ok, encoded = cv2.imencode(".png", cv2.cvtColor(frame["image"], cv2.COLOR_RGB2BGR))
+        if not ok:
+            raise RuntimeError(f"PNG encoding failed for frame {i}")
+        png = encoded.tobytes()
+    return i, frame["points"].astype("<f4").tobytes(), png, frame["T_world_lidar"], frame["conditions"].as_dict()
 
 
-def _rendered_frames(world: World, frames: int, seed: int, workers: int):
+def _rendered_frames(world: World, frames: int, seed: int, workers: int, camera: bool):
     """Frames in order, rendered by `workers` forked processes (or in this one)."""
     global _WORLD
     _WORLD = world
-    jobs = [(i, seed) for i in range(frames)]
+    jobs = [(i, seed, camera) for i in range(frames)]
     if workers <= 1:
         yield from map(_render_and_encode, jobs)
         return
@@ -152,9 +155,10 @@ def _rendered_frames(world: World, frames: int, seed: int, workers: int):
 
 def simulate(
     scenario: Scenario, frames: int, seed: int, out_dir: Path, progress: Callable[[int], None] | None = None,
-    lidar_columns: int = 1024, workers: int = 2,
+    lidar_columns: int = 1024, workers: int = 2, camera: bool = True,
 ) -> Path:
-    """Render `frames` frames of `scenario` into out_dir (replaced if it exists)."""
+    """Render `frames` frames of `scenario` into out_dir (replaced if it exists); without
+    `camera` the drive has no image_2/ (a LiDAR + IMU dataset)."""
     if frames < 2:
         raise ValueError("a drive needs at least 2 frames")
     out_dir = Path(out_dir)
@@ -162,14 +166,16 @@ def simulate(
     if tmp.exists():
         shutil.rmtree(tmp)
     (tmp / "velodyne").mkdir(parents=True)
-    (tmp / "image_2").mkdir()
+    if camera:
+        (tmp / "image_2").mkdir()
     world = build_world(scenario, frames, seed, lidar_columns)
     T_cam0_velo = T_CAM0_VELO
     poses_lines = []
     timeline = []
-    for i, points_bytes, png_bytes, T_world_lidar, conditions in _rendered_frames(world, frames, seed, workers):
+    for i, points_bytes, png_bytes, T_world_lidar, conditions in _rendered_frames(world, frames, seed, workers, camera):
         (tmp / "velodyne" / f"{i:06d}.bin").write_bytes(points_bytes)
-        (tmp / "image_2" / f"{i:06d}.png").write_bytes(png_bytes)
+        if png_bytes is not None:
+            (tmp / "image_2" / f"{i:06d}.png").write_bytes(png_bytes)
         # KITTI ground truth: T_w_cam0 with the world at cam0 of frame 0.
         if i == 0:
             T_w0_world = T_cam0_velo @ geometry.inverse(T_world_lidar)
