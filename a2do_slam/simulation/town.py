@@ -51,7 +51,7 @@ class TownStyle:
 STYLES = {
     "downtown": TownStyle("downtown", (4, 4), 90.0, 6.0, 3.5, (12.0, 45.0), (8.0, 22.0), (0.0, 1.5), 0.05, 0.0, 22.0, 0.5),
     "suburb": TownStyle("suburb", (4, 3), 120.0, 5.0, 2.5, (5.0, 9.0), (9.0, 16.0), (5.0, 12.0), 0.35, 9.0, 35.0, 0.3),
-    "highway": TownStyle("highway", (3, 2), 260.0, 8.0, 1.5, (6.0, 14.0), (20.0, 60.0), (10.0, 30.0), 0.45, 11.0, 30.0, 0.05, guardrail=True),
+    "highway": TownStyle("highway", (3, 2), 260.0, 8.0, 1.5, (6.0, 14.0), (20.0, 60.0), (6.0, 20.0), 0.3, 8.0, 25.0, 0.05, guardrail=True),
 }
 
 
@@ -245,6 +245,16 @@ def generate_town(style_name: str, seed: int, roughness_m: float = 0.03) -> Town
                         p = rail + direction * s + outward * 1.0
                         builder.box((p[0], p[1], 2.5), (0.4, 0.4, 5.0), "pole")
                         builder.box((p[0], p[1], 5.5), (2.5 if abs(direction[0]) > 0 else 0.2, 0.2 if abs(direction[0]) > 0 else 2.5, 1.2), "facade")
+                    # Noise barriers: wall panels of varying height with gaps, a few metres back.
+                    s = rng.uniform(0, 20)
+                    while s < length - 10:
+                        panel = rng.uniform(10, 40)
+                        if rng.random() < 0.6:
+                            c = rail + direction * (s + panel / 2) + outward * 3.0
+                            h = rng.uniform(2.0, 4.0)
+                            along = min(panel, length - s)
+                            builder.box((c[0], c[1], h / 2), (along if abs(direction[0]) > 0 else 0.3, 0.3 if abs(direction[0]) > 0 else along, h), "facade")
+                        s += panel + rng.uniform(3, 15)
                 # Parked cars in the lane next to the curb.
                 lane = start - outward * (sw + 1.1)
                 for s in np.arange(rng.uniform(5, 12), length - 5, 7.0):
