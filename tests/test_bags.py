@@ -143,3 +143,24 @@ def test_convert_cli(euroc_micro, tmp_path):
     assert r.returncode == 0 and '"frames": 95' in r.stdout
     r = subprocess.run([sys.executable, "-m", "a2do_slam.cli", "convert", str(euroc_micro), "--out", str(out)], capture_output=True, text=True)
     assert r.returncode == 2 and "already exists" in r.stderr
+
+
+def test_truncated_ros1_bag_is_read_sequentially(tmp_path, caplog):
+    rng = np.random.default_rng(3)
+    path = tmp_path / "full.bag"
+    with BagWriter(path, ros1=True) as w:
+        for k in range(20):
+            s = 1_000_000_000 + k * 100_000_000
+            w.write("/points", "sensor_msgs/msg/PointCloud2", s, w.factory.pointcloud2(s, rng.uniform(-10, 10, (20000, 4)).astype(np.float32)))
+    data = path.read_bytes()
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    with caplog.at_level(logging.WARNING):
+        seq = open_sequence(cut, DatasetConfig())
+    full = open_sequence(path, DatasetConfig())
+    assert 1 <= len(seq) < len(full)
+    for i in range(len(seq)):
+        np.testing.assert_array_equal(seq[i].points, full[i].points)
+    messages = [r.getMessage() for r in caplog.records]
+    assert any("index is missing or damaged" in m for m in messages)
+    assert any(f"read {len(seq)} messages sequentially" in m for m in messages)

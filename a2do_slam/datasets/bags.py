@@ -74,11 +74,46 @@ class _Messages:
             if _is_plain_mcap(path):
                 for topic, msgtype, _, _ in self._iter_mcap(path, None, decode=False):
                     out[topic] = msgtype
+            elif self._ros1_unindexed(path):
+                for topic, msgtype, _, _ in self._iter_ros1_scan(path, None, decode=False):
+                    out[topic] = msgtype
             else:
                 with self._any_reader(path) as reader:
                     for c in reader.connections:
                         out[c.topic] = normalize_type(c.msgtype)
         return out
+
+    def _ros1_unindexed(self, path: Path) -> bool:
+        """A ROS 1 bag whose index cannot be read (cut off before it was closed)."""
+        if not (path.is_file() and path.suffix == ".bag"):
+            return False
+        try:
+            with self._any_reader(path):
+                return False
+        except Exception:
+            log.warning("%s: the bag's index is missing or damaged; reading it sequentially", path)
+            return True
+
+    @staticmethod
+    def _iter_ros1_scan(path: Path, topics, decode: bool = True):
+        from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+        from a2do_slam.datasets.rosbag1_scan import scan_ros1_bag
+
+        store = get_typestore(Stores.ROS1_NOETIC)
+        count = 0
+        for topic, msgtype, msgdef, t, raw in scan_ros1_bag(path):
+            if topics is not None and topic not in topics:
+                continue
+            name = normalize_type(msgtype)
+            msg = None
+            if decode:
+                if name not in store.types:
+                    store.register(get_types_from_msg(msgdef, name))
+                msg = store.deserialize_ros1(raw, name)
+            count += 1
+            yield topic, name, int(t), msg
+        log.warning("%s: read %d messages sequentially up to where the file is cut", path, count)
 
     @staticmethod
     def _any_reader(path: Path):
@@ -115,6 +150,9 @@ class _Messages:
         for path in self.paths:
             if _is_plain_mcap(path):
                 yield from self._iter_mcap(path, list(topics))
+                continue
+            if self._ros1_unindexed(path):
+                yield from self._iter_ros1_scan(path, topics)
                 continue
             count = 0
             try:
