@@ -126,7 +126,8 @@ def read_trajectory(path: Path | str, fmt: str = "auto", times_path: Path | str 
     return traj
 
 
-def _atomic_write(path: Path, text: str) -> None:
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write text so that the file is either complete or absent."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
@@ -166,4 +167,4 @@ def write_trajectory(path: Path | str, traj: Trajectory, fmt: str) -> None:
     else:
         raise ValueError(f"unknown trajectory format {fmt!r}; expected one of {FORMATS}")
     header = "# timestamp tx ty tz qx qy qz qw\n" if fmt == "tum" else ""
-    _atomic_write(Path(path), header + "\n".join(lines) + "\n")
+    atomic_write_text(Path(path), header + "\n".join(lines) + "\n")

@@ -301,12 +301,8 @@ class Smoother:
     # --- outputs ------------------------------------------------------------------------------
 
     def _read_state(self, k: int, stamp_ns: int) -> SmootherState:
-        pose = self.isam.calculateEstimatePose3(X(k)).matrix()
-        state = SmootherState(k, int(stamp_ns), pose)
-        if self.use_imu:
-            state.velocity_world_m_s = np.asarray(self.isam.calculateEstimateVector(V(k)))
-            bias = self.isam.calculateEstimateConstantBias(B(k))
-            state.bias_accel_m_s2, state.bias_gyro_rad_s = bias.accelerometer(), bias.gyroscope()
+        state = self._estimate(k, stamp_ns)
+        pose = state.T_world_body
         self._last_motion = geometry.inverse(self._last.T_world_body) @ pose if self._last is not None and k > 0 else np.eye(4)
         if not np.all(np.isfinite(pose)):
             raise FloatingPointError(f"smoother produced a non-finite pose at keyframe {k}")
@@ -314,8 +310,11 @@ class Smoother:
 
     def state_at(self, k: int) -> SmootherState:
         """The smoothed state of a keyframe still in the live graph."""
+        return self._estimate(k, self.stamps_ns[k])
+
+    def _estimate(self, k: int, stamp_ns: int) -> SmootherState:
         pose = self.isam.calculateEstimatePose3(X(k)).matrix()
-        state = SmootherState(k, self.stamps_ns[k], pose)
+        state = SmootherState(k, int(stamp_ns), pose)
         if self.use_imu:
             state.velocity_world_m_s = np.asarray(self.isam.calculateEstimateVector(V(k)))
             bias = self.isam.calculateEstimateConstantBias(B(k))

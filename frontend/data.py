@@ -15,7 +15,7 @@ from torch.utils.data import Dataset
 from a2do_slam import geometry
 from a2do_slam.types import Sequence
 from frontend.model import A2doConfig
-from frontend.projection import ProjectionConfig, imu_tensor, lidar_tensor, rgb_tensor
+from frontend.projection import ProjectionConfig, frame_inputs
 
 log = logging.getLogger(__name__)
 
@@ -50,16 +50,12 @@ def prepare_sequence(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Pat
     cols = {k: [] for k in ("vertex", "normal", "rgb", "imu", "present")}
     prev_stamp = None
     for frame in seq.frames:
-        v, n, has_l = lidar_tensor(frame.points, proj)
-        rgb, has_v = rgb_tensor(frame.image, *cfg.rgb_hw)
-        t0 = prev_stamp if prev_stamp is not None else frame.stamp_ns - 100_000_000
-        imu, has_i = imu_tensor(frame.imu.stamps_ns, frame.imu.gyro_rad_s, frame.imu.accel_m_s2, t0, frame.stamp_ns, cfg.imu_samples)
+        x = frame_inputs(frame, prev_stamp, proj, cfg.rgb_hw, cfg.imu_samples)
         prev_stamp = frame.stamp_ns
-        cols["vertex"].append(v.half())
-        cols["normal"].append(n.half())
-        cols["rgb"].append(rgb.half())
-        cols["imu"].append(imu)
-        cols["present"].append(torch.tensor([has_l, has_v, has_i], dtype=torch.float32))
+        for k in ("vertex", "normal", "rgb"):
+            cols[k].append(x[k].half())  # half precision keeps the cache small
+        cols["imu"].append(x["imu"])
+        cols["present"].append(x["present"])
     data = {k: torch.stack(v) for k, v in cols.items()}
     data["motion"] = torch.from_numpy(true_relative_motions(seq))
     if path is not None:

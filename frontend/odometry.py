@@ -12,7 +12,7 @@ import torch
 from a2do_slam import geometry
 from a2do_slam.types import Frame, Motion
 from frontend.model import MODALITIES, A2do
-from frontend.projection import ProjectionConfig, imu_tensor, lidar_tensor, rgb_tensor
+from frontend.projection import ProjectionConfig, frame_inputs
 
 SOURCE_NAME = "learned"
 
@@ -40,17 +40,10 @@ class A2doOdometry:
     def reset(self) -> None:
         self._prev, self._prev_stamp_ns, self._state = None, None, None
 
-    def _inputs(self, frame: Frame) -> dict:
-        c = self.model.config
-        vertex, normal, has_lidar = lidar_tensor(frame.points, self.projection)
-        rgb, has_image = rgb_tensor(frame.image, *c.rgb_hw)
-        t0 = self._prev_stamp_ns if self._prev_stamp_ns is not None else frame.stamp_ns - 100_000_000
-        imu, has_imu = imu_tensor(frame.imu.stamps_ns, frame.imu.gyro_rad_s, frame.imu.accel_m_s2, t0, frame.stamp_ns, c.imu_samples)
-        return {"vertex": vertex, "normal": normal, "rgb": rgb, "imu": imu, "present": torch.tensor([has_lidar, has_image, has_imu], dtype=torch.float32)}
-
     @torch.no_grad()
     def step(self, frame: Frame) -> Motion | None:
-        current = self._inputs(frame)
+        c = self.model.config
+        current = frame_inputs(frame, self._prev_stamp_ns, self.projection, c.rgb_hw, c.imu_samples)
         prev, self._prev = self._prev, current
         self._prev_stamp_ns = int(frame.stamp_ns)
         if prev is None:

@@ -101,3 +101,13 @@ def imu_tensor(stamps_ns: np.ndarray, gyro: np.ndarray, accel: np.ndarray, t0_ns
     g = np.stack([np.interp(t, s, gyro[:, k]) for k in range(3)], axis=1) / IMU_GYRO_SCALE_RAD_S
     a = np.stack([np.interp(t, s, accel[:, k]) for k in range(3)], axis=1) / IMU_ACCEL_SCALE_M_S2
     return torch.from_numpy(np.concatenate([g, a], axis=1).astype(np.float32)), True
+
+
+def frame_inputs(frame, prev_stamp_ns: int | None, lidar: ProjectionConfig, rgb_hw: tuple[int, int], imu_samples: int) -> dict[str, torch.Tensor]:
+    """One frame's network inputs: vertex, normal (3, H, W), rgb (3, h, w), imu (S, 6) over
+    (prev_stamp, stamp] (the 0.1 s before a first frame), and present (3,) for lidar/visual/imu."""
+    vertex, normal, has_lidar = lidar_tensor(frame.points, lidar)
+    rgb, has_image = rgb_tensor(frame.image, *rgb_hw)
+    t0 = prev_stamp_ns if prev_stamp_ns is not None else frame.stamp_ns - 100_000_000
+    imu, has_imu = imu_tensor(frame.imu.stamps_ns, frame.imu.gyro_rad_s, frame.imu.accel_m_s2, t0, frame.stamp_ns, imu_samples)
+    return {"vertex": vertex, "normal": normal, "rgb": rgb, "imu": imu, "present": torch.tensor([has_lidar, has_image, has_imu], dtype=torch.float32)}
