@@ -57,8 +57,18 @@ def info(
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
-    """Summarise a dataset: frames, sensors, image size, points per scan, IMU rate, ground truth."""
+    """Summarise a dataset (frames, sensors, image size, points per scan, IMU rate, ground truth)
+    or a run's recording (run.mcap: topics, message counts, metadata)."""
     _setup_logging(verbose)
+    if path.suffix == ".mcap" and path.is_file() and _is_run_recording(path):
+        from a2do_slam.recording_reader import format_recording_summary, summarize_recording
+
+        try:
+            summary = summarize_recording(path)
+        except A2doError as err:
+            _fail(str(err))
+        typer.echo(json.dumps(summary, indent=2) if as_json else format_recording_summary(summary))
+        return
     from a2do_slam.datasets import open_sequence
     from a2do_slam.info import format_summary, summarize_sequence
 
@@ -68,6 +78,12 @@ def info(
     except A2doError as err:
         _fail(str(err))
     typer.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
+
+
+def _is_run_recording(path: Path) -> bool:
+    """A recording written by `a2do-slam run` (its header names this library), not a ROS bag."""
+    head = path.read_bytes()[:64]
+    return b"a2do-slam" in head
 
 
 @app.command()
@@ -128,21 +144,25 @@ def simulate(
     frames: int = typer.Option(300, help="Frames at 10 Hz."),
     seed: int = typer.Option(0, help="Random seed: the same seed gives the same bytes."),
     out: Optional[Path] = typer.Option(None, help="Output folder (KITTI odometry layout + imu.csv)."),
+    suite: Optional[str] = typer.Option(None, help="Render a named set of drives into OUT/<scenario>: training, validation, heldout."),
     list_: bool = typer.Option(False, "--list", help="List the scenario presets and exit."),
     preview: Optional[Path] = typer.Option(None, help="Write a contact sheet PNG of every condition instead."),
     workers: int = typer.Option(2, help="Processes rendering frames in parallel (the bytes do not depend on it)."),
     camera: bool = typer.Option(True, "--camera/--no-camera", help="Render the camera too (off: LiDAR + IMU only)."),
+    camera_scale: float = typer.Option(1.0, help="Render a smaller image, same field of view (0.5: 620x188)."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
     """Render a simulated drive (LiDAR, camera, IMU, ground truth) with degradations."""
     _setup_logging(verbose)
-    from a2do_slam.simulation.scenarios import HELD_OUT_TOWN, SCENARIOS
+    from a2do_slam.simulation.scenarios import HELD_OUT_TOWN, SCENARIOS, SUITES
 
     if list_:
         for name, sc in SCENARIOS.items():
             held = " (held out)" if sc.town == HELD_OUT_TOWN else ""
             typer.echo(f"{name:36s} {sc.style:9s} {'dynamic' if sc.dynamic else 'static':8s} {sc.weather}{held}")
         return
+    if suite is not None and suite not in SUITES:
+        _fail(f"unknown suite '{suite}'; choose one of {', '.join(SUITES)}")
     if scenario not in SCENARIOS:
         _fail(f"unknown scenario '{scenario}'; `a2do-slam simulate --list` shows the presets")
     if preview is not None:
@@ -155,13 +175,21 @@ def simulate(
         _fail("--out is required to simulate a drive")
     if frames < 2:
         _fail(f"--frames must be at least 2, got {frames}")
+    if not 0.05 <= camera_scale <= 1.0:
+        _fail(f"--camera-scale must be in [0.05, 1], got {camera_scale}")
     from tqdm import tqdm
 
     from a2do_slam.simulation.writer import simulate as run_simulation
 
-    with tqdm(total=frames, desc=f"simulate {scenario}", unit="frame") as bar:
-        path = run_simulation(SCENARIOS[scenario], frames, seed, out, progress=bar.update, workers=workers, camera=camera)
-    typer.echo(f"wrote {frames} frames to {path}")
+    # A suite gives each drive its own seed (seed + position), so routes differ between drives.
+    jobs = [(name, seed + k, out / name) for k, name in enumerate(SUITES[suite])] if suite else [(scenario, seed, out)]
+    for name, drive_seed, drive_out in jobs:
+        if suite and (drive_out / "scenario.json").is_file():
+            typer.echo(f"{drive_out} exists, kept")
+            continue
+        with tqdm(total=frames, desc=f"simulate {name}", unit="frame") as bar:
+            path = run_simulation(SCENARIOS[name], frames, drive_seed, drive_out, progress=bar.update, workers=workers, camera=camera, camera_scale=camera_scale)
+        typer.echo(f"wrote {frames} frames to {path}")
 
 
 @app.command("train")
@@ -225,10 +253,91 @@ def convert(
     typer.echo(f"wrote {len(seq)} frames to {out}")
 
 
+def _run_with_progress(data: Path, resolved, out: Path, sequence=None):
+    from tqdm import tqdm
+
+    from a2do_slam.pipeline import run as run_pipeline
+
+    total = None
+    if sequence is not None:
+        total = len(sequence) if resolved.dataset.max_frames is None else min(len(sequence), resolved.dataset.max_frames)
+    with tqdm(total=total, desc=f"run {resolved.run.mode}", unit="frame") as bar:
+
+        def progress(n: int, info: dict) -> None:
+            bar.update(n)
+            bar.set_postfix({k: f"{v:.2f}" for k, v in info.items()})
+
+        return run_pipeline(data, resolved, out, progress=progress, sequence=sequence)
+
+
+def _print_run(summary) -> None:
+    typer.echo(f"{summary.frames} frames in {summary.wall_s:.1f} s ({summary.timing['fps']:.1f} frames/s), {summary.skipped_frames} skipped")
+    if summary.metrics:
+        for name, m in summary.metrics["sources"].items():
+            if "error" in m:
+                typer.echo(f"  {name:8s} {m['error']}")
+                continue
+            t_rel = "n/a (path under 100 m)" if m["t_rel_pct"] is None else f"{m['t_rel_pct']:.2f} %  r_rel {m['r_rel_deg_per_100m']:.2f} deg/100m"
+            typer.echo(f"  {name:8s} APE {m['ape_rmse_m']:.3f} m  t_rel {t_rel}")
+    typer.echo(f"results: {summary.out_dir}")
+
+
 @app.command()
-def demo() -> None:
-    """The built-in demo: simulate a drive and run hybrid SLAM on it (not built yet)."""
-    typer.echo("a2do-slam demo: not yet built (it needs the simulator and the run pipeline).")
+def run(
+    data: Path = typer.Argument(..., help="A dataset (simulated drive, KITTI sequence, EuRoC, bag or MCAP)."),
+    out: Path = typer.Option(..., "--out", help="Run folder for trajectories, run.mcap, map.ply, metrics and timing."),
+    config: Optional[Path] = typer.Option(None, "--config", help="YAML overrides of the defaults."),
+    set_: list[str] = typer.Option([], "--set", help="key=value override, repeatable (e.g. run.mode=icp)."),
+    verbose: bool = typer.Option(False, "--verbose", "-v"),
+) -> None:
+    """Streaming hybrid SLAM over a dataset in the configured mode."""
+    _setup_logging(verbose)
+    from a2do_slam.config import load_config
+    from a2do_slam.datasets import open_sequence
+
+    try:
+        resolved = load_config(config, set_)
+        sequence = open_sequence(data, resolved.dataset)
+        summary = _run_with_progress(data, resolved, out, sequence)
+    except A2doError as err:
+        _fail(str(err))
+    _print_run(summary)
+
+
+@app.command()
+def demo(
+    frames: int = typer.Option(300, help="Frames of the built-in drive (10 Hz)."),
+    out: Path = typer.Option(Path("runs/demo"), help="Run folder."),
+    data_dir: Path = typer.Option(Path("data/demo"), help="Where the simulated drive is cached."),
+    verbose: bool = typer.Option(False, "--verbose", "-v"),
+) -> None:
+    """The built-in demo: a held-out-town drive into fog, run in the default hybrid mode."""
+    _setup_logging(verbose)
+    from tqdm import tqdm
+
+    from a2do_slam.config import Config
+    from a2do_slam.datasets import open_sequence
+    from a2do_slam.plots import plot_run
+    from a2do_slam.simulation.scenarios import SCENARIOS
+    from a2do_slam.simulation.writer import simulate as run_simulation
+
+    drive = data_dir / f"demo-{frames}"
+    if not (drive / "scenario.json").is_file():
+        with tqdm(total=frames, desc="simulate demo drive", unit="frame") as bar:
+            run_simulation(SCENARIOS["demo"], frames, 0, drive, progress=bar.update)
+    else:
+        typer.echo(f"simulated drive: {drive} (cached)")
+    try:
+        resolved = Config()
+        summary = _run_with_progress(drive, resolved, out, open_sequence(drive, resolved.dataset))
+        plots = plot_run(out)
+    except A2doError as err:
+        _fail(str(err))
+    _print_run(summary)
+    typer.echo(f"report:  {out / 'metrics.json'}  {out / 'timing.json'}")
+    typer.echo(f"MCAP:    {out / 'run.mcap'}  (open it in Foxglove)")
+    typer.echo(f"map:     {out / 'map.ply'}")
+    typer.echo("plots:   " + "  ".join(str(p) for p in plots))
 
 
 def main() -> None:

@@ -136,8 +136,30 @@ class TrainingConfig(Section):
     device: str = "cpu"
 
 
+class RunConfig(Section):
+    """`a2do-slam run`: which sources feed the smoother, the model, and what is recorded.
+
+    Modes: learned (the network alone), icp (KISS-ICP alone), imu_learned (IMU + network),
+    imu_learned_icp (IMU + network + KISS-ICP, cross-checked; the default).
+    """
+
+    mode: Literal["learned", "icp", "imu_learned", "imu_learned_icp"] = "imu_learned_icp"
+    checkpoint: str | None = None  # None: the shipped compact LVIO model
+    device: str = "cpu"
+    record_mcap: bool = True
+    record_lidar_every: int = 1
+    record_lidar_max_points: int = 20000
+    record_image_every: int = 1
+    mcap_chunk_bytes: int = 262144
+    map_voxel_m: float = 0.5
+    map_scan_voxel_m: float = 0.5  # each keyframe's scan is kept downsampled to this
+    map_max_range_m: float = 60.0
+    write_map: bool = True
+
+
 class Config(Section):
     dataset: DatasetConfig = DatasetConfig()
+    run: RunConfig = RunConfig()
     training: TrainingConfig = TrainingConfig()
     evaluation: EvaluationConfig = EvaluationConfig()
     smoother: SmootherConfig = SmootherConfig()

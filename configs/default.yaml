@@ -1,5 +1,3 @@
-# Every default, written out (`a2do-slam dump-config` prints the same). Override any key in a file
-# of your own and pass it with --config, or with --set section.key=value.
 dataset:
   kind: auto
   calib_file: null
@@ -14,6 +12,19 @@ dataset:
   gt_topic: null
   use_record_time: false
   point_time_unit: auto
+run:
+  mode: imu_learned_icp
+  checkpoint: null
+  device: cpu
+  record_mcap: true
+  record_lidar_every: 1
+  record_lidar_max_points: 20000
+  record_image_every: 1
+  mcap_chunk_bytes: 262144
+  map_voxel_m: 0.5
+  map_scan_voxel_m: 0.5
+  map_max_range_m: 60.0
+  write_map: true
 training:
   train_sequences: []
   val_sequences: []

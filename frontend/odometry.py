@@ -37,6 +37,11 @@ class A2doOdometry:
         model, blob = load_checkpoint(path, device)
         return cls(model, blob.get("covariance_scale", 1.0), device)
 
+    @property
+    def last_stamp_ns(self) -> int | None:
+        """The stamp of the last frame seen (the start of the next motion)."""
+        return self._prev_stamp_ns
+
     def reset(self) -> None:
         self._prev, self._prev_stamp_ns, self._state = None, None, None
 

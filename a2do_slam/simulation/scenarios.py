@@ -65,6 +65,15 @@ def _build() -> dict[str, Scenario]:
 
 SCENARIOS = _build()
 
+# Named sets of drives: the training set (every training town in every condition), a validation
+# set (one training-town drive per condition, rendered with another seed) and the held-out town.
+_CONDITIONS = [(d, w) for d in ("static", "dynamic") for w in WEATHERS]
+SUITES = {
+    "training": [f"{t}_{d}_{w}" for t in TRAINING_TOWNS for d, w in _CONDITIONS],
+    "validation": [f"{t}_{d}_{w}" for t, (d, w) in zip(("Town01", "Town02", "Town04", "Town07", "Town03", "Town06"), _CONDITIONS)],
+    "heldout": [f"{HELD_OUT_TOWN}_{d}_{w}" for d, w in _CONDITIONS],
+}
+
 
 def get_scenario(name: str) -> Scenario:
     if name not in SCENARIOS:

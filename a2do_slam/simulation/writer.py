@@ -75,7 +75,19 @@ class World:
         return {"stamp_ns": stamp, "points": points, "point_times_s": times, "image": image, "depth": depth, "conditions": conditions, "T_world_lidar": T_world_lidar, "T_world_cam": T_world_cam}
 
 
-def build_world(scenario: Scenario, frames: int, seed: int, lidar_columns: int = 1024) -> World:
+def scaled_camera(scale: float) -> CameraIntrinsics:
+    """The KITTI-like camera with its image size and focal lengths scaled (same field of view)."""
+    if not 0.05 <= scale <= 1.0:
+        raise ValueError(f"camera scale must be in [0.05, 1], got {scale}")
+    c = KITTI_LIKE_CAMERA
+    if scale == 1.0:
+        return c
+    w, h = int(round(c.width * scale)), int(round(c.height * scale))
+    sx, sy = w / c.width, h / c.height
+    return CameraIntrinsics(fx=c.fx * sx, fy=c.fy * sy, cx=c.cx * sx, cy=c.cy * sy, width=w, height=h)
+
+
+def build_world(scenario: Scenario, frames: int, seed: int, lidar_columns: int = 1024, camera_scale: float = 1.0) -> World:
     rng = np.random.default_rng(seed)
     town = generate_town(scenario.style, scenario.town_seed)
     duration_s = (frames - 1) / FRAME_RATE_HZ
@@ -90,7 +102,7 @@ def build_world(scenario: Scenario, frames: int, seed: int, lidar_columns: int =
     street_lights = street_light_positions(town)
     return World(
         scenario, town, Scene(town.triangles, town.face_material, town.face_object), drive, traffic,
-        LidarSimulator(LidarModel(), lidar_columns, seed=seed), CameraSimulator(KITTI_LIKE_CAMERA, seed=seed),
+        LidarSimulator(LidarModel(), lidar_columns, seed=seed), CameraSimulator(scaled_camera(camera_scale), seed=seed),
         duration_s, stamps_ns, street_lights,
     )
 
@@ -108,8 +120,8 @@ def street_light_positions(town: Town) -> np.ndarray:
     return np.array(lamps)
 
 
-def _calib_text() -> str:
-    K = KITTI_LIKE_CAMERA.K
+def _calib_text(camera: CameraIntrinsics) -> str:
+    K = camera.K
     lines = []
     for name, baseline in (("P0", 0.0), ("P1", -STEREO_BASELINE_M), ("P2", 0.0), ("P3", -STEREO_BASELINE_M)):
         P = np.hstack([K, K @ np.array([[baseline], [0.0], [0.0]])])
@@ -155,10 +167,11 @@ def _rendered_frames(world: World, frames: int, seed: int, workers: int, camera:
 
 def simulate(
     scenario: Scenario, frames: int, seed: int, out_dir: Path, progress: Callable[[int], None] | None = None,
-    lidar_columns: int = 1024, workers: int = 2, camera: bool = True,
+    lidar_columns: int = 1024, workers: int = 2, camera: bool = True, camera_scale: float = 1.0,
 ) -> Path:
     """Render `frames` frames of `scenario` into out_dir (replaced if it exists); without
-    `camera` the drive has no image_2/ (a LiDAR + IMU dataset)."""
+    `camera` the drive has no image_2/ (a LiDAR + IMU dataset); `camera_scale` < 1 renders a
+    smaller image with the same field of view (the calibration says so)."""
     if frames < 2:
         raise ValueError("a drive needs at least 2 frames")
     out_dir = Path(out_dir)
@@ -168,7 +181,7 @@ def simulate(
     (tmp / "velodyne").mkdir(parents=True)
     if camera:
         (tmp / "image_2").mkdir()
-    world = build_world(scenario, frames, seed, lidar_columns)
+    world = build_world(scenario, frames, seed, lidar_columns, camera_scale)
     T_cam0_velo = T_CAM0_VELO
     poses_lines = []
     timeline = []
@@ -186,7 +199,7 @@ def simulate(
             progress(1)
     (tmp / "times.txt").write_text("".join(f"{s / 1e9:.6f}\n" for s in world.stamps_ns))
     (tmp / "poses.txt").write_text("\n".join(poses_lines) + "\n")
-    (tmp / "calib.txt").write_text(_calib_text())
+    (tmp / "calib.txt").write_text(_calib_text(world.camera.intrinsics))
     # The IMU, in the same clock: from 0.1 s before the first frame is not needed; frame 0 = t 0.
     imu, bias_gyro, bias_accel = world.drive.imu(IMU_RATE_HZ, default_T_body_imu(), ImuNoise(), np.random.default_rng(seed + 3))
     write_imu_csv(tmp / "imu.csv", imu)
@@ -201,6 +214,7 @@ def simulate(
         "frame_rate_hz": FRAME_RATE_HZ,
         "imu_rate_hz": IMU_RATE_HZ,
         "lidar_columns": lidar_columns,
+        "camera_size": [world.camera.intrinsics.width, world.camera.intrinsics.height] if camera else None,
         "path_length_m": world.drive.poses(world.stamps_ns).path_length_m,
         "timeline": world.scenario.timeline(world.duration_s).as_dict(),
         "conditions_per_frame": timeline,

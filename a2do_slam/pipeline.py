@@ -1,0 +1,289 @@
+"""The runner: iterate a sequence through the SLAM step, time it, and write the results.
+
+RUN_DIR gets config.yaml (resolved, written first), run.log, trajectory.kitti.txt and
+trajectory.tum.txt (fused), trajectory_<source>.{kitti,tum}.txt per source, run.mcap, map.ply,
+metrics.json (when there is ground truth) and timing.json. Trajectory lines are appended and
+flushed frame by frame, so a run killed midway leaves every frame it finished; at the end the
+fused files are rewritten with the smoothed trajectory.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import platform
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from a2do_slam import __version__, geometry
+from a2do_slam.config import Config, dump_config
+from a2do_slam.datasets.registry import open_sequence
+from a2do_slam.errors import ConfigError, DataError, EvaluationError
+from a2do_slam.metrics import evaluate
+from a2do_slam.pointcloud_io import write_ply
+from a2do_slam.recording import McapRecorder, NullRecorder
+from a2do_slam.report import write_json
+from a2do_slam.slam import MODE_SOURCES, MODE_USES_IMU, STAGES, SlamSystem
+from a2do_slam.trajectory import Trajectory
+from a2do_slam.trajectory_io import format_kitti_line, format_tum_line, read_trajectory, write_trajectory
+from a2do_slam.types import Sequence
+
+log = logging.getLogger(__name__)
+
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent / "frontend" / "models" / "a2do_compact_lvio.pt"
+
+
+@dataclass
+class RunSummary:
+    out_dir: Path
+    frames: int
+    skipped_frames: int
+    wall_s: float
+    metrics: dict | None
+    timing: dict
+
+
+class _TrajectoryFiles:
+    """KITTI and TUM files per source, one line appended (and flushed) per frame."""
+
+    def __init__(self, out_dir: Path, sources: list[str]):
+        self.files = {}
+        for source in sources:
+            stem = "trajectory" if source == "fused" else f"trajectory_{source}"
+            kitti = open(out_dir / f"{stem}.kitti.txt", "w", buffering=1)
+            tum = open(out_dir / f"{stem}.tum.txt", "w", buffering=1)
+            tum.write("# timestamp tx ty tz qx qy qz qw\n")
+            self.files[source] = (kitti, tum)
+
+    def append(self, stamp_ns: int, poses: dict[str, np.ndarray]) -> None:
+        for source, (kitti, tum) in self.files.items():
+            kitti.write(format_kitti_line(poses[source]) + "\n")
+            tum.write(format_tum_line(stamp_ns, poses[source]) + "\n")
+
+    def close(self) -> None:
+        for kitti, tum in self.files.values():
+            kitti.close()
+            tum.close()
+
+
+def checkpoint_path(config: Config) -> Path:
+    path = Path(config.run.checkpoint) if config.run.checkpoint else SHIPPED_CHECKPOINT
+    if not path.is_file():
+        raise ConfigError(f"run.checkpoint: {path} not found" + (" (the shipped model is missing; `make model` trains it)" if not config.run.checkpoint else ""))
+    return path
+
+
+def build_sources(sequence: Sequence, config: Config) -> list:
+    """The odometry sources the mode asks for, in step order (learned first)."""
+    sources = []
+    names = MODE_SOURCES[config.run.mode]
+    if "learned" in names:
+        from frontend.odometry import A2doOdometry
+
+        sources.append(A2doOdometry.from_checkpoint(checkpoint_path(config), device=config.run.device))
+    if "icp" in names and not sequence.has_lidar:
+        if names == ("icp",):
+            raise ConfigError(f"mode icp needs a LiDAR; {sequence.name} has none")
+        log.warning("%s has no LiDAR: mode %s runs without KISS-ICP", sequence.name, config.run.mode)
+    elif "icp" in names:
+        from backend.kiss_icp_source import KissIcpOdometry
+
+        sources.append(KissIcpOdometry(config.kiss_icp))
+    return sources
+
+
+def build_system(sequence: Sequence, config: Config, recorder) -> SlamSystem:
+    from backend.mapping import KeyframeMap
+    from backend.smoother import Smoother
+
+    smoother_config = config.smoother.model_copy(update={"use_imu": config.smoother.use_imu and MODE_USES_IMU[config.run.mode]})
+    if smoother_config.use_imu and (sequence.imu is None or len(sequence.imu) == 0):
+        log.warning("%s has no IMU: mode %s runs without it", sequence.name, config.run.mode)
+        smoother_config = smoother_config.model_copy(update={"use_imu": False})
+    smoother = Smoother(sequence.calibration, smoother_config, config.crosscheck)
+    keyframe_map = KeyframeMap(config.run.map_scan_voxel_m, config.run.map_max_range_m)
+    return SlamSystem(sequence.calibration, config, build_sources(sequence, config), smoother, keyframe_map, recorder)
+
+
+def _recorder(config: Config, out_dir: Path, sequence: Sequence):
+    if not config.run.record_mcap:
+        return NullRecorder()
+    from importlib.metadata import version
+
+    packages = ("numpy", "gtsam", "kiss-icp", "torch", "mcap")
+    metadata = {
+        "a2do_slam": {"version": __version__, "sequence": sequence.name, "mode": config.run.mode},
+        "versions": {"python": platform.python_version(), **{p: version(p) for p in packages}},
+        "config": {"yaml": dump_config(config)},
+    }
+    r = config.run
+    return McapRecorder(
+        out_dir / "run.mcap", metadata, r.mcap_chunk_bytes, r.record_lidar_every, r.record_lidar_max_points, r.record_image_every,
+        T_body_cam=sequence.calibration.T_body_cam, T_body_imu=sequence.calibration.T_body_imu,
+    )
+
+
+def _gt_poses(sequence: Sequence) -> np.ndarray | None:
+    gt = sequence.ground_truth
+    if gt is None:
+        return None
+    if gt.stamps_ns is not None and len(gt) >= 2:
+        return gt.interpolate(sequence.stamps_ns).poses_T_world_body
+    return gt.poses_T_world_body if len(gt) >= len(sequence) else None
+
+
+def _timing_summary(per_frame: list[dict[str, float]], wall_s: float) -> dict:
+    out = {"frames": len(per_frame), "wall_s": wall_s, "fps": len(per_frame) / wall_s if wall_s > 0 else None, "stages_ms": {}}
+    for stage in STAGES:
+        values = np.array([t[stage] for t in per_frame if stage in t]) * 1e3
+        if values.size:
+            out["stages_ms"][stage] = {"mean": float(values.mean()), "median": float(np.median(values)), "p99": float(np.percentile(values, 99)), "total_s": float(values.sum() / 1e3)}
+    totals = np.array([sum(t.values()) for t in per_frame]) * 1e3
+    if totals.size:
+        out["frame_ms"] = {"mean": float(totals.mean()), "median": float(np.median(totals)), "p99": float(np.percentile(totals, 99))}
+    return out
+
+
+def _attach_log(out_dir: Path) -> logging.Handler:
+    handler = logging.FileHandler(out_dir / "run.log")
+    handler.setLevel(logging.INFO)
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    root = logging.getLogger()
+    root.addHandler(handler)
+    if root.level > logging.INFO or root.level == logging.NOTSET:
+        root.setLevel(logging.INFO)
+        for h in root.handlers:
+            if h is not handler and h.level == logging.NOTSET:
+                h.setLevel(logging.WARNING)
+    return handler
+
+
+def run(
+    data: Path | str, config: Config, out_dir: Path | str,
+    progress: Callable[[int, dict], None] | None = None, sequence: Sequence | None = None,
+) -> RunSummary:
+    """Run the configured mode over the sequence at `data` and write RUN_DIR."""
+    out_dir = Path(out_dir)
+    sequence = sequence or open_sequence(data, config.dataset)
+    n_frames = len(sequence) if config.dataset.max_frames is None else min(len(sequence), config.dataset.max_frames)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "config.yaml").write_text(dump_config(config))
+    handler = _attach_log(out_dir)
+    log.info("run %s: %s, %d frames, mode %s", sequence.name, data, n_frames, config.run.mode)
+    recorder = _recorder(config, out_dir, sequence)
+    try:
+        system = build_system(sequence, config, recorder)
+        files = _TrajectoryFiles(out_dir, ["fused"] + [s.name for s in system.sources])
+        diagnostics = open(out_dir / "diagnostics.jsonl", "w", buffering=1)
+        gt_poses = _gt_poses(sequence)
+        per_frame, skipped = [], 0
+        t_start = time.perf_counter()
+        for i in range(n_frames):
+            # Read the frame; a frame that cannot be read is skipped with a warning.
+            t0 = time.perf_counter()
+            try:
+                frame = sequence[i]
+            except DataError as err:
+                log.warning("frame %d skipped: %s", i, err)
+                skipped += 1
+                continue
+            read_s = time.perf_counter() - t0
+            T_gt = gt_poses[i] if gt_poses is not None else None
+            result = system.step(frame, read_s, T_gt)
+            files.append(result.stamp_ns, result.poses)
+            diagnostics.write(json.dumps(_frame_diagnostics(result), default=float) + "\n")
+            per_frame.append(result.timing_s)
+            if progress is not None:
+                progress(1, _progress_info(system, result, T_gt, time.perf_counter() - t_start, len(per_frame)))
+        wall_s = time.perf_counter() - t_start
+        files.close()
+        diagnostics.close()
+        log.info("processed %d frames (%d skipped) in %.1f s", len(per_frame), skipped, wall_s)
+        trajectories = _finish(system, sequence, config, out_dir, recorder)
+        metrics = _metrics(trajectories, sequence, config, system)
+        if metrics is not None:
+            write_json(out_dir / "metrics.json", metrics)
+        timing = _timing_summary(per_frame, wall_s)
+        timing.update({"mode": config.run.mode, "sources": [s.name for s in system.sources], "model": _model_info(system)})
+        write_json(out_dir / "timing.json", timing)
+        return RunSummary(out_dir, len(per_frame), skipped, wall_s, metrics, timing)
+    finally:
+        recorder.close()
+        logging.getLogger().removeHandler(handler)
+        handler.close()
+
+
+def _frame_diagnostics(result) -> dict:
+    """One line of diagnostics.jsonl: the frame, the keep decisions, the cross-check, times."""
+    learned = result.motions.get("learned")
+    return {
+        "index": result.index, "stamp_ns": result.stamp_ns,
+        "sources": sorted(result.motions),
+        "learned": learned.diagnostics if learned is not None else None,
+        "sigmas": {name: np.sqrt(np.diag(m.covariance)).tolist() for name, m in result.motions.items()},
+        "crosscheck": result.crosscheck, "timing_s": result.timing_s, "events": result.events,
+    }
+
+
+def _progress_info(system: SlamSystem, result, T_gt, elapsed_s: float, frames: int) -> dict:
+    info = {"fps": frames / elapsed_s if elapsed_s > 0 else 0.0}
+    if T_gt is not None and system.T_world_gt is not None:
+        info["drift_m"] = float(np.linalg.norm(result.T_world_body[:3, 3] - (system.T_world_gt @ T_gt)[:3, 3]))
+    return info
+
+
+def _model_info(system: SlamSystem) -> dict | None:
+    for s in system.sources:
+        if s.name == "learned":
+            c = s.model.config
+            return {"size": c.size, "variant": c.variant, "ablation": c.ablation, "parameters": int(sum(p.numel() for p in s.model.parameters())), "device": str(s.device)}
+    return None
+
+
+def _finish(system: SlamSystem, sequence: Sequence, config: Config, out_dir: Path, recorder) -> dict[str, Trajectory]:
+    """Smoothed fused trajectory, per-source trajectories, the map; written and recorded."""
+    stamps = np.array(system.stamps_ns, dtype=np.int64)
+    indices = np.array(system.frame_indices, dtype=np.int64)
+    fused = system.smoother.trajectory()
+    trajectories = {"fused": Trajectory(fused.poses_T_world_body, stamps, indices)}
+    write_trajectory(out_dir / "trajectory.kitti.txt", trajectories["fused"], "kitti")
+    write_trajectory(out_dir / "trajectory.tum.txt", trajectories["fused"], "tum")
+    gt_poses = _gt_poses(sequence)
+    if gt_poses is not None:
+        write_trajectory(out_dir / "ground_truth.tum.txt", Trajectory(gt_poses[indices], stamps, indices), "tum")
+    for source in system.sources:
+        trajectories[source.name] = Trajectory(read_trajectory(out_dir / f"trajectory_{source.name}.kitti.txt", "kitti").poses_T_world_body, stamps, indices)
+    end_ns = int(stamps[-1]) if len(stamps) else 0
+    recorder.paths(end_ns, {name: t.poses_T_world_body for name, t in trajectories.items()})
+    if config.run.write_map and len(system.keyframe_map):
+        xyz, rgb = system.keyframe_map.build(fused.poses_T_world_body, config.run.map_voxel_m)
+        write_ply(out_dir / "map.ply", xyz, rgb)
+        recorder.map(end_ns, xyz, rgb)
+        log.info("map: %d points at %.2f m voxels", len(xyz), config.run.map_voxel_m)
+    return trajectories
+
+
+def _metrics(trajectories: dict[str, Trajectory], sequence: Sequence, config: Config, system: SlamSystem) -> dict | None:
+    gt = sequence.ground_truth
+    if gt is None:
+        return None
+    gt_poses = _gt_poses(sequence)
+    if gt_poses is None:
+        log.warning("%s: ground truth does not cover the frames; no metrics", sequence.name)
+        return None
+    traj_ref = Trajectory(gt_poses[system.frame_indices], np.array(system.stamps_ns), np.array(system.frame_indices))
+    e = config.evaluation
+    out = {"sequence": sequence.name, "mode": config.run.mode, "frames": len(traj_ref), "sources": {}}
+    for name, traj_est in trajectories.items():
+        try:
+            out["sources"][name] = evaluate(traj_ref, traj_est, e.align, e.rpe_delta_frames, e.rpe_delta_m)
+        except (EvaluationError, ValueError) as err:  # reported, not fatal
+            log.warning("metrics for %s: %s", name, err)
+            out["sources"][name] = {"error": str(err)}
+    out["crosscheck_motions_dropped_span"] = system.motions_dropped
+    out["smoother_events"] = len(system.smoother.events)
+    return json.loads(json.dumps(out, default=float))

@@ -1,0 +1,123 @@
+"""PNG plots of runs: top-down trajectories against ground truth, error along the path, and the
+network's keep decisions over time. Each function reads a run folder and returns what it wrote."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from a2do_slam.metrics import align_trajectory
+from a2do_slam.trajectory import Trajectory
+from a2do_slam.trajectory_io import read_trajectory
+
+SOURCE_STYLE = {"fused": ("tab:red", "fused"), "learned": ("tab:blue", "learned (A2DO)"), "icp": ("tab:green", "KISS-ICP")}
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def load_run_trajectories(run_dir: Path) -> tuple[Trajectory | None, dict[str, Trajectory]]:
+    """Ground truth (or None) and each source's trajectory of a run folder."""
+    run_dir = Path(run_dir)
+    gt_path = run_dir / "ground_truth.tum.txt"
+    traj_ref = read_trajectory(gt_path, "tum") if gt_path.is_file() else None
+    out = {"fused": read_trajectory(run_dir / "trajectory.tum.txt", "tum")}
+    for path in sorted(run_dir.glob("trajectory_*.tum.txt")):
+        out[path.name[len("trajectory_"):-len(".tum.txt")]] = read_trajectory(path, "tum")
+    return traj_ref, out
+
+
+def plot_trajectories(run_dir: Path, out_path: Path | None = None, title: str | None = None) -> Path:
+    """Top-down (x, y) of every source, SE(3)-aligned onto the ground truth when there is one."""
+    plt = _pyplot()
+    traj_ref, trajs = load_run_trajectories(run_dir)
+    fig, ax = plt.subplots(figsize=(7, 7))
+    if traj_ref is not None:
+        p = traj_ref.poses_T_world_body[:, :3, 3]
+        ax.plot(p[:, 0], p[:, 1], color="black", lw=2.0, label="ground truth")
+        ax.plot(p[0, 0], p[0, 1], "ko", ms=6)
+    for name, traj in trajs.items():
+        if traj_ref is not None:
+            traj, _ = align_trajectory(traj_ref, traj, "se3")
+        color, label = SOURCE_STYLE.get(name, (None, name))
+        p = traj.poses_T_world_body[:, :3, 3]
+        ax.plot(p[:, 0], p[:, 1], color=color, lw=1.2, label=label)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    ax.set_title(title or f"{Path(run_dir).name}: top-down, SE(3)-aligned")
+    out_path = Path(out_path or Path(run_dir) / "trajectories.png")
+    fig.tight_layout()
+    fig.savefig(out_path, dpi=110)
+    plt.close(fig)
+    return out_path
+
+
+def plot_errors(run_dir: Path, out_path: Path | None = None) -> Path | None:
+    """Translation error of every source (after SE(3) alignment) against distance travelled."""
+    traj_ref, trajs = load_run_trajectories(run_dir)
+    if traj_ref is None:
+        return None
+    plt = _pyplot()
+    p_ref = traj_ref.poses_T_world_body[:, :3, 3]
+    distance = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p_ref, axis=0), axis=1))]
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for name, traj in trajs.items():
+        aligned, _ = align_trajectory(traj_ref, traj, "se3")
+        err = np.linalg.norm(aligned.poses_T_world_body[:, :3, 3] - p_ref, axis=1)
+        color, label = SOURCE_STYLE.get(name, (None, name))
+        ax.plot(distance[: len(err)], err, color=color, label=label)
+    ax.set_xlabel("distance travelled (m)")
+    ax.set_ylabel("position error (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best")
+    ax.set_title("absolute position error along the drive")
+    out_path = Path(out_path or Path(run_dir) / "errors.png")
+    fig.tight_layout()
+    fig.savefig(out_path, dpi=110)
+    plt.close(fig)
+    return out_path
+
+
+def plot_keep(run_dir: Path, out_path: Path | None = None) -> Path | None:
+    """The network's keep probability per modality over time, and the cross-check's flags."""
+    path = Path(run_dir) / "diagnostics.jsonl"
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.is_file() else []
+    rows = [r for r in rows if r.get("learned")]
+    if not rows:
+        return None
+    plt = _pyplot()
+    t = np.array([r["stamp_ns"] for r in rows]) * 1e-9
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(9, 4.5), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    for m, color in (("lidar", "tab:green"), ("visual", "tab:orange"), ("imu", "tab:purple")):
+        prob = np.array([r["learned"]["keep_prob"][m] for r in rows])
+        ax.plot(t, prob, color=color, label=f"{m} keep probability")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_ylabel("keep probability")
+    ax.legend(loc="lower left", fontsize=8)
+    ax.grid(alpha=0.3)
+    flagged = np.array([bool(r["crosscheck"]["dropped"] or r["crosscheck"]["downweighted"]) for r in rows])
+    ax2.fill_between(t, 0, flagged.astype(float), step="mid", color="tab:red", alpha=0.6)
+    ax2.set_yticks([0, 1], ["ok", "flagged"])
+    ax2.set_xlabel("time (s)")
+    ax2.set_title("cross-check", fontsize=9)
+    fig.suptitle("temporal filter decisions and cross-check over the drive")
+    out_path = Path(out_path or Path(run_dir) / "keep.png")
+    fig.tight_layout()
+    fig.savefig(out_path, dpi=110)
+    plt.close(fig)
+    return out_path
+
+
+def plot_run(run_dir: Path) -> list[Path]:
+    return [p for p in (plot_trajectories(run_dir), plot_errors(run_dir), plot_keep(run_dir)) if p is not None]

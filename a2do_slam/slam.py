@@ -1,0 +1,129 @@
+"""The per-frame SLAM step: one frame in, the fused pose and everything said about it out.
+
+read frame -> learned odometry -> KISS-ICP -> cross-check + smoother update -> map -> record.
+The runner (`a2do_slam.pipeline`) iterates a dataset around it; this module knows nothing of
+files or progress bars.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from a2do_slam import geometry
+from a2do_slam.config import Config
+from a2do_slam.recording import NullRecorder
+from a2do_slam.types import Calibration, Frame, Motion
+
+log = logging.getLogger(__name__)
+
+MODE_SOURCES = {
+    "learned": ("learned",),
+    "icp": ("icp",),
+    "imu_learned": ("learned",),
+    "imu_learned_icp": ("learned", "icp"),
+}
+MODE_USES_IMU = {"learned": False, "icp": False, "imu_learned": True, "imu_learned_icp": True}
+STAGES = ("read", "learned", "icp", "smoother", "map", "record")
+
+
+@dataclass
+class StepResult:
+    index: int
+    stamp_ns: int
+    T_world_body: np.ndarray  # the fused (filtered) estimate at this frame
+    poses: dict[str, np.ndarray]  # T_world_body per source: "fused" and each dead-reckoned source
+    motions: dict[str, Motion]
+    crosscheck: dict
+    timing_s: dict[str, float] = field(default_factory=dict)
+    events: list[dict] = field(default_factory=list)
+
+
+class _DeadReckoning:
+    """A source's own trajectory: its motions composed from the shared start pose. A frame the
+    source missed repeats its last motion (constant velocity) and is counted."""
+
+    def __init__(self):
+        self.T_world_body: np.ndarray | None = None
+        self._last_motion = np.eye(4)
+        self.missed = 0
+
+    def update(self, motion: Motion | None, T_start: np.ndarray) -> np.ndarray:
+        if self.T_world_body is None:
+            self.T_world_body = T_start.copy()
+            return self.T_world_body
+        if motion is None:
+            self.missed += 1
+        else:
+            self._last_motion = motion.T_prev_curr
+        self.T_world_body = self.T_world_body @ self._last_motion
+        return self.T_world_body
+
+
+class SlamSystem:
+    """Odometry sources (objects with `name`, `step(frame) -> Motion | None`, `last_stamp_ns`),
+    the smoother, the keyframe map and a recorder; `step(frame)` runs one frame through them."""
+
+    def __init__(self, calibration: Calibration, config: Config, sources: list, smoother, keyframe_map, recorder=None, T_world_gt: np.ndarray | None = None):
+        self.calibration = calibration
+        self.config = config
+        self.sources = sources
+        self.smoother = smoother
+        self.keyframe_map = keyframe_map
+        self.recorder = recorder or NullRecorder()
+        self.dead_reckoning = {s.name: _DeadReckoning() for s in sources}
+        self.stamps_ns: list[int] = []
+        self.frame_indices: list[int] = []
+        self.T_world_gt = T_world_gt  # maps ground truth into the estimate's world (first poses aligned)
+        self.motions_dropped = 0
+
+    def step(self, frame: Frame, read_s: float = 0.0, T_world_body_gt: np.ndarray | None = None) -> StepResult:
+        timing = {"read": read_s}
+        motions: dict[str, Motion] = {}
+        previous_stamp = self.stamps_ns[-1] if self.stamps_ns else None
+        for source in self.sources:
+            # Learned odometry, then KISS-ICP: each gives the motion since the frame it saw last.
+            t0 = time.perf_counter()
+            source_last = source.last_stamp_ns
+            motion = source.step(frame)
+            timing[source.name] = time.perf_counter() - t0
+            if motion is not None and source_last != previous_stamp:
+                log.warning("frame %d: %s motion spans from %s, not the previous keyframe; not used", frame.index, source.name, source_last)
+                self.motions_dropped += 1
+                motion = None
+            if motion is not None:
+                motions[source.name] = motion
+        # Cross-check and smoother update (IMU preintegration, iSAM2 with only the new factors).
+        t0 = time.perf_counter()
+        self.smoother.add_imu(frame.imu)
+        result = self.smoother.add_keyframe(int(frame.stamp_ns), list(motions.values()))
+        timing["smoother"] = time.perf_counter() - t0
+        k = len(self.stamps_ns)
+        self.stamps_ns.append(int(frame.stamp_ns))
+        self.frame_indices.append(int(frame.index))
+        T_fused = result.state.T_world_body
+        poses = {"fused": T_fused}
+        for source in self.sources:
+            poses[source.name] = self.dead_reckoning[source.name].update(motions.get(source.name), T_fused)
+        if T_world_body_gt is not None and self.T_world_gt is None:
+            self.T_world_gt = T_fused @ geometry.inverse(T_world_body_gt)
+        # Keep the keyframe's scan for the map.
+        t0 = time.perf_counter()
+        if frame.points is not None:
+            self.keyframe_map.add(k, frame.points[:, :3])
+        timing["map"] = time.perf_counter() - t0
+        # Record poses, sensors and the diagnostics of this frame.
+        t0 = time.perf_counter()
+        crosscheck = result.decision.as_dict()
+        diagnostics = {"/backend/crosscheck": crosscheck, "/backend/timing": {"update_s": result.update_s, **timing}}
+        if "learned" in motions and motions["learned"].diagnostics:
+            diagnostics["/frontend/keep"] = motions["learned"].diagnostics
+        for event in result.events:
+            self.recorder.json("/backend/events", int(frame.stamp_ns), event)
+        gt = None if T_world_body_gt is None or self.T_world_gt is None else self.T_world_gt @ T_world_body_gt
+        self.recorder.frame(int(frame.stamp_ns), poses=poses, T_world_body_gt=gt, points=frame.points, image=frame.image, diagnostics=diagnostics)
+        timing["record"] = time.perf_counter() - t0
+        return StepResult(frame.index, int(frame.stamp_ns), T_fused, poses, motions, crosscheck, timing, result.events)

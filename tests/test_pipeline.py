@@ -1,0 +1,208 @@
+"""The run: end to end on simulated drives and the real KITTI 07 snippet, MCAP read back, crash
+safety under SIGKILL."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from a2do_slam.config import Config, DatasetConfig, load_config
+from a2do_slam.datasets import open_sequence
+from a2do_slam.metrics import evaluate
+from a2do_slam.pipeline import run
+from a2do_slam.pointcloud_io import read_ply
+from a2do_slam.recording_reader import read_messages, summarize_recording
+from a2do_slam.simulation.scenarios import SCENARIOS
+from a2do_slam.simulation.writer import simulate
+from a2do_slam.trajectory_io import read_kitti_times, read_trajectory
+
+FRAMES = 30
+
+
+@pytest.fixture(scope="module")
+def untrained_checkpoint(tmp_path_factory) -> Path:
+    """A checkpoint of an untrained compact model: the plumbing tests do not need a good one."""
+    import torch
+
+    from frontend.checkpoint import save_checkpoint
+    from frontend.model import A2do, A2doConfig
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ckpt") / "untrained.pt"
+    save_checkpoint(path, A2do(A2doConfig.compact()), 1.0)
+    return path
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("sim") / "drive"
+    return simulate(SCENARIOS["Town05_dynamic_foggy_noon"], FRAMES, 4, out, workers=1, camera_scale=0.4)
+
+
+@pytest.fixture(scope="module")
+def default_run(drive, untrained_checkpoint, tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("run") / "default"
+    config = load_config(None, [f"run.checkpoint={untrained_checkpoint}"])
+    run(drive, config, out)
+    return out
+
+
+def test_default_run_writes_every_output_consistently(default_run, drive):
+    names = ["config.yaml", "run.log", "run.mcap", "map.ply", "metrics.json", "timing.json", "diagnostics.jsonl", "ground_truth.tum.txt"]
+    for source in ("", "_learned", "_icp"):
+        names += [f"trajectory{source}.kitti.txt", f"trajectory{source}.tum.txt"]
+    for name in names:
+        assert (default_run / name).is_file(), name
+    stamps_ns = read_kitti_times(drive / "times.txt")
+    for source in ("", "_learned", "_icp"):
+        kitti = read_trajectory(default_run / f"trajectory{source}.kitti.txt", "kitti")
+        tum = read_trajectory(default_run / f"trajectory{source}.tum.txt", "tum")
+        assert len(kitti) == len(tum) == FRAMES
+        np.testing.assert_array_equal(tum.stamps_ns, stamps_ns)
+        np.testing.assert_allclose(kitti.poses_T_world_body, tum.poses_T_world_body, atol=1e-6)
+    # The resolved config reloads to the config that ran.
+    assert load_config(default_run / "config.yaml").run.mode == "imu_learned_icp"
+    timing = json.loads((default_run / "timing.json").read_text())
+    assert timing["frames"] == FRAMES and set(timing["stages_ms"]) >= {"read", "learned", "icp", "smoother", "record"}
+    assert timing["model"]["size"] == "compact"
+    diagnostics = [json.loads(line) for line in (default_run / "diagnostics.jsonl").read_text().splitlines()]
+    assert [d["index"] for d in diagnostics] == list(range(FRAMES))
+    assert all(set(d["learned"]["keep_prob"]) == {"lidar", "visual", "imu"} for d in diagnostics[1:])
+
+
+def test_metrics_equal_evaluate_on_the_written_files(default_run):
+    metrics = json.loads((default_run / "metrics.json").read_text())
+    assert set(metrics["sources"]) == {"fused", "learned", "icp"}
+    traj_ref = read_trajectory(default_run / "ground_truth.tum.txt", "tum")
+    for source, stem in (("fused", "trajectory"), ("icp", "trajectory_icp")):
+        expected = evaluate(traj_ref, read_trajectory(default_run / f"{stem}.tum.txt", "tum"))
+        assert metrics["sources"][source]["ape_rmse_m"] == pytest.approx(expected["ape_rmse_m"], rel=1e-6)
+        assert metrics["sources"][source]["rpe_trans_m"] == pytest.approx(expected["rpe_trans_m"], rel=1e-6)
+    # KISS-ICP on a clean 30-frame simulated drive stays within a metre.
+    assert metrics["sources"]["icp"]["ape_rmse_m"] < 1.0
+
+
+def test_mcap_reads_back_with_the_protobuf_decoders(default_run):
+    summary = summarize_recording(default_run / "run.mcap")
+    assert summary["complete"]
+    topics = summary["topics"]
+    for topic in ("/fused/pose", "/learned/pose", "/icp/pose", "/gt/pose", "/lidar/points", "/camera/image", "/backend/crosscheck", "/backend/timing"):
+        assert topics[topic]["messages"] == FRAMES, topic
+    assert topics["/frontend/keep"]["messages"] == FRAMES - 1
+    for topic in ("/fused/path", "/map"):
+        assert topics[topic]["messages"] == 1
+    assert topics["/tf"]["schema"] == "foxglove.FrameTransform"
+    assert summary["metadata"]["a2do_slam"]["mode"] == "imu_learned_icp"
+    last = {}
+    poses = []
+    for topic, schema, stamp, msg in read_messages(default_run / "run.mcap"):
+        assert stamp >= last.get(topic, 0), f"{topic} out of order"
+        last[topic] = stamp
+        if topic == "/fused/pose":
+            assert schema == "foxglove.PoseInFrame" and msg.frame_id == "world"
+            assert msg.timestamp.seconds * 1_000_000_000 + msg.timestamp.nanos == stamp
+            poses.append([msg.pose.position.x, msg.pose.position.y, msg.pose.position.z])
+        if topic == "/lidar/points":
+            assert schema == "foxglove.PointCloud" and len(msg.data) == msg.point_stride * (len(msg.data) // msg.point_stride) > 0
+        if topic == "/camera/image":
+            assert msg.format == "jpeg" and msg.data[:2] == b"\xff\xd8"
+        if topic == "/backend/crosscheck":
+            assert isinstance(msg, dict) and "accepted" in msg
+    online = read_trajectory(default_run / "trajectory_learned.tum.txt", "tum")
+    assert len(poses) == FRAMES and np.all(np.isfinite(poses))
+    assert len(online) == FRAMES
+
+
+def test_map_ply_reads_in_trimesh(default_run):
+    import trimesh
+
+    xyz, _ = read_ply(default_run / "map.ply")
+    cloud = trimesh.load(default_run / "map.ply")
+    assert len(cloud.vertices) == len(xyz) > 1000
+    np.testing.assert_allclose(np.asarray(cloud.vertices), xyz, atol=1e-4)
+
+
+@pytest.mark.parametrize("mode,sources", [("learned", {"fused", "learned"}), ("icp", {"fused", "icp"}), ("imu_learned", {"fused", "learned"})])
+def test_every_mode_runs(mode, sources, drive, untrained_checkpoint, tmp_path):
+    config = load_config(None, [f"run.mode={mode}", f"run.checkpoint={untrained_checkpoint}", "dataset.max_frames=12", "run.record_mcap=false"])
+    summary = run(drive, config, tmp_path / mode)
+    assert summary.frames == 12
+    assert set(summary.metrics["sources"]) == sources
+    assert not (tmp_path / mode / "run.mcap").exists()
+    if mode == "icp":
+        # Without IMU and with one source the fused trajectory is that source's composition.
+        fused = read_trajectory(tmp_path / mode / "trajectory.kitti.txt", "kitti").poses_T_world_body
+        icp = read_trajectory(tmp_path / mode / "trajectory_icp.kitti.txt", "kitti").poses_T_world_body
+        np.testing.assert_allclose(fused[:, :3, 3], icp[:, :3, 3], atol=1e-3)
+
+
+def test_sigkill_midway_leaves_readable_outputs(drive, untrained_checkpoint, tmp_path):
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "a2do_slam.cli", "run", str(drive), "--out", str(out), "--set", f"run.checkpoint={untrained_checkpoint}", "--set", "run.mcap_chunk_bytes=32768"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    kitti = out / "trajectory.kitti.txt"
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if kitti.is_file() and len(kitti.read_text().splitlines()) >= 12:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    lines = kitti.read_text().splitlines()
+    assert 12 <= len(lines) < FRAMES
+    traj = read_trajectory(kitti, "kitti")  # every line written is whole
+    assert np.all(np.isfinite(traj.poses_T_world_body))
+    tum = read_trajectory(out / "trajectory.tum.txt", "tum")
+    assert len(tum) >= len(traj) - 1
+    summary = summarize_recording(out / "run.mcap")
+    assert not summary["complete"]
+    assert summary["topics"]["/fused/pose"]["messages"] >= 5
+    decoded = [msg for _, _, _, msg in read_messages(out / "run.mcap", topics={"/fused/pose"})]
+    assert all(np.isfinite(m.pose.position.x) for m in decoded)
+    assert "mode imu_learned_icp" in (out / "run.log").read_text()
+    assert not (out / "metrics.json").exists()
+
+
+@pytest.fixture
+def kitti07_config(kitti07, oxts07, kitti_gt_poses) -> list[str]:
+    return [
+        f"dataset.calib_file={kitti07 / 'calib_with_Tr.txt'}", f"dataset.oxts_dir={oxts07}", f"dataset.gt_file={kitti_gt_poses / '07.txt'}",
+    ]
+
+
+@pytest.mark.parametrize("mode", ["learned", "icp", "imu_learned", "imu_learned_icp"])
+def test_kitti07_with_oxts_runs_in_every_mode(mode, kitti07, kitti07_config, untrained_checkpoint, tmp_path):
+    config = load_config(None, kitti07_config + [f"run.mode={mode}", f"run.checkpoint={untrained_checkpoint}"])
+    summary = run(kitti07, config, tmp_path / mode)
+    assert summary.frames == 10
+    out = tmp_path / mode
+    for name in ("trajectory.kitti.txt", "trajectory.tum.txt", "run.mcap", "map.ply", "metrics.json", "timing.json", "config.yaml"):
+        assert (out / name).is_file(), name
+    assert summarize_recording(out / "run.mcap")["topics"]["/fused/pose"]["messages"] == 10
+    metrics = json.loads((out / "metrics.json").read_text())
+    if "icp" in mode:
+        # KISS-ICP on 10 real frames (about 10 m): well under a metre of APE.
+        assert metrics["sources"]["icp"]["ape_rmse_m"] < 0.5
+
+
+def test_cli_run_and_info(drive, untrained_checkpoint, tmp_path):
+    out = tmp_path / "cli"
+    cmd = [sys.executable, "-m", "a2do_slam.cli"]
+    done = subprocess.run(cmd + ["run", str(drive), "--out", str(out), "--set", f"run.checkpoint={untrained_checkpoint}", "--set", "dataset.max_frames=8"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "results:" in done.stdout
+    info = subprocess.run(cmd + ["info", str(out / "run.mcap")], capture_output=True, text=True)
+    assert info.returncode == 0 and "/fused/pose" in info.stdout and "complete" in info.stdout
+    bad = subprocess.run(cmd + ["run", str(tmp_path / "nowhere"), "--out", str(tmp_path / "x")], capture_output=True, text=True)
+    assert bad.returncode != 0 and "nowhere" in bad.stderr and "Traceback" not in bad.stderr
+    bad_mode = subprocess.run(cmd + ["run", str(drive), "--out", str(tmp_path / "y"), "--set", "run.mode=magic"], capture_output=True, text=True)
+    assert bad_mode.returncode != 0 and "run.mode" in bad_mode.stderr and "Traceback" not in bad_mode.stderr
