@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install clean
+.PHONY: demo test install model clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -18,6 +18,12 @@ test: $(STAMP)
 
 demo: $(STAMP)
 	$(VENV)/bin/a2do-slam demo
+
+# The shipped model: render the training and validation drives, train the compact LVIO, export it.
+model: $(STAMP)
+	$(VENV)/bin/a2do-slam simulate --suite training --frames 150 --seed 0 --camera-scale 0.5 --out data/sim/training
+	$(VENV)/bin/a2do-slam simulate --suite validation --frames 100 --seed 500 --camera-scale 0.5 --out data/sim/validation
+	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio.yaml --export frontend/models/a2do_compact_lvio.pt
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -198,6 +198,7 @@ def train_cmd(
     set_: list[str] = typer.Option([], "--set", help="key=value override, repeatable."),
     init: Optional[Path] = typer.Option(None, "--init", help="Start from this checkpoint's weights (fine-tuning)."),
     resume: bool = typer.Option(False, help="Continue from out_dir/last.pt if it exists."),
+    export: Optional[Path] = typer.Option(None, help="Also write the final model, without optimizer state, here."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
     """Train the A2DO network (run under torchrun for several processes or GPUs)."""
@@ -220,6 +221,10 @@ def train_cmd(
     except A2doError as err:
         _fail(str(err))
     typer.echo(f"checkpoint: {path}")
+    if export is not None:
+        from frontend.checkpoint import export_checkpoint
+
+        typer.echo(f"model: {export_checkpoint(path, export)}")
 
 
 @app.command()
@@ -302,6 +307,87 @@ def run(
     except A2doError as err:
         _fail(str(err))
     _print_run(summary)
+
+
+@app.command()
+def compare(
+    data: list[Path] = typer.Argument(..., help="Datasets to run every method on."),
+    out: Path = typer.Option(..., "--out", help="Report folder: report.md, report.html, metrics.json, PNGs, runs/."),
+    methods: str = typer.Option("a2do-lvio,kiss-icp,imu,fused", help="Comma-separated: a2do-lvio, a2do-vio, a2do-lio, kiss-icp, imu, fused."),
+    model: list[str] = typer.Option([], "--model", help="variant=CHECKPOINT for lvio, vio or lio (default: the shipped ones)."),
+    config: Optional[Path] = typer.Option(None, "--config", help="YAML overrides applied to every run."),
+    set_: list[str] = typer.Option([], "--set", help="key=value override for every run, repeatable."),
+    jobs: int = typer.Option(2, help="Runs in parallel (processes)."),
+    mcap: bool = typer.Option(False, "--mcap/--no-mcap", help="Record run.mcap for every run."),
+    verbose: bool = typer.Option(False, "--verbose", "-v"),
+) -> None:
+    """Run several methods on several sequences; write a report with tables and plots."""
+    _setup_logging(verbose)
+    from tqdm import tqdm
+
+    from a2do_slam.compare import compare as run_compare
+    from a2do_slam.config import load_config
+
+    names = [m.strip() for m in methods.split(",") if m.strip()]
+    try:
+        models = dict(_split_model(m) for m in model)
+        base = load_config(config, set_ + ([] if mcap else ["run.record_mcap=false"]))
+        with tqdm(total=len(data) * len(names), desc="compare", unit="run") as bar:
+            result = run_compare(data, names, out, base, models, jobs, progress=lambda _: bar.update(1))
+    except A2doError as err:
+        _fail(str(err))
+    for name, seq in result["sequences"].items():
+        cells = "  ".join(f"{m} {seq['methods'][m]['ape_rmse_m']:.3f}" if seq["methods"][m]["ape_rmse_m"] is not None else f"{m} n/a" for m in names)
+        typer.echo(f"{name}: APE (m) {cells}  best: {seq['best_ape']}")
+    typer.echo(f"report: {out / 'report.md'}  {out / 'report.html'}")
+
+
+@app.command()
+def benchmark(
+    suite: str = typer.Option("carla-loc-like", help="carla-loc-like (the held-out town, six conditions) or kitti (05, 07, 10)."),
+    out: Path = typer.Option(Path("runs/benchmark"), "--out", help="Report folder."),
+    data: Path = typer.Option(Path("data/sim/benchmark"), help="Where the suite's drives are (rendered there when missing), or the KITTI odometry root."),
+    frames: int = typer.Option(600, help="Frames per simulated drive."),
+    methods: str = typer.Option("a2do-lvio,kiss-icp,imu,fused", help="Comma-separated methods (see compare)."),
+    ablations: bool = typer.Option(True, "--ablations/--no-ablations", help="Also the Table III ablations (where their models exist)."),
+    jobs: int = typer.Option(2, help="Runs in parallel (processes)."),
+    verbose: bool = typer.Option(False, "--verbose", "-v"),
+) -> None:
+    """The paper's tables on a suite: APE per condition and method (Table I), the ablations (Table III)."""
+    _setup_logging(verbose)
+    import time
+
+    from a2do_slam.compare import ablation_table, suite_datasets
+    from a2do_slam.compare import compare as run_compare
+    from a2do_slam.config import load_config
+    from a2do_slam.report import write_json
+
+    names = [m.strip() for m in methods.split(",") if m.strip()]
+    t0 = time.perf_counter()
+    try:
+        datasets = suite_datasets(suite, frames, data, progress=typer.echo)
+        base = load_config(None, ["run.record_mcap=false"])
+        result = run_compare(datasets, names, out, base, {}, jobs, progress=lambda d: typer.echo(f"done {d}"))
+        if ablations and suite == "carla-loc-like":
+            result["table3"] = ablation_table(out, datasets, base, jobs)
+            write_json(out / "table3.json", result["table3"])
+    except A2doError as err:
+        _fail(str(err))
+    typer.echo(f"{suite}: {len(datasets)} sequences x {len(names)} methods in {time.perf_counter() - t0:.0f} s")
+    for name, seq in result["sequences"].items():
+        typer.echo(f"  {name}: best {seq['best_ape']}  " + "  ".join(f"{m} {seq['methods'][m]['ape_rmse_m']:.2f} m" for m in names if seq["methods"][m]["ape_rmse_m"] is not None))
+    typer.echo(f"report: {out / 'report.md'}")
+
+
+def _split_model(text: str) -> tuple[str, str]:
+    from a2do_slam.errors import ConfigError
+
+    if "=" not in text:
+        raise ConfigError(f"--model {text}: expected variant=CHECKPOINT")
+    variant, _, path = text.partition("=")
+    if variant not in ("lvio", "vio", "lio"):
+        raise ConfigError(f"--model {text}: the variant must be lvio, vio or lio")
+    return variant, path
 
 
 @app.command()

@@ -139,11 +139,12 @@ class TrainingConfig(Section):
 class RunConfig(Section):
     """`a2do-slam run`: which sources feed the smoother, the model, and what is recorded.
 
-    Modes: learned (the network alone), icp (KISS-ICP alone), imu_learned (IMU + network),
-    imu_learned_icp (IMU + network + KISS-ICP, cross-checked; the default).
+    Modes: imu (IMU dead reckoning in the smoother), learned (the network alone), icp (KISS-ICP
+    alone), imu_learned (IMU + network), imu_learned_icp (IMU + network + KISS-ICP, cross-checked;
+    the default).
     """
 
-    mode: Literal["learned", "icp", "imu_learned", "imu_learned_icp"] = "imu_learned_icp"
+    mode: Literal["imu", "learned", "icp", "imu_learned", "imu_learned_icp"] = "imu_learned_icp"
     checkpoint: str | None = None  # None: the shipped compact LVIO model
     device: str = "cpu"
     record_mcap: bool = True

@@ -34,8 +34,6 @@ from a2do_slam.types import Sequence
 
 log = logging.getLogger(__name__)
 
-SHIPPED_CHECKPOINT = Path(__file__).resolve().parent.parent / "frontend" / "models" / "a2do_compact_lvio.pt"
-
 
 @dataclass
 class RunSummary:
@@ -71,7 +69,9 @@ class _TrajectoryFiles:
 
 
 def checkpoint_path(config: Config) -> Path:
-    path = Path(config.run.checkpoint) if config.run.checkpoint else SHIPPED_CHECKPOINT
+    from frontend.checkpoint import SHIPPED_MODEL
+
+    path = Path(config.run.checkpoint) if config.run.checkpoint else SHIPPED_MODEL
     if not path.is_file():
         raise ConfigError(f"run.checkpoint: {path} not found" + (" (the shipped model is missing; `make model` trains it)" if not config.run.checkpoint else ""))
     return path
@@ -102,6 +102,8 @@ def build_system(sequence: Sequence, config: Config, recorder) -> SlamSystem:
 
     smoother_config = config.smoother.model_copy(update={"use_imu": config.smoother.use_imu and MODE_USES_IMU[config.run.mode]})
     if smoother_config.use_imu and (sequence.imu is None or len(sequence.imu) == 0):
+        if config.run.mode == "imu":
+            raise ConfigError(f"mode imu needs an IMU; {sequence.name} has none")
         log.warning("%s has no IMU: mode %s runs without it", sequence.name, config.run.mode)
         smoother_config = smoother_config.model_copy(update={"use_imu": False})
     smoother = Smoother(sequence.calibration, smoother_config, config.crosscheck)

@@ -21,12 +21,13 @@ from a2do_slam.types import Calibration, Frame, Motion
 log = logging.getLogger(__name__)
 
 MODE_SOURCES = {
+    "imu": (),
     "learned": ("learned",),
     "icp": ("icp",),
     "imu_learned": ("learned",),
     "imu_learned_icp": ("learned", "icp"),
 }
-MODE_USES_IMU = {"learned": False, "icp": False, "imu_learned": True, "imu_learned_icp": True}
+MODE_USES_IMU = {"imu": True, "learned": False, "icp": False, "imu_learned": True, "imu_learned_icp": True}
 STAGES = ("read", "learned", "icp", "smoother", "map", "record")
 
 

@@ -8,6 +8,9 @@ import torch
 
 from frontend.model import A2do, A2doConfig
 
+# The shipped model (`make model` trains it): the compact LVIO, loaded when no checkpoint is named.
+SHIPPED_MODEL = Path(__file__).resolve().parent / "models" / "a2do_compact_lvio.pt"
+
 
 def save_checkpoint(path: Path | str, model: A2do, covariance_scale: float = 1.0, extra: dict | None = None) -> None:
     path = Path(path)
@@ -23,3 +26,16 @@ def load_checkpoint(path: Path | str, device: str | torch.device = "cpu") -> tup
     model.load_state_dict(blob["state_dict"])
     model.eval()
     return model, blob
+
+
+def export_checkpoint(src: Path | str, dst: Path | str) -> Path:
+    """A training checkpoint without its optimizer state: the model, its config, the covariance
+    scale, the training config and history (what inference and provenance need)."""
+    blob = torch.load(Path(src), map_location="cpu", weights_only=False)
+    extra = {k: v for k, v in blob.get("extra", {}).items() if k in ("epoch", "history", "training_config")}
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_name(dst.name + ".tmp")
+    torch.save({"config": blob["config"], "state_dict": blob["state_dict"], "covariance_scale": blob["covariance_scale"], "extra": extra}, tmp)
+    tmp.replace(dst)
+    return dst

@@ -1,7 +1,10 @@
 """The learned odometry source: `A2doOdometry.step(frame) -> Motion | None`.
 
-Keeps the previous frame's processed inputs and the decoder's LSTM state between calls. A frame
-without an image or with an empty scan has that modality dropped (not a crash).
+Keeps the previous frame's processed inputs and the encoded features of the last `context_steps`
+steps. Each step runs the filters and the decoder from a zero state over that context, so the
+network sees at inference exactly what it saw in training (windows of S - 1 steps, the newest
+last); the encoders, which cost most, run once per frame. A frame without an image or with an
+empty scan has that modality dropped (not a crash).
 """
 
 from __future__ import annotations
@@ -20,22 +23,27 @@ SOURCE_NAME = "learned"
 class A2doOdometry:
     name = SOURCE_NAME
 
-    def __init__(self, model: A2do, covariance_scale: float = 1.0, device: str | torch.device = "cpu", projection: ProjectionConfig | None = None):
+    def __init__(
+        self, model: A2do, covariance_scale: float = 1.0, device: str | torch.device = "cpu", projection: ProjectionConfig | None = None,
+        context_steps: int = 10,
+    ):
         self.model = model.to(device).eval()
         self.device = torch.device(device)
         self.covariance_scale = float(covariance_scale)
         c = model.config
         self.projection = projection or ProjectionConfig(height=c.lidar_hw[0], width=c.lidar_hw[1])
+        self.context_steps = max(1, int(context_steps))
         self._prev = None
         self._prev_stamp_ns: int | None = None
-        self._state = None
+        self._context: list[tuple[torch.Tensor, torch.Tensor]] = []  # (features (1, M, D), present (1, M))
 
     @classmethod
     def from_checkpoint(cls, path, device="cpu") -> "A2doOdometry":
         from frontend.checkpoint import load_checkpoint
 
         model, blob = load_checkpoint(path, device)
-        return cls(model, blob.get("covariance_scale", 1.0), device)
+        window = blob.get("extra", {}).get("training_config", {}).get("window", 11)
+        return cls(model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1)
 
     @property
     def last_stamp_ns(self) -> int | None:
@@ -43,7 +51,7 @@ class A2doOdometry:
         return self._prev_stamp_ns
 
     def reset(self) -> None:
-        self._prev, self._prev_stamp_ns, self._state = None, None, None
+        self._prev, self._prev_stamp_ns, self._context = None, None, []
 
     @torch.no_grad()
     def step(self, frame: Frame) -> Motion | None:
@@ -60,9 +68,12 @@ class A2doOdometry:
         rgb = torch.cat([prev["rgb"], current["rgb"]], 0)[None].to(d)
         imu = torch.stack([prev["imu"], current["imu"]], 0)[None].to(d)
         present = (prev["present"] * current["present"])[None].to(d)
-        feats = self.model.encode(vertex, normal, rgb, imu)
-        out = self.model.step(feats, present, self._state)
-        self._state = out["state"]
+        self._context.append((self.model.encode(vertex, normal, rgb, imu), present))
+        self._context = self._context[-self.context_steps :]
+        state = None
+        for feats, present_k in self._context:
+            out = self.model.step(feats, present_k, state)
+            state = out["state"]
         pose = out["pose"][0].double().cpu().numpy()
         logvar = out["logvar"][0].double().cpu().numpy()
         T_prev_curr = geometry.make_pose(geometry.so3_exp(pose[:3]), pose[3:])

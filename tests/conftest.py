@@ -42,3 +42,17 @@ def kitti_gt_poses() -> Path:
 @pytest.fixture
 def euroc_micro() -> Path:
     return shared_path("euroc_v101_micro")
+
+
+@pytest.fixture(scope="session")
+def untrained_checkpoint(tmp_path_factory) -> Path:
+    """A checkpoint of an untrained compact model, for tests of the plumbing around the network."""
+    import torch
+
+    from frontend.checkpoint import save_checkpoint
+    from frontend.model import A2do, A2doConfig
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ckpt") / "untrained.pt"
+    save_checkpoint(path, A2do(A2doConfig.compact()), 1.0)
+    return path

@@ -217,3 +217,39 @@ def test_streaming_odometry_handles_missing_modalities():
     assert m.diagnostics["keep"]["visual"] is False and m.diagnostics["keep"]["lidar"] is False
     assert m.diagnostics["present"] == {"lidar": False, "visual": False, "imu": True}
     assert np.all(np.isfinite(m.T_prev_curr))
+
+
+def test_streaming_step_equals_the_last_step_of_a_training_window():
+    """Inference runs the decoder over the last S - 1 steps from a zero state, as training does."""
+    from frontend.projection import frame_inputs
+
+    torch.manual_seed(0)
+    cfg = A2doConfig.compact(**TINY)
+    model = A2do(cfg).eval()
+    odo = A2doOdometry(model, context_steps=3)
+    rng = np.random.default_rng(1)
+    frames = []
+    for i in range(6):
+        points = np.c_[rng.uniform(-30, 30, (3000, 3)), rng.uniform(0, 1, 3000)].astype(np.float32)
+        imu = ImuSamples(i * 100_000_000 - np.arange(9, -1, -1) * 10_000_000, rng.normal(size=(10, 3)) * 0.1, rng.normal(size=(10, 3)) + [0, 0, 9.81])
+        frames.append(Frame(i, i * 100_000_000, points=points, image=rng.integers(0, 255, (60, 100, 3), dtype=np.uint8), imu=imu))
+    streamed = [odo.step(f) for f in frames][1:]
+    proj = ProjectionConfig(height=cfg.lidar_hw[0], width=cfg.lidar_hw[1])
+    inputs, prev = [], None
+    for f in frames:
+        inputs.append(frame_inputs(f, prev, proj, cfg.rgb_hw, cfg.imu_samples))
+        prev = f.stamp_ns
+    # The window of the last 3 steps (frames 2..5), stacked as training stacks it.
+    w = inputs[2:]
+
+    def pairs(key):
+        return torch.stack([torch.cat([a[key], b[key]], 0) for a, b in zip(w[:-1], w[1:])])[None]
+
+    imu = torch.stack([torch.stack([a["imu"], b["imu"]]) for a, b in zip(w[:-1], w[1:])])[None]
+    present = torch.stack([a["present"] * b["present"] for a, b in zip(w[:-1], w[1:])])[None]
+    with torch.no_grad():
+        out = model(pairs("vertex"), pairs("normal"), pairs("rgb"), imu, present)
+    pose = out["pose"][0, -1].double().numpy()
+    T = streamed[-1].T_prev_curr
+    np.testing.assert_allclose(T[:3, 3], pose[3:], atol=1e-5)
+    np.testing.assert_allclose(geometry.so3_log(T[:3, :3]), pose[:3], atol=1e-5)

@@ -28,20 +28,6 @@ FRAMES = 30
 
 
 @pytest.fixture(scope="module")
-def untrained_checkpoint(tmp_path_factory) -> Path:
-    """A checkpoint of an untrained compact model: the plumbing tests do not need a good one."""
-    import torch
-
-    from frontend.checkpoint import save_checkpoint
-    from frontend.model import A2do, A2doConfig
-
-    torch.manual_seed(0)
-    path = tmp_path_factory.mktemp("ckpt") / "untrained.pt"
-    save_checkpoint(path, A2do(A2doConfig.compact()), 1.0)
-    return path
-
-
-@pytest.fixture(scope="module")
 def drive(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("sim") / "drive"
     return simulate(SCENARIOS["Town05_dynamic_foggy_noon"], FRAMES, 4, out, workers=1, camera_scale=0.4)

@@ -1,0 +1,298 @@
+"""`a2do-slam compare`: run several methods on several sequences and report who won where.
+
+Each (sequence, method) is one `run` into DIR/runs/<sequence>/<method>/ (in parallel processes);
+then metrics.json, report.md, a self-contained report.html and PNG plots are written from those
+run folders. The numbers are the runs' own metrics (the same `evaluate` as `a2do-slam evaluate`).
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import logging
+import os
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from a2do_slam import geometry
+from a2do_slam.config import Config, load_config
+from a2do_slam.errors import ConfigError
+from a2do_slam.report import write_json
+from a2do_slam.trajectory_io import atomic_write_text, read_trajectory
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Method:
+    name: str
+    mode: str
+    model: str | None = None  # the variant whose shipped checkpoint it runs
+    description: str = ""
+
+
+METHODS = {
+    m.name: m
+    for m in (
+        Method("a2do-lvio", "learned", "lvio", "A2DO LiDAR-visual-inertial network alone"),
+        Method("a2do-vio", "learned", "vio", "A2DO visual-inertial network alone"),
+        Method("a2do-lio", "learned", "lio", "A2DO LiDAR-inertial network alone"),
+        Method("kiss-icp", "icp", None, "KISS-ICP alone"),
+        Method("imu", "imu", None, "IMU dead reckoning in the smoother"),
+        Method("fused", "imu_learned_icp", "lvio", "IMU + A2DO LVIO + KISS-ICP, cross-checked (the default run)"),
+    )
+}
+METRIC_KEYS = ("ape_rmse_m", "rpe_trans_m", "rpe_rot_deg", "t_rel_pct", "r_rel_deg_per_100m")
+
+
+def model_path(variant: str, overrides: dict[str, str]) -> Path:
+    from frontend.checkpoint import SHIPPED_MODEL
+
+    path = Path(overrides[variant]) if variant in overrides else SHIPPED_MODEL.with_name(f"a2do_compact_{variant}.pt")
+    if not path.is_file():
+        raise ConfigError(f"no {variant.upper()} model at {path}: pass --model {variant}=CHECKPOINT or train one with configs/train_compact_{variant}.yaml")
+    return path
+
+
+def method_config(base: Config, method: Method, models: dict[str, str]) -> Config:
+    overrides = {"mode": method.mode}
+    if method.model is not None:
+        overrides["checkpoint"] = str(model_path(method.model, models))
+    return base.model_copy(update={"run": base.run.model_copy(update=overrides)})
+
+
+def _run_job(data: str, config_yaml: str, out_dir: str) -> tuple[str, str]:
+    """One run in a worker process (one torch thread each, the jobs share the cores)."""
+    import tempfile
+
+    import torch
+
+    from a2do_slam.pipeline import run
+
+    torch.set_num_threads(1)
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
+        f.write(config_yaml)
+    try:
+        run(data, load_config(f.name), out_dir)
+    finally:
+        os.unlink(f.name)
+    return data, out_dir
+
+
+def compare(
+    datasets: list[Path], methods: list[str], out_dir: Path, base: Config | None = None, models: dict[str, str] | None = None,
+    jobs: int = 2, progress: Callable[[str], None] | None = None,
+) -> dict:
+    """Run every method on every dataset, then write the report; returns metrics.json's content."""
+    from a2do_slam.config import dump_config
+
+    base = base or Config()
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise ConfigError(f"unknown method(s) {', '.join(unknown)}; known: {', '.join(METHODS)}")
+    names = [Path(d).name for d in datasets]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"sequence folder names must differ: {names}")
+    out_dir = Path(out_dir)
+    configs = {m: method_config(base, METHODS[m], models or {}) for m in methods}
+    tasks = [(str(d), dump_config(configs[m]), str(out_dir / "runs" / Path(d).name / m)) for d in datasets for m in methods]
+    if jobs <= 1:
+        for task in tasks:
+            _run_job(*task)
+            if progress:
+                progress(task[2])
+    else:
+        import multiprocessing
+
+        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            for fut in as_completed([pool.submit(_run_job, *t) for t in tasks]):
+                _, done = fut.result()
+                if progress:
+                    progress(done)
+    return write_report(out_dir, [Path(d) for d in datasets], methods)
+
+
+# --- the report ------------------------------------------------------------------------------
+
+
+def _coverage(run_dir: Path, source: str) -> dict | None:
+    """Share of per-axis relative-translation errors of a source inside its predicted 1 and 2 sigma."""
+    gt_path, est_path, diag_path = run_dir / "ground_truth.tum.txt", run_dir / f"trajectory_{source}.tum.txt", run_dir / "diagnostics.jsonl"
+    if not (gt_path.is_file() and est_path.is_file() and diag_path.is_file()):
+        return None
+    gt = read_trajectory(gt_path, "tum").poses_T_world_body
+    est = read_trajectory(est_path, "tum").poses_T_world_body
+    rows = [json.loads(line) for line in diag_path.read_text().splitlines() if line.strip()]
+    errors, sigmas = [], []
+    for k in range(1, min(len(gt), len(est), len(rows))):
+        sigma = rows[k]["sigmas"].get(source)
+        if sigma is None:
+            continue
+        M_true = geometry.relative(gt[k - 1], gt[k])
+        M_est = geometry.relative(est[k - 1], est[k])
+        errors.append(np.abs(geometry.relative(M_true, M_est)[:3, 3]))
+        sigmas.append(np.asarray(sigma[3:]))
+    if not errors:
+        return None
+    e, s = np.array(errors), np.array(sigmas)
+    return {"coverage_1sigma": float(np.mean(e <= s)), "coverage_2sigma": float(np.mean(e <= 2 * s)), "median_sigma_m": float(np.median(s)), "median_error_m": float(np.median(e)), "motions": len(e)}
+
+
+def _conditions(dataset: Path) -> dict | None:
+    path = dataset / "scenario.json"
+    if not path.is_file():
+        return None
+    d = json.loads(path.read_text())
+    return {"scenario": d["scenario"], "weather": d["weather"], "dynamic": d["dynamic"], "per_frame": d["conditions_per_frame"]}
+
+
+def collect(out_dir: Path, datasets: list[Path], methods: list[str]) -> dict:
+    result = {"methods": {m: METHODS[m].description for m in methods}, "sequences": {}}
+    for d in datasets:
+        seq = {"path": str(d), "methods": {}, "calibration": {}}
+        cond = _conditions(d)
+        if cond is not None:
+            seq["condition"] = {k: cond[k] for k in ("scenario", "weather", "dynamic")}
+        for m in methods:
+            run_dir = out_dir / "runs" / d.name / m
+            metrics = json.loads((run_dir / "metrics.json").read_text()) if (run_dir / "metrics.json").is_file() else None
+            fused = metrics["sources"]["fused"] if metrics else None
+            seq["methods"][m] = {k: (fused or {}).get(k) for k in METRIC_KEYS} | {"run_dir": str(run_dir)}
+            for source in ("learned", "icp"):
+                cov = _coverage(run_dir, source)
+                if cov is not None:
+                    seq["calibration"][f"{m}/{source}"] = cov
+        ranked = [m for m in methods if seq["methods"][m]["ape_rmse_m"] is not None]
+        seq["best_ape"] = min(ranked, key=lambda m: seq["methods"][m]["ape_rmse_m"]) if ranked else None
+        result["sequences"][d.name] = seq
+    return result
+
+
+def _fmt(v, digits=3) -> str:
+    return "n/a" if v is None else f"{v:.{digits}f}"
+
+
+def _table(result: dict, methods: list[str], key: str, digits: int = 3) -> list[list[str]]:
+    rows = [["sequence"] + methods]
+    for name, seq in result["sequences"].items():
+        values = [seq["methods"][m][key] for m in methods]
+        best = min((v for v in values if v is not None), default=None)
+        rows.append([name] + [("**" + _fmt(v, digits) + "**") if v is not None and v == best else _fmt(v, digits) for v in values])
+    return rows
+
+
+def _markdown(rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
+    lines += ["| " + " | ".join(r) + " |" for r in rows[1:]]
+    return "\n".join(lines)
+
+
+def _html_table(rows: list[list[str]]) -> str:
+    def cell(text, tag):
+        bold = text.startswith("**")
+        text = text.strip("*")
+        return f"<{tag}>{'<b>' + text + '</b>' if bold else text}</{tag}>"
+
+    head = "".join(cell(c, "th") for c in rows[0])
+    body = "".join("<tr>" + "".join(cell(c, "td") for c in r) + "</tr>" for r in rows[1:])
+    return f"<table><tr>{head}</tr>{body}</table>"
+
+
+def write_report(out_dir: Path, datasets: list[Path], methods: list[str]) -> dict:
+    from a2do_slam import compare_plots
+
+    out_dir = Path(out_dir)
+    result = collect(out_dir, datasets, methods)
+    plots = compare_plots.plot_all(out_dir, datasets, methods, result)
+    result["plots"] = [str(p.relative_to(out_dir)) for p in plots]
+    write_json(out_dir / "metrics.json", result)
+    tables = {
+        "APE RMSE (m), SE(3)-aligned; best in bold": _table(result, methods, "ape_rmse_m"),
+        "KITTI t_rel (%)": _table(result, methods, "t_rel_pct", 2),
+        "KITTI r_rel (deg/100 m)": _table(result, methods, "r_rel_deg_per_100m", 2),
+        "RPE per frame, translation (m)": _table(result, methods, "rpe_trans_m", 4),
+    }
+    calib = [["sequence", "method/source", "1-sigma", "2-sigma", "median sigma (m)", "median error (m)"]]
+    for name, seq in result["sequences"].items():
+        for key, c in seq["calibration"].items():
+            calib.append([name, key, f"{100 * c['coverage_1sigma']:.1f} %", f"{100 * c['coverage_2sigma']:.1f} %", f"{c['median_sigma_m']:.4f}", f"{c['median_error_m']:.4f}"])
+    md = ["# Comparison", "", "Methods: " + "; ".join(f"`{m}`: {METHODS[m].description}" for m in methods), ""]
+    md += ["Best APE per sequence: " + ", ".join(f"{n}: **{s['best_ape']}**" for n, s in result["sequences"].items()), ""]
+    for title, rows in tables.items():
+        md += [f"## {title}", "", _markdown(rows), ""]
+    md += ["## Confidence calibration", "", "Share of per-axis relative-translation errors inside the predicted sigma (a calibrated Gaussian: 68 % and 95 %).", "", _markdown(calib), ""]
+    md += ["## Plots", ""] + [f"![{p.stem}]({p.relative_to(out_dir)})" for p in plots] + [""]
+    atomic_write_text(out_dir / "report.md", "\n".join(md))
+    html = ["<!doctype html><html><head><meta charset='utf-8'><title>a2do-slam comparison</title>",
+            "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}table{border-collapse:collapse;margin:8px 0}"
+            "td,th{border:1px solid #bbb;padding:3px 8px;text-align:right}img{max-width:100%}</style></head><body>",
+            "<h1>Comparison</h1>", "<p>" + "; ".join(f"<code>{m}</code>: {METHODS[m].description}" for m in methods) + "</p>"]
+    for title, rows in tables.items():
+        html += [f"<h2>{title}</h2>", _html_table(rows)]
+    html += ["<h2>Confidence calibration</h2>", _html_table(calib), "<h2>Plots</h2>"]
+    for p in plots:
+        html.append(f"<h3>{p.stem}</h3><img src='data:image/png;base64,{base64.b64encode(p.read_bytes()).decode()}'>")
+    html.append("</body></html>")
+    atomic_write_text(out_dir / "report.html", "\n".join(html))
+    return result
+
+
+# --- benchmark suites ------------------------------------------------------------------------
+
+ABLATIONS = ("base", "tf", "sf", "full")
+TABLE3_CONDITIONS = ("static_clear_noon", "static_rainy_night", "dynamic_rainy_night")
+KITTI_TEST_SEQUENCES = ("05", "07", "10")
+
+
+def suite_datasets(suite: str, frames: int, data_root: Path, seed: int = 900, progress: Callable[[str], None] | None = None) -> list[Path]:
+    """The datasets of a suite: `carla-loc-like` renders (or reuses) the held-out town in all six
+    conditions under data_root; `kitti` takes sequences 05, 07, 10 of a KITTI odometry root."""
+    if suite == "carla-loc-like":
+        from a2do_slam.simulation.scenarios import SCENARIOS, SUITES
+        from a2do_slam.simulation.writer import simulate
+
+        out = []
+        for k, name in enumerate(SUITES["heldout"]):
+            path = Path(data_root) / name
+            if not (path / "scenario.json").is_file() or json.loads((path / "scenario.json").read_text())["frames"] != frames:
+                if progress:
+                    progress(f"simulate {name}")
+                simulate(SCENARIOS[name], frames, seed + k, path)
+            out.append(path)
+        return out
+    if suite == "kitti":
+        paths = [Path(data_root) / "sequences" / s for s in KITTI_TEST_SEQUENCES]
+        missing = [str(p) for p in paths if not p.is_dir()]
+        if missing:
+            raise ConfigError(f"suite kitti: missing {', '.join(missing)} (pass the KITTI odometry root with --data)")
+        return paths
+    raise ConfigError(f"unknown suite '{suite}'; known: carla-loc-like, kitti")
+
+
+def ablation_table(out_dir: Path, datasets: list[Path], base: Config, jobs: int = 2) -> dict:
+    """The paper's Table III: t_rel / r_rel of Base, Base+TF, Base+SF and the full LVIO alone, on
+    the three conditions it names; an ablation without a trained model is reported missing."""
+    from a2do_slam.config import dump_config
+    from frontend.checkpoint import SHIPPED_MODEL
+
+    table = {}
+    chosen = [d for d in datasets if any(d.name.endswith(c) for c in TABLE3_CONDITIONS)]
+    tasks = []
+    for ablation in ABLATIONS:
+        ckpt = SHIPPED_MODEL if ablation == "full" else SHIPPED_MODEL.with_name(f"a2do_compact_lvio_{ablation}.pt")
+        if not ckpt.is_file():
+            table[ablation] = {"missing": f"no model at {ckpt.name}: train it with training.ablation={ablation}"}
+            continue
+        config = base.model_copy(update={"run": base.run.model_copy(update={"mode": "learned", "checkpoint": str(ckpt)})})
+        table[ablation] = {}
+        for d in chosen:
+            tasks.append((ablation, d, str(d), dump_config(config), str(out_dir / "ablation" / d.name / ablation)))
+    for ablation, d, *task in tasks:
+        _run_job(*task)
+        m = json.loads((Path(task[2]) / "metrics.json").read_text())["sources"]["fused"]
+        table[ablation][d.name] = {"t_rel_pct": m["t_rel_pct"], "r_rel_deg_per_100m": m["r_rel_deg_per_100m"], "ape_rmse_m": m["ape_rmse_m"]}
+    return table

@@ -1,0 +1,152 @@
+"""Accuracy of the learned odometry on the held-out town, six conditions (`a2do-slam simulate
+--suite heldout`), against constant-velocity and IMU-only dead reckoning. Per condition: t_rel /
+r_rel (KITTI devkit) and APE of each model's composed motions; the temporal filter's keep rate
+per modality (whole drive and the denser stretch midway); coverage of the relative-translation
+errors by the predicted 1-sigma and 2-sigma bounds. Prints JSON.
+
+    .venv/bin/python -m bench.frontend_accuracy [--data data/sim/heldout] [--model lvio=PATH ...]
+
+Baselines start from the true initial state: constant velocity repeats the first true motion;
+IMU-only integrates the noisy, biased IMU from the true pose and velocity, with gravity's
+direction in the ground-truth frame fitted from the ground truth and the accelerometer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import gtsam
+import numpy as np
+
+from a2do_slam import geometry
+from a2do_slam.config import SmootherConfig
+from a2do_slam.datasets import open_sequence
+from a2do_slam.metrics import evaluate
+from a2do_slam.simulation.scenarios import SUITES
+from a2do_slam.trajectory import Trajectory
+from backend.imu import ImuIntegrator, preintegration_params
+from frontend.model import MODALITIES
+from frontend.odometry import A2doOdometry
+
+MODEL_DIR = Path(__file__).resolve().parents[1] / "frontend" / "models"
+
+
+def compose(T0: np.ndarray, motions: list[np.ndarray]) -> np.ndarray:
+    poses = [T0]
+    for M in motions:
+        poses.append(poses[-1] @ M)
+    return np.array(poses)
+
+
+def gravity_in_world(seq, poses: np.ndarray) -> np.ndarray:
+    """g in the ground-truth frame: mean over frames of a_world - R_world_imu f_imu."""
+    stamps_s = seq.stamps_ns[: len(poses)] * 1e-9
+    p = poses[:, :3, 3]
+    acc_world = (p[2:] - 2 * p[1:-1] + p[:-2]) / np.diff(stamps_s)[:-1, None] ** 2
+    T_body_imu = seq.calibration.T_body_imu
+    g = []
+    for k in range(1, len(poses) - 1):
+        imu = seq.imu.between(int(seq.stamps_ns[k - 1]), int(seq.stamps_ns[k + 1]))
+        if len(imu) == 0:
+            continue
+        R_world_imu = poses[k, :3, :3] @ T_body_imu[:3, :3]
+        g.append(acc_world[k - 1] - R_world_imu @ imu.accel_m_s2.mean(axis=0))
+    return np.mean(g, axis=0)
+
+
+def imu_dead_reckoning(seq, poses: np.ndarray) -> np.ndarray:
+    g_world = gravity_in_world(seq, poses)
+    base = preintegration_params(seq.calibration.imu_noise, seq.calibration.T_body_imu, SmootherConfig())
+    params = gtsam.PreintegrationCombinedParams(g_world)
+    params.setGyroscopeCovariance(base.getGyroscopeCovariance())
+    params.setAccelerometerCovariance(base.getAccelerometerCovariance())
+    params.setIntegrationCovariance(base.getIntegrationCovariance())
+    params.setBodyPSensor(gtsam.Pose3(seq.calibration.T_body_imu))
+    dt = (seq.stamps_ns[1] - seq.stamps_ns[0]) * 1e-9
+    v0 = (poses[1, :3, 3] - poses[0, :3, 3]) / dt
+    state = gtsam.NavState(gtsam.Pose3(poses[0]), v0)
+    bias = gtsam.imuBias.ConstantBias()
+    integrator = ImuIntegrator(params, bias)
+    integrator.add(seq.imu.between(None, int(seq.stamps_ns[0])))
+    out = [poses[0]]
+    for k in range(1, len(poses)):
+        integrator.reset(bias)
+        integrator.add(seq.imu.between(int(seq.stamps_ns[k - 1]), int(seq.stamps_ns[k])))
+        integrator.close_interval(int(seq.stamps_ns[k]))
+        state = integrator.pim.predict(state, bias)
+        out.append(state.pose().matrix())
+    return np.array(out)
+
+
+def run_model(odometry: A2doOdometry, seq, frames: int) -> dict:
+    odometry.reset()
+    motions, keep, keep_prob, sigma_t = [], [], [], []
+    for i in range(frames):
+        m = odometry.step(seq[i])
+        if m is None:
+            continue
+        motions.append(m.T_prev_curr)
+        keep.append([m.diagnostics["keep"][k] for k in MODALITIES])
+        keep_prob.append([m.diagnostics["keep_prob"][k] for k in MODALITIES])
+        sigma_t.append(np.sqrt(np.diag(m.covariance)[3:]))
+    return {"motions": motions, "keep": np.array(keep, float), "keep_prob": np.array(keep_prob), "sigma_t": np.array(sigma_t)}
+
+
+def scores(traj_ref: Trajectory, poses: np.ndarray) -> dict:
+    m = evaluate(traj_ref, Trajectory(poses, traj_ref.stamps_ns), "se3")
+    return {"t_rel_pct": m["t_rel_pct"], "r_rel_deg_per_100m": m["r_rel_deg_per_100m"], "ape_rmse_m": m["ape_rmse_m"]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default="data/sim/heldout")
+    parser.add_argument("--model", action="append", default=[], help="name=checkpoint (default: every frontend/models/a2do_compact_*.pt)")
+    parser.add_argument("--frames", type=int, default=None)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    models = dict(m.split("=", 1) for m in args.model) or {p.stem.split("_")[-1]: str(p) for p in sorted(MODEL_DIR.glob("a2do_compact_*.pt"))}
+    odometries = {name: A2doOdometry.from_checkpoint(path, args.device) for name, path in models.items()}
+    results = {"models": models, "conditions": {}}
+    for name in SUITES["heldout"]:
+        seq = open_sequence(Path(args.data) / name)
+        frames = min(len(seq), args.frames or len(seq))
+        poses = seq.ground_truth.interpolate(seq.stamps_ns[:frames]).poses_T_world_body
+        traj_ref = Trajectory(poses, seq.stamps_ns[:frames])
+        true_rel = geometry.relative(poses[:-1], poses[1:])
+        description = json.loads((Path(args.data) / name / "scenario.json").read_text())
+        peak = description["timeline"]["segments"][0] if description["timeline"]["segments"] else None
+        t_s = seq.stamps_ns[1:frames] * 1e-9
+        in_peak = (t_s >= peak["start_s"] + peak["ramp_s"]) & (t_s <= peak["end_s"]) if peak else np.zeros_like(t_s, bool)
+        row = {"frames": frames, "path_length_m": traj_ref.path_length_m, "methods": {}}
+        row["methods"]["constant_velocity"] = scores(traj_ref, compose(poses[0], [true_rel[0]] * (frames - 1)))
+        row["methods"]["imu_only"] = scores(traj_ref, imu_dead_reckoning(seq, poses))
+        for model_name, odometry in odometries.items():
+            out = run_model(odometry, seq, frames)
+            s = scores(traj_ref, compose(poses[0], out["motions"]))
+            err_t = np.abs(np.array([geometry.relative(M_true, M)[:3, 3] for M_true, M in zip(true_rel, out["motions"])]))
+            s["coverage_1sigma"] = float(np.mean(err_t <= out["sigma_t"]))
+            s["coverage_2sigma"] = float(np.mean(err_t <= 2 * out["sigma_t"]))
+            s["keep_rate"] = dict(zip(MODALITIES, out["keep"].mean(axis=0).round(4).tolist()))
+            s["keep_prob_mean"] = dict(zip(MODALITIES, out["keep_prob"].mean(axis=0).round(4).tolist()))
+            if in_peak.any():
+                s["keep_rate_dense_stretch"] = dict(zip(MODALITIES, out["keep"][in_peak].mean(axis=0).round(4).tolist()))
+            row["methods"][model_name] = s
+        results["conditions"][name] = row
+        print(json.dumps({name: row}), flush=True)
+    summary = {}
+    for method in next(iter(results["conditions"].values()))["methods"]:
+        rows = [r["methods"][method] for r in results["conditions"].values()]
+
+        def mean(key):
+            values = [r[key] for r in rows if r.get(key) is not None]
+            return float(np.mean(values)) if values else None
+
+        summary[method] = {"mean_t_rel_pct": mean("t_rel_pct"), "mean_r_rel_deg_per_100m": mean("r_rel_deg_per_100m"), "mean_ape_rmse_m": mean("ape_rmse_m")}
+    results["summary"] = summary
+    print(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,49 @@
+"""Speed of the whole run: the default hybrid mode (IMU + learned + KISS-ICP, MCAP recording on)
+against KISS-ICP alone on the same simulated frames, with per-stage times. The learned frontend
+runs at its shipped size (reported). Prints JSON.
+
+    .venv/bin/python -m bench.run_speed [--frames 300] [--checkpoint PATH]
+
+The drive (the demo scenario, full camera resolution) is cached under data/bench/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+from pathlib import Path
+
+from a2do_slam.config import load_config
+from a2do_slam.pipeline import run
+from a2do_slam.simulation.scenarios import SCENARIOS
+from a2do_slam.simulation.writer import simulate
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--scenario", default="demo")
+    parser.add_argument("--checkpoint", default=None, help="default: the shipped model")
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    drive = Path("data/bench") / f"{args.scenario}-{args.frames}"
+    if not (drive / "scenario.json").is_file():
+        simulate(SCENARIOS[args.scenario], args.frames, 0, drive)
+    results = {"frames": args.frames, "scenario": args.scenario}
+    common = [f"run.device={args.device}"] + ([f"run.checkpoint={args.checkpoint}"] if args.checkpoint else [])
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, overrides in (("kiss_icp_only", ["run.mode=icp", "run.record_mcap=false", "run.write_map=false"]), ("default", [])):
+            summary = run(drive, load_config(None, common + overrides), Path(tmp) / name)
+            t = summary.timing
+            results[name] = {
+                "fps": t["fps"], "frame_ms": t["frame_ms"], "stages_ms": {k: v["median"] for k, v in t["stages_ms"].items()},
+                "model": t["model"], "sources": t["sources"],
+                "ape_rmse_m": {s: m.get("ape_rmse_m") for s, m in summary.metrics["sources"].items()},
+            }
+    results["default_over_kiss_time_ratio"] = results["kiss_icp_only"]["fps"] / results["default"]["fps"]
+    print(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,81 @@
+"""`compare`: every file, table and plot of a report, and its numbers equal `evaluate`'s."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from a2do_slam.compare import compare
+from a2do_slam.config import load_config
+from a2do_slam.errors import ConfigError
+from a2do_slam.metrics import evaluate
+from a2do_slam.simulation.scenarios import SCENARIOS
+from a2do_slam.simulation.writer import simulate
+from a2do_slam.trajectory_io import read_trajectory
+
+METHODS = ["kiss-icp", "a2do-lvio", "fused"]
+
+
+@pytest.fixture(scope="module")
+def drives(tmp_path_factory) -> list[Path]:
+    root = tmp_path_factory.mktemp("drives")
+    return [
+        simulate(SCENARIOS["Town05_static_clear_noon"], 25, 1, root / "clear", workers=1, camera_scale=0.3),
+        simulate(SCENARIOS["Town05_dynamic_rainy_night"], 25, 2, root / "rain", workers=1, camera_scale=0.3),
+    ]
+
+
+@pytest.fixture(scope="module")
+def report(drives, untrained_checkpoint, tmp_path_factory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("compare") / "report"
+    base = load_config(None, ["run.record_mcap=false"])
+    result = compare(drives, METHODS, out, base, {"lvio": str(untrained_checkpoint)}, jobs=2)
+    return out, result
+
+
+def test_report_files_tables_and_plots(report, drives):
+    out, result = report
+    for name in ("report.md", "report.html", "metrics.json", "ape_by_condition.png"):
+        assert (out / name).is_file(), name
+    for d in drives:
+        for prefix in ("trajectories", "errors", "decisions"):
+            path = out / f"{prefix}_{d.name}.png"
+            assert path.is_file() and path.stat().st_size > 10_000, path
+    md = (out / "report.md").read_text()
+    for title in ("APE RMSE", "t_rel", "r_rel", "Confidence calibration"):
+        assert title in md
+    assert all(m in md for m in METHODS) and "clear" in md and "rain" in md
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == len(result["plots"])
+    saved = json.loads((out / "metrics.json").read_text())
+    assert set(saved["sequences"]) == {"clear", "rain"}
+    assert saved["sequences"]["rain"]["condition"]["weather"] == "rainy_night"
+    assert "fused/learned" in saved["sequences"]["clear"]["calibration"]
+    assert saved["sequences"]["clear"]["best_ape"] in METHODS
+
+
+def test_report_numbers_equal_evaluate(report, drives):
+    out, result = report
+    for d in drives:
+        for m in METHODS:
+            run_dir = out / "runs" / d.name / m
+            ref = read_trajectory(run_dir / "ground_truth.tum.txt", "tum")
+            expected = evaluate(ref, read_trajectory(run_dir / "trajectory.tum.txt", "tum"))
+            got = result["sequences"][d.name]["methods"][m]
+            for key in ("ape_rmse_m", "rpe_trans_m", "rpe_rot_deg"):
+                assert got[key] == pytest.approx(expected[key], rel=1e-6), (d.name, m, key)
+    # A geometric method on clean simulated drives beats an untrained network.
+    assert result["sequences"]["clear"]["methods"]["kiss-icp"]["ape_rmse_m"] < result["sequences"]["clear"]["methods"]["a2do-lvio"]["ape_rmse_m"]
+
+
+def test_unknown_method_and_missing_model_are_clear_errors(drives, tmp_path):
+    with pytest.raises(ConfigError, match="unknown method"):
+        compare(drives, ["orb-slam"], tmp_path / "x")
+    with pytest.raises(ConfigError, match="no VIO model"):
+        compare(drives, ["a2do-vio"], tmp_path / "y", models={"vio": str(tmp_path / "missing.pt")})
+    done = subprocess.run([sys.executable, "-m", "a2do_slam.cli", "compare", str(drives[0]), "--out", str(tmp_path / "z"), "--methods", "bogus"], capture_output=True, text=True)
+    assert done.returncode != 0 and "unknown method" in done.stderr and "Traceback" not in done.stderr
