@@ -270,6 +270,12 @@ class A2do(nn.Module):
     def encode(self, vertex, normal, rgb, imu) -> torch.Tensor:
         """One step's features (B, M, D): vertex/normal (B, 6, H, W), rgb (B, 6, h, w), imu (B, 2, S, 6)."""
         le, re = self.lidar_encoder, self.rgb_encoder
+        # A variant's unused sensor is blanked at the input, so that the cross-modal token fusion
+        # cannot carry its information into the other modality's features.
+        if not self.config.uses["lidar"]:
+            vertex, normal = torch.zeros_like(vertex), torch.zeros_like(normal)
+        if not self.config.uses["visual"]:
+            rgb = torch.zeros_like(rgb)
         fv, fn, fr = le.stem(vertex), le.stem(normal), re.stem(rgb)
         fl = None
         for k in range(4):

@@ -253,3 +253,21 @@ def test_streaming_step_equals_the_last_step_of_a_training_window():
     T = streamed[-1].T_prev_curr
     np.testing.assert_allclose(T[:3, 3], pose[3:], atol=1e-5)
     np.testing.assert_allclose(geometry.so3_log(T[:3, :3]), pose[:3], atol=1e-5)
+
+
+@pytest.mark.parametrize("variant,unused", [("vio", ("vertex", "normal")), ("lio", ("rgb",))])
+def test_a_variant_ignores_its_unused_sensor(variant, unused):
+    """No information of the unused sensor reaches the features, not even through the token fusion."""
+    torch.manual_seed(0)
+    cfg = A2doConfig.compact(**TINY, variant=variant)
+    model = A2do(cfg).eval()
+    x = {k: v[:, 0] for k, v in batch(cfg).items()}  # one step: (B, ...)
+    y = dict(x)
+    for key in unused:
+        y[key] = torch.randn_like(x[key]) * 5
+    used = "rgb" if variant == "vio" else "vertex"
+    z = dict(x, **{used: x[used] * 3})
+    with torch.no_grad():
+        a, b, c = (model.encode(d["vertex"], d["normal"], d["rgb"], d["imu"]) for d in (x, y, z))
+    torch.testing.assert_close(a, b)
+    assert not torch.allclose(a, c)  # the sensor it uses does change them
