@@ -136,6 +136,33 @@ class TrainingConfig(Section):
     device: str = "cpu"
 
 
+class LoopClosureConfig(Section):
+    """Scan Context place recognition, ICP verification, loop factors (Cauchy kernel)."""
+
+    enabled: bool = False
+    keyframe_every: int = 5  # describe every n-th keyframe
+    rings: int = 20
+    sectors: int = 60
+    max_range_m: float = 80.0
+    sensor_height_m: float = 2.0  # added to z so that the ground is above zero
+    min_separation_s: float = 30.0
+    search_radius_m: float = 30.0
+    ring_key_candidates: int = 5
+    sc_threshold: float = 0.25
+    icp_voxel_m: float = 0.5
+    min_inlier_ratio: float = 0.6
+    max_rmse_m: float = 0.3
+    drift_fraction: float = 0.1  # the correction may be up to this share of the path since
+    min_correction_allowance_m: float = 3.0
+    min_keyframes_between_loops: int = 10
+    rot_sigma_rad: float = 0.01
+    trans_sigma_m: float = 0.1
+    # Verified loops pull with their full weight by default: a Cauchy kernel at the size of a
+    # drift correction (tens of sigma) would all but ignore a true loop.
+    robust_kernel: Literal["none", "huber", "cauchy"] = "huber"
+    robust_k: float = 10.0
+
+
 class RunConfig(Section):
     """`a2do-slam run`: which sources feed the smoother, the model, and what is recorded.
 
@@ -161,6 +188,7 @@ class RunConfig(Section):
 class Config(Section):
     dataset: DatasetConfig = DatasetConfig()
     run: RunConfig = RunConfig()
+    loops: LoopClosureConfig = LoopClosureConfig()
     training: TrainingConfig = TrainingConfig()
     evaluation: EvaluationConfig = EvaluationConfig()
     smoother: SmootherConfig = SmootherConfig()

@@ -108,7 +108,14 @@ def build_system(sequence: Sequence, config: Config, recorder) -> SlamSystem:
         smoother_config = smoother_config.model_copy(update={"use_imu": False})
     smoother = Smoother(sequence.calibration, smoother_config, config.crosscheck)
     keyframe_map = KeyframeMap(config.run.map_scan_voxel_m, config.run.map_max_range_m)
-    return SlamSystem(sequence.calibration, config, build_sources(sequence, config), smoother, keyframe_map, recorder)
+    loop_detector = None
+    if config.loops.enabled:
+        if not sequence.has_lidar:
+            raise ConfigError(f"loops.enabled needs a LiDAR; {sequence.name} has none")
+        from backend.loop_closure import LoopDetector
+
+        loop_detector = LoopDetector(config.loops)
+    return SlamSystem(sequence.calibration, config, build_sources(sequence, config), smoother, keyframe_map, recorder, loop_detector=loop_detector)
 
 
 def _recorder(config: Config, out_dir: Path, sequence: Sequence):
@@ -227,7 +234,7 @@ def _frame_diagnostics(result) -> dict:
         "sources": sorted(result.motions),
         "learned": learned.diagnostics if learned is not None else None,
         "sigmas": {name: np.sqrt(np.diag(m.covariance)).tolist() for name, m in result.motions.items()},
-        "crosscheck": result.crosscheck, "timing_s": result.timing_s, "events": result.events,
+        "crosscheck": result.crosscheck, "timing_s": result.timing_s, "events": result.events, "loops": result.loops,
     }
 
 
@@ -287,5 +294,7 @@ def _metrics(trajectories: dict[str, Trajectory], sequence: Sequence, config: Co
             log.warning("metrics for %s: %s", name, err)
             out["sources"][name] = {"error": str(err)}
     out["crosscheck_motions_dropped_span"] = system.motions_dropped
+    if system.loop_detector is not None:
+        out["loops"] = {"candidates": len(system.loop_detector.candidates), "accepted": system.loops_accepted}
     out["smoother_events"] = len(system.smoother.events)
     return json.loads(json.dumps(out, default=float))

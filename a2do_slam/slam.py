@@ -1,6 +1,7 @@
 """The per-frame SLAM step: one frame in, the fused pose and everything said about it out.
 
-read frame -> learned odometry -> KISS-ICP -> cross-check + smoother update -> map -> record.
+read frame -> learned odometry -> KISS-ICP -> cross-check + smoother update -> loop closure ->
+map -> record.
 The runner (`a2do_slam.pipeline`) iterates a dataset around it; this module knows nothing of
 files or progress bars.
 """
@@ -28,7 +29,7 @@ MODE_SOURCES = {
     "imu_learned_icp": ("learned", "icp"),
 }
 MODE_USES_IMU = {"imu": True, "learned": False, "icp": False, "imu_learned": True, "imu_learned_icp": True}
-STAGES = ("read", "learned", "icp", "smoother", "map", "record")
+STAGES = ("read", "learned", "icp", "smoother", "loops", "map", "record")
 
 
 @dataclass
@@ -41,6 +42,7 @@ class StepResult:
     crosscheck: dict
     timing_s: dict[str, float] = field(default_factory=dict)
     events: list[dict] = field(default_factory=list)
+    loops: list[dict] = field(default_factory=list)
 
 
 class _DeadReckoning:
@@ -68,7 +70,10 @@ class SlamSystem:
     """Odometry sources (objects with `name`, `step(frame) -> Motion | None`, `last_stamp_ns`),
     the smoother, the keyframe map and a recorder; `step(frame)` runs one frame through them."""
 
-    def __init__(self, calibration: Calibration, config: Config, sources: list, smoother, keyframe_map, recorder=None, T_world_gt: np.ndarray | None = None):
+    def __init__(
+        self, calibration: Calibration, config: Config, sources: list, smoother, keyframe_map, recorder=None,
+        T_world_gt: np.ndarray | None = None, loop_detector=None,
+    ):
         self.calibration = calibration
         self.config = config
         self.sources = sources
@@ -80,6 +85,9 @@ class SlamSystem:
         self.frame_indices: list[int] = []
         self.T_world_gt = T_world_gt  # maps ground truth into the estimate's world (first poses aligned)
         self.motions_dropped = 0
+        self.loop_detector = loop_detector
+        self.loops_accepted = 0
+        self._poses: list[np.ndarray] = []  # latest estimate per keyframe, for the loop search
 
     def step(self, frame: Frame, read_s: float = 0.0, T_world_body_gt: np.ndarray | None = None) -> StepResult:
         timing = {"read": read_s}
@@ -106,6 +114,13 @@ class SlamSystem:
         self.stamps_ns.append(int(frame.stamp_ns))
         self.frame_indices.append(int(frame.index))
         T_fused = result.state.T_world_body
+        self._poses.append(T_fused)
+        # Loop closure: place recognition, ICP verification, the loop factor.
+        t0 = time.perf_counter()
+        loops = self._close_loops(k, frame)
+        if any(c.accepted for c in loops):
+            T_fused = self.smoother.state.T_world_body
+        timing["loops"] = time.perf_counter() - t0
         poses = {"fused": T_fused}
         for source in self.sources:
             poses[source.name] = self.dead_reckoning[source.name].update(motions.get(source.name), T_fused)
@@ -124,7 +139,22 @@ class SlamSystem:
             diagnostics["/frontend/keep"] = motions["learned"].diagnostics
         for event in result.events:
             self.recorder.json("/backend/events", int(frame.stamp_ns), event)
+        for candidate in loops:
+            self.recorder.json("/backend/loops", int(frame.stamp_ns), candidate.as_dict())
         gt = None if T_world_body_gt is None or self.T_world_gt is None else self.T_world_gt @ T_world_body_gt
         self.recorder.frame(int(frame.stamp_ns), poses=poses, T_world_body_gt=gt, points=frame.points, image=frame.image, diagnostics=diagnostics)
         timing["record"] = time.perf_counter() - t0
-        return StepResult(frame.index, int(frame.stamp_ns), T_fused, poses, motions, crosscheck, timing, result.events)
+        return StepResult(frame.index, int(frame.stamp_ns), T_fused, poses, motions, crosscheck, timing, result.events, [c.as_dict() for c in loops])
+
+    def _close_loops(self, k: int, frame: Frame) -> list:
+        if self.loop_detector is None:
+            return []
+        candidates = self.loop_detector.add_keyframe(k, int(frame.stamp_ns), frame.points, self._poses)
+        for c in candidates:
+            if c.accepted and self.smoother.add_loop(c.match, c.query, np.array(c.T_match_query), self.loop_detector.covariance(), *self.loop_detector.robust):
+                self.loops_accepted += 1
+                # The loop bends the trajectory: refresh the estimates the next search uses.
+                self._poses = list(self.smoother.trajectory().poses_T_world_body)
+            elif c.accepted:
+                c.accepted, c.reason = False, "the smoother rejected the loop factor"
+        return candidates

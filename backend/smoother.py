@@ -147,13 +147,13 @@ class Smoother:
         self._event("motion_skipped", source=m.source, reason="non-finite or malformed")
         return False
 
-    def add_loop(self, keyframe_a: int, keyframe_b: int, T_a_b: np.ndarray, covariance: np.ndarray) -> bool:
+    def add_loop(self, keyframe_a: int, keyframe_b: int, T_a_b: np.ndarray, covariance: np.ndarray, robust: str | None = "cauchy", robust_k: float = 1.0) -> bool:
         """A loop constraint between two existing keyframes (robust kernel). False if rejected."""
         if not (self._first_live <= keyframe_a < len(self.stamps_ns) and self._first_live <= keyframe_b < len(self.stamps_ns)):
             self._event("loop_skipped", a=keyframe_a, b=keyframe_b, reason="keyframe not in the live graph")
             return False
         graph = gtsam.NonlinearFactorGraph()
-        model = noise.noise_from_covariance(self._regularize(covariance), "cauchy", 1.0)
+        model = noise.noise_from_covariance(self._regularize(covariance), None if robust == "none" else robust, robust_k)
         graph.add(gtsam.BetweenFactorPose3(X(keyframe_a), X(keyframe_b), gtsam.Pose3(T_a_b), model))
         try:
             self.isam.update(graph, gtsam.Values())

@@ -25,6 +25,27 @@ run:
   map_scan_voxel_m: 0.5
   map_max_range_m: 60.0
   write_map: true
+loops:
+  enabled: false
+  keyframe_every: 5
+  rings: 20
+  sectors: 60
+  max_range_m: 80.0
+  sensor_height_m: 2.0
+  min_separation_s: 30.0
+  search_radius_m: 30.0
+  ring_key_candidates: 5
+  sc_threshold: 0.25
+  icp_voxel_m: 0.5
+  min_inlier_ratio: 0.6
+  max_rmse_m: 0.3
+  drift_fraction: 0.1
+  min_correction_allowance_m: 3.0
+  min_keyframes_between_loops: 10
+  rot_sigma_rad: 0.01
+  trans_sigma_m: 0.1
+  robust_kernel: huber
+  robust_k: 10.0
 training:
   train_sequences: []
   val_sequences: []

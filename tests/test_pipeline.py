@@ -192,3 +192,13 @@ def test_cli_run_and_info(drive, untrained_checkpoint, tmp_path):
     assert bad.returncode != 0 and "nowhere" in bad.stderr and "Traceback" not in bad.stderr
     bad_mode = subprocess.run(cmd + ["run", str(drive), "--out", str(tmp_path / "y"), "--set", "run.mode=magic"], capture_output=True, text=True)
     assert bad_mode.returncode != 0 and "run.mode" in bad_mode.stderr and "Traceback" not in bad_mode.stderr
+
+
+def test_run_with_loop_closure_on_logs_its_candidates(drive, untrained_checkpoint, tmp_path):
+    config = load_config(None, ["run.mode=icp", "loops.enabled=true", "loops.keyframe_every=1", "loops.min_separation_s=0.5", "loops.search_radius_m=100", "dataset.max_frames=20"])
+    summary = run(drive, config, tmp_path / "loops")
+    assert summary.metrics["loops"]["candidates"] > 0
+    assert summary.metrics["loops"]["accepted"] == 0  # a 20-frame drive along one street has no revisit
+    topics = summarize_recording(tmp_path / "loops" / "run.mcap")["topics"]
+    assert topics["/backend/loops"]["messages"] == summary.metrics["loops"]["candidates"]
+    assert "loops" in json.loads((tmp_path / "loops" / "timing.json").read_text())["stages_ms"]

@@ -306,6 +306,12 @@ def route_waypoints(town: Town, rng: np.random.Generator, length_m: float, lane_
         heading = d
         nodes.append(node)
         travelled += town.style.block_m
+    return waypoints_through(town, nodes, lane_offset_m)
+
+
+def waypoints_through(town: Town, nodes: list[tuple[int, int]], lane_offset_m: float = 1.8) -> np.ndarray:
+    """Lane waypoints (M, 2) along a walk over neighbouring intersections, corners rounded."""
+    grid = town.intersections
     points = np.array([grid[n] for n in nodes], dtype=np.float64)
     waypoints = []
     corner = min(12.0, 0.3 * town.style.block_m)
