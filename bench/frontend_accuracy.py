@@ -80,18 +80,26 @@ def imu_dead_reckoning(seq, poses: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
-def run_model(odometry: A2doOdometry, seq, frames: int) -> dict:
-    odometry.reset()
-    motions, keep, keep_prob, sigma_t = [], [], [], []
+def run_models(odometries: dict[str, A2doOdometry], seq, frames: int) -> dict[str, dict]:
+    """Every model over the same frames (each frame read once)."""
+    rows = {name: {"motions": [], "keep": [], "keep_prob": [], "sigma_t": []} for name in odometries}
+    for odometry in odometries.values():
+        odometry.reset()
     for i in range(frames):
-        m = odometry.step(seq[i])
-        if m is None:
-            continue
-        motions.append(m.T_prev_curr)
-        keep.append([m.diagnostics["keep"][k] for k in MODALITIES])
-        keep_prob.append([m.diagnostics["keep_prob"][k] for k in MODALITIES])
-        sigma_t.append(np.sqrt(np.diag(m.covariance)[3:]))
-    return {"motions": motions, "keep": np.array(keep, float), "keep_prob": np.array(keep_prob), "sigma_t": np.array(sigma_t)}
+        frame = seq[i]
+        for name, odometry in odometries.items():
+            m = odometry.step(frame)
+            if m is None:
+                continue
+            r = rows[name]
+            r["motions"].append(m.T_prev_curr)
+            r["keep"].append([m.diagnostics["keep"][k] for k in MODALITIES])
+            r["keep_prob"].append([m.diagnostics["keep_prob"][k] for k in MODALITIES])
+            r["sigma_t"].append(np.sqrt(np.diag(m.covariance)[3:]))
+    for r in rows.values():
+        for key in ("keep", "keep_prob", "sigma_t"):
+            r[key] = np.array(r[key], dtype=float)
+    return rows
 
 
 def scores(traj_ref: Trajectory, poses: np.ndarray) -> dict:
@@ -122,8 +130,7 @@ def main() -> None:
         row = {"frames": frames, "path_length_m": traj_ref.path_length_m, "methods": {}}
         row["methods"]["constant_velocity"] = scores(traj_ref, compose(poses[0], [true_rel[0]] * (frames - 1)))
         row["methods"]["imu_only"] = scores(traj_ref, imu_dead_reckoning(seq, poses))
-        for model_name, odometry in odometries.items():
-            out = run_model(odometry, seq, frames)
+        for model_name, out in run_models(odometries, seq, frames).items():
             s = scores(traj_ref, compose(poses[0], out["motions"]))
             err_t = np.abs(np.array([geometry.relative(M_true, M)[:3, 3] for M_true, M in zip(true_rel, out["motions"])]))
             s["coverage_1sigma"] = float(np.mean(err_t <= out["sigma_t"]))
@@ -145,6 +152,16 @@ def main() -> None:
 
         summary[method] = {"mean_t_rel_pct": mean("t_rel_pct"), "mean_r_rel_deg_per_100m": mean("r_rel_deg_per_100m"), "mean_ape_rmse_m": mean("ape_rmse_m")}
     results["summary"] = summary
+    conds = list(results["conditions"].values())
+    if "lvio" in models:
+        t = lambda r, m: r["methods"][m]["t_rel_pct"]  # noqa: E731
+        checks = {}
+        if "vio" in models and "lio" in models:
+            checks["lvio_no_worse_than_best_of_vio_lio"] = sum(t(r, "lvio") <= min(t(r, "vio"), t(r, "lio")) for r in conds)
+        for base in ("constant_velocity", "imu_only"):
+            checks[f"lvio_at_least_twice_as_accurate_as_{base}"] = sum(2 * t(r, "lvio") <= t(r, base) for r in conds)
+        checks["conditions"] = len(conds)
+        results["checks"] = checks
     print(json.dumps(results, indent=2))
 
 

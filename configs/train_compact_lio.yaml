@@ -1,4 +1,4 @@
-# The compact lio model (a shorter schedule than the LVIO; see the README).
+# The compact lio model (7 epochs: as many as the LVIO checkpoint it is compared with; see the README).
 training:
   train_sequences:
     - data/sim/training/Town01_static_clear_noon
@@ -51,7 +51,7 @@ training:
   ablation: full
   batch_size: 8
   stride: 5
-  epochs: 8
-  warmup_epochs: 2
+  epochs: 7
+  warmup_epochs: 3
   lr: 1.0e-3
   seed: 0

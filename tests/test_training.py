@@ -75,3 +75,20 @@ def test_two_processes_with_gloo(drives, tmp_path):
     history = json.loads((tmp_path / "run" / "history.json").read_text())
     assert len(history) == 2
     assert (tmp_path / "run" / "last.pt").is_file() and (tmp_path / "run" / "config.yaml").is_file()
+
+
+def test_the_shipped_model_is_small_and_loaded_by_default():
+    from a2do_slam.config import Config
+    from a2do_slam.pipeline import checkpoint_path
+    from frontend.checkpoint import SHIPPED_MODEL
+    from frontend.odometry import A2doOdometry
+
+    assert checkpoint_path(Config()) == SHIPPED_MODEL
+    assert SHIPPED_MODEL.stat().st_size < 20 * 2**20
+    odometry = A2doOdometry.from_checkpoint(SHIPPED_MODEL)
+    c = odometry.model.config
+    assert (c.size, c.variant, c.ablation) == ("compact", "lvio", "full")
+    blob = torch.load(SHIPPED_MODEL, weights_only=False)
+    assert "optimizer" not in blob["extra"] and len(blob["extra"]["history"]) == blob["extra"]["training_config"]["epochs"]
+    assert odometry.covariance_scale == blob["covariance_scale"] > 0
+    assert odometry.context_steps == blob["extra"]["training_config"]["window"] - 1
