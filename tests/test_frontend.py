@@ -144,7 +144,8 @@ def test_usage_penalty_lowers_keep_rate():
 
 
 def test_noise_modality_is_dropped_more_often_than_a_clean_one():
-    keep = trained_keep_rates(0.02, 1e-2, 150)
+    # lr 5e-3 over 200 steps: at 1e-2 the outcome depended on the thread count (float order).
+    keep = trained_keep_rates(0.02, 5e-3, 200)
     assert keep[1] < 0.5 < keep[2]  # camera (pure noise) mostly dropped, IMU (the motion) kept
 
 

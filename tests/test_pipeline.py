@@ -202,3 +202,19 @@ def test_run_with_loop_closure_on_logs_its_candidates(drive, untrained_checkpoin
     topics = summarize_recording(tmp_path / "loops" / "run.mcap")["topics"]
     assert topics["/backend/loops"]["messages"] == summary.metrics["loops"]["candidates"]
     assert "loops" in json.loads((tmp_path / "loops" / "timing.json").read_text())["stages_ms"]
+
+
+def test_a_ros2_bag_of_the_drive_runs_like_the_drive(drive, untrained_checkpoint, tmp_path):
+    """The bag reader feeds the run: KISS-ICP on the bag equals KISS-ICP on the folder."""
+    from a2do_slam.datasets.bag_writer import write_sequence_bag
+
+    bag = write_sequence_bag(open_sequence(drive), tmp_path / "drive_bag", storage="mcap")
+    overrides = ["run.mode=icp", "run.record_mcap=false", "dataset.max_frames=15"]
+    from_bag = run(bag, load_config(None, overrides + ["dataset.kind=bag"]), tmp_path / "bag")
+    from_folder = run(drive, load_config(None, overrides), tmp_path / "folder")
+    assert from_bag.frames == from_folder.frames == 15
+    a = read_trajectory(tmp_path / "bag" / "trajectory.tum.txt", "tum")
+    b = read_trajectory(tmp_path / "folder" / "trajectory.tum.txt", "tum")
+    np.testing.assert_array_equal(a.stamps_ns, b.stamps_ns)
+    np.testing.assert_allclose(a.poses_T_world_body[:, :3, 3], b.poses_T_world_body[:, :3, 3], atol=0.05)
+    assert from_bag.metrics["sources"]["icp"]["ape_rmse_m"] < 1.0
