@@ -6,6 +6,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 from pathlib import Path
 
 import numpy as np
@@ -60,7 +61,9 @@ def prepare_sequence(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Pat
     data["motion"] = torch.from_numpy(true_relative_motions(seq))
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
+        # Several training processes may prepare the same sequence: each writes its own temporary
+        # file and the atomic rename leaves one complete cache file.
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
         torch.save(data, tmp)
         tmp.replace(path)
     return data
