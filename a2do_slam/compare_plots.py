@@ -11,18 +11,10 @@ import numpy as np
 
 from a2do_slam import geometry
 from a2do_slam.metrics import align_trajectory
+from a2do_slam.plots import pyplot, save_figure
 from a2do_slam.trajectory_io import read_trajectory
 
 COLORS = {"a2do-lvio": "tab:blue", "a2do-vio": "tab:orange", "a2do-lio": "tab:green", "kiss-icp": "tab:olive", "imu": "tab:gray", "fused": "tab:red"}
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _load(out_dir: Path, name: str, methods: list[str]):
@@ -37,7 +29,7 @@ def _load(out_dir: Path, name: str, methods: list[str]):
 
 
 def plot_sequence(out_dir: Path, dataset: Path, methods: list[str]) -> list[Path]:
-    plt = _pyplot()
+    plt = pyplot()
     name = Path(dataset).name
     traj_ref, trajs = _load(out_dir, name, methods)
     if traj_ref is None:
@@ -55,10 +47,7 @@ def plot_sequence(out_dir: Path, dataset: Path, methods: list[str]) -> list[Path
     ax.set(xlabel="x (m)", ylabel="y (m)", title=f"{name}: top-down, SE(3)-aligned")
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
-    fig.tight_layout()
-    written.append(out_dir / f"trajectories_{name}.png")
-    fig.savefig(written[-1], dpi=100)
-    plt.close(fig)
+    written.append(save_figure(fig, out_dir / f"trajectories_{name}.png", dpi=100))
 
     distance = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p_ref, axis=0), axis=1))]
     fig, (ax_t, ax_r) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
@@ -74,10 +63,7 @@ def plot_sequence(out_dir: Path, dataset: Path, methods: list[str]) -> list[Path
     for a in (ax_t, ax_r):
         a.grid(alpha=0.3)
     ax_t.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    written.append(out_dir / f"errors_{name}.png")
-    fig.savefig(written[-1], dpi=100)
-    plt.close(fig)
+    written.append(save_figure(fig, out_dir / f"errors_{name}.png", dpi=100))
     decisions = plot_decisions(out_dir, dataset, methods)
     return written + ([decisions] if decisions else [])
 
@@ -93,7 +79,7 @@ def plot_decisions(out_dir: Path, dataset: Path, methods: list[str]) -> Path | N
     if not diag_path.is_file():
         return None
     rows = [json.loads(line) for line in diag_path.read_text().splitlines() if line.strip()]
-    plt = _pyplot()
+    plt = pyplot()
     t = np.array([r["stamp_ns"] for r in rows]) * 1e-9
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True, gridspec_kw={"height_ratios": [1.2, 2, 1.2]})
     cond_path = Path(dataset) / "scenario.json"
@@ -129,15 +115,11 @@ def plot_decisions(out_dir: Path, dataset: Path, methods: list[str]) -> Path | N
     axes[2].set(xlabel="time (s)")
     for a in axes:
         a.grid(alpha=0.3)
-    fig.tight_layout()
-    path = out_dir / f"decisions_{name}.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out_dir / f"decisions_{name}.png", dpi=100)
 
 
 def plot_ape_bars(out_dir: Path, methods: list[str], result: dict) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     names = list(result["sequences"])
     fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(names) + 2), 4.5))
     width = 0.8 / max(len(methods), 1)
@@ -150,11 +132,7 @@ def plot_ape_bars(out_dir: Path, methods: list[str], result: dict) -> Path:
     ax.set(ylabel="APE RMSE (m, log scale)", title="APE per sequence and method (lower is better)")
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = out_dir / "ape_by_condition.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out_dir / "ape_by_condition.png", dpi=100)
 
 
 def plot_all(out_dir: Path, datasets: list[Path], methods: list[str], result: dict) -> list[Path]:

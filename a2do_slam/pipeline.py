@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from a2do_slam import __version__, geometry
+from a2do_slam import __version__
 from a2do_slam.config import Config, dump_config
 from a2do_slam.datasets.registry import open_sequence
 from a2do_slam.errors import ConfigError, DataError, EvaluationError

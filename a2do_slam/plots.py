@@ -15,13 +15,22 @@ from a2do_slam.trajectory_io import read_trajectory
 SOURCE_STYLE = {"fused": ("tab:red", "fused"), "learned": ("tab:blue", "learned (A2DO)"), "icp": ("tab:green", "KISS-ICP")}
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib's pyplot on the file-only Agg backend."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def save_figure(fig, path: Path, dpi: int = 110) -> Path:
+    """Lay out, write and close a figure; returns its path."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    pyplot().close(fig)
+    return Path(path)
 
 
 def load_run_trajectories(run_dir: Path) -> tuple[Trajectory | None, dict[str, Trajectory]]:
@@ -37,7 +46,7 @@ def load_run_trajectories(run_dir: Path) -> tuple[Trajectory | None, dict[str, T
 
 def plot_trajectories(run_dir: Path, out_path: Path | None = None, title: str | None = None) -> Path:
     """Top-down (x, y) of every source, SE(3)-aligned onto the ground truth when there is one."""
-    plt = _pyplot()
+    plt = pyplot()
     traj_ref, trajs = load_run_trajectories(run_dir)
     fig, ax = plt.subplots(figsize=(7, 7))
     if traj_ref is not None:
@@ -56,11 +65,7 @@ def plot_trajectories(run_dir: Path, out_path: Path | None = None, title: str | 
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
     ax.set_title(title or f"{Path(run_dir).name}: top-down, SE(3)-aligned")
-    out_path = Path(out_path or Path(run_dir) / "trajectories.png")
-    fig.tight_layout()
-    fig.savefig(out_path, dpi=110)
-    plt.close(fig)
-    return out_path
+    return save_figure(fig, Path(out_path or Path(run_dir) / "trajectories.png"))
 
 
 def plot_errors(run_dir: Path, out_path: Path | None = None) -> Path | None:
@@ -68,7 +73,7 @@ def plot_errors(run_dir: Path, out_path: Path | None = None) -> Path | None:
     traj_ref, trajs = load_run_trajectories(run_dir)
     if traj_ref is None:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     p_ref = traj_ref.poses_T_world_body[:, :3, 3]
     distance = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p_ref, axis=0), axis=1))]
     fig, ax = plt.subplots(figsize=(8, 4))
@@ -82,11 +87,7 @@ def plot_errors(run_dir: Path, out_path: Path | None = None) -> Path | None:
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
     ax.set_title("absolute position error along the drive")
-    out_path = Path(out_path or Path(run_dir) / "errors.png")
-    fig.tight_layout()
-    fig.savefig(out_path, dpi=110)
-    plt.close(fig)
-    return out_path
+    return save_figure(fig, Path(out_path or Path(run_dir) / "errors.png"))
 
 
 def plot_keep(run_dir: Path, out_path: Path | None = None) -> Path | None:
@@ -96,7 +97,7 @@ def plot_keep(run_dir: Path, out_path: Path | None = None) -> Path | None:
     rows = [r for r in rows if r.get("learned")]
     if not rows:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     t = np.array([r["stamp_ns"] for r in rows]) * 1e-9
     fig, (ax, ax2) = plt.subplots(2, 1, figsize=(9, 4.5), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
     for m, color in (("lidar", "tab:green"), ("visual", "tab:orange"), ("imu", "tab:purple")):
@@ -112,11 +113,7 @@ def plot_keep(run_dir: Path, out_path: Path | None = None) -> Path | None:
     ax2.set_xlabel("time (s)")
     ax2.set_title("cross-check", fontsize=9)
     fig.suptitle("temporal filter decisions and cross-check over the drive")
-    out_path = Path(out_path or Path(run_dir) / "keep.png")
-    fig.tight_layout()
-    fig.savefig(out_path, dpi=110)
-    plt.close(fig)
-    return out_path
+    return save_figure(fig, Path(out_path or Path(run_dir) / "keep.png"))
 
 
 def plot_run(run_dir: Path) -> list[Path]:

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from a2do_slam.config import Config, DatasetConfig, load_config
+from a2do_slam.config import load_config
 from a2do_slam.datasets import open_sequence
 from a2do_slam.metrics import evaluate
 from a2do_slam.pipeline import run
