@@ -218,3 +218,11 @@ def test_a_ros2_bag_of_the_drive_runs_like_the_drive(drive, untrained_checkpoint
     np.testing.assert_array_equal(a.stamps_ns, b.stamps_ns)
     np.testing.assert_allclose(a.poses_T_world_body[:, :3, 3], b.poses_T_world_body[:, :3, 3], atol=0.05)
     assert from_bag.metrics["sources"]["icp"]["ape_rmse_m"] < 1.0
+
+
+def test_run_plots_are_written(default_run):
+    from a2do_slam.plots import plot_run
+
+    paths = plot_run(default_run)
+    assert [p.name for p in paths] == ["trajectories.png", "errors.png", "keep.png"]
+    assert all(p.stat().st_size > 10_000 for p in paths)
