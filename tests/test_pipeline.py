@@ -226,3 +226,16 @@ def test_run_plots_are_written(default_run):
     paths = plot_run(default_run)
     assert [p.name for p in paths] == ["trajectories.png", "errors.png", "keep.png"]
     assert all(p.stat().st_size > 10_000 for p in paths)
+
+
+def test_euroc_runs_without_a_lidar(euroc_micro, untrained_checkpoint, tmp_path):
+    """EuRoC has a camera and an IMU: the default mode runs without KISS-ICP (a warning)."""
+    gt = f"dataset.gt_file={euroc_micro / 'evo_trajectories' / 'V101_gt.txt'}"
+    config = load_config(None, [f"run.checkpoint={untrained_checkpoint}", "run.record_mcap=false", gt])
+    summary = run(euroc_micro, config, tmp_path / "euroc")
+    assert summary.frames == 95
+    assert set(summary.metrics["sources"]) == {"fused", "learned"}
+    assert len(read_trajectory(tmp_path / "euroc" / "trajectory.tum.txt", "tum")) == 95
+    assert "without KISS-ICP" in (tmp_path / "euroc" / "run.log").read_text()
+    with pytest.raises(Exception, match="needs a LiDAR"):
+        run(euroc_micro, load_config(None, ["run.mode=icp"]), tmp_path / "euroc_icp")
