@@ -369,7 +369,7 @@ def benchmark(
         base = load_config(None, ["run.record_mcap=false"])
         result = run_compare(datasets, names, out, base, {}, jobs, progress=lambda d: typer.echo(f"done {d}"))
         if ablations and suite == "carla-loc-like":
-            result["table3"] = ablation_table(out, datasets, base, jobs)
+            result["table3"] = ablation_table(out, datasets, base)
             write_json(out / "table3.json", result["table3"])
     except A2doError as err:
         _fail(str(err))

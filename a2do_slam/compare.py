@@ -273,9 +273,10 @@ def suite_datasets(suite: str, frames: int, data_root: Path, seed: int = 900, pr
     raise ConfigError(f"unknown suite '{suite}'; known: carla-loc-like, kitti")
 
 
-def ablation_table(out_dir: Path, datasets: list[Path], base: Config, jobs: int = 2) -> dict:
+def ablation_table(out_dir: Path, datasets: list[Path], base: Config) -> dict:
     """The paper's Table III: t_rel / r_rel of Base, Base+TF, Base+SF and the full LVIO alone, on
-    the three conditions it names; an ablation without a trained model is reported missing."""
+    the three conditions it names, one run after another; an ablation without a trained model is
+    reported missing."""
     from a2do_slam.config import dump_config
     from frontend.checkpoint import SHIPPED_MODEL
 
