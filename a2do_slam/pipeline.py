@@ -84,7 +84,7 @@ def build_sources(sequence: Sequence, config: Config) -> list:
     if "learned" in names:
         from frontend.odometry import A2doOdometry
 
-        sources.append(A2doOdometry.from_checkpoint(checkpoint_path(config), device=config.run.device))
+        sources.append(A2doOdometry.from_checkpoint(checkpoint_path(config), device=config.run.device, T_body_imu=sequence.calibration.T_body_imu))
     if "icp" in names and not sequence.has_lidar:
         if names == ("icp",):
             raise ConfigError(f"mode icp needs a LiDAR; {sequence.name} has none")

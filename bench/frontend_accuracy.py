@@ -7,6 +7,8 @@ errors by the predicted 1-sigma and 2-sigma bounds. Prints JSON.
     .venv/bin/python -m bench.frontend_accuracy [--data data/sim/heldout] [--model lvio=PATH ...]
 
 Baselines start from the true initial state: constant velocity repeats the first true motion;
+gyro + constant velocity takes each step's rotation from the gyro (the network's prior) and
+repeats the first true translation;
 IMU-only integrates the noisy, biased IMU from the true pose and velocity, with gravity's
 direction in the ground-truth frame fitted from the ground truth and the accelerometer.
 """
@@ -27,6 +29,7 @@ from a2do_slam.metrics import evaluate
 from a2do_slam.simulation.scenarios import SUITES
 from a2do_slam.trajectory import Trajectory
 from backend.imu import ImuIntegrator, preintegration_params
+from frontend.imu_prior import sequence_rotation_priors
 from frontend.model import MODALITIES
 from frontend.odometry import A2doOdometry
 
@@ -80,11 +83,19 @@ def imu_dead_reckoning(seq, poses: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
+def gyro_constant_velocity(seq, T0: np.ndarray, first_motion: np.ndarray, frames: int) -> np.ndarray:
+    """The network's rotation prior alone: the gyro's rotation each step, the first true
+    translation (in the body frame) repeated."""
+    priors = sequence_rotation_priors(seq)[1:frames]
+    return compose(T0, [geometry.make_pose(geometry.so3_exp(p.astype(np.float64)), first_motion[:3, 3]) for p in priors])
+
+
 def run_models(odometries: dict[str, A2doOdometry], seq, frames: int) -> dict[str, dict]:
     """Every model over the same frames (each frame read once)."""
     rows = {name: {"motions": [], "keep": [], "keep_prob": [], "sigma_t": []} for name in odometries}
     for odometry in odometries.values():
         odometry.reset()
+        odometry.T_body_imu = seq.calibration.T_body_imu
     for i in range(frames):
         frame = seq[i]
         for name, odometry in odometries.items():
@@ -130,6 +141,7 @@ def main() -> None:
         row = {"frames": frames, "path_length_m": traj_ref.path_length_m, "methods": {}}
         row["methods"]["constant_velocity"] = scores(traj_ref, compose(poses[0], [true_rel[0]] * (frames - 1)))
         row["methods"]["imu_only"] = scores(traj_ref, imu_dead_reckoning(seq, poses))
+        row["methods"]["gyro_constant_velocity"] = scores(traj_ref, gyro_constant_velocity(seq, poses[0], true_rel[0], frames))
         for model_name, out in run_models(odometries, seq, frames).items():
             s = scores(traj_ref, compose(poses[0], out["motions"]))
             err_t = np.abs(np.array([geometry.relative(M_true, M)[:3, 3] for M_true, M in zip(true_rel, out["motions"])]))

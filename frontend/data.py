@@ -15,6 +15,7 @@ from torch.utils.data import Dataset
 
 from a2do_slam import geometry
 from a2do_slam.types import Sequence
+from frontend.imu_prior import sequence_rotation_priors
 from frontend.model import A2doConfig
 from frontend.projection import ProjectionConfig, frame_inputs
 
@@ -41,7 +42,14 @@ def true_relative_motions(seq: Sequence) -> np.ndarray:
 
 def prepare_sequence(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Path | None) -> dict[str, torch.Tensor]:
     """Per-frame tensors: vertex, normal (N, 3, H, W) float16, rgb (N, 3, h, w) float16,
-    imu (N, S, 6), present (N, 3), and motion (N - 1, 6)."""
+    imu (N, S, 6), present (N, 3), motion (N - 1, 6) and rot_prior (N, 3), the gyro's rotation
+    since the previous frame (computed fresh: it needs only the IMU stream)."""
+    data = _prepare_frames(seq, source, cfg, cache_dir)
+    data["rot_prior"] = torch.from_numpy(sequence_rotation_priors(seq))
+    return data
+
+
+def _prepare_frames(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Path | None) -> dict[str, torch.Tensor]:
     path = None
     if cache_dir is not None:
         path = Path(cache_dir) / f"{seq.name}-{_cache_key(seq, source, cfg)}.pt"
@@ -98,4 +106,5 @@ class WindowDataset(Dataset):
             "imu": torch.stack([d["imu"][a : b - 1], d["imu"][a + 1 : b]], dim=1),  # (T, 2, S, 6)
             "present": d["present"][a : b - 1] * d["present"][a + 1 : b],
             "motion": d["motion"][a : b - 1],
+            "rot_prior": d["rot_prior"][a + 1 : b],  # (T, 3) the gyro's rotation of each step
         }

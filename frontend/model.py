@@ -49,6 +49,8 @@ class A2doConfig:
     decoder_layers: int = 2
     gumbel_tau: float = 1.0
     dropout: float = 0.0
+    # Predict the rotation as a correction to the gyro's (frontend.imu_prior).
+    rotation_prior: bool = True
 
     @classmethod
     def paper(cls, **overrides) -> "A2doConfig":
@@ -83,6 +85,7 @@ class A2doConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "A2doConfig":
         d = dict(d)
+        d.setdefault("rotation_prior", False)  # checkpoints saved before the prior existed
         for k in ("lidar_hw", "rgb_hw", "widths", "lidar_blocks", "rgb_blocks", "token_grid"):
             if k in d:
                 d[k] = tuple(d[k])
@@ -290,12 +293,17 @@ class A2do(nn.Module):
         )  # (B, M, D)
         return feats
 
-    def step(self, feats: torch.Tensor, present: torch.Tensor, state=None, forced_keep: torch.Tensor | None = None) -> dict:
+    def step(
+        self, feats: torch.Tensor, present: torch.Tensor, state=None, forced_keep: torch.Tensor | None = None, rot_prior: torch.Tensor | None = None,
+    ) -> dict:
         """One decoder step from features (B, M, D), with present (B, M) marking modalities the
         frame actually has. state: the decoder LSTM (h, c) or None. forced_keep (B, M): decisions
-        imposed from outside (the warm-up's random frame rejection) instead of the filter's."""
+        imposed from outside (the warm-up's random frame rejection) instead of the filter's.
+        rot_prior (B, 3): the gyro's rotation vector, required when config.rotation_prior."""
         B, M, D = feats.shape
         c = self.config
+        if c.rotation_prior and rot_prior is None:
+            raise ValueError("this model predicts a correction to the gyro rotation: rot_prior (B, 3) is required")
         if state is None:
             h0 = feats.new_zeros(c.decoder_layers, B, c.decoder_hidden)
             state = (h0, h0.clone())
@@ -318,8 +326,11 @@ class A2do(nn.Module):
             keep_ratio = torch.ones(B, device=feats.device)
         out, state = self.decoder(x.reshape(B, 1, M * D), state)
         h = out[:, 0]
+        pose = self.pose_head(h)  # (B, 6): rotation vector (rad), translation (m)
+        if c.rotation_prior:
+            pose = torch.cat([pose[:, :3] + rot_prior, pose[:, 3:]], dim=1)
         return {
-            "pose": self.pose_head(h),  # (B, 6): rotation vector (rad), translation (m)
+            "pose": pose,
             "logvar": self.logvar_head(h).clamp(-16.0, 6.0),  # (B, 6), same order
             "keep": keep,
             "keep_prob": prob * available,
@@ -327,16 +338,19 @@ class A2do(nn.Module):
             "state": state,
         }
 
-    def forward(self, vertex, normal, rgb, imu, present, forced_keep=None) -> dict:
+    def forward(self, vertex, normal, rgb, imu, present, forced_keep=None, rot_prior=None) -> dict:
         """A window: vertex/normal (B, T, 6, H, W), rgb (B, T, 6, h, w), imu (B, T, 2, S, 6),
-        present (B, T, M). Returns poses (B, T, 6), logvars (B, T, 6), keeps (B, T, M)."""
+        present (B, T, M), rot_prior (B, T, 3) or None. Returns poses (B, T, 6), logvars (B, T, 6),
+        keeps (B, T, M)."""
         B, T = vertex.shape[:2]
         flat = lambda x: x.reshape(B * T, *x.shape[2:])  # noqa: E731
         feats = self.encode(flat(vertex), flat(normal), flat(rgb), flat(imu)).reshape(B, T, len(MODALITIES), -1)
         state = None
         outs = []
         for t in range(T):
-            o = self.step(feats[:, t], present[:, t], state, None if forced_keep is None else forced_keep[:, t])
+            o = self.step(
+                feats[:, t], present[:, t], state, None if forced_keep is None else forced_keep[:, t], None if rot_prior is None else rot_prior[:, t],
+            )
             state = o["state"]
             outs.append(o)
         return {

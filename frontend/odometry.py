@@ -14,6 +14,7 @@ import torch
 
 from a2do_slam import geometry
 from a2do_slam.types import Frame, Motion
+from frontend.imu_prior import gyro_rotation_prior
 from frontend.model import MODALITIES, A2do
 from frontend.projection import ProjectionConfig, frame_inputs
 
@@ -25,7 +26,7 @@ class A2doOdometry:
 
     def __init__(
         self, model: A2do, covariance_scale: float = 1.0, device: str | torch.device = "cpu", projection: ProjectionConfig | None = None,
-        context_steps: int = 10,
+        context_steps: int = 10, T_body_imu: np.ndarray | None = None,
     ):
         self.model = model.to(device).eval()
         self.device = torch.device(device)
@@ -33,17 +34,21 @@ class A2doOdometry:
         c = model.config
         self.projection = projection or ProjectionConfig(height=c.lidar_hw[0], width=c.lidar_hw[1])
         self.context_steps = max(1, int(context_steps))
+        self.T_body_imu = None if T_body_imu is None else np.asarray(T_body_imu, np.float64)
         self._prev = None
         self._prev_stamp_ns: int | None = None
-        self._context: list[tuple[torch.Tensor, torch.Tensor]] = []  # (features (1, M, D), present (1, M))
+        # (features (1, M, D), present (1, M), gyro rotation prior (1, 3)) of the last steps
+        self._context: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
 
     @classmethod
-    def from_checkpoint(cls, path, device="cpu") -> "A2doOdometry":
+    def from_checkpoint(cls, path, device="cpu", T_body_imu: np.ndarray | None = None) -> "A2doOdometry":
+        """The model of a checkpoint; T_body_imu (the sequence's calibration) turns the gyro's
+        rotation into the body frame for models that correct it."""
         from frontend.checkpoint import load_checkpoint
 
         model, blob = load_checkpoint(path, device)
         window = blob.get("extra", {}).get("training_config", {}).get("window", 11)
-        return cls(model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1)
+        return cls(model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1, T_body_imu=T_body_imu)
 
     @property
     def last_stamp_ns(self) -> int | None:
@@ -58,7 +63,7 @@ class A2doOdometry:
         c = self.model.config
         current = frame_inputs(frame, self._prev_stamp_ns, self.projection, c.rgb_hw, c.imu_samples)
         prev, self._prev = self._prev, current
-        self._prev_stamp_ns = int(frame.stamp_ns)
+        step_start_ns, self._prev_stamp_ns = self._prev_stamp_ns, int(frame.stamp_ns)
         if prev is None:
             return None
         d = self.device
@@ -68,11 +73,13 @@ class A2doOdometry:
         rgb = torch.cat([prev["rgb"], current["rgb"]], 0)[None].to(d)
         imu = torch.stack([prev["imu"], current["imu"]], 0)[None].to(d)
         present = (prev["present"] * current["present"])[None].to(d)
-        self._context.append((self.model.encode(vertex, normal, rgb, imu), present))
+        rotvec, _ = gyro_rotation_prior(frame.imu, step_start_ns, int(frame.stamp_ns), self.T_body_imu)
+        rot_prior = torch.as_tensor(rotvec, dtype=torch.float32)[None].to(d)  # (1, 3)
+        self._context.append((self.model.encode(vertex, normal, rgb, imu), present, rot_prior))
         self._context = self._context[-self.context_steps :]
         state = None
-        for feats, present_k in self._context:
-            out = self.model.step(feats, present_k, state)
+        for feats, present_k, rot_prior_k in self._context:
+            out = self.model.step(feats, present_k, state, rot_prior=rot_prior_k)
             state = out["state"]
         pose = out["pose"][0].double().cpu().numpy()
         logvar = out["logvar"][0].double().cpu().numpy()

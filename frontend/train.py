@@ -40,7 +40,7 @@ class TrainModule(nn.Module):
         self.loss = loss
 
     def forward(self, batch: dict, forced_keep=None) -> tuple[dict, dict]:
-        out = self.model(batch["vertex"], batch["normal"], batch["rgb"], batch["imu"], batch["present"], forced_keep)
+        out = self.model(batch["vertex"], batch["normal"], batch["rgb"], batch["imu"], batch["present"], forced_keep, batch["rot_prior"])
         return out, self.loss(out, batch["motion"])
 
 
@@ -69,15 +69,21 @@ def _to(batch: dict, device) -> dict:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
-def fit_covariance_scale(module: TrainModule, loader, device) -> tuple[float, dict]:
-    """The scale s making mean(err^2 / (s sigma^2)) = 1 on held-out windows, and the coverage of
-    the translation errors at 1 and 2 sigma after scaling."""
+def validate(module: TrainModule, loader, device) -> tuple[float, dict]:
+    """On held-out windows: the covariance scale s making mean(err^2 / (s sigma^2)) = 1, the
+    coverage of the translation errors at 1 and 2 sigma after scaling, and the mean squared
+    errors of the per-step (local) and window-composed (global) translation and rotation."""
     module.eval()
     ratios, trans_err, trans_sigma = [], [], []
+    sums, windows = {"val_local_t": 0.0, "val_global_t": 0.0, "val_global_r": 0.0}, 0
     with torch.no_grad():
         for batch in loader:
             batch = _to(batch, device)
-            out, _ = module(batch)
+            out, losses = module(batch)
+            n = batch["motion"].shape[0]
+            for k in sums:
+                sums[k] += float(losses[k.removeprefix("val_")]) * n
+            windows += n
             err2 = (out["pose"] - batch["motion"]) ** 2
             var = torch.exp(out["logvar"])
             ratios.append((err2 / var).reshape(-1, 6).cpu())
@@ -86,16 +92,20 @@ def fit_covariance_scale(module: TrainModule, loader, device) -> tuple[float, di
     r = torch.cat(ratios)
     scale = float(r.mean())
     e, s = torch.cat(trans_err), torch.cat(trans_sigma) * np.sqrt(scale)
-    return scale, {"coverage_1sigma": float((e <= s).float().mean()), "coverage_2sigma": float((e <= 2 * s).float().mean())}
+    metrics = {k: v / max(windows, 1) for k, v in sums.items()}
+    return scale, {"coverage_1sigma": float((e <= s).float().mean()), "coverage_2sigma": float((e <= 2 * s).float().mean()), **metrics}
 
 
 def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, progress: bool = True) -> Path:
-    """Run the schedule; returns the final checkpoint path (written by rank 0)."""
+    """Run the schedule; returns the path of the best checkpoint (written by rank 0): `best.pt`,
+    the epoch with the lowest validation error of the window-composed translation. `last.pt` is
+    the latest epoch, the one `resume` continues from."""
     rank, world = _distributed()
     torch.manual_seed(cfg.seed + rank)
     device = torch.device(cfg.device)
     out_dir = Path(cfg.out_dir)
     ckpt_path = out_dir / "last.pt"
+    best_path = out_dir / "best.pt"
     mcfg = model_config(cfg)
     model = A2do(mcfg).to(device)
     loss_fn = A2doLoss(LossWeights(cfg.usage_lidar, cfg.usage_visual, cfg.usage_imu, cfg.nll_weight)).to(device)
@@ -117,7 +127,6 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
     loader = DataLoader(train_set, batch_size=cfg.batch_size, shuffle=sampler is None, sampler=sampler, num_workers=cfg.num_workers, drop_last=False)
     val_loader = DataLoader(val_set, batch_size=cfg.batch_size)
     ddp = nn.parallel.DistributedDataParallel(module, find_unused_parameters=True) if world > 1 else module
-    scale, coverage = 1.0, {}
     for epoch in range(start_epoch, cfg.epochs):
         if sampler is not None:
             sampler.set_epoch(epoch)
@@ -154,15 +163,18 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
                 break
         if bar is not None:
             bar.close()
-        scale, coverage = fit_covariance_scale(module, val_loader, device)
-        record = {"epoch": epoch, "warmup": warmup, "tau": model.config.gumbel_tau, **{k: v / max(steps, 1) for k, v in sums.items()}, "covariance_scale": scale, **coverage}
+        scale, validation = validate(module, val_loader, device)
+        record = {"epoch": epoch, "warmup": warmup, "tau": model.config.gumbel_tau, **{k: v / max(steps, 1) for k, v in sums.items()}, "covariance_scale": scale, **validation}
         history.append(record)
         if rank == 0:
             log.info("epoch %d: %s", epoch, json.dumps(record))
             _save(ckpt_path, model, loss_fn, opt, scale, epoch, history, cfg)
+            if record["val_global_t"] <= min(h.get("val_global_t", float("inf")) for h in history):
+                _save(best_path, model, loss_fn, opt, scale, epoch, history, cfg)
+                log.info("epoch %d is the best so far (validation global_t %.4g m^2): %s", epoch, record["val_global_t"], best_path)
     if world > 1:
         dist.barrier()
-    return ckpt_path
+    return best_path if best_path.is_file() else ckpt_path
 
 
 def _save(path: Path, model, loss_fn, opt, scale, epoch, history, cfg) -> None:

@@ -11,6 +11,7 @@ from a2do_slam import geometry
 from a2do_slam.types import Frame, ImuSamples
 from frontend.checkpoint import load_checkpoint, save_checkpoint
 from frontend.losses import A2doLoss, LossWeights, accumulate, so3_exp, so3_log
+from frontend.imu_prior import gyro_rotation_prior
 from frontend.model import A2do, A2doConfig, gumbel_decision
 from frontend.odometry import A2doOdometry
 from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
@@ -33,6 +34,7 @@ def batch(cfg: A2doConfig, B=2, T=3, seed=0):
         "rgb": torch.randn(B, T, 6, h, w, generator=g),
         "imu": torch.randn(B, T, 2, cfg.imu_samples, 6, generator=g),
         "present": torch.ones(B, T, 3),
+        "rot_prior": torch.zeros(B, T, 3),
     }
 
 
@@ -232,7 +234,7 @@ def test_streaming_step_equals_the_last_step_of_a_training_window():
     frames = []
     for i in range(6):
         points = np.c_[rng.uniform(-30, 30, (3000, 3)), rng.uniform(0, 1, 3000)].astype(np.float32)
-        imu = ImuSamples(i * 100_000_000 - np.arange(9, -1, -1) * 10_000_000, rng.normal(size=(10, 3)) * 0.1, rng.normal(size=(10, 3)) + [0, 0, 9.81])
+        imu = ImuSamples(i * 100_000_000 - np.arange(9, -1, -1) * 10_000_000, rng.normal(size=(10, 3)) * 0.5, rng.normal(size=(10, 3)) + [0, 0, 9.81])
         frames.append(Frame(i, i * 100_000_000, points=points, image=rng.integers(0, 255, (60, 100, 3), dtype=np.uint8), imu=imu))
     streamed = [odo.step(f) for f in frames][1:]
     proj = ProjectionConfig(height=cfg.lidar_hw[0], width=cfg.lidar_hw[1])
@@ -248,8 +250,10 @@ def test_streaming_step_equals_the_last_step_of_a_training_window():
 
     imu = torch.stack([torch.stack([a["imu"], b["imu"]]) for a, b in zip(w[:-1], w[1:])])[None]
     present = torch.stack([a["present"] * b["present"] for a, b in zip(w[:-1], w[1:])])[None]
+    rot_prior = torch.tensor(np.array([gyro_rotation_prior(f.imu, p.stamp_ns, f.stamp_ns, None)[0] for p, f in zip(frames[2:-1], frames[3:])]), dtype=torch.float32)[None]
+    assert rot_prior.abs().max() > 0.01  # the frames turn, so the prior matters here
     with torch.no_grad():
-        out = model(pairs("vertex"), pairs("normal"), pairs("rgb"), imu, present)
+        out = model(pairs("vertex"), pairs("normal"), pairs("rgb"), imu, present, rot_prior=rot_prior)
     pose = out["pose"][0, -1].double().numpy()
     T = streamed[-1].T_prev_curr
     np.testing.assert_allclose(T[:3, 3], pose[3:], atol=1e-5)
@@ -272,3 +276,44 @@ def test_a_variant_ignores_its_unused_sensor(variant, unused):
         a, b, c = (model.encode(d["vertex"], d["normal"], d["rgb"], d["imu"]) for d in (x, y, z))
     torch.testing.assert_close(a, b)
     assert not torch.allclose(a, c)  # the sensor it uses does change them
+
+
+def test_rotation_is_predicted_as_a_correction_to_the_gyro():
+    """The pose head starts at zero, so an untrained model's rotation is the gyro's; a model saved
+    before the prior existed rebuilds without it; a prior model without a prior is an error."""
+    cfg = A2doConfig.compact(**TINY)
+    model = A2do(cfg).eval()
+    b = batch(cfg)
+    b["rot_prior"] = torch.randn(2, 3, 3) * 0.05
+    out = model(**b)
+    torch.testing.assert_close(out["pose"][..., :3], b["rot_prior"])
+    with pytest.raises(ValueError, match="rot_prior"):
+        model(**(b | {"rot_prior": None}))
+    old = {k: v for k, v in cfg.as_dict().items() if k != "rotation_prior"}
+    assert A2doConfig.from_dict(old).rotation_prior is False
+
+
+def test_gyro_prior_is_the_rotation_of_a_constant_rate_in_the_body_frame():
+    R_body_imu = geometry.so3_exp(np.array([0.0, 0.0, np.pi / 2]))  # IMU x along body y
+    stamps_ns = np.arange(1, 11) * 10_000_000
+    imu = ImuSamples(stamps_ns, np.tile([0.2, 0.0, 0.0], (10, 1)), np.zeros((10, 3)))
+    rotvec, present = gyro_rotation_prior(imu, 0, 100_000_000, R_body_imu)
+    assert present
+    np.testing.assert_allclose(rotvec, [0.0, 0.02, 0.0], atol=1e-12)
+    assert gyro_rotation_prior(imu.select(slice(0, 0)), 0, 100_000_000, R_body_imu)[1] is False
+
+
+def test_gyro_prior_matches_the_true_rotation_on_kitti(kitti07, oxts07, kitti_gt_poses):
+    """On the real KITTI 07 snippet with its OXTS IMU, the prior is within 0.1 degree of the
+    ground-truth rotation of every frame (the network only corrects it)."""
+    from a2do_slam.config import DatasetConfig
+    from a2do_slam.datasets import open_sequence
+    from frontend.data import true_relative_motions
+    from frontend.imu_prior import sequence_rotation_priors
+
+    seq = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt"), oxts_dir=str(oxts07), gt_file=str(kitti_gt_poses / "07.txt")))
+    priors = sequence_rotation_priors(seq)[1:].astype(np.float64)
+    truth = true_relative_motions(seq)[:, :3].astype(np.float64)
+    errors_deg = [np.degrees(geometry.rotation_angle_rad(geometry.so3_exp(p).T @ geometry.so3_exp(t))) for p, t in zip(priors, truth)]
+    assert len(errors_deg) == len(seq) - 1
+    assert max(errors_deg) < 0.1, errors_deg

@@ -39,16 +39,20 @@ def tiny_config(drives, tmp_path, **kw) -> TrainingConfig:
 
 def test_tiny_run_trains_checkpoints_and_resumes(drives, tmp_path):
     cfg = tiny_config(drives, tmp_path)
-    path = train(cfg, progress=False)
-    model, blob = load_checkpoint(path)
+    best = train(cfg, progress=False)
+    model, blob = load_checkpoint(tmp_path / "run" / "last.pt")
     history = blob["extra"]["history"]
     assert len(history) == 3 and blob["extra"]["epoch"] == 2
+    # The returned checkpoint is the epoch with the lowest validation error.
+    val = [h["val_global_t"] for h in history]
+    assert best.name == "best.pt" and load_checkpoint(best)[1]["extra"]["epoch"] == val.index(min(val))
     assert history[-1]["pose"] < history[0]["pose"]  # the loss goes down
     assert blob["covariance_scale"] > 0 and "coverage_1sigma" in history[-1]
     assert model.config.lidar_hw == (16, 64)
     # Resume: two more epochs continue from epoch 3 with the saved optimiser.
     more = tiny_config(drives, tmp_path, epochs=5)
-    _, blob2 = load_checkpoint(train(more, resume=True, progress=False))
+    train(more, resume=True, progress=False)
+    _, blob2 = load_checkpoint(tmp_path / "run" / "last.pt")
     assert [h["epoch"] for h in blob2["extra"]["history"]] == [0, 1, 2, 3, 4]
     assert blob2["extra"]["history"][:3] == history
 
