@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from a2do_slam.errors import ConfigError
 
@@ -77,6 +77,11 @@ class SmootherConfig(Section):
     imu_gap_velocity_sigma_m_s: float = 2.0
     min_rot_sigma_rad: float = 1.0e-5
     min_trans_sigma_m: float = 1.0e-4
+    # Bounded mode for long drives: at most this many keyframes stay in iSAM2 (0: all of them).
+    # When the window is full its older keyframes are frozen and iSAM2 restarts from the newest
+    # one with its marginal covariances as priors; loops to frozen keyframes go through a pose
+    # graph over every keyframe.
+    window_keyframes: int = Field(default=0, ge=0)  # 0, or 2 and more
 
 
 class CrossCheckConfig(Section):
@@ -182,7 +187,11 @@ class RunConfig(Section):
     map_voxel_m: float = 0.5
     map_scan_voxel_m: float = 0.5  # each keyframe's scan is kept downsampled to this
     map_max_range_m: float = 60.0
+    map_tile_m: float = 200.0  # the map is assembled, written and recorded a ground tile at a time
     write_map: bool = True
+    # Long drives: keep the keyframe scans of the map and of the loop detector in files under
+    # RUN_DIR/scans (removed at the end) instead of memory.
+    scans_to_disk: bool = False
 
 
 class Config(Section):

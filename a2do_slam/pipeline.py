@@ -24,7 +24,7 @@ from a2do_slam.config import Config, dump_config
 from a2do_slam.datasets.registry import open_sequence
 from a2do_slam.errors import ConfigError, DataError, EvaluationError
 from a2do_slam.metrics import evaluate
-from a2do_slam.pointcloud_io import write_ply
+from a2do_slam.pointcloud_io import PlyWriter
 from a2do_slam.recording import McapRecorder, NullRecorder
 from a2do_slam.report import write_json
 from a2do_slam.slam import MODE_SOURCES, MODE_USES_IMU, STAGES, SlamSystem
@@ -96,8 +96,9 @@ def build_sources(sequence: Sequence, config: Config) -> list:
     return sources
 
 
-def build_system(sequence: Sequence, config: Config, recorder) -> SlamSystem:
+def build_system(sequence: Sequence, config: Config, recorder, out_dir: Path | None = None) -> SlamSystem:
     from backend.mapping import KeyframeMap
+    from backend.scan_store import ScanStore
     from backend.smoother import Smoother
 
     smoother_config = config.smoother.model_copy(update={"use_imu": config.smoother.use_imu and MODE_USES_IMU[config.run.mode]})
@@ -107,14 +108,16 @@ def build_system(sequence: Sequence, config: Config, recorder) -> SlamSystem:
         log.warning("%s has no IMU: mode %s runs without it", sequence.name, config.run.mode)
         smoother_config = smoother_config.model_copy(update={"use_imu": False})
     smoother = Smoother(sequence.calibration, smoother_config, config.crosscheck)
-    keyframe_map = KeyframeMap(config.run.map_scan_voxel_m, config.run.map_max_range_m)
+    on_disk = config.run.scans_to_disk and out_dir is not None
+    store = lambda name: ScanStore(Path(out_dir) / "scans" / f"{name}.f32" if on_disk else None)  # noqa: E731
+    keyframe_map = KeyframeMap(config.run.map_scan_voxel_m, config.run.map_max_range_m, store("map"))
     loop_detector = None
     if config.loops.enabled:
         if not sequence.has_lidar:
             raise ConfigError(f"loops.enabled needs a LiDAR; {sequence.name} has none")
         from backend.loop_closure import LoopDetector
 
-        loop_detector = LoopDetector(config.loops)
+        loop_detector = LoopDetector(config.loops, store("loops"))
     return SlamSystem(sequence.calibration, config, build_sources(sequence, config), smoother, keyframe_map, recorder, loop_detector=loop_detector)
 
 
@@ -184,8 +187,9 @@ def run(
     handler = _attach_log(out_dir)
     log.info("run %s: %s, %d frames, mode %s", sequence.name, data, n_frames, config.run.mode)
     recorder = _recorder(config, out_dir, sequence)
+    system = None
     try:
-        system = build_system(sequence, config, recorder)
+        system = build_system(sequence, config, recorder, out_dir)
         files = _TrajectoryFiles(out_dir, ["fused"] + [s.name for s in system.sources])
         diagnostics = open(out_dir / "diagnostics.jsonl", "w", buffering=1)
         gt_poses = _gt_poses(sequence)
@@ -222,6 +226,11 @@ def run(
         return RunSummary(out_dir, len(per_frame), skipped, wall_s, metrics, timing)
     finally:
         recorder.close()
+        if system is not None:
+            system.close()
+            scans_dir = out_dir / "scans"
+            if scans_dir.is_dir() and not any(scans_dir.iterdir()):
+                scans_dir.rmdir()
         logging.getLogger().removeHandler(handler)
         handler.close()
 
@@ -269,10 +278,16 @@ def _finish(system: SlamSystem, sequence: Sequence, config: Config, out_dir: Pat
     end_ns = int(stamps[-1]) if len(stamps) else 0
     recorder.paths(end_ns, {name: t.poses_T_world_body for name, t in trajectories.items()})
     if config.run.write_map and len(system.keyframe_map):
-        xyz, rgb = system.keyframe_map.build(fused.poses_T_world_body, config.run.map_voxel_m)
-        write_ply(out_dir / "map.ply", xyz, rgb)
-        recorder.map(end_ns, xyz, rgb)
-        log.info("map: %d points at %.2f m voxels", len(xyz), config.run.map_voxel_m)
+        # The map tile by tile into map.ply, one /map message per tile.
+        writer, tiles = None, 0
+        for xyz, rgb in system.keyframe_map.tiles(fused.poses_T_world_body, config.run.map_voxel_m, config.run.map_tile_m):
+            writer = writer or PlyWriter(out_dir / "map.ply", rgb is not None)
+            writer.write(xyz, rgb)
+            recorder.map(end_ns, xyz, rgb)
+            tiles += 1
+        if writer is not None:
+            writer.close()
+            log.info("map: %d points at %.2f m voxels in %d tiles", writer.count, config.run.map_voxel_m, tiles)
     return trajectories
 
 

@@ -72,7 +72,8 @@ class McapRecorder(NullRecorder):
 
     /gt/pose, /<source>/pose (PoseInFrame, world), /<source>/path (PosesInFrame, at the end),
     /tf (FrameTransform world->body, body->camera, body->imu), /lidar/points (PointCloud, body,
-    decimated), /camera/image (CompressedImage, JPEG), /map (PointCloud, world, at the end), and
+    decimated), /camera/image (CompressedImage, JPEG), /map (PointCloud, world, at the end, one
+    message per map tile), and
     JSON: /frontend/keep, /backend/crosscheck, /backend/timing, /backend/events, /backend/loops.
     """
 

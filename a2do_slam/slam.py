@@ -146,6 +146,12 @@ class SlamSystem:
         timing["record"] = time.perf_counter() - t0
         return StepResult(frame.index, int(frame.stamp_ns), T_fused, poses, motions, crosscheck, timing, result.events, [c.as_dict() for c in loops])
 
+    def close(self) -> None:
+        """Release the scan stores (their files, when on disk, are working files: removed)."""
+        self.keyframe_map.store.close(delete=True)
+        if self.loop_detector is not None:
+            self.loop_detector.store.close(delete=True)
+
     def _close_loops(self, k: int, frame: Frame) -> list:
         if self.loop_detector is None:
             return []

@@ -22,6 +22,7 @@ from scipy.spatial import cKDTree
 from a2do_slam import geometry
 from a2do_slam.config import LoopClosureConfig
 from backend.mapping import voxel_downsample
+from backend.scan_store import ScanStore
 
 log = logging.getLogger(__name__)
 
@@ -104,13 +105,16 @@ def icp_point_to_point(source: np.ndarray, target: np.ndarray, T_init: np.ndarra
 
 
 class LoopDetector:
-    def __init__(self, config: LoopClosureConfig | None = None):
+    """Descriptors and ring keys stay in memory (float32, 5 kB a described keyframe); the clouds
+    for ICP go to a ScanStore (on disk for long drives)."""
+
+    def __init__(self, config: LoopClosureConfig | None = None, store: ScanStore | None = None):
         self.config = config or LoopClosureConfig()
+        self.store = store if store is not None else ScanStore()
         self._keys: list[int] = []
         self._stamps: list[int] = []
         self._descriptors: list[np.ndarray] = []
         self._ring_keys: list[np.ndarray] = []
-        self._clouds: list[np.ndarray] = []
         self._distance: list[float] = []  # path length travelled at each described keyframe
         self.candidates: list[LoopCandidate] = []
         self._last_position: np.ndarray | None = None
@@ -135,9 +139,9 @@ class LoopDetector:
         found = self._search(k, stamp_ns, desc, cloud, poses_T_world_body)
         self._keys.append(k)
         self._stamps.append(int(stamp_ns))
-        self._descriptors.append(desc)
-        self._ring_keys.append(desc.mean(axis=1))
-        self._clouds.append(cloud.astype(np.float32))
+        self._descriptors.append(desc.astype(np.float32))
+        self._ring_keys.append(desc.mean(axis=1).astype(np.float32))
+        self.store.put(k, cloud)
         self._distance.append(self._travelled)
         return found
 
@@ -163,7 +167,7 @@ class LoopDetector:
         # -s sectors relative to the old, so the old-from-new yaw is -s * 2 pi / sectors.
         cand.yaw_rad = float(-shift * 2 * np.pi / c.sectors)
         T_init = geometry.make_pose(geometry.so3_exp([0.0, 0.0, cand.yaw_rad]), np.zeros(3))
-        T_match_query, ratio, rmse = icp_point_to_point(cloud, self._clouds[i].astype(np.float64), T_init)
+        T_match_query, ratio, rmse = icp_point_to_point(cloud, self.store.get(self._keys[i]).astype(np.float64), T_init)
         cand.inlier_ratio, cand.rmse_m = ratio, rmse
         T_est = geometry.relative(poses[self._keys[i]], poses[k])
         cand.correction_m = float(np.linalg.norm(T_est[:3, 3] - T_match_query[:3, 3]))

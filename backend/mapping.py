@@ -4,36 +4,70 @@ with them the next time it is built."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 
 from a2do_slam import geometry
+from backend.scan_store import ScanStore
 
 
 def voxel_downsample(points_xyz: np.ndarray, voxel_m: float, values: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
     """One point per occupied voxel (the centroid), and the mean of `values` (N, C) per voxel."""
     if len(points_xyz) == 0:
         return points_xyz.reshape(0, 3), None if values is None else values.reshape(0, values.shape[1])
-    # One int64 key per voxel (21 bits per axis), then per-voxel sums by bincount.
+    accumulator = VoxelAccumulator(voxel_m, 3 + (0 if values is None else values.shape[1]))
+    accumulator.add(points_xyz, values)
+    means = accumulator.means()
+    return means[:, :3], None if values is None else means[:, 3:]
+
+
+def voxel_keys(points_xyz: np.ndarray, voxel_m: float) -> np.ndarray:
+    """One int64 key per voxel: 21 bits per axis."""
     cells = np.floor(points_xyz / voxel_m).astype(np.int64) + (1 << 20)
-    keys = (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]
-    _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
-    centroids = np.stack([np.bincount(inverse, points_xyz[:, j], len(counts)) for j in range(3)], axis=1) / counts[:, None]
-    mean_values = None
-    if values is not None:
-        mean_values = np.stack([np.bincount(inverse, values[:, j], len(counts)) for j in range(values.shape[1])], axis=1) / counts[:, None]
-    return centroids, mean_values
+    return (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]
+
+
+class VoxelAccumulator:
+    """Per-voxel sums and counts merged chunk by chunk, so that a map of many scans is
+    downsampled without holding all their points at once."""
+
+    def __init__(self, voxel_m: float, channels: int):
+        self.voxel_m = voxel_m
+        self._keys = np.zeros(0, np.int64)
+        self._sums = np.zeros((0, channels))
+        self._counts = np.zeros(0, np.int64)
+
+    def add(self, points_xyz: np.ndarray, values: np.ndarray | None = None) -> None:
+        """points (N, 3) and optional values (N, C - 3) to average per voxel with them."""
+        rows = points_xyz if values is None else np.hstack([points_xyz, values])
+        keys = np.concatenate([self._keys, voxel_keys(points_xyz, self.voxel_m)])
+        rows = np.vstack([self._sums, rows])
+        counts = np.concatenate([self._counts, np.ones(len(points_xyz), np.int64)])
+        self._keys, inverse = np.unique(keys, return_inverse=True)
+        self._sums = np.stack([np.bincount(inverse, rows[:, j], len(self._keys)) for j in range(rows.shape[1])], axis=1)
+        self._counts = np.bincount(inverse, counts, len(self._keys)).astype(np.int64)
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+    def means(self) -> np.ndarray:
+        """(M, C) the mean of every occupied voxel, in key order."""
+        return self._sums / np.maximum(self._counts, 1)[:, None]
 
 
 class KeyframeMap:
-    """Scans per keyframe (body frame, downsampled, optional RGB) and the map they make."""
+    """Scans per keyframe (body frame, downsampled, optional RGB) and the map they make. The scans
+    live in a ScanStore: in memory by default, on disk for long drives."""
 
-    def __init__(self, scan_voxel_m: float = 0.5, max_range_m: float = 60.0):
+    def __init__(self, scan_voxel_m: float = 0.5, max_range_m: float = 60.0, store: ScanStore | None = None, build_chunk: int = 50):
         self.scan_voxel_m = scan_voxel_m
         self.max_range_m = max_range_m
-        self._scans: dict[int, tuple[np.ndarray, np.ndarray | None]] = {}
+        self.store = store if store is not None else ScanStore()
+        self.build_chunk = build_chunk
 
     def __len__(self) -> int:
-        return len(self._scans)
+        return len(self.store)
 
     def add(self, keyframe: int, points_xyz_body: np.ndarray, colors_rgb: np.ndarray | None = None) -> None:
         if points_xyz_body is None or len(points_xyz_body) == 0:
@@ -43,19 +77,51 @@ class KeyframeMap:
         xyz = xyz[keep]
         colors = None if colors_rgb is None else np.asarray(colors_rgb, dtype=np.float64)[keep]
         xyz, colors = voxel_downsample(xyz, self.scan_voxel_m, colors)
-        self._scans[int(keyframe)] = (xyz.astype(np.float32), None if colors is None else colors.astype(np.float32))
+        self.store.put(keyframe, xyz if colors is None else np.hstack([xyz, colors]))
+
+    def tiles(self, poses_T_world_body: dict[int, np.ndarray] | np.ndarray, voxel_m: float, tile_m: float = 200.0) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
+        """The map tile by tile (square ground tiles of about `tile_m`, aligned with the voxel
+        grid so that no voxel is split): (M, 3) world points and (M, 3) uint8 colours (None
+        unless every scan has colours). A tile reads the scans that can reach it, `build_chunk`
+        at a time, so memory holds one tile, not the whole map."""
+        if isinstance(poses_T_world_body, np.ndarray):
+            keys = [k for k in self.store.keys() if k < len(poses_T_world_body)]
+        else:
+            keys = [k for k in self.store.keys() if k in poses_T_world_body]
+        if not keys:
+            return
+        colored = all(self.store.columns(k) == 6 for k in keys)
+        tile_size = max(1, int(round(tile_m / voxel_m))) * voxel_m
+        origin_xy = np.floor((poses_T_world_body[keys[0]][:2, 3] - tile_size / 2) / voxel_m) * voxel_m
+        # Which keyframes' scans (cut at max_range_m around their pose) reach which tile.
+        members: dict[tuple[int, int], list[int]] = {}
+        for k in keys:
+            xy = poses_T_world_body[k][:2, 3] - origin_xy
+            lo = np.floor((xy - self.max_range_m) / tile_size).astype(int)
+            hi = np.floor((xy + self.max_range_m) / tile_size).astype(int)
+            for tx in range(lo[0], hi[0] + 1):
+                for ty in range(lo[1], hi[1] + 1):
+                    members.setdefault((tx, ty), []).append(k)
+        for tile in sorted(members):
+            accumulator = VoxelAccumulator(voxel_m, 6)
+            for start in range(0, len(members[tile]), self.build_chunk):
+                chunk = members[tile][start : start + self.build_chunk]
+                rows = [self.store.get(k) for k in chunk]
+                world = np.vstack([geometry.transform_points(poses_T_world_body[k], r[:, :3].astype(np.float64)) for k, r in zip(chunk, rows)])
+                colors = np.vstack([r[:, 3:6].astype(np.float64) if r.shape[1] == 6 else np.zeros((len(r), 3)) for r in rows])
+                # Voxel centres decide the tile (a point on a tile edge goes with its voxel).
+                centres = (np.floor(world[:, :2] / voxel_m) + 0.5) * voxel_m - origin_xy
+                inside = np.all(np.floor(centres / tile_size).astype(int) == tile, axis=1)
+                if inside.any():
+                    accumulator.add(world[inside], colors[inside])
+            if len(accumulator):
+                means = accumulator.means()
+                yield means[:, :3], np.clip(np.round(means[:, 3:6]), 0, 255).astype(np.uint8) if colored else None
 
     def build(self, poses_T_world_body: dict[int, np.ndarray] | np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray | None]:
-        """(M, 3) world points and (M, 3) uint8 colours (None unless every scan has colours)."""
-        clouds, colors = [], []
-        for k, (xyz, rgb) in self._scans.items():
-            if k >= len(poses_T_world_body) if isinstance(poses_T_world_body, np.ndarray) else k not in poses_T_world_body:
-                continue
-            clouds.append(geometry.transform_points(poses_T_world_body[k], xyz.astype(np.float64)))
-            colors.append(rgb)
-        if not clouds:
+        """The whole map at once: (M, 3) world points and (M, 3) uint8 colours or None."""
+        parts = list(self.tiles(poses_T_world_body, voxel_m))
+        if not parts:
             return np.zeros((0, 3)), None
-        xyz = np.vstack(clouds)
-        rgb = np.vstack(colors) if all(c is not None for c in colors) else None
-        xyz, rgb = voxel_downsample(xyz, voxel_m, rgb)
-        return xyz, None if rgb is None else np.clip(np.round(rgb), 0, 255).astype(np.uint8)
+        xyz = np.vstack([p[0] for p in parts])
+        return xyz, None if parts[0][1] is None else np.vstack([p[1] for p in parts])

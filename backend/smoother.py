@@ -6,6 +6,13 @@ cross-check; loop constraints between any two keyframes. Each update gives iSAM2
 factors and values. An update that fails (IndeterminantLinearSystem and the like) is retried
 without its odometry and loop factors, and if that fails too the smoother re-anchors on the
 latest estimate; every such event is kept in `events`.
+
+Bounded mode (`window_keyframes` > 0) keeps the update cost and memory of iSAM2 flat on long
+drives: when the live window holds that many keyframes, its older keyframes are frozen at their
+estimates and iSAM2 restarts from the newest with its marginal covariances as priors. A loop to
+a frozen keyframe is solved as a pose graph over every keyframe (the relative poses of the
+trajectory, weighted by the information each step was measured with, and every loop so far),
+which moves the frozen poses; iSAM2 then restarts from the corrected newest keyframe.
 """
 
 from __future__ import annotations
@@ -71,8 +78,20 @@ class Smoother:
         self.events: list[dict] = []
         self._frozen: dict[int, np.ndarray] = {}  # poses of keyframes before a re-anchor
         self._first_live = 0
+        if self.config.window_keyframes == 1:
+            raise ValueError("smoother.window_keyframes: 0 (unbounded) or at least 2")
+        # Per keyframe: the 1-sigma of the motion from the previous one, as measured (rotation
+        # first), and every accepted loop; the pose graph of a loop to frozen keyframes uses them.
+        self._step_sigmas: list[np.ndarray] = []
+        self.loops: list[tuple[int, int, np.ndarray, np.ndarray, str | None, float]] = []
         self._last: SmootherState | None = None
         self._last_motion = np.eye(4)
+        self._pending_sigmas: np.ndarray | None = None
+
+    @property
+    def live_keyframes(self) -> int:
+        """How many keyframes iSAM2 holds now."""
+        return len(self.stamps_ns) - self._first_live
 
     def _new_isam(self) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
@@ -135,7 +154,13 @@ class Smoother:
             decision.missing = sorted(self.sources_seen - present)
             self.sources_seen |= present
         self.stamps_ns.append(int(stamp_ns))
+        self._step_sigmas.append(self._pending_sigmas if self._pending_sigmas is not None else np.zeros(6))
+        self._pending_sigmas = None
         self._last = self._read_state(k, stamp_ns)
+        window = self.config.window_keyframes
+        if window and k - self._first_live + 1 >= window:
+            # Bounded mode: freeze the window and restart iSAM2 from this keyframe.
+            self._marginalize(k)
         if self.use_imu:
             # Preintegrate the next interval around the newest bias estimate.
             self._integrator.reset(gtsam.imuBias.ConstantBias(self._last.bias_accel_m_s2, self._last.bias_gyro_rad_s))
@@ -148,22 +173,121 @@ class Smoother:
         return False
 
     def add_loop(self, keyframe_a: int, keyframe_b: int, T_a_b: np.ndarray, covariance: np.ndarray, robust: str | None = "cauchy", robust_k: float = 1.0) -> bool:
-        """A loop constraint between two existing keyframes (robust kernel). False if rejected."""
-        if not (self._first_live <= keyframe_a < len(self.stamps_ns) and self._first_live <= keyframe_b < len(self.stamps_ns)):
-            self._event("loop_skipped", a=keyframe_a, b=keyframe_b, reason="keyframe not in the live graph")
+        """A loop constraint between two existing keyframes (robust kernel). False if rejected.
+        Both in the live graph: one more iSAM2 factor. Otherwise (bounded mode, or after a
+        re-anchor): a pose graph over every keyframe moves the frozen poses too."""
+        n = len(self.stamps_ns)
+        if not (0 <= keyframe_a < n and 0 <= keyframe_b < n) or keyframe_a == keyframe_b:
+            self._event("loop_skipped", a=keyframe_a, b=keyframe_b, reason="no such pair of keyframes")
             return False
+        robust = None if robust == "none" else robust
+        loop = (int(keyframe_a), int(keyframe_b), np.array(T_a_b, dtype=np.float64), self._regularize(covariance), robust, float(robust_k))
+        if min(keyframe_a, keyframe_b) < self._first_live:
+            accepted = self._close_loop_by_pose_graph(loop)
+        else:
+            accepted = self._close_loop_in_isam(loop)
+        if accepted:
+            self.loops.append(loop)
+        return accepted
+
+    def _close_loop_in_isam(self, loop) -> bool:
+        a, b, T_a_b, covariance, robust, robust_k = loop
         graph = gtsam.NonlinearFactorGraph()
-        model = noise.noise_from_covariance(self._regularize(covariance), None if robust == "none" else robust, robust_k)
-        graph.add(gtsam.BetweenFactorPose3(X(keyframe_a), X(keyframe_b), gtsam.Pose3(T_a_b), model))
+        graph.add(gtsam.BetweenFactorPose3(X(a), X(b), gtsam.Pose3(T_a_b), noise.noise_from_covariance(covariance, robust, robust_k)))
         try:
             self.isam.update(graph, gtsam.Values())
             for _ in range(self.config.extra_iterations + 2):
                 self.isam.update()
         except RuntimeError as err:
-            self._event("loop_dropped", a=keyframe_a, b=keyframe_b, error=str(err).splitlines()[0])
+            self._event("loop_dropped", a=a, b=b, error=str(err).splitlines()[0])
             return False
         self._last = self._read_state(len(self.stamps_ns) - 1, self.stamps_ns[-1])
         return True
+
+    def _close_loop_by_pose_graph(self, loop) -> bool:
+        """Levenberg-Marquardt over all keyframe poses: the trajectory's relative poses with the
+        sigmas they were measured with, every loop so far and this one; then the frozen poses take
+        the result and iSAM2 restarts from the corrected newest keyframe."""
+        poses = self.trajectory().poses_T_world_body
+        last = len(poses) - 1
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        c = self.config
+        graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(poses[0]), noise.pose_noise(c.prior_rot_sigma_rad, c.prior_trans_sigma_m)))
+        values.insert(X(0), gtsam.Pose3(poses[0]))
+        for i in range(1, last + 1):
+            sigmas = np.maximum(self._step_sigmas[i], np.r_[np.full(3, c.min_rot_sigma_rad), np.full(3, c.min_trans_sigma_m)])
+            graph.add(gtsam.BetweenFactorPose3(X(i - 1), X(i), gtsam.Pose3(geometry.relative(poses[i - 1], poses[i])), gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
+            values.insert(X(i), gtsam.Pose3(poses[i]))
+        for a, b, T_a_b, covariance, robust, robust_k in [*self.loops, loop]:
+            graph.add(gtsam.BetweenFactorPose3(X(a), X(b), gtsam.Pose3(T_a_b), noise.noise_from_covariance(covariance, robust, robust_k)))
+        try:
+            result = gtsam.LevenbergMarquardtOptimizer(graph, values, gtsam.LevenbergMarquardtParams()).optimize()
+            information = self._joint_information(last)
+        except RuntimeError as err:
+            self._event("loop_dropped", a=loop[0], b=loop[1], error=str(err).splitlines()[0])
+            return False
+        corrected = [result.atPose3(X(i)).matrix() for i in range(last + 1)]
+        for i in range(last):
+            self._frozen[i] = corrected[i]
+        prev = self._last
+        R_correction = corrected[last][:3, :3] @ poses[last][:3, :3].T
+        velocity = None if prev.velocity_world_m_s is None else R_correction @ prev.velocity_world_m_s
+        self._restart_at(last, corrected[last], velocity, self._bias_of(prev), information)
+        self._last = self._read_state(last, self.stamps_ns[last])
+        log.info("loop %d -> %d closed through a pose graph of %d keyframes", loop[0], loop[1], last + 1)
+        return True
+
+    @staticmethod
+    def _bias_of(state: SmootherState) -> gtsam.imuBias.ConstantBias:
+        return gtsam.imuBias.ConstantBias(
+            state.bias_accel_m_s2 if state.bias_accel_m_s2 is not None else np.zeros(3),
+            state.bias_gyro_rad_s if state.bias_gyro_rad_s is not None else np.zeros(3),
+        )
+
+    def _keys_at(self, k: int) -> list[int]:
+        return [X(k), V(k), B(k)] if self.use_imu else [X(k)]
+
+    def _joint_information(self, k: int) -> np.ndarray:
+        """The information (inverse joint marginal covariance) of keyframe k's pose, velocity and
+        bias in the live graph, in that order: (15, 15), or (6, 6) without an IMU."""
+        keys = self._keys_at(k)
+        joint = self.isam.jointMarginalCovariance(keys)
+        covariance = np.block([[np.array(joint.at(a, b)) for b in keys] for a in keys])
+        return np.linalg.inv(covariance + np.eye(len(covariance)) * 1e-12)
+
+    def _marginalize(self, k: int) -> None:
+        """Freeze the keyframes before k and restart iSAM2 from k with the joint marginal of its
+        pose, velocity and bias as a prior: the window's information is kept, its size is not."""
+        estimate = self.isam.calculateEstimate()
+        for i in range(self._first_live, k):
+            self._frozen[i] = estimate.atPose3(X(i)).matrix()
+        state = self._last
+        self._restart_at(k, state.T_world_body, state.velocity_world_m_s, self._bias_of(state), self._joint_information(k))
+
+    def _restart_at(self, k: int, T_world_body, velocity, bias, information: np.ndarray) -> None:
+        """A fresh iSAM2 holding keyframe k alone, with a Gaussian prior of that information
+        (around these values) on its pose, velocity and bias."""
+        values = gtsam.Values()
+        values.insert(X(k), gtsam.Pose3(T_world_body))
+        if self.use_imu:
+            values.insert(V(k), np.asarray(velocity, dtype=np.float64))
+            values.insert(B(k), bias)
+        keys = self._keys_at(k)
+        dims = [6, 3, 6][: len(keys)]
+        edges = np.cumsum([0, *dims])
+        block = lambda i, j: information[edges[i] : edges[i + 1], edges[j] : edges[j + 1]]  # noqa: E731
+        if self.use_imu:
+            zero = [np.zeros(d) for d in dims]
+            hessian = gtsam.HessianFactor(
+                keys[0], keys[1], keys[2], block(0, 0), block(0, 1), block(0, 2), zero[0], block(1, 1), block(1, 2), zero[1], block(2, 2), zero[2], 0.0,
+            )
+        else:
+            hessian = gtsam.HessianFactor(keys[0], block(0, 0), np.zeros(6), 0.0)
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.LinearContainerFactor(hessian, values))
+        self.isam = self._new_isam()
+        self._first_live = k
+        self.isam.update(graph, values)
 
     # --- graph building -----------------------------------------------------------------------
 
@@ -214,6 +338,7 @@ class Smoother:
         if self.use_imu:
             imu_witness, nav_pred = self._imu_prediction(stamp_ns)
         kept, decision = cross_check(motions, imu_witness, self.crosscheck_config, int(stamp_ns))
+        self._pending_sigmas = self._measured_sigmas(kept, imu_witness)
         # Initial value: IMU prediction, else the first kept motion, else constant velocity.
         if nav_pred is not None:
             T_init = nav_pred.pose().matrix()
@@ -254,6 +379,16 @@ class Smoother:
         full.push_back(odometry_factors)
         self._update(k, full, graph, values, T_init, nav_pred)
         return decision
+
+    def _measured_sigmas(self, kept: list[Motion], imu_witness: Motion | None) -> np.ndarray:
+        """The 1-sigma of this step from all its measurements together (summed information), or
+        the gap sigmas when nothing measured it."""
+        measured = [m.covariance for m in kept] + ([imu_witness.covariance] if imu_witness is not None else [])
+        if not measured:
+            c = self.config
+            return np.r_[np.full(3, c.gap_rot_sigma_rad), np.full(3, c.gap_trans_sigma_m)]
+        information = sum(np.linalg.inv(self._regularize(cov)) for cov in measured)
+        return np.sqrt(np.diag(np.linalg.inv(information)))
 
     def _update(self, k, full, without_odometry, values, T_init, nav_pred) -> None:
         """iSAM2 update with recovery: drop the odometry factors, then re-anchor."""

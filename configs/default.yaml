@@ -24,7 +24,9 @@ run:
   map_voxel_m: 0.5
   map_scan_voxel_m: 0.5
   map_max_range_m: 60.0
+  map_tile_m: 200.0
   write_map: true
+  scans_to_disk: false
 loops:
   enabled: false
   keyframe_every: 5
@@ -100,6 +102,7 @@ smoother:
   imu_gap_velocity_sigma_m_s: 2.0
   min_rot_sigma_rad: 1.0e-05
   min_trans_sigma_m: 0.0001
+  window_keyframes: 0
 crosscheck:
   enabled: true
   chi2_threshold: 22.458

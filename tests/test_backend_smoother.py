@@ -184,3 +184,31 @@ def test_euroc_real_imu_with_pose_factors_every_half_second(euroc_micro):
     # The gyro bias the graph finds is the one a static start shows (about 0.079 rad/s about z).
     assert results[-1].state.bias_gyro_rad_s[2] == pytest.approx(seq.imu.gyro_rad_s[:200, 2].mean(), abs=0.005)
     assert not [e for e in smoother.events if e["kind"] in ("recovered", "reanchored")]
+
+
+def test_bounded_mode_keeps_the_window_small_and_the_accuracy(moving_case):
+    """The same IMU and noisy motions with all keyframes in iSAM2 and with a 25-keyframe window
+    (the window's joint marginal carried into the next as a prior): every pose is kept, iSAM2
+    never holds more than the window, and the error grows by at most a quarter."""
+    rng = np.random.default_rng(5)
+    motions = [None] + [noisy_motion(moving_case.true_motion(k), 5e-4, 0.02, rng, "learned") for k in range(1, len(moving_case.gt))]
+    apes = {}
+    for window in (0, 25):
+        smoother = Smoother(moving_case.calibration, SmootherConfig(window_keyframes=window), initial_T_world_body=moving_case.gt.poses_T_world_body[0])
+        live = []
+        for k, stamp in enumerate(moving_case.gt.stamps_ns):
+            smoother.add_imu(moving_case.imu.between(None if k == 0 else int(moving_case.gt.stamps_ns[k - 1]), int(stamp)))
+            smoother.add_keyframe(int(stamp), [motions[k]] if k else [])
+            live.append(smoother.live_keyframes)
+        traj = smoother.trajectory()
+        assert len(traj) == len(moving_case.gt) and not smoother.events
+        if window:
+            assert max(live) == window - 1
+        apes[window] = metrics.ape_translation(moving_case.gt, traj).rmse
+    assert apes[25] <= 1.25 * apes[0], apes
+    print(apes)
+
+
+def test_a_window_of_one_keyframe_is_refused(moving_case):
+    with pytest.raises(ValueError, match="window_keyframes"):
+        Smoother(moving_case.calibration, SmootherConfig(window_keyframes=1))

@@ -34,10 +34,10 @@ def keyframe_scans(nodes, duration_s, seed=0):
     return world.stamps_ns, gt, scans
 
 
-def run_with_loops(stamps, gt, scans, detector, yaw_bias_rad=0.0015, scale=1.01):
+def run_with_loops(stamps, gt, scans, detector, yaw_bias_rad=0.0015, scale=1.01, window_keyframes=0):
     """Drifting odometry (a yaw bias and a scale error per keyframe) into the smoother, with the
     detector's loops added; returns the final trajectory and the open-loop one."""
-    smoother = Smoother(Calibration(), SmootherConfig(use_imu=False), initial_T_world_body=gt[0])
+    smoother = Smoother(Calibration(), SmootherConfig(use_imu=False, window_keyframes=window_keyframes), initial_T_world_body=gt[0])
     from a2do_slam.types import Motion
     from backend.noise import pose_covariance
 
@@ -51,6 +51,7 @@ def run_with_loops(stamps, gt, scans, detector, yaw_bias_rad=0.0015, scale=1.01)
             motions = [Motion(M_drift, pose_covariance(0.002, 0.05), "odometry", int(stamp))]
             open_loop.append(open_loop[-1] @ M_drift)
         r = smoother.add_keyframe(int(stamp), motions)
+        assert smoother.live_keyframes <= (window_keyframes or len(stamps))
         poses.append(r.state.T_world_body)
         for c in detector.add_keyframe(k, int(stamp), scans[k][:, :3], poses):
             if c.accepted:
@@ -93,6 +94,7 @@ def test_revisit_closes_the_loop_and_halves_the_error(block_twice):
     ape_closed = ape_translation(traj_ref, Trajectory(closed, stamps)).rmse
     assert ape_open > 3.0
     assert ape_closed <= 0.5 * ape_open, (ape_closed, ape_open)
+    print(f"APE open {ape_open:.2f} m, closed {ape_closed:.2f} m, {len(accepted)} loops")
 
 
 def test_look_alike_places_are_rejected():
@@ -109,3 +111,19 @@ def test_look_alike_places_are_rejected():
     # Some look alike enough to reach ICP: the verification, not the descriptor, rejects them.
     assert any(c.inlier_ratio > 0 for c in detector.candidates)
     assert all(c.reason for c in detector.candidates)
+
+
+def test_bounded_mode_closes_loops_to_keyframes_that_left_the_window(block_twice):
+    """With 20 keyframes in iSAM2 the first lap has long been frozen when the second comes
+    round: the loops go through the pose graph over every keyframe and still halve the error."""
+    stamps, gt, scans = block_twice
+    detector = LoopDetector(LoopClosureConfig(enabled=True, keyframe_every=1, min_keyframes_between_loops=4))
+    closed, open_loop = run_with_loops(stamps, gt, scans, detector, window_keyframes=20)
+    accepted = [c for c in detector.candidates if c.accepted]
+    assert len(accepted) >= 2 and all(c.query - c.match > 20 for c in accepted)
+    traj_ref = Trajectory(gt, stamps)
+    ape_open = ape_translation(traj_ref, Trajectory(open_loop, stamps)).rmse
+    ape_closed = ape_translation(traj_ref, Trajectory(closed, stamps)).rmse
+    assert len(closed) == len(stamps)
+    assert ape_closed <= 0.5 * ape_open, (ape_closed, ape_open)
+    print(f"APE open {ape_open:.2f} m, closed {ape_closed:.2f} m, {len(accepted)} loops")

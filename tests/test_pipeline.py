@@ -17,6 +17,7 @@ import pytest
 from a2do_slam.config import load_config
 from a2do_slam.datasets import open_sequence
 from a2do_slam.metrics import evaluate
+from a2do_slam import geometry
 from a2do_slam.pipeline import run
 from a2do_slam.pointcloud_io import read_ply
 from a2do_slam.recording_reader import read_messages, summarize_recording
@@ -83,12 +84,13 @@ def test_mcap_reads_back_with_the_protobuf_decoders(default_run):
     for topic in ("/fused/pose", "/learned/pose", "/icp/pose", "/gt/pose", "/lidar/points", "/camera/image", "/backend/crosscheck", "/backend/timing"):
         assert topics[topic]["messages"] == FRAMES, topic
     assert topics["/frontend/keep"]["messages"] == FRAMES - 1
-    for topic in ("/fused/path", "/map"):
-        assert topics[topic]["messages"] == 1
+    assert topics["/fused/path"]["messages"] == 1
+    assert topics["/map"]["messages"] >= 1
     assert topics["/tf"]["schema"] == "foxglove.FrameTransform"
     assert summary["metadata"]["a2do_slam"]["mode"] == "imu_learned_icp"
     last = {}
     poses = []
+    map_points = 0
     for topic, schema, stamp, msg in read_messages(default_run / "run.mcap"):
         assert stamp >= last.get(topic, 0), f"{topic} out of order"
         last[topic] = stamp
@@ -102,6 +104,10 @@ def test_mcap_reads_back_with_the_protobuf_decoders(default_run):
             assert msg.format == "jpeg" and msg.data[:2] == b"\xff\xd8"
         if topic == "/backend/crosscheck":
             assert isinstance(msg, dict) and "accepted" in msg
+        if topic == "/map":
+            map_points += len(msg.data) // msg.point_stride
+    # The map's tiles together are the map written to map.ply.
+    assert map_points == len(read_ply(default_run / "map.ply")[0])
     online = read_trajectory(default_run / "trajectory_learned.tum.txt", "tum")
     assert len(poses) == FRAMES and np.all(np.isfinite(poses))
     assert len(online) == FRAMES
@@ -202,6 +208,35 @@ def test_run_with_loop_closure_on_logs_its_candidates(drive, untrained_checkpoin
     topics = summarize_recording(tmp_path / "loops" / "run.mcap")["topics"]
     assert topics["/backend/loops"]["messages"] == summary.metrics["loops"]["candidates"]
     assert "loops" in json.loads((tmp_path / "loops" / "timing.json").read_text())["stages_ms"]
+
+
+def test_long_drive_mode_writes_a_map_on_the_scene_surfaces(drive, tmp_path):
+    """Bounded smoother (8 keyframes in iSAM2), scans on disk, loops on: every pose is written,
+    the working scan files are gone, and the map lies on the town's true meshes (median distance
+    under two map voxels; moving cars and fog returns are in the map but not in the meshes)."""
+    import trimesh
+
+    from a2do_slam.simulation.writer import build_world
+
+    config = load_config(None, ["run.mode=icp", "smoother.window_keyframes=8", "run.scans_to_disk=true", "loops.enabled=true", "run.record_mcap=false"])
+    summary = run(drive, config, tmp_path / "long")
+    assert summary.frames == FRAMES and len(read_trajectory(tmp_path / "long" / "trajectory.tum.txt", "tum")) == FRAMES
+    assert not (tmp_path / "long" / "scans").exists()
+    map_xyz, _ = read_ply(tmp_path / "long" / "map.ply")
+    # The run's world is the estimate's; its ground-truth file and the simulated world's LiDAR pose
+    # at the first frame give the way into the town's.
+    gt_run = read_trajectory(tmp_path / "long" / "ground_truth.tum.txt", "tum").poses_T_world_body
+    world = build_world(SCENARIOS["Town05_dynamic_foggy_noon"], FRAMES, 4)
+    T_town_run = world.T_world_lidar(world.stamps_ns[:1])[0] @ geometry.inverse(gt_run[0])
+    town = world.town
+    sample = geometry.transform_points(T_town_run, map_xyz[np.random.default_rng(0).choice(len(map_xyz), 3000, replace=False)])
+    # Only the triangles near the drive: the query then builds a small tree.
+    centroids = town.triangles.mean(axis=1)
+    near = np.linalg.norm(centroids[:, :2] - sample[:, :2].mean(axis=0), axis=1) < 150.0 + np.linalg.norm(np.ptp(town.triangles, axis=1), axis=1)
+    mesh = trimesh.Trimesh(town.triangles[near].reshape(-1, 3), np.arange(3 * near.sum()).reshape(-1, 3), process=False)
+    _, distance_m, _ = trimesh.proximity.closest_point(mesh, sample)
+    print(f"map: {len(map_xyz)} points, distance to the meshes median {np.median(distance_m):.3f} m, p90 {np.percentile(distance_m, 90):.3f} m")
+    assert np.median(distance_m) < 2 * config.run.map_voxel_m
 
 
 def test_a_ros2_bag_of_the_drive_runs_like_the_drive(drive, untrained_checkpoint, tmp_path):

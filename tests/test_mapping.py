@@ -1,0 +1,67 @@
+"""The map's building blocks: the scan store (memory and disk), chunked voxel downsampling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from a2do_slam import geometry
+from backend.mapping import KeyframeMap, voxel_downsample
+from backend.scan_store import ScanStore
+
+
+def test_scan_store_on_disk_reads_back_what_memory_holds(tmp_path):
+    rng = np.random.default_rng(0)
+    memory, disk = ScanStore(), ScanStore(tmp_path / "scans" / "map.f32")
+    clouds = {k: rng.normal(size=(int(rng.integers(1, 500)), 3 if k % 2 else 6)).astype(np.float32) for k in range(20)}
+    for k, rows in clouds.items():
+        memory.put(k, rows)
+        disk.put(k, rows)
+    assert len(disk) == len(memory) == 20 and 7 in disk and 20 not in disk
+    for k, rows in clouds.items():
+        np.testing.assert_array_equal(disk.get(k), rows)
+        np.testing.assert_array_equal(memory.get(k), rows)
+    # Only the index is in memory: the points are in the file.
+    assert (tmp_path / "scans" / "map.f32").stat().st_size == sum(r.nbytes for r in clouds.values())
+    with pytest.raises(KeyError, match="already stored"):
+        disk.put(3, clouds[3])
+    disk.close(delete=True)
+    assert not (tmp_path / "scans" / "map.f32").exists()
+
+
+def test_the_map_built_in_chunks_equals_one_downsampling_of_all_points(tmp_path):
+    """Chunks of 3 scans merged voxel by voxel give the centroids of all points at once."""
+    rng = np.random.default_rng(1)
+    scans = [rng.uniform(-20, 20, (2000, 3)) for _ in range(10)]
+    poses = np.array([geometry.make_pose(geometry.so3_exp([0, 0, 0.1 * k]), [3.0 * k, 0.5 * k, 0]) for k in range(10)])
+    chunked = KeyframeMap(scan_voxel_m=0.05, max_range_m=100.0, store=ScanStore(tmp_path / "map.f32"), build_chunk=3)
+    for k, pts in enumerate(scans):
+        chunked.add(k, pts)
+    xyz, rgb = chunked.build(poses, voxel_m=1.0)
+    stored = [geometry.transform_points(poses[k], chunked.store.get(k).astype(np.float64)) for k in range(10)]
+    expected, _ = voxel_downsample(np.vstack(stored), 1.0)
+    assert rgb is None and len(xyz) == len(expected)
+    np.testing.assert_allclose(np.sort(xyz, axis=0), np.sort(expected, axis=0), atol=1e-9)
+    # Colours average with their points.
+    coloured = KeyframeMap(scan_voxel_m=0.05, max_range_m=100.0, build_chunk=4)
+    for k, pts in enumerate(scans):
+        coloured.add(k, pts, np.full((len(pts), 3), 10.0 * k))
+    _, rgb = coloured.build(poses, voxel_m=1.0)
+    assert rgb is not None and rgb.dtype == np.uint8 and rgb.min() >= 0 and rgb.max() <= 90
+
+
+def test_map_tiles_split_no_voxel_and_cover_the_map():
+    """Small tiles over a 300 m drive: every voxel appears in exactly one tile, and the tiles
+    together are the one-shot downsampling of all points."""
+    rng = np.random.default_rng(2)
+    poses = np.array([geometry.make_pose(np.eye(3), [10.0 * k, 2.0 * k, 0.0]) for k in range(30)])
+    keyframe_map = KeyframeMap(scan_voxel_m=0.05, max_range_m=30.0, build_chunk=4)
+    for k in range(30):
+        keyframe_map.add(k, rng.uniform(-30, 30, (3000, 3)))
+    tiles = list(keyframe_map.tiles(poses, voxel_m=0.5, tile_m=40.0))
+    assert len(tiles) > 10
+    xyz = np.vstack([t[0] for t in tiles])
+    stored = np.vstack([geometry.transform_points(poses[k], keyframe_map.store.get(k).astype(np.float64)) for k in range(30)])
+    expected, _ = voxel_downsample(stored, 0.5)
+    assert len(xyz) == len(expected)
+    np.testing.assert_allclose(np.sort(xyz, axis=0), np.sort(expected, axis=0), atol=1e-9)
