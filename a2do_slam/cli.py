@@ -344,16 +344,18 @@ def compare(
 
 @app.command()
 def benchmark(
-    suite: str = typer.Option("carla-loc-like", help="carla-loc-like (the held-out town, six conditions) or kitti (05, 07, 10)."),
+    suite: str = typer.Option("carla-loc-like", help="carla-loc-like (the held-out town, six conditions), robustness (one degradation at three severities) or kitti (05, 07, 10)."),
     out: Path = typer.Option(Path("runs/benchmark"), "--out", help="Report folder."),
     data: Path = typer.Option(Path("data/sim/benchmark"), help="Where the suite's drives are (rendered there when missing), or the KITTI odometry root."),
     frames: int = typer.Option(600, help="Frames per simulated drive."),
+    camera_scale: float = typer.Option(1.0, help="Render simulated drives at this image scale (same field of view)."),
     methods: str = typer.Option("a2do-lvio,kiss-icp,imu,fused", help="Comma-separated methods (see compare)."),
     ablations: bool = typer.Option(True, "--ablations/--no-ablations", help="Also the Table III ablations (where their models exist)."),
     jobs: int = typer.Option(2, help="Runs in parallel (processes)."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
-    """The paper's tables on a suite: APE per condition and method (Table I), the ablations (Table III)."""
+    """The paper's tables on a suite: APE per condition and method (Table I), the ablations (Table III),
+    the robustness over severity (suite robustness)."""
     _setup_logging(verbose)
     import time
 
@@ -365,7 +367,7 @@ def benchmark(
     names = [m.strip() for m in methods.split(",") if m.strip()]
     t0 = time.perf_counter()
     try:
-        datasets = suite_datasets(suite, frames, data, progress=typer.echo)
+        datasets = suite_datasets(suite, frames, data, progress=typer.echo, camera_scale=camera_scale)
         base = load_config(None, ["run.record_mcap=false"])
         result = run_compare(datasets, names, out, base, {}, jobs, progress=lambda d: typer.echo(f"done {d}"))
         if ablations and suite == "carla-loc-like":

@@ -216,6 +216,10 @@ def write_report(out_dir: Path, datasets: list[Path], methods: list[str]) -> dic
         "KITTI r_rel (deg/100 m)": _table(result, methods, "r_rel_deg_per_100m", 2),
         "RPE per frame, translation (m)": _table(result, methods, "rpe_trans_m", 4),
     }
+    severity = robustness_rows(result, methods)
+    if severity is not None:
+        tables["Robustness over severity: APE RMSE (m); fog as beta (1/m), the others in [0, 1]"] = severity
+        tables["Robustness over severity: KITTI t_rel (%)"] = robustness_rows(result, methods, "t_rel_pct")
     calib = [["sequence", "method/source", "1-sigma", "2-sigma", "median sigma (m)", "median error (m)"]]
     for name, seq in result["sequences"].items():
         for key, c in seq["calibration"].items():
@@ -248,20 +252,24 @@ TABLE3_CONDITIONS = ("static_clear_noon", "static_rainy_night", "dynamic_rainy_n
 KITTI_TEST_SEQUENCES = ("05", "07", "10")
 
 
-def suite_datasets(suite: str, frames: int, data_root: Path, seed: int = 900, progress: Callable[[str], None] | None = None) -> list[Path]:
+SIMULATED_SUITES = {"carla-loc-like": "heldout", "robustness": "robustness"}
+
+
+def suite_datasets(suite: str, frames: int, data_root: Path, seed: int = 900, progress: Callable[[str], None] | None = None, camera_scale: float = 1.0) -> list[Path]:
     """The datasets of a suite: `carla-loc-like` renders (or reuses) the held-out town in all six
-    conditions under data_root; `kitti` takes sequences 05, 07, 10 of a KITTI odometry root."""
-    if suite == "carla-loc-like":
+    conditions under data_root, `robustness` the held-out town under one degradation at a time at
+    three severities; `kitti` takes sequences 05, 07, 10 of a KITTI odometry root."""
+    if suite in SIMULATED_SUITES:
         from a2do_slam.simulation.scenarios import SCENARIOS, SUITES
         from a2do_slam.simulation.writer import simulate
 
         out = []
-        for k, name in enumerate(SUITES["heldout"]):
+        for k, name in enumerate(SUITES[SIMULATED_SUITES[suite]]):
             path = Path(data_root) / name
             if not (path / "scenario.json").is_file() or json.loads((path / "scenario.json").read_text())["frames"] != frames:
                 if progress:
                     progress(f"simulate {name}")
-                simulate(SCENARIOS[name], frames, seed + k, path)
+                simulate(SCENARIOS[name], frames, seed + k, path, camera_scale=camera_scale)
             out.append(path)
         return out
     if suite == "kitti":
@@ -270,7 +278,27 @@ def suite_datasets(suite: str, frames: int, data_root: Path, seed: int = 900, pr
         if missing:
             raise ConfigError(f"suite kitti: missing {', '.join(missing)} (pass the KITTI odometry root with --data)")
         return paths
-    raise ConfigError(f"unknown suite '{suite}'; known: carla-loc-like, kitti")
+    raise ConfigError(f"unknown suite '{suite}'; known: {', '.join(SIMULATED_SUITES)}, kitti")
+
+
+def robustness_rows(result: dict, methods: list[str], key: str = "ape_rmse_m") -> list[list[str]] | None:
+    """The severity table: a row per degradation and severity (the clear drive first), a column
+    per method; None when no sequence of the severity suite is in the result."""
+    from a2do_slam.simulation.scenarios import severity_of
+
+    found = []
+    for name, seq in result["sequences"].items():
+        sev = severity_of(seq.get("condition", {}).get("scenario", ""))
+        if sev is not None:
+            found.append((sev, seq))
+    if not any(kind != "clear" for (kind, _), _ in found):
+        return None
+    rows = [["degradation", "severity"] + methods]
+    for (kind, level), seq in sorted(found, key=lambda x: (x[0][0] != "clear", x[0][0], x[0][1])):
+        values = [seq["methods"][m][key] for m in methods]
+        best = min((v for v in values if v is not None), default=None)
+        rows.append([kind, f"{level:g}"] + [("**" + _fmt(v) + "**") if v is not None and v == best else _fmt(v) for v in values])
+    return rows
 
 
 def ablation_table(out_dir: Path, datasets: list[Path], base: Config) -> dict:

@@ -79,3 +79,23 @@ def test_unknown_method_and_missing_model_are_clear_errors(drives, tmp_path):
         compare(drives, ["a2do-vio"], tmp_path / "y", models={"vio": str(tmp_path / "missing.pt")})
     done = subprocess.run([sys.executable, "-m", "a2do_slam.cli", "compare", str(drives[0]), "--out", str(tmp_path / "z"), "--methods", "bogus"], capture_output=True, text=True)
     assert done.returncode != 0 and "unknown method" in done.stderr and "Traceback" not in done.stderr
+
+
+def test_robustness_table_orders_severities_under_the_clear_drive(report):
+    """The severity table: the clear drive first, then each degradation by severity, best in
+    bold; a report without any severity drive (the two drives here) has none."""
+    from a2do_slam.compare import robustness_rows
+    from a2do_slam.simulation.scenarios import SUITES
+
+    out, result = report
+    assert robustness_rows(result, METHODS) is None
+    assert "Robustness over severity" not in (out / "report.md").read_text()
+    names = SUITES["robustness"]
+    fake = {"sequences": {n: {"condition": {"scenario": n}, "methods": {"a": {"ape_rmse_m": 1.0 + i}, "b": {"ape_rmse_m": 2.0}}} for i, n in enumerate(reversed(names))}}
+    rows = robustness_rows(fake, ["a", "b"])
+    assert rows[0] == ["degradation", "severity", "a", "b"] and len(rows) == 1 + len(names)
+    assert rows[1][:2] == ["clear", "0"]
+    assert [r[:2] for r in rows[2:5]] == [["fog", "0.01"], ["fog", "0.03"], ["fog", "0.06"]]
+    assert rows[1][2:] == [f"{len(names):.3f}", "**2.000**"]  # clear is last in the fake: a = 13
+    a = fake["sequences"]["Town05_static_rain_s3"]["methods"]["a"]["ape_rmse_m"]
+    assert rows[-1][:2] == ["rain", "1"] and rows[-1][2:] == [f"{a:.3f}", "**2.000**"]

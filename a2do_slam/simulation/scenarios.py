@@ -33,9 +33,12 @@ class Scenario:
     weather: str
     route_length_m: float | None = None  # long drives fix the route length; else it follows the frames
     onset_fraction: float | None = None  # a condition change midway (the demo drive)
+    constant: Conditions | None = None  # one degradation held over the whole drive (severity suite)
 
     def timeline(self, duration_s: float) -> Timeline:
         """The weather over the drive, with a denser stretch (a fog bank, a downpour) midway."""
+        if self.constant is not None:
+            return Timeline(self.constant)
         if self.weather == "clear_noon":
             return Timeline(CLEAR_NOON)
         if self.weather == "foggy_noon":
@@ -46,6 +49,28 @@ class Scenario:
             start = self.onset_fraction * duration_s
             return Timeline(CLEAR_NOON, (Segment(start, duration_s + 60.0, base, ramp_s=min(4.0, 0.05 * duration_s)),))
         return Timeline(base, (Segment(0.4 * duration_s, 0.7 * duration_s, peak, ramp_s=min(5.0, 0.05 * duration_s)),))
+
+
+# Robustness over severity: one degradation at a time, held over a static drive of the held-out
+# town, at three severities (fog as beta: meteorological visibility about 300, 100 and 50 m).
+SEVERITIES = {
+    "fog": ("fog_beta_per_m", (0.01, 0.03, 0.06)),
+    "rain": ("rain", (0.33, 0.67, 1.0)),
+    "night": ("night", (0.33, 0.67, 1.0)),
+    "lidar_blockage": ("lidar_blockage", (0.25, 0.5, 0.75)),
+}
+
+
+def severity_of(scenario_name: str) -> tuple[str, float] | None:
+    """(degradation, severity value) of a severity-suite scenario; ("clear", 0) for its clear
+    baseline; None for any other scenario."""
+    if scenario_name == f"{HELD_OUT_TOWN}_static_clear_noon":
+        return "clear", 0.0
+    for kind, (_, levels) in SEVERITIES.items():
+        for i, level in enumerate(levels):
+            if scenario_name == f"{HELD_OUT_TOWN}_static_{kind}_s{i + 1}":
+                return kind, level
+    return None
 
 
 def _build() -> dict[str, Scenario]:
@@ -59,6 +84,11 @@ def _build() -> dict[str, Scenario]:
         style, seed = TOWNS[town]
         name = f"{town}_long_drive"
         out[name] = Scenario(name, town, style, seed, True, "clear_noon", route_length_m=6000.0)
+    style, seed = TOWNS[HELD_OUT_TOWN]
+    for kind, (field_name, levels) in SEVERITIES.items():
+        for i, level in enumerate(levels):
+            name = f"{HELD_OUT_TOWN}_static_{kind}_s{i + 1}"
+            out[name] = Scenario(name, HELD_OUT_TOWN, style, seed, False, f"{kind}_s{i + 1}", constant=Conditions(**{field_name: level}))
     out["demo"] = Scenario("demo", HELD_OUT_TOWN, TOWNS[HELD_OUT_TOWN][0], TOWNS[HELD_OUT_TOWN][1], True, "foggy_noon", onset_fraction=0.5)
     return out
 
@@ -72,6 +102,7 @@ SUITES = {
     "training": [f"{t}_{d}_{w}" for t in TRAINING_TOWNS for d, w in _CONDITIONS],
     "validation": [f"{t}_{d}_{w}" for t, (d, w) in zip(("Town01", "Town02", "Town04", "Town07", "Town03", "Town06"), _CONDITIONS)],
     "heldout": [f"{HELD_OUT_TOWN}_{d}_{w}" for d, w in _CONDITIONS],
+    "robustness": [f"{HELD_OUT_TOWN}_static_clear_noon"] + [f"{HELD_OUT_TOWN}_static_{k}_s{i + 1}" for k, (_, lv) in SEVERITIES.items() for i in range(len(lv))],
 }
 
 
