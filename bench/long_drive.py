@@ -14,18 +14,20 @@ keyframe scans on disk, the map written at the end) in mode `imu`, over a simula
 points it keeps, not on what they show). The network and KISS-ICP are left out: their state is
 bounded by design (a fixed context of frames; KISS-ICP's local map drops far voxels). The
 resident set size is sampled every 100 frames. For comparison the defaults (every keyframe in
-iSAM2, scans in memory) run `--unbounded-km` after it, in the same process.
+iSAM2, scans in memory) run `--unbounded-km`; each run has a process of its own.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import json
 import os
 import platform
 import resource
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -150,17 +152,23 @@ def main() -> None:
     parser.add_argument("--km", type=float, default=10.0)
     parser.add_argument("--bank", type=int, default=40)
     parser.add_argument("--unbounded-km", type=float, default=2.0, help="also run the defaults (all keyframes in iSAM2, scans in memory) this far; 0: skip")
+    parser.add_argument("--skip-latency", action="store_true")
     parser.add_argument("--skip-memory", action="store_true")
     args = parser.parse_args()
     out = {"bench": "long_drive", "machine": {"cpus": os.cpu_count(), "python": platform.python_version()}}
-    out["latency"] = latency_report(args.keyframes, args.window)
-    print(json.dumps(out["latency"]), flush=True)
+    if not args.skip_latency:
+        out["latency"] = latency_report(args.keyframes, args.window)
+        print(json.dumps(out["latency"]), flush=True)
     if not args.skip_memory:
         bank = scan_bank(args.bank)
-        out["memory_bounded"] = memory_report(args.km, bank, REPO / "configs" / "long_drive.yaml")
-        print(json.dumps(out["memory_bounded"]), flush=True)
+        # Each run in a fresh process: memory freed by one run stays in the process's resident set.
+        runs = [("memory_bounded", args.km, REPO / "configs" / "long_drive.yaml")]
         if args.unbounded_km > 0:
-            out["memory_unbounded"] = memory_report(args.unbounded_km, bank, None)
+            runs.append(("memory_unbounded", args.unbounded_km, None))
+        for key, km, config_file in runs:
+            with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+                out[key] = pool.submit(memory_report, km, bank, config_file).result()
+            print(json.dumps(out[key]), flush=True)
     print(json.dumps(out, indent=2))
 
 
