@@ -189,6 +189,7 @@ class RunConfig(Section):
     map_max_range_m: float = 60.0
     map_tile_m: float = 200.0  # the map is assembled, written and recorded a ground tile at a time
     write_map: bool = True
+    map_colors: bool = False  # a map of the points the camera sees, in its colours
     # Long drives: keep the keyframe scans of the map and of the loop detector in files under
     # RUN_DIR/scans (removed at the end) instead of memory.
     scans_to_disk: bool = False

@@ -1,5 +1,5 @@
-"""PNG plots of runs: top-down trajectories against ground truth, error along the path, and the
-network's keep decisions over time. Each function reads a run folder and returns what it wrote."""
+"""PNG plots of runs: top-down trajectories against ground truth, error along the path, the
+network's keep decisions over time and the map from above. Each function reads a run folder and returns what it wrote."""
 
 from __future__ import annotations
 
@@ -116,5 +116,33 @@ def plot_keep(run_dir: Path, out_path: Path | None = None) -> Path | None:
     return save_figure(fig, Path(out_path or Path(run_dir) / "keep.png"))
 
 
+def plot_map(run_dir: Path, out_path: Path | None = None, max_points: int = 400_000) -> Path | None:
+    """Bird's-eye view of map.ply (height-coloured, or the camera's colours) with the fused
+    trajectory on top."""
+    from a2do_slam.pointcloud_io import read_ply
+
+    map_path = Path(run_dir) / "map.ply"
+    if not map_path.is_file():
+        return None
+    xyz, rgb = read_ply(map_path, max_points)
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(8, 8))
+    order = np.argsort(xyz[:, 2])  # the highest points drawn last, on top
+    if rgb is not None:
+        ax.scatter(xyz[order, 0], xyz[order, 1], c=rgb[order] / 255.0, s=0.3, marker=".", linewidths=0)
+    else:
+        lo, hi = np.percentile(xyz[:, 2], [2, 98]) if len(xyz) else (0.0, 1.0)
+        sc = ax.scatter(xyz[order, 0], xyz[order, 1], c=xyz[order, 2], cmap="viridis", vmin=lo, vmax=hi, s=0.3, marker=".", linewidths=0)
+        fig.colorbar(sc, ax=ax, shrink=0.7, label="height (m)")
+    fused = read_trajectory(Path(run_dir) / "trajectory.tum.txt", "tum").poses_T_world_body[:, :3, 3]
+    ax.plot(fused[:, 0], fused[:, 1], color="tab:red", lw=1.0, label="fused trajectory")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.legend(loc="best")
+    ax.set_title(f"{Path(run_dir).name}: map, bird's-eye view ({len(xyz)} points shown)")
+    return save_figure(fig, Path(out_path or Path(run_dir) / "map_bev.png"), dpi=130)
+
+
 def plot_run(run_dir: Path) -> list[Path]:
-    return [p for p in (plot_trajectories(run_dir), plot_errors(run_dir), plot_keep(run_dir)) if p is not None]
+    return [p for p in (plot_trajectories(run_dir), plot_errors(run_dir), plot_keep(run_dir), plot_map(run_dir)) if p is not None]

@@ -66,20 +66,28 @@ def write_ply(path: Path | str, points_xyz: np.ndarray, colors_rgb: np.ndarray |
         writer.write(points_xyz, colors_rgb)
 
 
-def read_ply(path: Path | str) -> tuple[np.ndarray, np.ndarray | None]:
-    """Read what `write_ply` writes: (N, 3) float64 points and (N, 3) uint8 colours or None."""
+def read_ply(path: Path | str, max_points: int | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """Read what `write_ply` writes: (N, 3) float64 points and (N, 3) uint8 colours or None.
+    With max_points, an evenly strided subset of at most that many (the file is memory-mapped,
+    so a large map is not read whole)."""
     path = Path(path)
-    data = path.read_bytes()
-    end = data.find(b"end_header\n")
-    if not data.startswith(b"ply\n") or end < 0:
+    with open(path, "rb") as f:
+        head = f.read(4096)
+    end = head.find(b"end_header\n")
+    if not head.startswith(b"ply\n") or end < 0:
         raise ValueError(f"{path}: not a PLY file")
-    header = data[:end].decode("ascii").splitlines()
+    header = head[:end].decode("ascii").splitlines()
     if "format binary_little_endian 1.0" not in header:
         raise ValueError(f"{path}: only binary little-endian PLY is read")
     count = next(int(line.split()[2]) for line in header if line.startswith("element vertex"))
     names = [line.split()[2] for line in header if line.startswith("property")]
-    dtype = [(n, "<f4" if n in "xyz" else "u1") for n in names]
-    rows = np.frombuffer(data[end + len(b"end_header\n"):], dtype=dtype, count=count)
+    dtype = np.dtype([(n, "<f4" if n in "xyz" else "u1") for n in names])
+    offset = end + len(b"end_header\n")
+    if path.stat().st_size < offset + count * dtype.itemsize:
+        raise ValueError(f"{path}: {count} points announced, the file is shorter")
+    rows = np.memmap(path, dtype=dtype, mode="r", offset=offset, shape=(count,)) if count else np.zeros(0, dtype)
+    if max_points is not None and count > max_points:
+        rows = rows[:: int(np.ceil(count / max_points))]
     xyz = np.stack([rows["x"], rows["y"], rows["z"]], axis=1).astype(np.float64)
     rgb = np.stack([rows["red"], rows["green"], rows["blue"]], axis=1) if "red" in names else None
-    return xyz, rgb
+    return xyz, None if rgb is None else np.array(rgb)

@@ -129,7 +129,7 @@ class SlamSystem:
         # Keep the keyframe's scan for the map.
         t0 = time.perf_counter()
         if frame.points is not None:
-            self.keyframe_map.add(k, frame.points[:, :3])
+            self._add_to_map(k, frame)
         timing["map"] = time.perf_counter() - t0
         # Record poses, sensors and the diagnostics of this frame.
         t0 = time.perf_counter()
@@ -145,6 +145,17 @@ class SlamSystem:
         self.recorder.frame(int(frame.stamp_ns), poses=poses, T_world_body_gt=gt, points=frame.points, image=frame.image, diagnostics=diagnostics)
         timing["record"] = time.perf_counter() - t0
         return StepResult(frame.index, int(frame.stamp_ns), T_fused, poses, motions, crosscheck, timing, result.events, [c.as_dict() for c in loops])
+
+    def _add_to_map(self, k: int, frame: Frame) -> None:
+        """The keyframe's scan; with run.map_colors only the points the camera sees, coloured."""
+        cal = self.calibration
+        if not self.config.run.map_colors:
+            self.keyframe_map.add(k, frame.points[:, :3])
+        elif frame.image is not None and cal.camera is not None and cal.T_body_cam is not None:
+            from backend.mapping import camera_colors
+
+            seen, rgb = camera_colors(frame.points, frame.image, cal.T_body_cam, cal.camera.K)
+            self.keyframe_map.add(k, frame.points[seen, :3], rgb)
 
     def close(self) -> None:
         """Release the scan stores (their files, when on disk, are working files: removed)."""

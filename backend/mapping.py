@@ -28,6 +28,20 @@ def voxel_keys(points_xyz: np.ndarray, voxel_m: float) -> np.ndarray:
     return (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]
 
 
+def camera_colors(points_xyz_body: np.ndarray, image: np.ndarray, T_body_cam: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The points the camera sees (in front, inside the image) and their RGB: (mask (N,) bool,
+    (M, 3) float colours of the nearest pixel)."""
+    p_cam = geometry.transform_points(geometry.inverse(T_body_cam), points_xyz_body[:, :3].astype(np.float64))
+    z = p_cam[:, 2]
+    front = z > 0.5
+    uv = np.full((len(p_cam), 2), -1.0)
+    uv[front] = (p_cam[front, :2] / z[front, None]) * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    u, v = np.round(uv[:, 0]).astype(np.int64), np.round(uv[:, 1]).astype(np.int64)
+    h, w = image.shape[:2]
+    seen = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    return seen, image[v[seen], u[seen]].astype(np.float64)
+
+
 class VoxelAccumulator:
     """Per-voxel sums and counts merged chunk by chunk, so that a map of many scans is
     downsampled without holding all their points at once."""

@@ -26,6 +26,7 @@ run:
   map_max_range_m: 60.0
   map_tile_m: 200.0
   write_map: true
+  map_colors: false
   scans_to_disk: false
 loops:
   enabled: false

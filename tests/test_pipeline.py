@@ -211,18 +211,23 @@ def test_run_with_loop_closure_on_logs_its_candidates(drive, untrained_checkpoin
 
 
 def test_long_drive_mode_writes_a_map_on_the_scene_surfaces(drive, tmp_path):
-    """Bounded smoother (8 keyframes in iSAM2), scans on disk, loops on: every pose is written,
-    the working scan files are gone, and the map lies on the town's true meshes (median distance
-    under two map voxels; moving cars and fog returns are in the map but not in the meshes)."""
+    """Bounded smoother (8 keyframes in iSAM2), scans on disk, loops on, the map in the camera's
+    colours: every pose is written, the working scan files are gone, and the map lies on the
+    town's true meshes (median distance under two map voxels; moving cars and fog returns are in
+    the map but not in the meshes)."""
     import trimesh
 
     from a2do_slam.simulation.writer import build_world
 
-    config = load_config(None, ["run.mode=icp", "smoother.window_keyframes=8", "run.scans_to_disk=true", "loops.enabled=true", "run.record_mcap=false"])
+    from a2do_slam.plots import plot_map
+
+    config = load_config(None, ["run.mode=icp", "smoother.window_keyframes=8", "run.scans_to_disk=true", "loops.enabled=true", "run.record_mcap=false", "run.map_colors=true"])
     summary = run(drive, config, tmp_path / "long")
     assert summary.frames == FRAMES and len(read_trajectory(tmp_path / "long" / "trajectory.tum.txt", "tum")) == FRAMES
     assert not (tmp_path / "long" / "scans").exists()
-    map_xyz, _ = read_ply(tmp_path / "long" / "map.ply")
+    map_xyz, map_rgb = read_ply(tmp_path / "long" / "map.ply")
+    assert map_rgb is not None and len(map_rgb) == len(map_xyz) and map_rgb.std(axis=0).min() > 5.0
+    assert plot_map(tmp_path / "long").is_file()
     # The run's world is the estimate's; its ground-truth file and the simulated world's LiDAR pose
     # at the first frame give the way into the town's.
     gt_run = read_trajectory(tmp_path / "long" / "ground_truth.tum.txt", "tum").poses_T_world_body
@@ -259,7 +264,7 @@ def test_run_plots_are_written(default_run):
     from a2do_slam.plots import plot_run
 
     paths = plot_run(default_run)
-    assert [p.name for p in paths] == ["trajectories.png", "errors.png", "keep.png"]
+    assert [p.name for p in paths] == ["trajectories.png", "errors.png", "keep.png", "map_bev.png"]
     assert all(p.stat().st_size > 10_000 for p in paths)
 
 
