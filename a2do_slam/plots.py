@@ -129,10 +129,11 @@ def plot_map(run_dir: Path, out_path: Path | None = None, max_points: int = 400_
     fig, ax = plt.subplots(figsize=(8, 8))
     order = np.argsort(xyz[:, 2])  # the highest points drawn last, on top
     if rgb is not None:
-        ax.scatter(xyz[order, 0], xyz[order, 1], c=rgb[order] / 255.0, s=0.3, marker=".", linewidths=0)
+        ax.set_facecolor("black")  # the camera's colours read better on a dark ground
+        ax.scatter(xyz[order, 0], xyz[order, 1], c=rgb[order] / 255.0, s=1.0, marker=".", linewidths=0)
     else:
         lo, hi = np.percentile(xyz[:, 2], [2, 98]) if len(xyz) else (0.0, 1.0)
-        sc = ax.scatter(xyz[order, 0], xyz[order, 1], c=xyz[order, 2], cmap="viridis", vmin=lo, vmax=hi, s=0.3, marker=".", linewidths=0)
+        sc = ax.scatter(xyz[order, 0], xyz[order, 1], c=xyz[order, 2], cmap="viridis", vmin=lo, vmax=hi, s=1.0, marker=".", linewidths=0)
         fig.colorbar(sc, ax=ax, shrink=0.7, label="height (m)")
     fused = read_trajectory(Path(run_dir) / "trajectory.tum.txt", "tum").poses_T_world_body[:, :3, 3]
     ax.plot(fused[:, 0], fused[:, 1], color="tab:red", lw=1.0, label="fused trajectory")
