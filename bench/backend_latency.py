@@ -25,14 +25,10 @@ def window_stats(latencies_s: np.ndarray, center: int, half: int = 100) -> dict:
     return {"median_ms": float(np.median(w)), "p99_ms": float(np.percentile(w, 99)), "samples": int(w.size)}
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--keyframes", type=int, default=10_000)
-    args = parser.parse_args()
-    n = args.keyframes
-    case = make_case(n / 10.0 - 0.01, seed=11, initial_speed_m_s=5.0)
+def update_latencies(case, window_keyframes: int = 0) -> np.ndarray:
+    """Seconds per smoother update (IMU + one noisy odometry motion a keyframe) over the case."""
     rng = np.random.default_rng(11)
-    smoother = Smoother(case.calibration, initial_T_world_body=case.gt.poses_T_world_body[0])
+    smoother = Smoother(case.calibration, SmootherConfig(window_keyframes=window_keyframes), initial_T_world_body=case.gt.poses_T_world_body[0])
     stamps = case.gt.stamps_ns
     motions = [None] + [noisy_motion(case.true_motion(k), 5e-4, 0.02, rng, "learned") for k in range(1, len(stamps))]
     latencies = np.zeros(len(stamps))
@@ -42,6 +38,16 @@ def main() -> None:
         smoother.add_imu(imu)
         smoother.add_keyframe(int(stamp), [] if k == 0 else [motions[k]])
         latencies[k] = time.perf_counter() - t0
+    return latencies
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--keyframes", type=int, default=10_000)
+    args = parser.parse_args()
+    case = make_case(args.keyframes / 10.0 - 0.01, seed=11, initial_speed_m_s=5.0)
+    latencies = update_latencies(case)
+    stamps = case.gt.stamps_ns
     # IMU preintegration alone: the integrator's cost per sample over the whole stream.
     integrator = ImuIntegrator(preintegration_params(case.calibration.imu_noise, case.calibration.T_body_imu, SmootherConfig()), gtsam.imuBias.ConstantBias())
     t0 = time.perf_counter()
@@ -56,7 +62,6 @@ def main() -> None:
         f"update_latency_at_{len(stamps)}": window_stats(latencies, len(stamps) - 100),
         "update_latency_overall": {"median_ms": float(np.median(latencies) * 1e3), "p99_ms": float(np.percentile(latencies, 99) * 1e3)},
         "imu_preintegration_us_per_sample": per_sample_us,
-        "events": len(smoother.events),
     }
     print(json.dumps(out, indent=2))
 

@@ -32,15 +32,14 @@ from pathlib import Path
 
 import numpy as np
 
-from a2do_slam.config import SmootherConfig, load_config
+from a2do_slam.config import load_config
 from a2do_slam.pipeline import run
 from a2do_slam.simulation.drive import Drive, SpeedProfile, default_T_body_imu, straight_then_turns
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import build_world
 from a2do_slam.types import Calibration, Frame, ImuNoise, LidarModel, Sequence
-from backend.smoother import Smoother
-from bench.backend_latency import window_stats
-from tests.sim_backend import make_case, noisy_motion
+from bench.backend_latency import update_latencies, window_stats
+from tests.sim_backend import make_case
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -52,26 +51,11 @@ def rss_mb() -> float:
     return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def update_latencies(keyframes: int, window: int) -> np.ndarray:
-    case = make_case(keyframes / 10.0 - 0.01, seed=11, initial_speed_m_s=5.0)
-    rng = np.random.default_rng(11)
-    smoother = Smoother(case.calibration, SmootherConfig(window_keyframes=window), initial_T_world_body=case.gt.poses_T_world_body[0])
-    stamps = case.gt.stamps_ns
-    motions = [None] + [noisy_motion(case.true_motion(k), 5e-4, 0.02, rng, "learned") for k in range(1, len(stamps))]
-    latencies = np.zeros(len(stamps))
-    for k, stamp in enumerate(stamps):
-        imu = case.imu.between(None if k == 0 else int(stamps[k - 1]), int(stamp))
-        t0 = time.perf_counter()
-        smoother.add_imu(imu)
-        smoother.add_keyframe(int(stamp), [] if k == 0 else [motions[k]])
-        latencies[k] = time.perf_counter() - t0
-    return latencies
-
-
 def latency_report(keyframes: int, window: int) -> dict:
+    case = make_case(keyframes / 10.0 - 0.01, seed=11, initial_speed_m_s=5.0)
     out = {}
     for name, w in (("full", 0), ("bounded", window)):
-        lat = update_latencies(keyframes, w)
+        lat = update_latencies(case, w)
         early, late = window_stats(lat, 1000), window_stats(lat, keyframes - 100)
         out[name] = {
             "window_keyframes": w, "at_1000": early, f"at_{keyframes}": late,
