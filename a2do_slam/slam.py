@@ -117,7 +117,8 @@ class SlamSystem:
         self._poses.append(T_fused)
         # Loop closure: place recognition, ICP verification, the loop factor.
         t0 = time.perf_counter()
-        loops = self._close_loops(k, frame)
+        points = self._compensated_points(frame, T_fused)
+        loops = self._close_loops(k, frame, points)
         if any(c.accepted for c in loops):
             T_fused = self.smoother.state.T_world_body
         timing["loops"] = time.perf_counter() - t0
@@ -128,8 +129,8 @@ class SlamSystem:
             self.T_world_gt = T_fused @ geometry.inverse(T_world_body_gt)
         # Keep the keyframe's scan for the map.
         t0 = time.perf_counter()
-        if frame.points is not None:
-            self._add_to_map(k, frame)
+        if points is not None:
+            self._add_to_map(k, frame, points)
         timing["map"] = time.perf_counter() - t0
         # Record poses, sensors and the diagnostics of this frame.
         t0 = time.perf_counter()
@@ -146,16 +147,31 @@ class SlamSystem:
         timing["record"] = time.perf_counter() - t0
         return StepResult(frame.index, int(frame.stamp_ns), T_fused, poses, motions, crosscheck, timing, result.events, [c.as_dict() for c in loops])
 
-    def _add_to_map(self, k: int, frame: Frame) -> None:
+    def _compensated_points(self, frame: Frame, T_fused: np.ndarray) -> np.ndarray | None:
+        """The scan at the frame's stamp, each point moved back by the fused motion over its
+        time in the sweep (when the frame has per-point times), for the loop search and the map."""
+        if frame.points is None or len(frame.points) == 0:
+            return None
+        xyz = frame.points[:, :3]
+        times = frame.point_times_s
+        if times is None or len(times) != len(xyz) or len(self._poses) < 2:
+            return xyz
+        from backend.mapping import motion_compensate
+
+        T_prev_curr = geometry.relative(self._poses[-2], T_fused)
+        dt_s = (self.stamps_ns[-1] - self.stamps_ns[-2]) * 1e-9
+        return motion_compensate(xyz, times, T_prev_curr, dt_s)
+
+    def _add_to_map(self, k: int, frame: Frame, points_xyz: np.ndarray) -> None:
         """The keyframe's scan; with run.map_colors only the points the camera sees, coloured."""
         cal = self.calibration
         if not self.config.run.map_colors:
-            self.keyframe_map.add(k, frame.points[:, :3])
+            self.keyframe_map.add(k, points_xyz)
         elif frame.image is not None and cal.camera is not None and cal.T_body_cam is not None:
             from backend.mapping import camera_colors
 
-            seen, rgb = camera_colors(frame.points, frame.image, cal.T_body_cam, cal.camera.K)
-            self.keyframe_map.add(k, frame.points[seen, :3], rgb)
+            seen, rgb = camera_colors(points_xyz, frame.image, cal.T_body_cam, cal.camera.K)
+            self.keyframe_map.add(k, points_xyz[seen], rgb)
 
     def close(self) -> None:
         """Release the scan stores (their files, when on disk, are working files: removed)."""
@@ -163,10 +179,10 @@ class SlamSystem:
         if self.loop_detector is not None:
             self.loop_detector.store.close(delete=True)
 
-    def _close_loops(self, k: int, frame: Frame) -> list:
+    def _close_loops(self, k: int, frame: Frame, points_xyz: np.ndarray | None) -> list:
         if self.loop_detector is None:
             return []
-        candidates = self.loop_detector.add_keyframe(k, int(frame.stamp_ns), frame.points, self._poses)
+        candidates = self.loop_detector.add_keyframe(k, int(frame.stamp_ns), points_xyz, self._poses)
         for c in candidates:
             if c.accepted and self.smoother.add_loop(c.match, c.query, np.array(c.T_match_query), self.loop_detector.covariance(), *self.loop_detector.robust):
                 self.loops_accepted += 1

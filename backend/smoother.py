@@ -80,8 +80,11 @@ class Smoother:
         self._first_live = 0
         if self.config.window_keyframes == 1:
             raise ValueError("smoother.window_keyframes: 0 (unbounded) or at least 2")
-        # Per keyframe: the 1-sigma of the motion from the previous one, as measured (rotation
-        # first), and every accepted loop; the pose graph of a loop to frozen keyframes uses them.
+        # Per keyframe: the motion from the previous one as first estimated, before any loop bent
+        # it, and its 1-sigma as measured (rotation first); with every accepted loop, the pose
+        # graph of a loop to frozen keyframes is built from these (the current, bent relative
+        # poses would count every earlier loop again).
+        self._step_motions: list[np.ndarray] = []
         self._step_sigmas: list[np.ndarray] = []
         self.loops: list[tuple[int, int, np.ndarray, np.ndarray, str | None, float]] = []
         self._last: SmootherState | None = None
@@ -156,7 +159,9 @@ class Smoother:
         self.stamps_ns.append(int(stamp_ns))
         self._step_sigmas.append(self._pending_sigmas if self._pending_sigmas is not None else np.zeros(6))
         self._pending_sigmas = None
+        previous = self._last
         self._last = self._read_state(k, stamp_ns)
+        self._step_motions.append(np.eye(4) if previous is None else geometry.relative(previous.T_world_body, self._last.T_world_body))
         window = self.config.window_keyframes
         if window and k - self._first_live + 1 >= window:
             # Bounded mode: freeze the window and restart iSAM2 from this keyframe.
@@ -205,9 +210,10 @@ class Smoother:
         return True
 
     def _close_loop_by_pose_graph(self, loop) -> bool:
-        """Levenberg-Marquardt over all keyframe poses: the trajectory's relative poses with the
-        sigmas they were measured with, every loop so far and this one; then the frozen poses take
-        the result and iSAM2 restarts from the corrected newest keyframe."""
+        """Levenberg-Marquardt over all keyframe poses, started from the current trajectory: each
+        step's first estimated motion with the sigmas it was measured with, every loop so far and
+        this one; then the frozen poses take the result and iSAM2 restarts from the corrected
+        newest keyframe."""
         poses = self.trajectory().poses_T_world_body
         last = len(poses) - 1
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
@@ -216,7 +222,7 @@ class Smoother:
         values.insert(X(0), gtsam.Pose3(poses[0]))
         for i in range(1, last + 1):
             sigmas = np.maximum(self._step_sigmas[i], np.r_[np.full(3, c.min_rot_sigma_rad), np.full(3, c.min_trans_sigma_m)])
-            graph.add(gtsam.BetweenFactorPose3(X(i - 1), X(i), gtsam.Pose3(geometry.relative(poses[i - 1], poses[i])), gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
+            graph.add(gtsam.BetweenFactorPose3(X(i - 1), X(i), gtsam.Pose3(self._step_motions[i]), gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
             values.insert(X(i), gtsam.Pose3(poses[i]))
         for a, b, T_a_b, covariance, robust, robust_k in [*self.loops, loop]:
             graph.add(gtsam.BetweenFactorPose3(X(a), X(b), gtsam.Pose3(T_a_b), noise.noise_from_covariance(covariance, robust, robust_k)))

@@ -65,3 +65,22 @@ def test_map_tiles_split_no_voxel_and_cover_the_map():
     expected, _ = voxel_downsample(stored, 0.5)
     assert len(xyz) == len(expected)
     np.testing.assert_allclose(np.sort(xyz, axis=0), np.sort(expected, axis=0), atol=1e-9)
+
+
+def test_motion_compensation_puts_a_sweep_back_at_its_stamp():
+    """A static scene swept over 0.1 s while driving 1.2 m and turning 3 degrees: each point seen
+    from where the sensor was at its own time comes back to where the sensor was at the stamp."""
+    import gtsam
+
+    from backend.mapping import motion_compensate
+
+    rng = np.random.default_rng(3)
+    scene = rng.uniform(-40, 40, (5000, 3))
+    twist = np.r_[0.0, 0.0, np.radians(3.0), 1.2, 0.05, 0.0]  # over dt = 0.1 s, GTSAM order
+    T_prev_curr = gtsam.Pose3.Expmap(twist).matrix()
+    times = rng.uniform(-0.05, 0.05, len(scene))
+    measured = np.array([geometry.transform_points(geometry.inverse(gtsam.Pose3.Expmap(twist * t / 0.1).matrix()), p[None])[0] for p, t in zip(scene, times)])
+    compensated = motion_compensate(measured, times, T_prev_curr, 0.1)
+    raw_error = np.linalg.norm(measured - scene, axis=1)
+    error = np.linalg.norm(compensated - scene, axis=1)
+    assert np.median(raw_error) > 0.3 and error.max() < 1e-6, (np.median(raw_error), error.max())
