@@ -23,7 +23,8 @@ demo: $(STAMP)
 model: $(STAMP)
 	$(VENV)/bin/a2do-slam simulate --suite training --frames 150 --seed 0 --camera-scale 0.5 --out data/sim/training
 	$(VENV)/bin/a2do-slam simulate --suite validation --frames 100 --seed 500 --camera-scale 0.5 --out data/sim/validation
-	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio.yaml --export frontend/models/a2do_compact_lvio.pt
+	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio.yaml
+	$(VENV)/bin/a2do-slam export runs/train/compact_lvio/best.pt frontend/models/a2do_compact_lvio.pt --set rotation_correction=false
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -227,6 +227,31 @@ def train_cmd(
         typer.echo(f"model: {export_checkpoint(path, export)}")
 
 
+@app.command("export")
+def export_cmd(
+    checkpoint: Path = typer.Argument(..., help="A training checkpoint (best.pt, last.pt)."),
+    out: Path = typer.Argument(..., help="The model file to write."),
+    set_: list[str] = typer.Option([], "--set", help="Model config switch key=value (e.g. rotation_correction=false), repeatable."),
+) -> None:
+    """Write a checkpoint's model without its optimizer state, optionally with inference switches changed."""
+    import yaml
+
+    from frontend.checkpoint import export_checkpoint
+
+    if not checkpoint.is_file():
+        _fail(f"{checkpoint}: no such checkpoint")
+    overrides = {}
+    for item in set_:
+        if "=" not in item:
+            _fail(f"--set {item}: expected key=value")
+        key, value = item.split("=", 1)
+        overrides[key] = yaml.safe_load(value)
+    try:
+        typer.echo(f"model: {export_checkpoint(checkpoint, out, overrides)}")
+    except ValueError as err:
+        _fail(str(err))
+
+
 @app.command()
 def convert(
     path: Path = typer.Argument(..., help="Any dataset a reader opens (KITTI, simulated, EuRoC, bag)."),

@@ -28,14 +28,24 @@ def load_checkpoint(path: Path | str, device: str | torch.device = "cpu") -> tup
     return model, blob
 
 
-def export_checkpoint(src: Path | str, dst: Path | str) -> Path:
+def export_checkpoint(src: Path | str, dst: Path | str, model_overrides: dict | None = None) -> Path:
     """A training checkpoint without its optimizer state: the model, its config, the covariance
-    scale, the training config and history (what inference and provenance need)."""
+    scale, the training config and history (what inference and provenance need). model_overrides
+    change inference switches of the config (e.g. rotation_correction); they are kept in the
+    checkpoint as `export_overrides`."""
     blob = torch.load(Path(src), map_location="cpu", weights_only=False)
     extra = {k: v for k, v in blob.get("extra", {}).items() if k in ("epoch", "history", "training_config")}
+    config = dict(blob["config"])
+    if model_overrides:
+        unknown = set(model_overrides) - set(A2doConfig().as_dict())
+        if unknown:
+            raise ValueError(f"unknown model config keys: {', '.join(sorted(unknown))}")
+        config.update(model_overrides)
+        extra["export_overrides"] = dict(model_overrides)
+    A2doConfig.from_dict(config)  # the overrides must still describe a model
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.with_name(dst.name + ".tmp")
-    torch.save({"config": blob["config"], "state_dict": blob["state_dict"], "covariance_scale": blob["covariance_scale"], "extra": extra}, tmp)
+    torch.save({"config": config, "state_dict": blob["state_dict"], "covariance_scale": blob["covariance_scale"], "extra": extra}, tmp)
     tmp.replace(dst)
     return dst

@@ -49,8 +49,10 @@ class A2doConfig:
     decoder_layers: int = 2
     gumbel_tau: float = 1.0
     dropout: float = 0.0
-    # Predict the rotation as a correction to the gyro's (frontend.imu_prior).
+    # Predict the rotation as a correction to the gyro's (frontend.imu_prior); without the
+    # correction the rotation is the gyro's alone and the network gives translation and sigmas.
     rotation_prior: bool = True
+    rotation_correction: bool = True
 
     @classmethod
     def paper(cls, **overrides) -> "A2doConfig":
@@ -328,7 +330,8 @@ class A2do(nn.Module):
         h = out[:, 0]
         pose = self.pose_head(h)  # (B, 6): rotation vector (rad), translation (m)
         if c.rotation_prior:
-            pose = torch.cat([pose[:, :3] + rot_prior, pose[:, 3:]], dim=1)
+            rotation = rot_prior + pose[:, :3] if c.rotation_correction else rot_prior
+            pose = torch.cat([rotation, pose[:, 3:]], dim=1)
         return {
             "pose": pose,
             "logvar": self.logvar_head(h).clamp(-16.0, 6.0),  # (B, 6), same order

@@ -317,3 +317,27 @@ def test_gyro_prior_matches_the_true_rotation_on_kitti(kitti07, oxts07, kitti_gt
     errors_deg = [np.degrees(geometry.rotation_angle_rad(geometry.so3_exp(p).T @ geometry.so3_exp(t))) for p, t in zip(priors, truth)]
     assert len(errors_deg) == len(seq) - 1
     assert max(errors_deg) < 0.1, errors_deg
+
+
+def test_without_the_rotation_correction_the_rotation_is_the_gyros(tmp_path):
+    """Exported with rotation_correction off, a trained-looking model (random pose head) gives the
+    gyro's rotation exactly and the same translation as with it on; unknown switches are refused."""
+    from frontend.checkpoint import export_checkpoint
+
+    torch.manual_seed(1)
+    cfg = A2doConfig.compact(**TINY)
+    model = A2do(cfg).eval()
+    torch.nn.init.normal_(model.pose_head.weight, std=0.1)
+    save_checkpoint(tmp_path / "trained.pt", model, 2.0)
+    export_checkpoint(tmp_path / "trained.pt", tmp_path / "gyro.pt", {"rotation_correction": False})
+    gyro, blob = load_checkpoint(tmp_path / "gyro.pt")
+    assert gyro.config.rotation_correction is False and blob["extra"]["export_overrides"] == {"rotation_correction": False}
+    b = batch(cfg)
+    b["rot_prior"] = torch.randn(2, 3, 3) * 0.05
+    with torch.no_grad():
+        corrected, plain = model(**b), gyro(**b)
+    assert not torch.allclose(corrected["pose"][..., :3], b["rot_prior"])
+    torch.testing.assert_close(plain["pose"][..., :3], b["rot_prior"])
+    torch.testing.assert_close(plain["pose"][..., 3:], corrected["pose"][..., 3:])
+    with pytest.raises(ValueError, match="unknown model config keys"):
+        export_checkpoint(tmp_path / "trained.pt", tmp_path / "bad.pt", {"rotation_corection": False})
