@@ -140,7 +140,9 @@ def test_input_guards_never_put_nan_in_the_state(moving_case, caplog):
         for k, stamp in enumerate(stamps[:60]):
             imu = case.imu.between(None if k == 0 else int(stamps[k - 1]), int(stamp))
             if k == 10:
-                imu.gyro_rad_s[3] = np.nan  # a NaN sample
+                # A NaN sample, written into a copy: `between` gives views of the case's stream.
+                imu = ImuSamples(imu.stamps_ns.copy(), imu.gyro_rad_s.copy(), imu.accel_m_s2.copy())
+                imu.gyro_rad_s[3] = np.nan
                 imu.accel_m_s2[5] = np.inf
             if k == 20 and len(imu) > 2:
                 imu = ImuSamples(np.r_[imu.stamps_ns, imu.stamps_ns[:2]], np.r_[imu.gyro_rad_s, imu.gyro_rad_s[:2]], np.r_[imu.accel_m_s2, imu.accel_m_s2[:2]])
@@ -186,10 +188,11 @@ def test_euroc_real_imu_with_pose_factors_every_half_second(euroc_micro):
     assert not [e for e in smoother.events if e["kind"] in ("recovered", "reanchored")]
 
 
-def test_bounded_mode_keeps_the_window_small_and_the_accuracy(moving_case):
+def test_bounded_mode_keeps_the_window_small_and_the_accuracy():
     """The same IMU and noisy motions with all keyframes in iSAM2 and with a 25-keyframe window
     (the window's joint marginal carried into the next as a prior): every pose is kept, iSAM2
     never holds more than the window, and the error grows by at most a quarter."""
+    moving_case = make_case(60.0, seed=0, initial_speed_m_s=8.0)
     rng = np.random.default_rng(5)
     motions = [None] + [noisy_motion(moving_case.true_motion(k), 5e-4, 0.02, rng, "learned") for k in range(1, len(moving_case.gt))]
     apes = {}
