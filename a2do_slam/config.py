@@ -158,7 +158,7 @@ class LoopClosureConfig(Section):
     min_inlier_ratio: float = 0.6
     max_rmse_m: float = 0.3
     drift_fraction: float = 0.1  # the correction may be up to this share of the path since
-    min_correction_allowance_m: float = 3.0
+    min_correction_allowance_m: float = 1.0
     min_keyframes_between_loops: int = 10
     rot_sigma_rad: float = 0.01
     trans_sigma_m: float = 0.1

@@ -43,7 +43,7 @@ loops:
   min_inlier_ratio: 0.6
   max_rmse_m: 0.3
   drift_fraction: 0.1
-  min_correction_allowance_m: 3.0
+  min_correction_allowance_m: 1.0
   min_keyframes_between_loops: 10
   rot_sigma_rad: 0.01
   trans_sigma_m: 0.1
