@@ -93,6 +93,11 @@ def test_the_shipped_model_is_small_and_loaded_by_default():
     c = odometry.model.config
     assert (c.size, c.variant, c.ablation) == ("compact", "lvio", "full")
     blob = torch.load(SHIPPED_MODEL, weights_only=False)
-    assert "optimizer" not in blob["extra"] and len(blob["extra"]["history"]) == blob["extra"]["training_config"]["epochs"]
+    # The best validation epoch of its run, with the history up to it.
+    extra = blob["extra"]
+    assert "optimizer" not in extra and len(extra["history"]) == extra["epoch"] + 1 <= extra["training_config"]["epochs"]
+    val = [h["val_global_t"] for h in extra["history"]]
+    assert val[-1] == min(val)
+    assert c.rotation_prior and c.rotation_correction is False and extra["export_overrides"] == {"rotation_correction": False}
     assert odometry.covariance_scale == blob["covariance_scale"] > 0
     assert odometry.context_steps == blob["extra"]["training_config"]["window"] - 1
