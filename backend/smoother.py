@@ -9,10 +9,10 @@ latest estimate; every such event is kept in `events`.
 
 Bounded mode (`window_keyframes` > 0) keeps the update cost and memory of iSAM2 flat on long
 drives: when the live window holds that many keyframes, its older keyframes are frozen at their
-estimates and iSAM2 restarts from the newest with its marginal covariances as priors. A loop to
-a frozen keyframe is solved as a pose graph over every keyframe (the relative poses of the
-trajectory, weighted by the information each step was measured with, and every loop so far),
-which moves the frozen poses; iSAM2 then restarts from the corrected newest keyframe.
+estimates and iSAM2 restarts from the newest with their joint marginal as its prior. A loop to a
+frozen keyframe is solved as a pose graph over every keyframe (each step's motion as first
+estimated, weighted by the information it was measured with, and every loop so far), which moves
+the frozen poses; iSAM2 then restarts from the corrected newest keyframe.
 """
 
 from __future__ import annotations
@@ -243,6 +243,12 @@ class Smoother:
         log.info("loop %d -> %d closed through a pose graph of %d keyframes", loop[0], loop[1], last + 1)
         return True
 
+    def _freeze_live(self, k: int, estimate: gtsam.Values | None) -> None:
+        """Keep the estimates of the live keyframes before k as fixed poses."""
+        for i in range(self._first_live, k):
+            if estimate is not None and estimate.exists(X(i)):
+                self._frozen[i] = estimate.atPose3(X(i)).matrix()
+
     @staticmethod
     def _bias_of(state: SmootherState) -> gtsam.imuBias.ConstantBias:
         return gtsam.imuBias.ConstantBias(
@@ -264,9 +270,7 @@ class Smoother:
     def _marginalize(self, k: int) -> None:
         """Freeze the keyframes before k and restart iSAM2 from k with the joint marginal of its
         pose, velocity and bias as a prior: the window's information is kept, its size is not."""
-        estimate = self.isam.calculateEstimate()
-        for i in range(self._first_live, k):
-            self._frozen[i] = estimate.atPose3(X(i)).matrix()
+        self._freeze_live(k, self.isam.calculateEstimate())
         state = self._last
         self._restart_at(k, state.T_world_body, state.velocity_world_m_s, self._bias_of(state), self._joint_information(k))
 
@@ -416,16 +420,10 @@ class Smoother:
 
     def _reanchor(self, k: int, T_init: np.ndarray, nav_pred, error: str) -> None:
         """Start a fresh iSAM2 at keyframe k from the latest estimate; earlier poses are kept."""
-        estimate = self._safe_estimate()
-        for i in range(self._first_live, k):
-            if estimate is not None and estimate.exists(X(i)):
-                self._frozen[i] = estimate.atPose3(X(i)).matrix()
+        self._freeze_live(k, self._safe_estimate())
         prev = self._last
         velocity = nav_pred.velocity() if nav_pred is not None else (prev.velocity_world_m_s if prev.velocity_world_m_s is not None else np.zeros(3))
-        bias = gtsam.imuBias.ConstantBias(
-            prev.bias_accel_m_s2 if prev.bias_accel_m_s2 is not None else np.zeros(3),
-            prev.bias_gyro_rad_s if prev.bias_gyro_rad_s is not None else np.zeros(3),
-        )
+        bias = self._bias_of(prev)
         self.isam = self._new_isam()
         self._first_live = k
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
