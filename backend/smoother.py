@@ -8,11 +8,12 @@ without its odometry and loop factors, and if that fails too the smoother re-anc
 latest estimate; every such event is kept in `events`.
 
 Bounded mode (`window_keyframes` > 0) keeps the update cost and memory of iSAM2 flat on long
-drives: when the live window holds that many keyframes, its older keyframes are frozen at their
-estimates and iSAM2 restarts from the newest with their joint marginal as its prior. A loop to a
-frozen keyframe is solved as a pose graph over every keyframe (each step's motion as first
-estimated, weighted by the information it was measured with, and every loop so far), which moves
-the frozen poses; iSAM2 then restarts from the corrected newest keyframe.
+drives: a fixed-lag smoother (`backend.fixed_lag`) holds the newest window_keyframes - 1
+keyframes and marginalises each older one out as it leaves, its pose frozen at its smoothed
+estimate. A loop to a frozen keyframe is solved as a pose graph over every keyframe (each step's
+motion as first estimated, weighted by the odometry's information, every loop so far, and with an
+IMU each keyframe's tilt), which moves the frozen poses; iSAM2 then restarts from the corrected
+newest keyframe with the joint marginal of its pose, velocity and bias as its prior.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from a2do_slam.trajectory import Trajectory
 from a2do_slam.types import Calibration, ImuSamples, Motion
 from backend import noise
 from backend.crosscheck import IMU_WITNESS, CrossCheckDecision, cross_check
+from backend.fixed_lag import FixedLagIsam
 from backend.imu import ImuIntegrator, gravity_aligned_rotation, preintegration_params
 
 log = logging.getLogger(__name__)
@@ -67,6 +69,8 @@ class Smoother:
         self.initial_T_world_body = initial_T_world_body
         self.sources_seen: set[str] = set()
         self.config = config or SmootherConfig()
+        if self.config.window_keyframes == 1:
+            raise ValueError("smoother.window_keyframes: 0 (unbounded) or at least 2")
         self.crosscheck_config = crosscheck or CrossCheckConfig()
         self.calibration = calibration
         self.use_imu = self.config.use_imu and calibration.T_body_imu is not None
@@ -78,8 +82,6 @@ class Smoother:
         self.events: list[dict] = []
         self._frozen: dict[int, np.ndarray] = {}  # poses of keyframes before a re-anchor
         self._first_live = 0
-        if self.config.window_keyframes == 1:
-            raise ValueError("smoother.window_keyframes: 0 (unbounded) or at least 2")
         # Per keyframe: the motion from the previous one as first estimated, before any loop bent
         # it, and its 1-sigma as measured (rotation first); with every accepted loop, the pose
         # graph of a loop to frozen keyframes is built from these (the current, bent relative
@@ -96,7 +98,8 @@ class Smoother:
         """How many keyframes iSAM2 holds now."""
         return len(self.stamps_ns) - self._first_live
 
-    def _new_isam(self) -> gtsam.ISAM2:
+    def _new_isam(self) -> gtsam.ISAM2 | FixedLagIsam:
+        """iSAM2; in bounded mode over the newest window_keyframes - 1 keyframes."""
         params = gtsam.ISAM2Params()
         params.setFactorization(self.config.factorization)
         params.relinearizeSkip = self.config.relinearize_skip
@@ -111,7 +114,14 @@ class Smoother:
         thresholds.insert(("v", np.full(3, c.relinearize_threshold_velocity_m_s)))
         thresholds.insert(("b", np.full(6, c.relinearize_threshold_bias)))
         params.setRelinearizeThreshold(thresholds)
+        if self.config.window_keyframes:
+            return FixedLagIsam(params, self.config.window_keyframes - 2, self._keyframes_left)
         return gtsam.ISAM2(params)
+
+    def _keyframes_left(self, poses_T_world_body: dict[int, np.ndarray]) -> None:
+        """Bounded mode: keyframes marginalised out of the window keep their last estimate."""
+        self._frozen.update(poses_T_world_body)
+        self._first_live = max(self._first_live, max(poses_T_world_body) + 1)
 
     def _event(self, kind: str, **details) -> dict:
         event = {"kind": kind, "keyframe": len(self.stamps_ns), **details}
@@ -162,10 +172,6 @@ class Smoother:
         previous = self._last
         self._last = self._read_state(k, stamp_ns)
         self._step_motions.append(np.eye(4) if previous is None else geometry.relative(previous.T_world_body, self._last.T_world_body))
-        window = self.config.window_keyframes
-        if window and k - self._first_live + 1 >= window:
-            # Bounded mode: freeze the window and restart iSAM2 from this keyframe.
-            self._marginalize(k)
         if self.use_imu:
             # Preintegrate the next interval around the newest bias estimate.
             self._integrator.reset(gtsam.imuBias.ConstantBias(self._last.bias_accel_m_s2, self._last.bias_gyro_rad_s))
@@ -226,6 +232,12 @@ class Smoother:
             values.insert(X(i), gtsam.Pose3(poses[i]))
         for a, b, T_a_b, covariance, robust, robust_k in [*self.loops, loop]:
             graph.add(gtsam.BetweenFactorPose3(X(a), X(b), gtsam.Pose3(T_a_b), noise.noise_from_covariance(covariance, robust, robust_k)))
+        if self.use_imu:
+            # Gravity: each keyframe's up direction in its body frame stays as the IMU had it.
+            up = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
+            attitude_noise = gtsam.noiseModel.Isotropic.Sigma(2, c.loop_attitude_sigma_rad)
+            for i in range(last + 1):
+                graph.add(gtsam.AttitudeFactorPose3(X(i), up, attitude_noise, gtsam.Unit3(poses[i][2, :3])))
         try:
             result = gtsam.LevenbergMarquardtOptimizer(graph, values, gtsam.LevenbergMarquardtParams()).optimize()
             information = self._joint_information(last)
@@ -237,6 +249,8 @@ class Smoother:
             self._frozen[i] = corrected[i]
         prev = self._last
         R_correction = corrected[last][:3, :3] @ poses[last][:3, :3].T
+        log.debug("loop pose graph turned the newest keyframe by %.3f deg, its tilt by %.3f deg", np.degrees(geometry.rotation_angle_rad(R_correction)),
+                  np.degrees(np.arccos(np.clip(R_correction[2, 2], -1.0, 1.0))))
         velocity = None if prev.velocity_world_m_s is None else R_correction @ prev.velocity_world_m_s
         self._restart_at(last, corrected[last], velocity, self._bias_of(prev), information)
         self._last = self._read_state(last, self.stamps_ns[last])
@@ -266,13 +280,6 @@ class Smoother:
         joint = self.isam.jointMarginalCovariance(keys)
         covariance = np.block([[np.array(joint.at(a, b)) for b in keys] for a in keys])
         return np.linalg.inv(covariance + np.eye(len(covariance)) * 1e-12)
-
-    def _marginalize(self, k: int) -> None:
-        """Freeze the keyframes before k and restart iSAM2 from k with the joint marginal of its
-        pose, velocity and bias as a prior: the window's information is kept, its size is not."""
-        self._freeze_live(k, self.isam.calculateEstimate())
-        state = self._last
-        self._restart_at(k, state.T_world_body, state.velocity_world_m_s, self._bias_of(state), self._joint_information(k))
 
     def _restart_at(self, k: int, T_world_body, velocity, bias, information: np.ndarray) -> None:
         """A fresh iSAM2 holding keyframe k alone, with a Gaussian prior of that information
@@ -348,7 +355,10 @@ class Smoother:
         if self.use_imu:
             imu_witness, nav_pred = self._imu_prediction(stamp_ns)
         kept, decision = cross_check(motions, imu_witness, self.crosscheck_config, int(stamp_ns))
-        self._pending_sigmas = self._measured_sigmas(kept, imu_witness)
+        # The pose graph of a loop to frozen keyframes bends the steps by these sigmas: the
+        # odometry's own, not the IMU witness's (its per-step covariance leaves out the gyro
+        # bias, whose drift is what a loop corrects); the witness only where nothing else spoke.
+        self._pending_sigmas = self._measured_sigmas(kept, None if kept else imu_witness)
         # Initial value: IMU prediction, else the first kept motion, else constant velocity.
         if nav_pred is not None:
             T_init = nav_pred.pose().matrix()

@@ -51,10 +51,10 @@ def rss_mb() -> float:
     return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def latency_report(keyframes: int, window: int) -> dict:
+def latency_report(keyframes: int, window: int, full: bool = True) -> dict:
     case = make_case(keyframes / 10.0 - 0.01, seed=11, initial_speed_m_s=5.0)
     out = {}
-    for name, w in (("full", 0), ("bounded", window)):
+    for name, w in ((("full", 0),) if full else ()) + (("bounded", window),):
         lat = update_latencies(case, w)
         early, late = window_stats(lat, 1000), window_stats(lat, keyframes - 100)
         out[name] = {
@@ -138,10 +138,11 @@ def main() -> None:
     parser.add_argument("--unbounded-km", type=float, default=2.0, help="also run the defaults (all keyframes in iSAM2, scans in memory) this far; 0: skip")
     parser.add_argument("--skip-latency", action="store_true")
     parser.add_argument("--skip-memory", action="store_true")
+    parser.add_argument("--skip-full-latency", action="store_true", help="time the bounded mode only")
     args = parser.parse_args()
     out = {"bench": "long_drive", "machine": {"cpus": os.cpu_count(), "python": platform.python_version()}}
     if not args.skip_latency:
-        out["latency"] = latency_report(args.keyframes, args.window)
+        out["latency"] = latency_report(args.keyframes, args.window, full=not args.skip_full_latency)
         print(json.dumps(out["latency"]), flush=True)
     if not args.skip_memory:
         bank = scan_bank(args.bank)

@@ -7,7 +7,7 @@ import logging
 import numpy as np
 import pytest
 
-from a2do_slam import metrics
+from a2do_slam import geometry, metrics
 from a2do_slam.config import DatasetConfig, SmootherConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.trajectory import Trajectory
@@ -188,16 +188,35 @@ def test_euroc_real_imu_with_pose_factors_every_half_second(euroc_micro):
     assert not [e for e in smoother.events if e["kind"] in ("recovered", "reanchored")]
 
 
-def test_bounded_mode_keeps_the_window_small_and_the_accuracy():
-    """The same IMU and noisy motions with all keyframes in iSAM2 and with a 25-keyframe window
-    (the window's joint marginal carried into the next as a prior): every pose is kept, iSAM2
-    never holds more than the window, and the error grows by at most a quarter."""
+def network_like_motions(case, rng):
+    """Motions as the shipped network gives them: loose rotation, weak along the road (x)."""
+    rot_sigma, trans_sigma = np.array([3.3e-3, 2.5e-3, 3.7e-3]), np.array([0.19, 0.006, 0.0017])
+    covariance = np.diag(np.r_[rot_sigma, trans_sigma] ** 2)
+    motions = [None]
+    for k in range(1, len(case.gt)):
+        perturb = geometry.make_pose(geometry.so3_exp(rng.normal(size=3) * rot_sigma), rng.normal(size=3) * trans_sigma)
+        motions.append(Motion(case.true_motion(k) @ perturb, covariance, "learned", int(case.gt.stamps_ns[k])))
+    return motions
+
+
+@pytest.mark.parametrize("motion_model, window, max_step_error_m", [("isotropic", 25, 0.3), ("network_like", 100, None)])
+def test_bounded_mode_keeps_the_window_small_and_the_accuracy(motion_model, window, max_step_error_m):
+    """The same IMU and noisy motions with all keyframes in iSAM2 and with a window of keyframes
+    (a fixed-lag smoother; a longer one for motions that pin the speed down weakly): every pose is kept, iSAM2 never holds more than the window, the error
+    grows by at most a quarter, and with the isotropic motions no step between consecutive poses
+    is more than 0.3 m off the true step (freezing a whole window at once and restarting from its
+    newest keyframe left 0.43 m here, 2.85 m with the network-like motions; 2.18 m now: later
+    data still moves a keyframe after it left that window)."""
     moving_case = make_case(60.0, seed=0, initial_speed_m_s=8.0)
     rng = np.random.default_rng(5)
-    motions = [None] + [noisy_motion(moving_case.true_motion(k), 5e-4, 0.02, rng, "learned") for k in range(1, len(moving_case.gt))]
-    apes = {}
-    for window in (0, 25):
-        smoother = Smoother(moving_case.calibration, SmootherConfig(window_keyframes=window), initial_T_world_body=moving_case.gt.poses_T_world_body[0])
+    if motion_model == "isotropic":
+        motions = [None] + [noisy_motion(moving_case.true_motion(k), 5e-4, 0.02, rng, "learned") for k in range(1, len(moving_case.gt))]
+    else:
+        motions = network_like_motions(moving_case, rng)
+    apes, step_errors = {}, {}
+    true_steps = np.linalg.norm(np.diff(moving_case.gt.poses_T_world_body[:, :3, 3], axis=0), axis=1)
+    for w in (0, window):
+        smoother = Smoother(moving_case.calibration, SmootherConfig(window_keyframes=w), initial_T_world_body=moving_case.gt.poses_T_world_body[0])
         live = []
         for k, stamp in enumerate(moving_case.gt.stamps_ns):
             smoother.add_imu(moving_case.imu.between(None if k == 0 else int(moving_case.gt.stamps_ns[k - 1]), int(stamp)))
@@ -205,11 +224,15 @@ def test_bounded_mode_keeps_the_window_small_and_the_accuracy():
             live.append(smoother.live_keyframes)
         traj = smoother.trajectory()
         assert len(traj) == len(moving_case.gt) and not smoother.events
-        if window:
-            assert max(live) == window - 1
-        apes[window] = metrics.ape_translation(moving_case.gt, traj).rmse
-    assert apes[25] <= 1.25 * apes[0], apes
-    print(apes)
+        if w:
+            assert max(live) == w - 1
+        apes[w] = metrics.ape_translation(moving_case.gt, traj).rmse
+        steps = np.linalg.norm(np.diff(traj.poses_T_world_body[:, :3, 3], axis=0), axis=1)
+        step_errors[w] = float(np.max(np.abs(steps - true_steps)))
+    assert apes[window] <= 1.25 * apes[0], apes
+    if max_step_error_m is not None:
+        assert step_errors[window] < max_step_error_m, step_errors
+    print(motion_model, apes, step_errors)
 
 
 def test_a_window_of_one_keyframe_is_refused(moving_case):
