@@ -82,6 +82,9 @@ class SmootherConfig(Section):
     # one with its marginal covariances as priors; loops to frozen keyframes go through a pose
     # graph over every keyframe.
     window_keyframes: int = Field(default=0, ge=0)  # 0, or 2 and more
+    # With an IMU the pose graph of such a loop keeps each keyframe's tilt (gravity fixes roll
+    # and pitch) to this sigma: the graph would otherwise tilt poses to absorb height drift.
+    loop_attitude_sigma_rad: float = 0.005
 
 
 class CrossCheckConfig(Section):
@@ -160,6 +163,14 @@ class LoopClosureConfig(Section):
     drift_fraction: float = 0.1  # the correction may be up to this share of the path since
     min_correction_allowance_m: float = 1.0
     min_keyframes_between_loops: int = 10
+    # A verified loop is accepted once another verified loop close in time agrees with it: the two
+    # loops and the odometry between their ends must close as a cycle (a look-alike place or an
+    # ICP that slid along a street gives loops that disagree). 1: accept each loop on its own.
+    min_consistent_loops: int = 2
+    consistency_window_keyframes: int = 60  # a verified loop waits this long for a partner
+    consistency_trans_m: float = 0.5  # cycle error allowed: this plus a share of the odometry
+    consistency_fraction: float = 0.02  # spans in the cycle
+    consistency_rot_rad: float = 0.02
     rot_sigma_rad: float = 0.01
     trans_sigma_m: float = 0.1
     # Verified loops pull with their full weight by default: a Cauchy kernel at the size of a

@@ -6,9 +6,11 @@ rotation-invariant mean per ring). A new keyframe looks for candidates among key
 `min_separation_s` older, within `search_radius_m` of its estimated position (drift keeps a
 true revisit near its estimate), nearest in ring key; the best column-shifted descriptor
 distance below `sc_threshold` goes to point-to-point ICP from the descriptor's yaw. A loop is
-accepted when ICP's inlier ratio and RMSE pass and the correction it implies is no larger than
-the drift the odometry can have built up since. Every candidate, accepted or not, is kept with
-its reason in `candidates`.
+verified when ICP's inlier ratio and RMSE pass and the correction it implies is no larger than
+the drift the odometry can have built up since, and accepted once another verified loop close in
+time closes a consistent cycle with it (the pairwise consistency of Mangelson et al. 2018, PCM): a
+look-alike street, or ICP sliding along one, gives loops that disagree with each other. Every
+candidate, accepted or not, is kept with its reason in `candidates`.
 """
 
 from __future__ import annotations
@@ -121,6 +123,7 @@ class LoopDetector:
         self._travelled = 0.0
         self._last_loop_k = -10**9
         self._seen = 0
+        self._verified: list[LoopCandidate] = []  # recent loops that passed ICP, for the cycle check
 
     def add_keyframe(self, k: int, stamp_ns: int, points_xyz_body: np.ndarray | None, poses_T_world_body: dict[int, np.ndarray] | np.ndarray) -> list[LoopCandidate]:
         """Describe keyframe k (when due) and look for a loop to an older one. `poses_T_world_body`
@@ -179,12 +182,44 @@ class LoopDetector:
         elif cand.correction_m > allowed:
             cand.reason = f"correction {cand.correction_m:.1f} m exceeds the possible drift {allowed:.1f} m"
         else:
-            cand.accepted = True
-            cand.reason = "accepted"
             cand.T_match_query = T_match_query.tolist()
-            self._last_loop_k = k
+            return self.confirm(cand, poses)
         log.info("loop candidate %d -> %d: %s", k, cand.match, cand.reason)
         return [cand]
+
+    def confirm(self, cand: LoopCandidate, poses) -> list[LoopCandidate]:
+        """Accept a verified loop once `min_consistent_loops` recent verified loops (itself
+        included) agree pairwise with it; else it waits. Returns the candidates decided now."""
+        c = self.config
+        self._verified = [v for v in self._verified if cand.query - v.query <= c.consistency_window_keyframes]
+        partners = [v for v in self._verified if self.cycle_consistent(v, cand, poses)]
+        self._verified.append(cand)
+        if len(partners) + 1 < c.min_consistent_loops:
+            cand.reason = "verified; waiting for a consistent second loop"
+            log.info("loop candidate %d -> %d: %s", cand.query, cand.match, cand.reason)
+            return [cand]
+        decided = [cand]
+        for v in [*partners, cand]:
+            if not v.accepted:
+                v.accepted = True
+                v.reason = "accepted" if v is cand and c.min_consistent_loops <= 1 else f"accepted: {len(partners) + 1} loops agree"
+                if v is not cand:
+                    decided.insert(0, v)
+                log.info("loop candidate %d -> %d: %s", v.query, v.match, v.reason)
+        self._last_loop_k = cand.query
+        return decided
+
+    def cycle_consistent(self, a: LoopCandidate, b: LoopCandidate, poses) -> bool:
+        """Whether loops a and b and the odometry between their ends close as a cycle:
+        T_ma_qa T_qa_qb = T_ma_mb T_mb_qb within the tolerances."""
+        c = self.config
+        T_qa_qb = geometry.relative(poses[a.query], poses[b.query])
+        T_ma_mb = geometry.relative(poses[a.match], poses[b.match])
+        via_query = np.array(a.T_match_query) @ T_qa_qb
+        via_match = T_ma_mb @ np.array(b.T_match_query)
+        D = geometry.relative(via_query, via_match)
+        allowed_m = c.consistency_trans_m + c.consistency_fraction * (np.linalg.norm(T_qa_qb[:3, 3]) + np.linalg.norm(T_ma_mb[:3, 3]))
+        return bool(np.linalg.norm(D[:3, 3]) <= allowed_m and geometry.rotation_angle_rad(D[:3, :3]) <= c.consistency_rot_rad)
 
     @property
     def robust(self) -> tuple[str, float]:

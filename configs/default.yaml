@@ -45,6 +45,11 @@ loops:
   drift_fraction: 0.1
   min_correction_allowance_m: 1.0
   min_keyframes_between_loops: 10
+  min_consistent_loops: 2
+  consistency_window_keyframes: 60
+  consistency_trans_m: 0.5
+  consistency_fraction: 0.02
+  consistency_rot_rad: 0.02
   rot_sigma_rad: 0.01
   trans_sigma_m: 0.1
   robust_kernel: huber
@@ -104,6 +109,7 @@ smoother:
   min_rot_sigma_rad: 1.0e-05
   min_trans_sigma_m: 0.0001
   window_keyframes: 0
+  loop_attitude_sigma_rad: 0.005
 crosscheck:
   enabled: true
   chi2_threshold: 22.458

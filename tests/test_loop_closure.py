@@ -127,3 +127,42 @@ def test_bounded_mode_closes_loops_to_keyframes_that_left_the_window(block_twice
     assert len(closed) == len(stamps)
     assert ape_closed <= 0.5 * ape_open, (ape_closed, ape_open)
     print(f"APE open {ape_open:.2f} m, closed {ape_closed:.2f} m, {len(accepted)} loops")
+
+
+def _verified(query, match, T_match_query, stamp_ns=0):
+    from backend.loop_closure import LoopCandidate
+
+    return LoopCandidate(query, match, stamp_ns, 0.1, T_match_query=np.asarray(T_match_query).tolist())
+
+
+def test_a_loop_waits_for_a_consistent_second_one():
+    """Two revisits of a straight street driven twice, the poses estimated with a 4 m offset
+    between the passes: loops that agree with each other are accepted together; a loop whose ICP
+    slid 3 m along the street, and one to a look-alike 60 m further on, agree with nothing and
+    are never accepted."""
+    along = lambda x, y=0.0: geometry.make_pose(np.eye(3), [x, y, 0.0])  # noqa: E731
+    # Keyframes 0..9: first pass at x = 0, 5, ..., 45; 100..109: second pass over the same x.
+    gt = {i: along(5.0 * i) for i in range(10)} | {100 + i: along(5.0 * i, 0.5) for i in range(10)}
+    est = dict(gt) | {100 + i: along(5.0 * i + 4.0, 0.5) for i in range(10)}  # drifted second pass
+    truth = lambda q, m: geometry.relative(gt[m], gt[q])  # noqa: E731
+    detector = LoopDetector(LoopClosureConfig(enabled=True))
+    first = detector.confirm(_verified(102, 2, truth(102, 2)), est)
+    assert [c.accepted for c in first] == [False] and "waiting" in first[0].reason
+    slid = detector.confirm(_verified(103, 3, truth(103, 3) @ along(3.0)), est)
+    assert not any(c.accepted for c in slid)
+    look_alike = detector.confirm(_verified(104, 4, truth(104, 4) @ along(-60.0)), est)
+    assert not any(c.accepted for c in look_alike)
+    second = detector.confirm(_verified(105, 5, truth(105, 5)), est)
+    assert {(c.query, c.match) for c in second if c.accepted} == {(102, 2), (105, 5)}
+    assert all("agree" in c.reason for c in second)
+    assert not [c for c in [*slid, *look_alike] if c.accepted]
+    # A verified loop left alone for longer than the window is never confirmed by a later one.
+    late = detector.confirm(_verified(200, 6, truth(105, 5)), est | {200: est[105]})
+    assert not late[0].accepted
+
+
+def test_one_consistent_loop_suffices_when_configured():
+    gt = {0: np.eye(4), 50: geometry.make_pose(np.eye(3), [0.3, 0.0, 0.0])}
+    detector = LoopDetector(LoopClosureConfig(enabled=True, min_consistent_loops=1))
+    decided = detector.confirm(_verified(50, 0, geometry.relative(gt[0], gt[50])), gt)
+    assert decided[0].accepted and decided[0].reason == "accepted"
