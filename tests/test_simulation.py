@@ -184,3 +184,28 @@ def test_presets_hold_out_one_town():
             for weather in ("clear_noon", "foggy_noon", "rainy_night"):
                 assert f"{town}_{dyn}_{weather}" in SCENARIOS
     assert any(name.endswith("long_drive") for name in SCENARIOS)
+
+
+def test_a_cast_over_several_scenes_keeps_the_nearest_hit():
+    """Town plus moving cars in one cast: per ray the nearer of the two scenes' own hits, with
+    that scene's material and object, and unit normals that face the ray."""
+    from a2do_slam.simulation.raycast import cast_scenes
+
+    dyn_world = build_world(SCENARIOS["Town05_dynamic_clear_noon"], 20, seed=0)
+    stamp = int(dyn_world.stamps_ns[10])
+    cars = dyn_world.traffic.scene_at(stamp)
+    origin = dyn_world.T_world_lidar(np.array([stamp]))[0][:3, 3]
+    # Rays all around the sensor, near the horizon.
+    d = np.random.default_rng(0).normal(size=(200_000, 3)) * [1.0, 1.0, 0.1]
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = np.broadcast_to(origin, d.shape)
+    both = cast_scenes([dyn_world.scene, cars], o, d)
+    town, car = dyn_world.scene.cast(o, d), cars.cast(o, d)
+    assert np.array_equal(both.range_m, np.minimum(town.range_m, car.range_m))
+    from_car = car.range_m < town.range_m
+    assert from_car.sum() > 0 and (~from_car & both.hit).sum() > 0
+    assert np.array_equal(both.material[from_car], car.material[from_car])
+    assert np.array_equal(both.object_id[~from_car], town.object_id[~from_car])
+    hit = both.hit
+    assert np.allclose(np.linalg.norm(both.normal[hit], axis=1), 1.0, atol=1e-5)
+    assert np.all(np.sum(both.normal[hit] * d[hit], axis=1) <= 1e-6)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from a2do_slam.simulation.conditions import Conditions
-from a2do_slam.simulation.raycast import Hits, nearest
+from a2do_slam.simulation.raycast import Hits, cast_scenes
 from a2do_slam.simulation.town import MATERIAL_IDS, REFLECTIVITY
 from a2do_slam.types import LidarModel
 
@@ -127,6 +127,5 @@ class LidarSimulator:
 
 
 def make_cast(static_scene, dynamic_scene=None):
-    if dynamic_scene is None:
-        return static_scene.cast
-    return lambda o, d: nearest(static_scene.cast(o, d), dynamic_scene.cast(o, d))
+    scenes = [static_scene] if dynamic_scene is None else [static_scene, dynamic_scene]
+    return lambda o, d: cast_scenes(scenes, o, d)
