@@ -46,12 +46,13 @@ class TownStyle:
     pole_spacing_m: float
     parked_car_probability: float
     guardrail: bool = False
+    verge_bushes_per_100m2: float = 0.0  # scattered bushes beyond the roadside (highway verges)
 
 
 STYLES = {
     "downtown": TownStyle("downtown", (4, 4), 90.0, 6.0, 3.5, (12.0, 45.0), (8.0, 22.0), (0.0, 1.5), 0.05, 0.0, 22.0, 0.5),
     "suburb": TownStyle("suburb", (4, 3), 120.0, 5.0, 2.5, (5.0, 9.0), (9.0, 16.0), (5.0, 12.0), 0.35, 9.0, 35.0, 0.3),
-    "highway": TownStyle("highway", (3, 2), 260.0, 8.0, 1.5, (6.0, 14.0), (20.0, 60.0), (6.0, 20.0), 0.3, 8.0, 25.0, 0.05, guardrail=True),
+    "highway": TownStyle("highway", (3, 2), 260.0, 8.0, 1.5, (6.0, 14.0), (20.0, 60.0), (6.0, 20.0), 0.3, 8.0, 25.0, 0.05, guardrail=True, verge_bushes_per_100m2=0.5),
 }
 
 
@@ -255,6 +256,16 @@ def generate_town(style_name: str, seed: int, roughness_m: float = 0.03) -> Town
                             along = min(panel, length - s)
                             builder.box((c[0], c[1], h / 2), (along if abs(direction[0]) > 0 else 0.3, 0.3 if abs(direction[0]) > 0 else along, h), "facade")
                         s += panel + rng.uniform(3, 15)
+                if style.verge_bushes_per_100m2 > 0:
+                    # Verges: bushes scattered 4-30 m from the curb (behind the barriers).
+                    area_m2 = length * 26.0
+                    for _ in range(rng.poisson(style.verge_bushes_per_100m2 * area_m2 / 100.0)):
+                        p = curb_line + direction * rng.uniform(0.0, length) + outward * rng.uniform(4.0, 30.0)
+                        r = rng.uniform(0.4, 1.4)
+                        bush = trimesh.creation.icosphere(subdivisions=1, radius=r)
+                        bush.apply_scale([rng.uniform(0.8, 1.6), rng.uniform(0.8, 1.6), rng.uniform(0.5, 0.9)])
+                        bush.apply_translation([p[0], p[1], 0.15 + 0.4 * r])
+                        builder.add(bush, "foliage")
                 # Parked cars in the lane next to the curb.
                 lane = start - outward * (sw + 1.1)
                 for s in np.arange(rng.uniform(5, 12), length - 5, 7.0):
