@@ -255,6 +255,10 @@ def generate_town(style_name: str, seed: int, roughness_m: float = 0.03) -> Town
                             h = rng.uniform(2.0, 4.0)
                             along = min(panel, length - s)
                             builder.box((c[0], c[1], h / 2), (along if abs(direction[0]) > 0 else 0.3, 0.3 if abs(direction[0]) > 0 else along, h), "facade")
+                            # The panels hang between steel posts every 4.5 m, proud of the face.
+                            for t in np.arange(0.0, along + 1e-6, 4.5):
+                                q = rail + direction * (s + t) + outward * 2.75
+                                builder.box((q[0], q[1], (h + 0.3) / 2), (0.25 if abs(direction[0]) > 0 else 0.35, 0.35 if abs(direction[0]) > 0 else 0.25, h + 0.3), "pole")
                         s += panel + rng.uniform(3, 15)
                 if style.verge_bushes_per_100m2 > 0:
                     # Verges: bushes scattered 4-30 m from the curb (behind the barriers).
