@@ -77,10 +77,9 @@ class SmootherConfig(Section):
     imu_gap_velocity_sigma_m_s: float = 2.0
     min_rot_sigma_rad: float = 1.0e-5
     min_trans_sigma_m: float = 1.0e-4
-    # Bounded mode for long drives: at most this many keyframes stay in iSAM2 (0: all of them).
-    # When the window is full its older keyframes are frozen and iSAM2 restarts from the newest
-    # one with its marginal covariances as priors; loops to frozen keyframes go through a pose
-    # graph over every keyframe.
+    # Bounded mode for long drives: iSAM2 holds the newest window_keyframes - 1 keyframes (0: all
+    # of them) as a fixed-lag smoother; each older keyframe is marginalised out, its pose frozen,
+    # as it leaves; loops to frozen keyframes go through a pose graph over every keyframe.
     window_keyframes: int = Field(default=0, ge=0)  # 0, or 2 and more
     # With an IMU the pose graph of such a loop keeps each keyframe's tilt (gravity fixes roll
     # and pitch) to this sigma: the graph would otherwise tilt poses to absorb height drift.
