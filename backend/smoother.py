@@ -80,7 +80,7 @@ class Smoother:
         self.isam = self._new_isam()
         self.stamps_ns: list[int] = []
         self.events: list[dict] = []
-        self._frozen: dict[int, np.ndarray] = {}  # poses of keyframes before a re-anchor
+        self._frozen: dict[int, np.ndarray] = {}  # poses of keyframes out of iSAM2 (left the window, or before a re-anchor)
         self._first_live = 0
         # Per keyframe: the motion from the previous one as first estimated, before any loop bent
         # it, and its 1-sigma as measured (rotation first); with every accepted loop, the pose
