@@ -7,7 +7,7 @@ import logging
 import numpy as np
 import pytest
 
-from a2do_slam import geometry, metrics
+from a2do_slam import metrics
 from a2do_slam.config import DatasetConfig, SmootherConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.trajectory import Trajectory
@@ -188,15 +188,7 @@ def test_euroc_real_imu_with_pose_factors_every_half_second(euroc_micro):
     assert not [e for e in smoother.events if e["kind"] in ("recovered", "reanchored")]
 
 
-def network_like_motions(case, rng):
-    """Motions as the shipped network gives them: loose rotation, weak along the road (x)."""
-    rot_sigma, trans_sigma = np.array([3.3e-3, 2.5e-3, 3.7e-3]), np.array([0.19, 0.006, 0.0017])
-    covariance = np.diag(np.r_[rot_sigma, trans_sigma] ** 2)
-    motions = [None]
-    for k in range(1, len(case.gt)):
-        perturb = geometry.make_pose(geometry.so3_exp(rng.normal(size=3) * rot_sigma), rng.normal(size=3) * trans_sigma)
-        motions.append(Motion(case.true_motion(k) @ perturb, covariance, "learned", int(case.gt.stamps_ns[k])))
-    return motions
+NETWORK_LIKE_SIGMAS = (np.array([3.3e-3, 2.5e-3, 3.7e-3]), np.array([0.19, 0.006, 0.0017]))  # loose rotation, weak along the road (x)
 
 
 @pytest.mark.parametrize("motion_model, window, max_step_error_m", [("isotropic", 25, 0.3), ("network_like", 100, None)])
@@ -212,7 +204,7 @@ def test_bounded_mode_keeps_the_window_small_and_the_accuracy(motion_model, wind
     if motion_model == "isotropic":
         motions = [None] + [noisy_motion(moving_case.true_motion(k), 5e-4, 0.02, rng, "learned") for k in range(1, len(moving_case.gt))]
     else:
-        motions = network_like_motions(moving_case, rng)
+        motions = [None] + [noisy_motion(moving_case.true_motion(k), *NETWORK_LIKE_SIGMAS, rng, "learned", int(stamp)) for k, stamp in enumerate(moving_case.gt.stamps_ns) if k]
     apes, step_errors = {}, {}
     true_steps = np.linalg.norm(np.diff(moving_case.gt.poses_T_world_body[:, :3, 3], axis=0), axis=1)
     for w in (0, window):

@@ -73,4 +73,3 @@ def cast_scenes(scenes: list[Scene], origins: np.ndarray, directions: np.ndarray
         material[mine] = scene.face_material[prim[mine]]
         object_id[mine] = scene.face_object[prim[mine]]
     return Hits(range_m.astype(np.float64), normal, material, object_id)
-
