@@ -232,6 +232,7 @@ def export_cmd(
     checkpoint: Path = typer.Argument(..., help="A training checkpoint (best.pt, last.pt)."),
     out: Path = typer.Argument(..., help="The model file to write."),
     set_: list[str] = typer.Option([], "--set", help="Model config switch key=value (e.g. rotation_correction=false), repeatable."),
+    half: bool = typer.Option(False, "--half", help="Store the weights in float16 (half the file)."),
 ) -> None:
     """Write a checkpoint's model without its optimizer state, optionally with inference switches changed."""
     import yaml
@@ -247,7 +248,7 @@ def export_cmd(
         key, value = item.split("=", 1)
         overrides[key] = yaml.safe_load(value)
     try:
-        typer.echo(f"model: {export_checkpoint(checkpoint, out, overrides)}")
+        typer.echo(f"model: {export_checkpoint(checkpoint, out, overrides, half)}")
     except ValueError as err:
         _fail(str(err))
 

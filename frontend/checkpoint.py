@@ -28,11 +28,12 @@ def load_checkpoint(path: Path | str, device: str | torch.device = "cpu") -> tup
     return model, blob
 
 
-def export_checkpoint(src: Path | str, dst: Path | str, model_overrides: dict | None = None) -> Path:
+def export_checkpoint(src: Path | str, dst: Path | str, model_overrides: dict | None = None, half: bool = False) -> Path:
     """A training checkpoint without its optimizer state: the model, its config, the covariance
     scale, the training config and history (what inference and provenance need). model_overrides
     change inference switches of the config (e.g. rotation_correction); they are kept in the
-    checkpoint as `export_overrides`."""
+    checkpoint as `export_overrides`. half stores the floating-point weights in float16 (half
+    the file); loading copies them back into the float32 model."""
     blob = torch.load(Path(src), map_location="cpu", weights_only=False)
     extra = {k: v for k, v in blob.get("extra", {}).items() if k in ("epoch", "history", "training_config")}
     config = dict(blob["config"])
@@ -46,6 +47,7 @@ def export_checkpoint(src: Path | str, dst: Path | str, model_overrides: dict | 
     dst = Path(dst)
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.with_name(dst.name + ".tmp")
-    torch.save({"config": config, "state_dict": blob["state_dict"], "covariance_scale": blob["covariance_scale"], "extra": extra}, tmp)
+    state_dict = {k: v.half() if half and v.is_floating_point() else v for k, v in blob["state_dict"].items()}
+    torch.save({"config": config, "state_dict": state_dict, "covariance_scale": blob["covariance_scale"], "extra": extra}, tmp)
     tmp.replace(dst)
     return dst

@@ -341,3 +341,28 @@ def test_without_the_rotation_correction_the_rotation_is_the_gyros(tmp_path):
     torch.testing.assert_close(plain["pose"][..., 3:], corrected["pose"][..., 3:])
     with pytest.raises(ValueError, match="unknown model config keys"):
         export_checkpoint(tmp_path / "trained.pt", tmp_path / "bad.pt", {"rotation_corection": False})
+
+
+def test_a_half_precision_export_is_half_the_size_and_gives_the_same_motions(tmp_path):
+    """float16 weights: the file shrinks to about half, the model loads back in float32 and its
+    motions and sigmas differ from the float32 model's by float16 rounding only."""
+    from frontend.checkpoint import export_checkpoint
+
+    torch.manual_seed(2)
+    cfg = A2doConfig.compact(**TINY)
+    model = A2do(cfg).eval()
+    torch.nn.init.normal_(model.pose_head.weight, std=0.1)
+    save_checkpoint(tmp_path / "trained.pt", model, 2.0)
+    export_checkpoint(tmp_path / "trained.pt", tmp_path / "full.pt")
+    export_checkpoint(tmp_path / "trained.pt", tmp_path / "half.pt", half=True)
+    assert (tmp_path / "half.pt").stat().st_size < 0.6 * (tmp_path / "full.pt").stat().st_size
+    halved, blob = load_checkpoint(tmp_path / "half.pt")
+    assert blob["covariance_scale"] == 2.0
+    assert all(p.dtype == torch.float32 for p in halved.parameters())
+    assert any(v.dtype == torch.float16 for v in blob["state_dict"].values())
+    b = batch(cfg)
+    with torch.no_grad():
+        ref, out = model(**b), halved(**b)
+    assert not torch.equal(ref["pose"], out["pose"])  # the weights were rounded
+    torch.testing.assert_close(out["pose"], ref["pose"], rtol=2e-2, atol=2e-3)
+    torch.testing.assert_close(out["logvar"], ref["logvar"], rtol=2e-2, atol=2e-2)
