@@ -41,6 +41,10 @@ class A2doConfig:
     imu_hidden: int = 64
     feature_dim: int = 64
     token_grid: tuple[int, int] = (2, 8)
+    # The last LiDAR and visual features are average-pooled to this grid and flattened into the
+    # modality's feature: (1, 1) is a global mean, which keeps no direction (a 360-degree range
+    # image's front and back cells are averaged together); (1, 8) keeps eight azimuth sectors.
+    head_grid: tuple[int, int] = (1, 1)
     transformer_heads: int = 4
     transformer_layers: int = 1
     filter_heads: int = 4
@@ -88,7 +92,7 @@ class A2doConfig:
     def from_dict(cls, d: dict) -> "A2doConfig":
         d = dict(d)
         d.setdefault("rotation_prior", False)  # checkpoints saved before the prior existed
-        for k in ("lidar_hw", "rgb_hw", "widths", "lidar_blocks", "rgb_blocks", "token_grid"):
+        for k in ("lidar_hw", "rgb_hw", "widths", "lidar_blocks", "rgb_blocks", "token_grid", "head_grid"):
             if k in d:
                 d[k] = tuple(d[k])
         return cls(**d)
@@ -260,7 +264,8 @@ class A2do(nn.Module):
         self.token_fusion = nn.ModuleList([TokenFusion(ch, c.token_grid, c.transformer_heads, c.transformer_layers, c.dropout) for ch in w])
         self.imu_encoder = ImuEncoder(c.imu_hidden)
         D = c.feature_dim
-        self.proj = nn.ModuleDict({"lidar": nn.Linear(w[-1], D), "visual": nn.Linear(w[-1], D), "imu": nn.Linear(c.imu_hidden, D)})
+        cells = c.head_grid[0] * c.head_grid[1]
+        self.proj = nn.ModuleDict({"lidar": nn.Linear(w[-1] * cells, D), "visual": nn.Linear(w[-1] * cells, D), "imu": nn.Linear(c.imu_hidden, D)})
         self.temporal = TemporalFilter(D, c.decoder_hidden, c.hidden_tokens, c.filter_heads)
         self.spatial = SpatialFilter(D, len(MODALITIES), c.filter_heads)
         self.decoder = nn.LSTM(len(MODALITIES) * D, c.decoder_hidden, num_layers=c.decoder_layers, batch_first=True)
@@ -289,8 +294,9 @@ class A2do(nn.Module):
             fl_new, fr = self.token_fusion[k](fl, fr)
             delta = fl_new - fl
             fv, fn, fl = fv + delta, fn + delta, fl_new
+        pool = lambda f: F.adaptive_avg_pool2d(f, self.config.head_grid).flatten(1)  # noqa: E731  (B, C, h, w) -> (B, C * cells)
         feats = torch.stack(
-            [self.proj["lidar"](fl.mean(dim=(2, 3))), self.proj["visual"](fr.mean(dim=(2, 3))), self.proj["imu"](self.imu_encoder(imu))],
+            [self.proj["lidar"](pool(fl)), self.proj["visual"](pool(fr)), self.proj["imu"](self.imu_encoder(imu))],
             dim=1,
         )  # (B, M, D)
         return feats
