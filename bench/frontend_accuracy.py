@@ -126,7 +126,7 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     models = dict(m.split("=", 1) for m in args.model) or {p.stem.split("_")[-1]: str(p) for p in sorted(MODEL_DIR.glob("a2do_compact_*.pt"))}
-    odometries = {name: A2doOdometry.from_checkpoint(path, args.device) for name, path in models.items()}
+    odometries = {name: A2doOdometry.from_checkpoint(path, args.device, per_step=True) for name, path in models.items()}
     results = {"models": models, "conditions": {}}
     for name in SUITES["heldout"]:
         seq = open_sequence(Path(args.data) / name)

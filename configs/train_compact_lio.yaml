@@ -1,4 +1,4 @@
-# The compact lio model (7 epochs: as many as the LVIO checkpoint it is compared with; see the README).
+# The compact LIO model, fine-tuned from the shipped LVIO (`make variants`; see the README).
 training:
   train_sequences:
     - data/sim/training/Town01_static_clear_noon
@@ -51,7 +51,8 @@ training:
   ablation: full
   batch_size: 8
   stride: 5
-  epochs: 7
-  warmup_epochs: 3
-  lr: 1.0e-3
+  epochs: 3
+  warmup_epochs: 0
+  lr: 3.0e-4
+  tau_start: 0.5
   seed: 0

@@ -12,12 +12,30 @@ from frontend.model import A2do, A2doConfig
 SHIPPED_MODEL = Path(__file__).resolve().parent / "models" / "a2do_compact_lvio.pt"
 
 
-def save_checkpoint(path: Path | str, model: A2do, covariance_scale: float = 1.0, extra: dict | None = None) -> None:
-    path = Path(path)
+def save_checkpoint(path: Path | str, model: A2do, covariance_scale: float = 1.0, extra: dict | None = None, factor_inflation: list[float] | None = None) -> None:
+    """factor_inflation: per DoF (rotation first), how much the smoother's factor covariance
+    exceeds the per-step one (frontend.train.validate); None is no inflation."""
+    blob = {"config": model.config.as_dict(), "state_dict": model.state_dict(), "covariance_scale": float(covariance_scale), "extra": extra or {}}
+    if factor_inflation is not None:
+        blob["factor_inflation"] = [float(x) for x in factor_inflation]
+    _atomic_save(blob, Path(path))
+
+
+def _atomic_save(blob: dict, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save({"config": model.config.as_dict(), "state_dict": model.state_dict(), "covariance_scale": float(covariance_scale), "extra": extra or {}}, tmp)
+    torch.save(blob, tmp)
     tmp.replace(path)
+
+
+def set_calibration(path: Path | str, covariance_scale: float, factor_inflation: list[float]) -> None:
+    """Replace a model file's covariance scale and factor inflation (weights untouched)."""
+    if len(factor_inflation) != 6 or min(factor_inflation) < 1.0:
+        raise ValueError(f"factor_inflation must be 6 values >= 1, got {factor_inflation}")
+    blob = torch.load(Path(path), map_location="cpu", weights_only=False)
+    blob["covariance_scale"] = float(covariance_scale)
+    blob["factor_inflation"] = [float(x) for x in factor_inflation]
+    _atomic_save(blob, Path(path))
 
 
 def load_checkpoint(path: Path | str, device: str | torch.device = "cpu") -> tuple[A2do, dict]:
@@ -44,10 +62,9 @@ def export_checkpoint(src: Path | str, dst: Path | str, model_overrides: dict | 
         config.update(model_overrides)
         extra["export_overrides"] = dict(model_overrides)
     A2doConfig.from_dict(config)  # the overrides must still describe a model
-    dst = Path(dst)
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dst.with_name(dst.name + ".tmp")
     state_dict = {k: v.half() if half and v.is_floating_point() else v for k, v in blob["state_dict"].items()}
-    torch.save({"config": config, "state_dict": state_dict, "covariance_scale": blob["covariance_scale"], "extra": extra}, tmp)
-    tmp.replace(dst)
-    return dst
+    out = {"config": config, "state_dict": state_dict, "covariance_scale": blob["covariance_scale"], "extra": extra}
+    if "factor_inflation" in blob:
+        out["factor_inflation"] = blob["factor_inflation"]
+    _atomic_save(out, Path(dst))
+    return Path(dst)

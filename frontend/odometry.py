@@ -26,11 +26,14 @@ class A2doOdometry:
 
     def __init__(
         self, model: A2do, covariance_scale: float = 1.0, device: str | torch.device = "cpu", projection: ProjectionConfig | None = None,
-        context_steps: int = 10, T_body_imu: np.ndarray | None = None,
+        context_steps: int = 10, T_body_imu: np.ndarray | None = None, factor_inflation=None,
     ):
         self.model = model.to(device).eval()
         self.device = torch.device(device)
         self.covariance_scale = float(covariance_scale)
+        # Per DoF, on top of the scale: the motion's covariance is the smoother's factor's, and the
+        # network's errors persist from step to step (frontend.train.validate); ones = per step.
+        self.factor_inflation = np.ones(6) if factor_inflation is None else np.asarray(factor_inflation, np.float64)
         c = model.config
         self.projection = projection or ProjectionConfig(height=c.lidar_hw[0], width=c.lidar_hw[1])
         self.context_steps = max(1, int(context_steps))
@@ -41,14 +44,16 @@ class A2doOdometry:
         self._context: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
 
     @classmethod
-    def from_checkpoint(cls, path, device="cpu", T_body_imu: np.ndarray | None = None) -> "A2doOdometry":
+    def from_checkpoint(cls, path, device="cpu", T_body_imu: np.ndarray | None = None, per_step: bool = False) -> "A2doOdometry":
         """The model of a checkpoint; T_body_imu (the sequence's calibration) turns the gyro's
-        rotation into the body frame for models that correct it."""
+        rotation into the body frame for models that correct it. per_step: covariances calibrated
+        per step, without the checkpoint's factor inflation (to measure coverage)."""
         from frontend.checkpoint import load_checkpoint
 
         model, blob = load_checkpoint(path, device)
         window = blob.get("extra", {}).get("training_config", {}).get("window", 11)
-        return cls(model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1, T_body_imu=T_body_imu)
+        inflation = None if per_step else blob.get("factor_inflation")
+        return cls(model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1, T_body_imu=T_body_imu, factor_inflation=inflation)
 
     @property
     def last_stamp_ns(self) -> int | None:
@@ -84,7 +89,7 @@ class A2doOdometry:
         pose = out["pose"][0].double().cpu().numpy()
         logvar = out["logvar"][0].double().cpu().numpy()
         T_prev_curr = geometry.make_pose(geometry.so3_exp(pose[:3]), pose[3:])
-        covariance = np.diag(np.exp(logvar)) * self.covariance_scale  # rotation first, as GTSAM
+        covariance = np.diag(np.exp(logvar) * self.factor_inflation) * self.covariance_scale  # rotation first, as GTSAM
         keep = out["keep"][0].cpu().numpy()
         keep_prob = out["keep_prob"][0].cpu().numpy()
         diagnostics = {

@@ -69,12 +69,17 @@ def _to(batch: dict, device) -> dict:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
-def validate(module: TrainModule, loader, device) -> tuple[float, dict]:
+def validate(module: TrainModule, loader, device, scale: float | None = None) -> tuple[float, dict]:
     """On held-out windows: the covariance scale s making mean(err^2 / (s sigma^2)) = 1, the
-    coverage of the translation errors at 1 and 2 sigma after scaling, and the mean squared
-    errors of the per-step (local) and window-composed (global) translation and rotation."""
+    coverage of the translation errors at 1 and 2 sigma after scaling, the mean squared errors
+    of the per-step (local) and window-composed (global) translation and rotation, and the
+    factor inflation per DoF: mean over windows of (sum of the steps' errors)^2 / (sum of their
+    scaled variances), at least 1. Errors that persist from step to step (a speed the network
+    keeps getting wrong) add up over a window faster than independent ones; the smoother treats
+    each step's factor as independent, so its covariance is inflated by this much. A given
+    `scale` is used instead of the fitted one."""
     module.eval()
-    ratios, trans_err, trans_sigma = [], [], []
+    ratios, trans_err, trans_sigma, window_err2, window_var = [], [], [], [], []
     sums, windows = {"val_local_t": 0.0, "val_global_t": 0.0, "val_global_r": 0.0}, 0
     with torch.no_grad():
         for batch in loader:
@@ -89,11 +94,17 @@ def validate(module: TrainModule, loader, device) -> tuple[float, dict]:
             ratios.append((err2 / var).reshape(-1, 6).cpu())
             trans_err.append(err2[..., 3:].reshape(-1, 3).sqrt().cpu())
             trans_sigma.append(var[..., 3:].reshape(-1, 3).sqrt().cpu())
+            window_err2.append(((out["pose"] - batch["motion"]).sum(dim=1) ** 2).cpu())  # (B, 6) summed over the T steps
+            window_var.append(var.sum(dim=1).cpu())  # (B, 6)
     r = torch.cat(ratios)
-    scale = float(r.mean())
+    scale = float(r.mean()) if scale is None else float(scale)
     e, s = torch.cat(trans_err), torch.cat(trans_sigma) * np.sqrt(scale)
+    inflation = (torch.cat(window_err2) / (scale * torch.cat(window_var))).mean(dim=0).clamp(min=1.0)
     metrics = {k: v / max(windows, 1) for k, v in sums.items()}
-    return scale, {"coverage_1sigma": float((e <= s).float().mean()), "coverage_2sigma": float((e <= 2 * s).float().mean()), **metrics}
+    return scale, {
+        "coverage_1sigma": float((e <= s).float().mean()), "coverage_2sigma": float((e <= 2 * s).float().mean()),
+        "factor_inflation": [float(x) for x in inflation], **metrics,
+    }
 
 
 def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, progress: bool = True) -> Path:
@@ -180,8 +191,24 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
 def _save(path: Path, model, loss_fn, opt, scale, epoch, history, cfg) -> None:
     from frontend.checkpoint import save_checkpoint
 
-    save_checkpoint(path, model, scale, extra={
+    save_checkpoint(path, model, scale, factor_inflation=history[-1]["factor_inflation"], extra={
         "epoch": epoch, "history": history, "optimizer": opt.state_dict(), "loss_state": loss_fn.state_dict(),
         "training_config": cfg.model_dump(mode="json"),
     })
     (path.parent / "history.json").write_text(json.dumps(history, indent=1) + "\n")
+
+
+def calibrate(model_path: Path, cfg: TrainingConfig, refit_scale: bool = False) -> tuple[float, list[float]]:
+    """Fit a model's factor inflation on cfg's validation sequences (as training does after each
+    epoch), relative to its covariance scale (or to a refitted one), and write both into the
+    model file. Refit after an export that changes the outputs (rotation_correction off)."""
+    from frontend.checkpoint import load_checkpoint, set_calibration
+
+    device = torch.device(cfg.device)
+    model, blob = load_checkpoint(model_path, device)
+    module = TrainModule(model, A2doLoss().to(device))
+    val_set = WindowDataset(_prepared(cfg.val_sequences or cfg.train_sequences, model.config, cfg.cache_dir), cfg.window, cfg.window)
+    loader = DataLoader(val_set, batch_size=cfg.batch_size)
+    scale, validation = validate(module, loader, device, None if refit_scale else blob.get("covariance_scale", 1.0))
+    set_calibration(model_path, scale, validation["factor_inflation"])
+    return scale, validation["factor_inflation"]

@@ -7,14 +7,16 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 import yaml
 
 from a2do_slam.config import TrainingConfig
+from a2do_slam.datasets import open_sequence
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
-from frontend.checkpoint import load_checkpoint
+from frontend.checkpoint import export_checkpoint, load_checkpoint, set_calibration
 from frontend.train import train
 
 TINY = {"lidar_hw": [16, 64], "rgb_hw": [32, 64], "widths": [8, 16, 16, 32], "feature_dim": 32, "imu_hidden": 32, "decoder_hidden": 64}
@@ -48,6 +50,8 @@ def test_tiny_run_trains_checkpoints_and_resumes(drives, tmp_path):
     assert best.name == "best.pt" and load_checkpoint(best)[1]["extra"]["epoch"] == val.index(min(val))
     assert history[-1]["pose"] < history[0]["pose"]  # the loss goes down
     assert blob["covariance_scale"] > 0 and "coverage_1sigma" in history[-1]
+    assert blob["factor_inflation"] == history[-1]["factor_inflation"] and len(blob["factor_inflation"]) == 6
+    assert min(blob["factor_inflation"]) >= 1.0
     assert model.config.lidar_hw == (16, 64)
     # Resume: two more epochs continue from epoch 3 with the saved optimiser.
     more = tiny_config(drives, tmp_path, epochs=5)
@@ -101,3 +105,67 @@ def test_the_shipped_model_is_small_and_loaded_by_default():
     assert c.rotation_prior and c.rotation_correction is False and extra["export_overrides"] == {"rotation_correction": False}
     assert odometry.covariance_scale == blob["covariance_scale"] > 0
     assert odometry.context_steps == blob["extra"]["training_config"]["window"] - 1
+
+
+def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_budget():
+    """Every model in the package rebuilds the variant and ablation its file name says, was
+    exported from its best validation epoch without optimizer state, and all of them together
+    stay under 20 MB."""
+    from frontend.checkpoint import SHIPPED_MODEL
+
+    models = sorted(SHIPPED_MODEL.parent.glob("a2do_compact_*.pt"))
+    assert SHIPPED_MODEL in models
+    assert sum(p.stat().st_size for p in models) < 20 * 2**20
+    for path in models:
+        variant, _, ablation = path.stem.removeprefix("a2do_compact_").partition("_")
+        model, blob = load_checkpoint(path)
+        c = model.config
+        assert (c.variant, c.ablation) == (variant, ablation or "full"), path.name
+        assert blob["extra"]["training_config"]["variant"] == variant, path.name
+        assert "optimizer" not in blob["extra"] and blob["covariance_scale"] > 0, path.name
+        val = [h["val_global_t"] for h in blob["extra"]["history"]]
+        assert val[-1] == min(val), path.name
+
+
+def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_it(drives, tmp_path):
+    """The factor inflation is the mean over validation windows of (sum of the steps' errors)^2 /
+    (sum of their scaled variances) per DoF, at least 1, computed here by hand from the model's
+    outputs; calibrate writes it (keeping the scale unless asked) and the streaming odometry
+    multiplies its covariance by it, unless asked for the per-step covariance."""
+    from frontend.data import WindowDataset
+    from frontend.odometry import A2doOdometry
+    from frontend.train import _prepared, calibrate
+
+    cfg = tiny_config(drives, tmp_path, epochs=1, warmup_epochs=0)
+    path = tmp_path / "model.pt"
+    export_checkpoint(train(cfg, progress=False), path)
+    model, blob = load_checkpoint(path)
+    scale = blob["covariance_scale"]
+    windows = WindowDataset(_prepared(cfg.val_sequences, model.config, cfg.cache_dir), cfg.window, cfg.window)
+    ratios = []
+    with torch.no_grad():
+        for i in range(len(windows)):
+            w = {k: v[None] for k, v in windows[i].items()}
+            out = model(w["vertex"], w["normal"], w["rgb"], w["imu"], w["present"], None, w["rot_prior"])
+            err = (out["pose"][0] - w["motion"][0]).sum(0)
+            ratios.append((err**2 / (scale * torch.exp(out["logvar"][0]).sum(0))).double().numpy())
+    expected = np.maximum(np.mean(ratios, axis=0), 1.0)
+    set_calibration(path, scale, [1.0] * 6)
+    got_scale, inflation = calibrate(path, cfg)
+    assert got_scale == scale
+    np.testing.assert_allclose(inflation, expected, rtol=1e-4)
+    assert load_checkpoint(path)[1]["factor_inflation"] == inflation
+    set_calibration(path, 7.0, [1.0] * 6)  # refit: the scale training fitted, from the same weights and drives
+    refit_scale, _ = calibrate(path, cfg, refit_scale=True)
+    assert refit_scale == pytest.approx(scale, rel=1e-5)
+    set_calibration(path, scale, [1.0, 1.0, 1.0, 4.0, 2.0, 1.0])
+    with pytest.raises(ValueError, match="6 values >= 1"):
+        set_calibration(path, scale, [0.5] * 6)
+    seq = open_sequence(drives[0])
+    factor, per_step = A2doOdometry.from_checkpoint(path), A2doOdometry.from_checkpoint(path, per_step=True)
+    for odo in (factor, per_step):
+        odo.T_body_imu = seq.calibration.T_body_imu
+        odo.step(seq[0])
+    a, b = factor.step(seq[1]), per_step.step(seq[1])
+    np.testing.assert_allclose(np.diag(a.covariance) / np.diag(b.covariance), [1, 1, 1, 4, 2, 1], rtol=1e-9)
+    np.testing.assert_array_equal(a.T_prev_curr, b.T_prev_curr)
