@@ -254,6 +254,35 @@ def export_cmd(
 
 
 @app.command()
+def calibrate(
+    model: Path = typer.Argument(..., help="A model file (written by export), updated in place."),
+    config: Path = typer.Option(..., "--config", help="YAML with a `training:` section: its val_sequences are used."),
+    set_: list[str] = typer.Option([], "--set", help="key=value override, repeatable."),
+    refit_scale: bool = typer.Option(False, "--refit-scale", help="Also refit the per-step covariance scale."),
+    verbose: bool = typer.Option(False, "--verbose", "-v"),
+) -> None:
+    """Fit a model's factor inflation (the smoother's covariance over the per-step one) on validation sequences."""
+    _setup_logging(verbose)
+    from a2do_slam.config import load_config
+
+    if not model.is_file():
+        _fail(f"{model}: no such model")
+    try:
+        resolved = load_config(config, set_)
+    except A2doError as err:
+        _fail(str(err))
+    if not (resolved.training.val_sequences or resolved.training.train_sequences):
+        _fail(f"{config}: training.val_sequences is empty")
+    from frontend.train import calibrate as fit
+
+    try:
+        scale, inflation = fit(model, resolved.training, refit_scale)
+    except (A2doError, ValueError) as err:
+        _fail(str(err))
+    typer.echo(f"{model}: covariance scale {scale:.4g}, factor inflation (rotation, translation) " + " ".join(f"{x:.3g}" for x in inflation))
+
+
+@app.command()
 def convert(
     path: Path = typer.Argument(..., help="Any dataset a reader opens (KITTI, simulated, EuRoC, bag)."),
     out: Path = typer.Option(..., help="Output ROS 2 bag folder (MCAP storage)."),
@@ -375,7 +404,7 @@ def benchmark(
     data: Path = typer.Option(Path("data/sim/benchmark"), help="Where the suite's drives are (rendered there when missing), or the KITTI odometry root."),
     frames: int = typer.Option(600, help="Frames per simulated drive."),
     camera_scale: float = typer.Option(1.0, help="Render simulated drives at this image scale (same field of view)."),
-    methods: str = typer.Option("a2do-lvio,kiss-icp,imu,fused", help="Comma-separated methods (see compare)."),
+    methods: str = typer.Option("a2do-lvio,a2do-vio,a2do-lio,kiss-icp,imu,fused", help="Comma-separated methods (see compare)."),
     ablations: bool = typer.Option(True, "--ablations/--no-ablations", help="Also the Table III ablations (where their models exist)."),
     jobs: int = typer.Option(2, help="Runs in parallel (processes)."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
@@ -385,8 +414,7 @@ def benchmark(
     _setup_logging(verbose)
     import time
 
-    from a2do_slam.compare import ablation_table, suite_datasets
-    from a2do_slam.compare import compare as run_compare
+    from a2do_slam.compare import ablation_table, run_methods, suite_datasets, write_report
     from a2do_slam.config import load_config
     from a2do_slam.report import write_json
 
@@ -395,10 +423,12 @@ def benchmark(
     try:
         datasets = suite_datasets(suite, frames, data, progress=typer.echo, camera_scale=camera_scale)
         base = load_config(None, ["run.record_mcap=false"])
-        result = run_compare(datasets, names, out, base, {}, jobs, progress=lambda d: typer.echo(f"done {d}"))
+        run_methods(datasets, names, out, base, {}, jobs, progress=lambda d: typer.echo(f"done {d}"))
+        table3 = None
         if ablations and suite == "carla-loc-like":
-            result["table3"] = ablation_table(out, datasets, base)
-            write_json(out / "table3.json", result["table3"])
+            table3 = ablation_table(out, datasets, base)
+            write_json(out / "table3.json", table3)
+        result = write_report(out, datasets, names, table3)
     except A2doError as err:
         _fail(str(err))
     typer.echo(f"{suite}: {len(datasets)} sequences x {len(names)} methods in {time.perf_counter() - t0:.0f} s")

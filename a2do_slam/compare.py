@@ -88,6 +88,15 @@ def compare(
     jobs: int = 2, progress: Callable[[str], None] | None = None,
 ) -> dict:
     """Run every method on every dataset, then write the report; returns metrics.json's content."""
+    run_methods(datasets, methods, out_dir, base, models, jobs, progress)
+    return write_report(out_dir, [Path(d) for d in datasets], methods)
+
+
+def run_methods(
+    datasets: list[Path], methods: list[str], out_dir: Path, base: Config | None = None, models: dict[str, str] | None = None,
+    jobs: int = 2, progress: Callable[[str], None] | None = None,
+) -> None:
+    """Every method on every dataset as a run into out_dir/runs/<sequence>/<method>/."""
     from a2do_slam.config import dump_config
 
     base = base or Config()
@@ -113,7 +122,6 @@ def compare(
                 _, done = fut.result()
                 if progress:
                     progress(done)
-    return write_report(out_dir, [Path(d) for d in datasets], methods)
 
 
 # --- the report ------------------------------------------------------------------------------
@@ -202,13 +210,17 @@ def _html_table(rows: list[list[str]]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
-def write_report(out_dir: Path, datasets: list[Path], methods: list[str]) -> dict:
+def write_report(out_dir: Path, datasets: list[Path], methods: list[str], table3: dict | None = None) -> dict:
+    """report.md, report.html, metrics.json and the PNGs of the runs under out_dir/runs; with
+    `table3` (ablation_table's result) also the Table III analogue."""
     from a2do_slam import compare_plots
 
     out_dir = Path(out_dir)
     result = collect(out_dir, datasets, methods)
     plots = compare_plots.plot_all(out_dir, datasets, methods, result)
     result["plots"] = [str(p.relative_to(out_dir)) for p in plots]
+    if table3 is not None:
+        result["table3"] = table3
     write_json(out_dir / "metrics.json", result)
     tables = {
         "APE RMSE (m), SE(3)-aligned; best in bold": _table(result, methods, "ape_rmse_m"),
@@ -220,6 +232,8 @@ def write_report(out_dir: Path, datasets: list[Path], methods: list[str]) -> dic
     if severity is not None:
         tables["Robustness over severity: APE RMSE (m); fog as beta (1/m), the others in [0, 1]"] = severity
         tables["Robustness over severity: KITTI t_rel (%)"] = robustness_rows(result, methods, "t_rel_pct")
+    if table3 is not None:
+        tables["Table III analogue, the network alone: KITTI t_rel (%) / r_rel (deg/100 m); best t_rel in bold"] = table3_rows(table3)
     calib = [["sequence", "method/source", "1-sigma", "2-sigma", "median sigma (m)", "median error (m)"]]
     for name, seq in result["sequences"].items():
         for key, c in seq["calibration"].items():
@@ -248,6 +262,7 @@ def write_report(out_dir: Path, datasets: list[Path], methods: list[str]) -> dic
 # --- benchmark suites ------------------------------------------------------------------------
 
 ABLATIONS = ("base", "tf", "sf", "full")
+ABLATION_NAMES = {"base": "Base", "tf": "Base+TF", "sf": "Base+SF", "full": "full (A2DO LVIO)"}
 TABLE3_CONDITIONS = ("static_clear_noon", "static_rainy_night", "dynamic_rainy_night")
 KITTI_TEST_SEQUENCES = ("05", "07", "10")
 
@@ -301,17 +316,39 @@ def robustness_rows(result: dict, methods: list[str], key: str = "ape_rmse_m") -
     return rows
 
 
-def ablation_table(out_dir: Path, datasets: list[Path], base: Config) -> dict:
+def table3_rows(table3: dict) -> list[list[str]]:
+    """Rows of ablation x condition, "t_rel / r_rel", the best t_rel of each condition in bold;
+    an ablation without a model says so."""
+    present = sorted({c for row in table3.values() for c in row if c != "missing"})
+    conditions = [c for suffix in TABLE3_CONDITIONS for c in present if c.endswith(suffix)]
+    best = {c: min((row[c]["t_rel_pct"] for row in table3.values() if c in row), default=None) for c in conditions}
+    rows = [["model"] + conditions]
+    for ablation in ABLATIONS:
+        row = table3.get(ablation, {})
+        if "missing" in row or not row:
+            rows.append([ABLATION_NAMES[ablation]] + ["not trained"] * len(conditions))
+            continue
+        cells = []
+        for c in conditions:
+            m = row.get(c)
+            text = "-" if m is None else f"{m['t_rel_pct']:.2f} / {m['r_rel_deg_per_100m']:.2f}"
+            cells.append(f"**{text}**" if m is not None and m["t_rel_pct"] == best[c] else text)
+        rows.append([ABLATION_NAMES[ablation]] + cells)
+    return rows
+
+
+def ablation_table(out_dir: Path, datasets: list[Path], base: Config, ablations: tuple[str, ...] = ABLATIONS) -> dict:
     """The paper's Table III: t_rel / r_rel of Base, Base+TF, Base+SF and the full LVIO alone, on
     the three conditions it names, one run after another; an ablation without a trained model is
-    reported missing."""
+    reported missing. The full model's row reuses the a2do-lvio runs of the same report where they
+    exist (the same model, the same settings)."""
     from a2do_slam.config import dump_config
     from frontend.checkpoint import SHIPPED_MODEL
 
     table = {}
     chosen = [d for d in datasets if any(d.name.endswith(c) for c in TABLE3_CONDITIONS)]
     tasks = []
-    for ablation in ABLATIONS:
+    for ablation in ablations:
         ckpt = SHIPPED_MODEL if ablation == "full" else SHIPPED_MODEL.with_name(f"a2do_compact_lvio_{ablation}.pt")
         if not ckpt.is_file():
             table[ablation] = {"missing": f"no model at {ckpt.name}: train it with training.ablation={ablation}"}
@@ -319,9 +356,17 @@ def ablation_table(out_dir: Path, datasets: list[Path], base: Config) -> dict:
         config = base.model_copy(update={"run": base.run.model_copy(update={"mode": "learned", "checkpoint": str(ckpt)})})
         table[ablation] = {}
         for d in chosen:
+            lvio_run = out_dir / "runs" / d.name / "a2do-lvio"
+            if ablation == "full" and (lvio_run / "metrics.json").is_file() and load_config(lvio_run / "config.yaml").run == config.run:
+                table[ablation][d.name] = _table3_entry(lvio_run)
+                continue
             tasks.append((ablation, d, str(d), dump_config(config), str(out_dir / "ablation" / d.name / ablation)))
     for ablation, d, *task in tasks:
         _run_job(*task)
-        m = json.loads((Path(task[2]) / "metrics.json").read_text())["sources"]["fused"]
-        table[ablation][d.name] = {"t_rel_pct": m["t_rel_pct"], "r_rel_deg_per_100m": m["r_rel_deg_per_100m"], "ape_rmse_m": m["ape_rmse_m"]}
+        table[ablation][d.name] = _table3_entry(Path(task[2]))
     return table
+
+
+def _table3_entry(run_dir: Path) -> dict:
+    m = json.loads((run_dir / "metrics.json").read_text())["sources"]["fused"]
+    return {"t_rel_pct": m["t_rel_pct"], "r_rel_deg_per_100m": m["r_rel_deg_per_100m"], "ape_rmse_m": m["ape_rmse_m"]}

@@ -99,3 +99,47 @@ def test_robustness_table_orders_severities_under_the_clear_drive(report):
     assert rows[1][2:] == [f"{len(names):.3f}", "**2.000**"]  # clear is last in the fake: a = 13
     a = fake["sequences"]["Town05_static_rain_s3"]["methods"]["a"]["ape_rmse_m"]
     assert rows[-1][:2] == ["rain", "1"] and rows[-1][2:] == [f"{a:.3f}", "**2.000**"]
+
+
+def test_table3_in_the_report_with_the_best_in_bold_and_the_untrained_named(report, drives, tmp_path, monkeypatch):
+    """Table III: one row per ablation in the paper's order, a column per condition, t_rel / r_rel
+    with the best t_rel of each condition in bold; an ablation without a model reads "not
+    trained"; the full model's row reuses this report's a2do-lvio runs when the settings match."""
+    import shutil
+
+    import a2do_slam.compare as compare_module
+    from a2do_slam.compare import ablation_table, table3_rows, write_report
+
+    out, _ = report
+    table3 = {
+        "base": {"Town05_dynamic_rainy_night": {"t_rel_pct": 3.0, "r_rel_deg_per_100m": 0.5}, "Town05_static_clear_noon": {"t_rel_pct": 1.0, "r_rel_deg_per_100m": 0.25}},
+        "tf": {"missing": "no model"},
+        "sf": {"Town05_dynamic_rainy_night": {"t_rel_pct": 2.0, "r_rel_deg_per_100m": 0.75}, "Town05_static_clear_noon": {"t_rel_pct": 4.0, "r_rel_deg_per_100m": 1.0}},
+        "full": {"Town05_dynamic_rainy_night": {"t_rel_pct": 2.5, "r_rel_deg_per_100m": 0.5}, "Town05_static_clear_noon": {"t_rel_pct": 1.5, "r_rel_deg_per_100m": 0.5}},
+    }
+    rows = table3_rows(table3)
+    assert rows[0] == ["model", "Town05_static_clear_noon", "Town05_dynamic_rainy_night"]
+    assert [r[0] for r in rows[1:]] == ["Base", "Base+TF", "Base+SF", "full (A2DO LVIO)"]
+    assert rows[1][1:] == ["**1.00 / 0.25**", "3.00 / 0.50"]
+    assert rows[2][1:] == ["not trained", "not trained"]
+    assert rows[3][1:] == ["4.00 / 1.00", "**2.00 / 0.75**"]
+    copy = tmp_path / "report"
+    shutil.copytree(out / "runs", copy / "runs")
+    write_report(copy, drives, METHODS, table3)
+    md = (copy / "report.md").read_text()
+    assert "Table III analogue" in md and "| Base+TF | not trained | not trained |" in md
+    assert json.loads((copy / "metrics.json").read_text())["table3"] == table3
+    assert "Table III" not in (out / "report.md").read_text()
+    # The full row from the a2do-lvio runs when their settings are the full model's: no new run.
+    from a2do_slam.config import dump_config
+    from frontend.checkpoint import SHIPPED_MODEL
+
+    (copy / "runs" / "clear").rename(copy / "runs" / "static_clear_noon")  # a Table III condition's name
+    lvio_run = copy / "runs" / "static_clear_noon" / "a2do-lvio"
+    config = load_config(lvio_run / "config.yaml")
+    config = config.model_copy(update={"run": config.run.model_copy(update={"checkpoint": str(SHIPPED_MODEL)})})
+    (lvio_run / "config.yaml").write_text(dump_config(config))
+    monkeypatch.setattr(compare_module, "_run_job", lambda *a: pytest.fail(f"ran {a[2]}"))
+    got = ablation_table(copy, [drives[0].with_name("static_clear_noon")], load_config(None, ["run.record_mcap=false"]), ("full",))
+    lvio = json.loads((lvio_run / "metrics.json").read_text())["sources"]["fused"]
+    assert got == {"full": {"static_clear_noon": {k: lvio[k] for k in ("t_rel_pct", "r_rel_deg_per_100m", "ape_rmse_m")}}}
