@@ -131,7 +131,7 @@ def plot_ape_bars(out_dir: Path, methods: list[str], result: dict) -> Path:
     ax.set_yscale("log")
     ax.set(ylabel="APE RMSE (m, log scale)", title="APE per sequence and method (lower is better)")
     ax.grid(alpha=0.3, axis="y")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))  # beside the bars, never over them
     return save_figure(fig, out_dir / "ape_by_condition.png", dpi=100)
 
 
