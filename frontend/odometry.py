@@ -31,8 +31,8 @@ class A2doOdometry:
         self.model = model.to(device).eval()
         self.device = torch.device(device)
         self.covariance_scale = float(covariance_scale)
-        # Per DoF, on top of the scale: the motion's covariance is the smoother's factor's, and the
-        # network's errors persist from step to step (frontend.train.validate); ones = per step.
+        # Per DoF, times the scale: a Motion's covariance is what the smoother's factor uses, and
+        # the network's errors persist from step to step (frontend.train.validate). Ones: per step.
         self.factor_inflation = np.ones(6) if factor_inflation is None else np.asarray(factor_inflation, np.float64)
         c = model.config
         self.projection = projection or ProjectionConfig(height=c.lidar_hw[0], width=c.lidar_hw[1])

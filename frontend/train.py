@@ -200,8 +200,8 @@ def _save(path: Path, model, loss_fn, opt, scale, epoch, history, cfg) -> None:
 
 def calibrate(model_path: Path, cfg: TrainingConfig, refit_scale: bool = False) -> tuple[float, list[float]]:
     """Fit a model's factor inflation on cfg's validation sequences (as training does after each
-    epoch), relative to its covariance scale (or to a refitted one), and write both into the
-    model file. Refit after an export that changes the outputs (rotation_correction off)."""
+    epoch), relative to its covariance scale (or, with refit_scale, to a refitted one), and write
+    both into the model file."""
     from frontend.checkpoint import load_checkpoint, set_calibration
 
     device = torch.device(cfg.device)
