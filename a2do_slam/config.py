@@ -188,6 +188,10 @@ class RunConfig(Section):
 
     mode: Literal["imu", "learned", "icp", "imu_learned", "imu_learned_icp"] = "imu_learned_icp"
     checkpoint: str | None = None  # None: the shipped compact LVIO model
+    # Multiply the learned factors' covariance by the checkpoint's factor inflation (summed-window
+    # over per-step error, frontend.train.validate). Off by default: on the held-out drives, the
+    # robustness suite and the demo drive the fused APE was a little worse with it (see README).
+    learned_factor_inflation: bool = False
     device: str = "cpu"
     record_mcap: bool = True
     record_lidar_every: int = 1

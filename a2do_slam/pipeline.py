@@ -84,7 +84,9 @@ def build_sources(sequence: Sequence, config: Config) -> list:
     if "learned" in names:
         from frontend.odometry import A2doOdometry
 
-        sources.append(A2doOdometry.from_checkpoint(checkpoint_path(config), device=config.run.device, T_body_imu=sequence.calibration.T_body_imu))
+        sources.append(A2doOdometry.from_checkpoint(
+            checkpoint_path(config), device=config.run.device, T_body_imu=sequence.calibration.T_body_imu, per_step=not config.run.learned_factor_inflation,
+        ))
     if "icp" in names and not sequence.has_lidar:
         if names == ("icp",):
             raise ConfigError(f"mode icp needs a LiDAR; {sequence.name} has none")

@@ -15,6 +15,7 @@ dataset:
 run:
   mode: imu_learned_icp
   checkpoint: null
+  learned_factor_inflation: false
   device: cpu
   record_mcap: true
   record_lidar_every: 1

@@ -46,8 +46,8 @@ class A2doOdometry:
     @classmethod
     def from_checkpoint(cls, path, device="cpu", T_body_imu: np.ndarray | None = None, per_step: bool = False) -> "A2doOdometry":
         """The model of a checkpoint; T_body_imu (the sequence's calibration) turns the gyro's
-        rotation into the body frame for models that correct it. per_step: covariances calibrated
-        per step, without the checkpoint's factor inflation (to measure coverage)."""
+        rotation into the body frame for models that correct it. per_step: the per-step covariance,
+        without the checkpoint's factor inflation (the default run's; coverage is measured on it)."""
         from frontend.checkpoint import load_checkpoint
 
         model, blob = load_checkpoint(path, device)
