@@ -169,3 +169,19 @@ def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_
     a, b = factor.step(seq[1]), per_step.step(seq[1])
     np.testing.assert_allclose(np.diag(a.covariance) / np.diag(b.covariance), [1, 1, 1, 4, 2, 1], rtol=1e-9)
     np.testing.assert_array_equal(a.T_prev_curr, b.T_prev_curr)
+
+
+def test_the_run_uses_the_shipped_inflation_only_when_asked(drives):
+    """run.learned_factor_inflation: off, the learned source gives the per-step covariance; on, the
+    shipped model's fitted inflation (translation x well above 1)."""
+    from a2do_slam.config import load_config
+    from a2do_slam.pipeline import build_sources
+    from frontend.checkpoint import SHIPPED_MODEL
+
+    seq = open_sequence(drives[0])
+    inflation = torch.load(SHIPPED_MODEL, weights_only=False)["factor_inflation"]
+    assert inflation[3] > 2.0
+    (off,) = build_sources(seq, load_config(None, ["run.mode=learned"]))
+    (on,) = build_sources(seq, load_config(None, ["run.mode=learned", "run.learned_factor_inflation=true"]))
+    np.testing.assert_array_equal(off.factor_inflation, np.ones(6))
+    np.testing.assert_allclose(on.factor_inflation, inflation)
