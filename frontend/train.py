@@ -58,6 +58,12 @@ def _prepared(paths: list[str], mcfg: A2doConfig, cache_dir: str) -> list[dict]:
     return out
 
 
+def _validation_loader(cfg: TrainingConfig, mcfg: A2doConfig) -> DataLoader:
+    """Non-overlapping windows of the validation sequences (the training ones when none are named)."""
+    val_set = WindowDataset(_prepared(cfg.val_sequences or cfg.train_sequences, mcfg, cfg.cache_dir), cfg.window, cfg.window)
+    return DataLoader(val_set, batch_size=cfg.batch_size)
+
+
 def _distributed() -> tuple[int, int]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1 and not dist.is_initialized():
@@ -133,10 +139,9 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
         init_model, _ = load_checkpoint(init, device)
         model.load_state_dict(init_model.state_dict())
     train_set = WindowDataset(_prepared(cfg.train_sequences, mcfg, cfg.cache_dir), cfg.window, cfg.stride)
-    val_set = WindowDataset(_prepared(cfg.val_sequences or cfg.train_sequences, mcfg, cfg.cache_dir), cfg.window, cfg.window)
     sampler = DistributedSampler(train_set, world, rank, shuffle=True, seed=cfg.seed) if world > 1 else None
     loader = DataLoader(train_set, batch_size=cfg.batch_size, shuffle=sampler is None, sampler=sampler, num_workers=cfg.num_workers, drop_last=False)
-    val_loader = DataLoader(val_set, batch_size=cfg.batch_size)
+    val_loader = _validation_loader(cfg, mcfg)
     ddp = nn.parallel.DistributedDataParallel(module, find_unused_parameters=True) if world > 1 else module
     for epoch in range(start_epoch, cfg.epochs):
         if sampler is not None:
@@ -207,8 +212,6 @@ def calibrate(model_path: Path, cfg: TrainingConfig, refit_scale: bool = False) 
     device = torch.device(cfg.device)
     model, blob = load_checkpoint(model_path, device)
     module = TrainModule(model, A2doLoss().to(device))
-    val_set = WindowDataset(_prepared(cfg.val_sequences or cfg.train_sequences, model.config, cfg.cache_dir), cfg.window, cfg.window)
-    loader = DataLoader(val_set, batch_size=cfg.batch_size)
-    scale, validation = validate(module, loader, device, None if refit_scale else blob.get("covariance_scale", 1.0))
+    scale, validation = validate(module, _validation_loader(cfg, model.config), device, None if refit_scale else blob.get("covariance_scale", 1.0))
     set_calibration(model_path, scale, validation["factor_inflation"])
     return scale, validation["factor_inflation"]

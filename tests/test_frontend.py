@@ -319,16 +319,22 @@ def test_gyro_prior_matches_the_true_rotation_on_kitti(kitti07, oxts07, kitti_gt
     assert max(errors_deg) < 0.1, errors_deg
 
 
+def _trained_looking_checkpoint(path, seed: int):
+    """A tiny model whose pose head is not zero (as after training), saved with scale 2."""
+    torch.manual_seed(seed)
+    cfg = A2doConfig.compact(**TINY)
+    model = A2do(cfg).eval()
+    torch.nn.init.normal_(model.pose_head.weight, std=0.1)
+    save_checkpoint(path, model, 2.0)
+    return cfg, model
+
+
 def test_without_the_rotation_correction_the_rotation_is_the_gyros(tmp_path):
     """Exported with rotation_correction off, a trained-looking model (random pose head) gives the
     gyro's rotation exactly and the same translation as with it on; unknown switches are refused."""
     from frontend.checkpoint import export_checkpoint
 
-    torch.manual_seed(1)
-    cfg = A2doConfig.compact(**TINY)
-    model = A2do(cfg).eval()
-    torch.nn.init.normal_(model.pose_head.weight, std=0.1)
-    save_checkpoint(tmp_path / "trained.pt", model, 2.0)
+    cfg, model = _trained_looking_checkpoint(tmp_path / "trained.pt", seed=1)
     export_checkpoint(tmp_path / "trained.pt", tmp_path / "gyro.pt", {"rotation_correction": False})
     gyro, blob = load_checkpoint(tmp_path / "gyro.pt")
     assert gyro.config.rotation_correction is False and blob["extra"]["export_overrides"] == {"rotation_correction": False}
@@ -348,11 +354,7 @@ def test_a_half_precision_export_is_half_the_size_and_gives_the_same_motions(tmp
     motions and sigmas differ from the float32 model's by float16 rounding only."""
     from frontend.checkpoint import export_checkpoint
 
-    torch.manual_seed(2)
-    cfg = A2doConfig.compact(**TINY)
-    model = A2do(cfg).eval()
-    torch.nn.init.normal_(model.pose_head.weight, std=0.1)
-    save_checkpoint(tmp_path / "trained.pt", model, 2.0)
+    cfg, model = _trained_looking_checkpoint(tmp_path / "trained.pt", seed=2)
     export_checkpoint(tmp_path / "trained.pt", tmp_path / "full.pt")
     export_checkpoint(tmp_path / "trained.pt", tmp_path / "half.pt", half=True)
     assert (tmp_path / "half.pt").stat().st_size < 0.6 * (tmp_path / "full.pt").stat().st_size
