@@ -8,7 +8,9 @@ errors by the predicted 1-sigma and 2-sigma bounds. Prints JSON.
 
 Baselines start from the true initial state: constant velocity repeats the first true motion;
 gyro + constant velocity takes each step's rotation from the gyro (the network's prior) and
-repeats the first true translation;
+repeats the first true translation; gyro + LiDAR prior takes the translation of the LiDAR
+alignment instead (the priors alone, without the network's correction; from the first model
+that has the translation prior, of models exported without the rotation correction);
 IMU-only integrates the noisy, biased IMU from the true pose and velocity, with gravity's
 direction in the ground-truth frame fitted from the ground truth and the accelerometer.
 """
@@ -92,7 +94,7 @@ def gyro_constant_velocity(seq, T0: np.ndarray, first_motion: np.ndarray, frames
 
 def run_models(odometries: dict[str, A2doOdometry], seq, frames: int) -> dict[str, dict]:
     """Every model over the same frames (each frame read once)."""
-    rows = {name: {"motions": [], "keep": [], "keep_prob": [], "sigma_t": []} for name in odometries}
+    rows = {name: {"motions": [], "keep": [], "keep_prob": [], "sigma_t": [], "prior_motions": []} for name in odometries}
     for odometry in odometries.values():
         odometry.reset()
         odometry.T_body_imu = seq.calibration.T_body_imu
@@ -107,6 +109,8 @@ def run_models(odometries: dict[str, A2doOdometry], seq, frames: int) -> dict[st
             r["keep"].append([m.diagnostics["keep"][k] for k in MODALITIES])
             r["keep_prob"].append([m.diagnostics["keep_prob"][k] for k in MODALITIES])
             r["sigma_t"].append(np.sqrt(np.diag(m.covariance)[3:]))
+            if "lidar_prior" in m.diagnostics:  # the priors alone: the gyro's rotation, the LiDAR's translation
+                r["prior_motions"].append(geometry.make_pose(m.T_prev_curr[:3, :3], m.diagnostics["lidar_prior"]["t_m"]))
     for r in rows.values():
         for key in ("keep", "keep_prob", "sigma_t"):
             r[key] = np.array(r[key], dtype=float)
@@ -143,6 +147,8 @@ def main() -> None:
         row["methods"]["imu_only"] = scores(traj_ref, imu_dead_reckoning(seq, poses))
         row["methods"]["gyro_constant_velocity"] = scores(traj_ref, gyro_constant_velocity(seq, poses[0], true_rel[0], frames))
         for model_name, out in run_models(odometries, seq, frames).items():
+            if out["prior_motions"] and "gyro_lidar_prior" not in row["methods"]:
+                row["methods"]["gyro_lidar_prior"] = scores(traj_ref, compose(poses[0], out["prior_motions"]))
             s = scores(traj_ref, compose(poses[0], out["motions"]))
             err_t = np.abs(np.array([geometry.relative(M_true, M)[:3, 3] for M_true, M in zip(true_rel, out["motions"])]))
             s["coverage_1sigma"] = float(np.mean(err_t <= out["sigma_t"]))

@@ -7,6 +7,7 @@ import hashlib
 import json
 import logging
 import os
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -16,13 +17,17 @@ from torch.utils.data import Dataset
 from a2do_slam import geometry
 from a2do_slam.types import Sequence
 from frontend.imu_prior import sequence_rotation_priors
+from frontend.lidar_prior import LidarPriorConfig, sequence_lidar_priors
 from frontend.model import A2doConfig
 from frontend.projection import ProjectionConfig, frame_inputs
 
 log = logging.getLogger(__name__)
 
 
-def _cache_key(seq: Sequence, source: str, cfg: A2doConfig) -> str:
+def _cache_key(seq: Sequence, source: str, cfg: A2doConfig, prior: bool = False) -> str:
+    if prior:  # the LiDAR prior depends on the scans and the solver's settings only
+        text = json.dumps({"source": source, "frames": len(seq), "prior": asdict(LidarPriorConfig()), "v": 1}, sort_keys=True)
+        return hashlib.sha1(text.encode()).hexdigest()[:16]
     text = json.dumps({"source": source, "frames": len(seq), "lidar_hw": cfg.lidar_hw, "rgb_hw": cfg.rgb_hw, "imu": cfg.imu_samples, "v": 1}, sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
@@ -42,19 +47,40 @@ def true_relative_motions(seq: Sequence) -> np.ndarray:
 
 def prepare_sequence(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Path | None) -> dict[str, torch.Tensor]:
     """Per-frame tensors: vertex, normal (N, 3, H, W) float16, rgb (N, 3, h, w) float16,
-    imu (N, S, 6), present (N, 3), motion (N - 1, 6) and rot_prior (N, 3), the gyro's rotation
-    since the previous frame (computed fresh: it needs only the IMU stream)."""
+    imu (N, S, 6), present (N, 3), motion (N - 1, 6), rot_prior (N, 3), the gyro's rotation
+    since the previous frame (computed fresh: it needs only the IMU stream), and, for models
+    with a translation prior, lidar_prior (N, 9) (frontend.lidar_prior; cached apart)."""
     data = _prepare_frames(seq, source, cfg, cache_dir)
-    data["rot_prior"] = torch.from_numpy(sequence_rotation_priors(seq))
+    rot_prior = sequence_rotation_priors(seq)
+    data["rot_prior"] = torch.from_numpy(rot_prior)
+    if cfg.uses_translation_prior:
+        data["lidar_prior"] = _cached(cache_dir, f"{seq.name}-prior-{_cache_key(seq, source, cfg, prior=True)}.pt", lambda: {
+            "lidar_prior": torch.from_numpy(sequence_lidar_priors(seq, rot_prior))
+        })["lidar_prior"]
+    return data
+
+
+def _cached(cache_dir: Path | None, name: str, make) -> dict[str, torch.Tensor]:
+    """make() once per cache file: several training processes may prepare the same sequence, so
+    each writes its own temporary file and the atomic rename leaves one complete cache file."""
+    if cache_dir is None:
+        return make()
+    path = Path(cache_dir) / name
+    if path.is_file():
+        return torch.load(path, weights_only=True)
+    data = make()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    torch.save(data, tmp)
+    tmp.replace(path)
     return data
 
 
 def _prepare_frames(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Path | None) -> dict[str, torch.Tensor]:
-    path = None
-    if cache_dir is not None:
-        path = Path(cache_dir) / f"{seq.name}-{_cache_key(seq, source, cfg)}.pt"
-        if path.is_file():
-            return torch.load(path, weights_only=True)
+    return _cached(cache_dir, f"{seq.name}-{_cache_key(seq, source, cfg)}.pt", lambda: _frames(seq, cfg))
+
+
+def _frames(seq: Sequence, cfg: A2doConfig) -> dict[str, torch.Tensor]:
     proj = ProjectionConfig(height=cfg.lidar_hw[0], width=cfg.lidar_hw[1])
     cols = {k: [] for k in ("vertex", "normal", "rgb", "imu", "present")}
     prev_stamp = None
@@ -67,13 +93,6 @@ def _prepare_frames(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Path
         cols["present"].append(x["present"])
     data = {k: torch.stack(v) for k, v in cols.items()}
     data["motion"] = torch.from_numpy(true_relative_motions(seq))
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        # Several training processes may prepare the same sequence: each writes its own temporary
-        # file and the atomic rename leaves one complete cache file.
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        torch.save(data, tmp)
-        tmp.replace(path)
     return data
 
 
@@ -107,4 +126,5 @@ class WindowDataset(Dataset):
             "present": d["present"][a : b - 1] * d["present"][a + 1 : b],
             "motion": d["motion"][a : b - 1],
             "rot_prior": d["rot_prior"][a + 1 : b],  # (T, 3) the gyro's rotation of each step
+            **({"lidar_prior": d["lidar_prior"][a + 1 : b]} if "lidar_prior" in d else {}),  # (T, 9)
         }

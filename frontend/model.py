@@ -10,6 +10,7 @@ vertex and normal images (6 channels each), RGB (6 channels) and the IMU samples
     temporal filter: MHA(query f_m(t), key/value tokens of h(t-1)) -> keep/drop per modality
     spatial filter: self-attention over F_t -> per-channel keep mask
     decoder: LSTM -> 6-DoF relative pose (rotation vector, translation) + log-variance per DoF
+    (with the priors: corrections to the gyro's rotation and to the LiDAR alignment's translation)
 
 Hard decisions come from Gumbel-softmax (straight-through) in training and argmax at inference.
 """
@@ -21,6 +22,8 @@ from dataclasses import asdict, dataclass
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from frontend.lidar_prior import PRIOR_FEATURES, prior_features
 
 MODALITIES = ("lidar", "visual", "imu")
 
@@ -57,6 +60,11 @@ class A2doConfig:
     # correction the rotation is the gyro's alone and the network gives translation and sigmas.
     rotation_prior: bool = True
     rotation_correction: bool = True
+    # Predict the translation as a correction to the LiDAR's (frontend.lidar_prior) while the LiDAR
+    # is kept, by the translation head alone when it is dropped; the prior and its quality also
+    # enter the LiDAR feature, so dropping the LiDAR drops them too. LiDAR variants only.
+    translation_prior: bool = False
+    translation_correction: bool = True  # off: the prior's translation as it is where the LiDAR is kept
 
     @classmethod
     def paper(cls, **overrides) -> "A2doConfig":
@@ -76,6 +84,10 @@ class A2doConfig:
     @property
     def uses(self) -> dict[str, bool]:
         return {"lidar": self.variant in ("lvio", "lio"), "visual": self.variant in ("lvio", "vio"), "imu": True}
+
+    @property
+    def uses_translation_prior(self) -> bool:
+        return self.translation_prior and self.uses["lidar"]
 
     @property
     def temporal_filter(self) -> bool:
@@ -266,6 +278,14 @@ class A2do(nn.Module):
         D = c.feature_dim
         cells = c.head_grid[0] * c.head_grid[1]
         self.proj = nn.ModuleDict({"lidar": nn.Linear(w[-1] * cells, D), "visual": nn.Linear(w[-1] * cells, D), "imu": nn.Linear(c.imu_hidden, D)})
+        if c.uses_translation_prior:
+            # Both start at zero: a model fine-tuned from one without the prior starts from the
+            # prior's translation where the LiDAR is kept and from its own where it is not.
+            self.prior_proj = nn.Linear(PRIOR_FEATURES, D)
+            self.prior_correction_head = nn.Linear(c.decoder_hidden, 3)
+            for layer in (self.prior_proj, self.prior_correction_head):
+                nn.init.zeros_(layer.weight)
+                nn.init.zeros_(layer.bias)
         self.temporal = TemporalFilter(D, c.decoder_hidden, c.hidden_tokens, c.filter_heads)
         self.spatial = SpatialFilter(D, len(MODALITIES), c.filter_heads)
         self.decoder = nn.LSTM(len(MODALITIES) * D, c.decoder_hidden, num_layers=c.decoder_layers, batch_first=True)
@@ -303,15 +323,23 @@ class A2do(nn.Module):
 
     def step(
         self, feats: torch.Tensor, present: torch.Tensor, state=None, forced_keep: torch.Tensor | None = None, rot_prior: torch.Tensor | None = None,
+        lidar_prior: torch.Tensor | None = None,
     ) -> dict:
         """One decoder step from features (B, M, D), with present (B, M) marking modalities the
         frame actually has. state: the decoder LSTM (h, c) or None. forced_keep (B, M): decisions
         imposed from outside (the warm-up's random frame rejection) instead of the filter's.
-        rot_prior (B, 3): the gyro's rotation vector, required when config.rotation_prior."""
+        rot_prior (B, 3): the gyro's rotation vector, required when config.rotation_prior.
+        lidar_prior (B, 9): the LiDAR's translation and its quality (frontend.lidar_prior),
+        required when config.uses_translation_prior."""
         B, M, D = feats.shape
         c = self.config
         if c.rotation_prior and rot_prior is None:
             raise ValueError("this model predicts a correction to the gyro rotation: rot_prior (B, 3) is required")
+        if c.uses_translation_prior:
+            if lidar_prior is None:
+                raise ValueError("this model predicts a correction to the LiDAR translation: lidar_prior (B, 9) is required")
+            lidar_token = feats[:, 0] + self.prior_proj(prior_features(lidar_prior))  # (B, D)
+            feats = torch.cat([lidar_token[:, None], feats[:, 1:]], dim=1)
         if state is None:
             h0 = feats.new_zeros(c.decoder_layers, B, c.decoder_hidden)
             state = (h0, h0.clone())
@@ -338,6 +366,12 @@ class A2do(nn.Module):
         if c.rotation_prior:
             rotation = rot_prior + pose[:, :3] if c.rotation_correction else rot_prior
             pose = torch.cat([rotation, pose[:, 3:]], dim=1)
+        if c.uses_translation_prior:
+            # Where the LiDAR is kept (and was there in both frames) and the alignment found
+            # matching points: the prior plus a correction; elsewhere the translation head's own.
+            kept = keep[:, :1] * (lidar_prior[:, 3:4] > 0).to(keep.dtype)
+            corrected = lidar_prior[:, :3] + self.prior_correction_head(h) if c.translation_correction else lidar_prior[:, :3]
+            pose = torch.cat([pose[:, :3], kept * corrected + (1.0 - kept) * pose[:, 3:]], dim=1)
         return {
             "pose": pose,
             "logvar": self.logvar_head(h).clamp(-16.0, 6.0),  # (B, 6), same order
@@ -347,10 +381,10 @@ class A2do(nn.Module):
             "state": state,
         }
 
-    def forward(self, vertex, normal, rgb, imu, present, forced_keep=None, rot_prior=None) -> dict:
+    def forward(self, vertex, normal, rgb, imu, present, forced_keep=None, rot_prior=None, lidar_prior=None) -> dict:
         """A window: vertex/normal (B, T, 6, H, W), rgb (B, T, 6, h, w), imu (B, T, 2, S, 6),
-        present (B, T, M), rot_prior (B, T, 3) or None. Returns poses (B, T, 6), logvars (B, T, 6),
-        keeps (B, T, M)."""
+        present (B, T, M), rot_prior (B, T, 3) or None, lidar_prior (B, T, 9) or None. Returns
+        poses (B, T, 6), logvars (B, T, 6), keeps (B, T, M)."""
         B, T = vertex.shape[:2]
         flat = lambda x: x.reshape(B * T, *x.shape[2:])  # noqa: E731
         feats = self.encode(flat(vertex), flat(normal), flat(rgb), flat(imu)).reshape(B, T, len(MODALITIES), -1)
@@ -359,6 +393,7 @@ class A2do(nn.Module):
         for t in range(T):
             o = self.step(
                 feats[:, t], present[:, t], state, None if forced_keep is None else forced_keep[:, t], None if rot_prior is None else rot_prior[:, t],
+                None if lidar_prior is None else lidar_prior[:, t],
             )
             state = o["state"]
             outs.append(o)

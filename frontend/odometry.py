@@ -3,8 +3,10 @@
 Keeps the previous frame's processed inputs and the encoded features of the last `context_steps`
 steps. Each step runs the filters and the decoder from a zero state over that context, so the
 network sees at inference exactly what it saw in training (windows of S - 1 steps, the newest
-last); the encoders, which cost most, run once per frame. A frame without an image or with an
-empty scan has that modality dropped (not a crash).
+last); the encoders, which cost most, run once per frame. A model with the translation prior also
+keeps the previous scan's full-resolution range image for the LiDAR alignment
+(frontend.lidar_prior); its result is in each Motion's diagnostics. A frame without an image
+or with an empty scan has that modality dropped (not a crash).
 """
 
 from __future__ import annotations
@@ -13,8 +15,9 @@ import numpy as np
 import torch
 
 from a2do_slam import geometry
-from a2do_slam.types import Frame, Motion
+from a2do_slam.types import Frame, LidarModel, Motion
 from frontend.imu_prior import gyro_rotation_prior
+from frontend.lidar_prior import QUALITY_NAMES, LidarTranslationPrior
 from frontend.model import MODALITIES, A2do
 from frontend.projection import ProjectionConfig, frame_inputs
 
@@ -25,12 +28,12 @@ class A2doOdometry:
     name = SOURCE_NAME
 
     def __init__(
-        self, model: A2do, covariance_scale: float = 1.0, device: str | torch.device = "cpu", projection: ProjectionConfig | None = None,
-        context_steps: int = 10, T_body_imu: np.ndarray | None = None, factor_inflation=None,
+        self, model: A2do, covariance_scale: float | list[float] = 1.0, device: str | torch.device = "cpu", projection: ProjectionConfig | None = None,
+        context_steps: int = 10, T_body_imu: np.ndarray | None = None, factor_inflation=None, lidar: LidarModel | None = None,
     ):
         self.model = model.to(device).eval()
         self.device = torch.device(device)
-        self.covariance_scale = float(covariance_scale)
+        self.covariance_scale = np.broadcast_to(np.asarray(covariance_scale, np.float64), (6,)).copy()  # per DoF
         # Per DoF, times the scale: a Motion's covariance is what the smoother's factor uses, and
         # the network's errors persist from step to step (frontend.train.validate). Ones: per step.
         self.factor_inflation = np.ones(6) if factor_inflation is None else np.asarray(factor_inflation, np.float64)
@@ -38,22 +41,28 @@ class A2doOdometry:
         self.projection = projection or ProjectionConfig(height=c.lidar_hw[0], width=c.lidar_hw[1])
         self.context_steps = max(1, int(context_steps))
         self.T_body_imu = None if T_body_imu is None else np.asarray(T_body_imu, np.float64)
+        # The LiDAR's translation prior (for models that correct it), from the sensor's own geometry.
+        self.lidar_prior = LidarTranslationPrior(lidar) if c.uses_translation_prior else None
         self._prev = None
         self._prev_stamp_ns: int | None = None
-        # (features (1, M, D), present (1, M), gyro rotation prior (1, 3)) of the last steps
-        self._context: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+        # (features (1, M, D), present (1, M), gyro rotation prior (1, 3), LiDAR prior (1, 9) or
+        # None) of the last steps
+        self._context: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]] = []
 
     @classmethod
-    def from_checkpoint(cls, path, device="cpu", T_body_imu: np.ndarray | None = None, per_step: bool = False) -> "A2doOdometry":
+    def from_checkpoint(
+        cls, path, device="cpu", T_body_imu: np.ndarray | None = None, per_step: bool = False, lidar: LidarModel | None = None,
+    ) -> "A2doOdometry":
         """The model of a checkpoint; T_body_imu (the sequence's calibration) turns the gyro's
-        rotation into the body frame for models that correct it. per_step: the per-step covariance,
-        without the checkpoint's factor inflation (the default run's; coverage is measured on it)."""
+        rotation into the body frame for models that correct it, lidar (the calibration's sensor
+        model) sets the LiDAR prior's image. per_step: the per-step covariance, without the
+        checkpoint's factor inflation (the default run's; coverage is measured on it)."""
         from frontend.checkpoint import load_checkpoint
 
         model, blob = load_checkpoint(path, device)
         window = blob.get("extra", {}).get("training_config", {}).get("window", 11)
         inflation = None if per_step else blob.get("factor_inflation")
-        return cls(model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1, T_body_imu=T_body_imu, factor_inflation=inflation)
+        return cls(model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1, T_body_imu=T_body_imu, factor_inflation=inflation, lidar=lidar)
 
     @property
     def last_stamp_ns(self) -> int | None:
@@ -62,6 +71,8 @@ class A2doOdometry:
 
     def reset(self) -> None:
         self._prev, self._prev_stamp_ns, self._context = None, None, []
+        if self.lidar_prior is not None:
+            self.lidar_prior.reset()
 
     @torch.no_grad()
     def step(self, frame: Frame) -> Motion | None:
@@ -70,6 +81,8 @@ class A2doOdometry:
         prev, self._prev = self._prev, current
         step_start_ns, self._prev_stamp_ns = self._prev_stamp_ns, int(frame.stamp_ns)
         if prev is None:
+            if self.lidar_prior is not None:
+                self.lidar_prior.step(frame.points, np.zeros(3))  # keeps the scan for the next step
             return None
         d = self.device
         # Stack previous and current frames on channels: (1, 6, H, W); IMU (1, 2, S, 6).
@@ -80,16 +93,19 @@ class A2doOdometry:
         present = (prev["present"] * current["present"])[None].to(d)
         rotvec, _ = gyro_rotation_prior(frame.imu, step_start_ns, int(frame.stamp_ns), self.T_body_imu)
         rot_prior = torch.as_tensor(rotvec, dtype=torch.float32)[None].to(d)  # (1, 3)
-        self._context.append((self.model.encode(vertex, normal, rgb, imu), present, rot_prior))
+        lidar_prior = None
+        if self.lidar_prior is not None:
+            lidar_prior = torch.from_numpy(self.lidar_prior.step(frame.points, rotvec))[None].to(d)  # (1, 9)
+        self._context.append((self.model.encode(vertex, normal, rgb, imu), present, rot_prior, lidar_prior))
         self._context = self._context[-self.context_steps :]
         state = None
-        for feats, present_k, rot_prior_k in self._context:
-            out = self.model.step(feats, present_k, state, rot_prior=rot_prior_k)
+        for feats, present_k, rot_prior_k, lidar_prior_k in self._context:
+            out = self.model.step(feats, present_k, state, rot_prior=rot_prior_k, lidar_prior=lidar_prior_k)
             state = out["state"]
         pose = out["pose"][0].double().cpu().numpy()
         logvar = out["logvar"][0].double().cpu().numpy()
         T_prev_curr = geometry.make_pose(geometry.so3_exp(pose[:3]), pose[3:])
-        covariance = np.diag(np.exp(logvar) * self.factor_inflation) * self.covariance_scale  # rotation first, as GTSAM
+        covariance = np.diag(np.exp(logvar) * self.factor_inflation * self.covariance_scale)  # rotation first, as GTSAM
         keep = out["keep"][0].cpu().numpy()
         keep_prob = out["keep_prob"][0].cpu().numpy()
         diagnostics = {
@@ -98,4 +114,7 @@ class A2doOdometry:
             "spatial_keep_ratio": float(out["spatial_keep_ratio"][0]),
             "present": {m: bool(present[0, i] > 0.5) for i, m in enumerate(MODALITIES)},
         }
+        if lidar_prior is not None:  # what the LiDAR alignment alone gave, and how well it fitted
+            values = lidar_prior[0].double().cpu().numpy()
+            diagnostics["lidar_prior"] = {"t_m": values[:3].tolist(), **{k: float(v) for k, v in zip(QUALITY_NAMES, values[3:])}}
         return Motion(T_prev_curr, covariance, SOURCE_NAME, int(frame.stamp_ns), diagnostics)

@@ -1,0 +1,185 @@
+"""The LiDAR's translation between two frames, the prior the network corrects.
+
+With the rotation taken from the gyro (frontend.imu_prior), the translation that lines the
+current scan up with the previous one is a linear least-squares problem: projective
+point-to-plane alignment of the two vertex images. Each current point, rotated and shifted into
+the previous frame, is projected into the previous vertex image; the pixel it lands on gives the
+point and normal it is compared with (no search), and a few Gauss-Newton steps with a shrinking
+outlier gate solve for the translation. Damping pulls the solution towards the start (the
+previous step's translation) along directions the scene does not constrain (a straight road
+between parallel walls says little about the forward motion).
+
+Besides the translation it returns what the network needs to judge it: the share of points that
+agreed, their residual, and how well each direction was constrained.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from a2do_slam.types import LidarModel, Sequence
+from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
+
+# Quality features that go with a prior (their order in the `quality` tensor).
+QUALITY_NAMES = ("inlier_share", "residual_rms_m", "log_info_x", "log_info_y", "log_info_z", "valid_share")
+PRIOR_FEATURES = 3 + len(QUALITY_NAMES)
+
+
+@dataclass(frozen=True)
+class LidarPriorConfig:
+    iterations: int = 8
+    gate_start_m: float = 1.0  # point-to-plane residual gate of the first iteration
+    gate_end_m: float = 0.2  # ... and of the last (shrinking geometrically)
+    max_point_distance_m: float = 3.0  # associated points farther apart than this are ignored
+    damping: float = 1.0  # added to the information along each axis (unit-normal points)
+    smooth_rel: float = 0.03  # range agreement with the scan-line neighbours, relative ...
+    smooth_abs_m: float = 0.05  # ... plus absolute
+
+
+def surface_mask(vertex: torch.Tensor, cfg: LidarPriorConfig) -> torch.Tensor:
+    """(B, H, W) bool: pixels with a return whose range agrees with both horizontal neighbours.
+    Fog backscatter and rain clutter return at random short ranges, pixel by pixel; surfaces
+    (road, walls, cars) change range smoothly along a scan line."""
+    v = vertex.float()
+    r = (v * v).sum(1).sqrt()  # (B, H, W)
+    tol = cfg.smooth_rel * r + cfg.smooth_abs_m
+    left, right = torch.roll(r, 1, 2), torch.roll(r, -1, 2)
+    return (r > 0) & ((r - left).abs() < tol) & ((r - right).abs() < tol)
+
+
+def _project(q: torch.Tensor, proj: ProjectionConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pixel index (B, P) into the flattened image and whether it falls inside, for points
+    q (B, P, 3) in the sensor frame; the same mapping as projection.spherical_projection."""
+    H, W = proj.height, proj.width
+    r = (q * q).sum(-1).sqrt().clamp(min=1e-6)
+    yaw = torch.atan2(q[..., 1], q[..., 0])
+    pitch = torch.asin((q[..., 2] / r).clamp(-1.0, 1.0))
+    fov_up, fov_down = np.radians(proj.fov_up_deg), np.radians(proj.fov_down_deg)
+    u = torch.floor(0.5 * (1.0 - yaw / np.pi) * W).long() % W
+    v = torch.floor((fov_up - pitch) / (fov_up - fov_down) * H).long()
+    inside = (v >= 0) & (v < H) & (r > 1e-3)
+    return v.clamp(0, H - 1) * W + u, inside
+
+
+@torch.no_grad()
+def translation_prior(
+    vertex_prev: torch.Tensor, normal_prev: torch.Tensor, vertex_curr: torch.Tensor, R_prev_curr: torch.Tensor,
+    t_start: torch.Tensor | None = None, proj: ProjectionConfig | None = None, cfg: LidarPriorConfig = LidarPriorConfig(),
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Translation t (B, 3) of T_prev_curr (metres) and quality (B, len(QUALITY_NAMES)).
+
+    vertex_prev, normal_prev, vertex_curr: (B, 3, H, W) in metres (zeros where empty);
+    R_prev_curr: (B, 3, 3) the rotation taken as known; t_start: (B, 3) where to start (zeros).
+    """
+    B, _, H, W = vertex_prev.shape
+    proj = proj or ProjectionConfig(height=H, width=W)
+    if (proj.height, proj.width) != (H, W):
+        raise ValueError(f"vertex images are {H}x{W} but the projection is {proj.height}x{proj.width}")
+    dtype = torch.float32
+    a_all = vertex_prev.to(dtype).flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) previous points
+    n_all = normal_prev.to(dtype).flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) their normals
+    p = vertex_curr.to(dtype).flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) current points
+    smooth_prev = surface_mask(vertex_prev, cfg)  # (B, H, W)
+    # A previous point counts where it and the four neighbours its normal came from lie on surfaces.
+    around = smooth_prev & torch.roll(smooth_prev, 1, 2) & torch.roll(smooth_prev, -1, 2)
+    around = around & F.pad(around[:, 1:], (0, 0, 0, 1)) & F.pad(around[:, :-1], (0, 0, 1, 0))
+    has_prev = around.flatten(1) & (n_all.abs().sum(-1) > 0.5)  # (B, HW)
+    table = torch.cat([a_all, n_all, has_prev[..., None].to(dtype)], dim=-1)  # (B, HW, 7) what a pixel gives
+    has_curr = surface_mask(vertex_curr, cfg).flatten(1)  # (B, HW)
+    used = has_curr.any(0)  # pixels no scan of the batch has are left out (all empty ones when B = 1)
+    p, has_curr = p[:, used], has_curr[:, used]  # (B, P, 3), (B, P)
+    rp = p @ R_prev_curr.to(dtype).transpose(1, 2)  # (B, P, 3) rotated into the previous frame
+    t = torch.zeros(B, 3, dtype=dtype, device=p.device) if t_start is None else t_start.to(dtype).clone()
+    t0 = t.clone()
+    eye = torch.eye(3, dtype=dtype, device=p.device)
+
+    def associate(t: torch.Tensor, gate: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Weights (B, P) of the pairs inside the gate, their residuals and normals."""
+        q = rp + t[:, None]  # (B, P, 3) current points in the previous frame
+        idx, inside = _project(q, proj)
+        g = torch.gather(table, 1, idx[..., None].expand(-1, -1, 7))  # (B, P, 7)
+        a, n = g[..., :3], g[..., 3:6]
+        d = q - a
+        ok = has_curr & inside & (g[..., 6] > 0) & ((d * d).sum(-1) < cfg.max_point_distance_m**2)
+        r = (n * d).sum(-1)  # (B, P) point-to-plane residual
+        return (ok & (r.abs() < gate)).to(dtype), r, n
+
+    for gate in np.geomspace(cfg.gate_start_m, cfg.gate_end_m, cfg.iterations):
+        w, r, n = associate(t, gate)
+        # Gauss-Newton with a pull towards the start: (sum w n n^T + d I) dt = -(sum w n r + d (t - t0)).
+        Hm = torch.einsum("bp,bpi,bpj->bij", w, n, n) + cfg.damping * eye
+        g = torch.einsum("bp,bpi,bp->bi", w, n, r) + cfg.damping * (t - t0)
+        t = t - torch.linalg.solve(Hm, g[..., None])[..., 0]
+    # Quality at the solution, with the last gate.
+    w, r, n = associate(t, cfg.gate_end_m)
+    count = w.sum(-1).clamp(min=1.0)
+    valid = has_curr.to(dtype).sum(-1).clamp(min=1.0)  # (B,) surface points of the current scan
+    info = torch.einsum("bp,bpi,bpi->bi", w, n, n)  # (B, 3) information along x, y, z
+    quality = torch.stack([w.sum(-1) / valid, ((w * r**2).sum(-1) / count).sqrt(), *torch.log1p(info).unbind(-1), valid / (H * W)], dim=-1)
+    return t.float(), quality.float()
+
+
+def prior_projection(lidar: LidarModel | None, columns: int = 1024) -> ProjectionConfig:
+    """One row per beam (the field of view widened by half a beam spacing each side, so each
+    beam falls mid-row) and `columns` columns: at this resolution a pixel holds about one return,
+    so isolated clutter (fog backscatter, rain drops) does not hide the surface behind it the
+    way it does in the network's coarse image, where the nearest of several returns wins."""
+    lidar = lidar or LidarModel()
+    half = 0.5 * (lidar.fov_up_deg - lidar.fov_down_deg) / max(lidar.beams - 1, 1)
+    return ProjectionConfig(height=lidar.beams, width=columns, fov_up_deg=lidar.fov_up_deg + half, fov_down_deg=lidar.fov_down_deg - half, max_range_m=lidar.max_range_m)
+
+
+def scan_images(points: np.ndarray | None, proj: ProjectionConfig) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """(vertex, normal) (3, H, W) float32 tensors in metres of a scan, None without points."""
+    if points is None or len(points) == 0:
+        return None
+    vertex, mask = spherical_projection(points, proj)
+    if not mask.any():
+        return None
+    normal = normals_from_vertex(vertex, mask)
+    return torch.from_numpy(vertex.transpose(2, 0, 1).copy()), torch.from_numpy(normal.transpose(2, 0, 1).copy())
+
+
+class LidarTranslationPrior:
+    """Streaming: `step(points, rotvec_prev_curr) -> (9,)` float32 [t (3), quality (6)] of the
+    motion from the previous scan to this one (zeros when either scan is missing, or for the
+    first). Each solve starts from the previous step's translation."""
+
+    def __init__(self, lidar: LidarModel | None = None, columns: int = 1024, cfg: LidarPriorConfig = LidarPriorConfig()):
+        self.proj = prior_projection(lidar, columns)
+        self.cfg = cfg
+        self._prev: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._t_prev = torch.zeros(1, 3)
+
+    def reset(self) -> None:
+        self._prev, self._t_prev = None, torch.zeros(1, 3)
+
+    def step(self, points: np.ndarray | None, rotvec_prev_curr: np.ndarray) -> np.ndarray:
+        from a2do_slam import geometry
+
+        current = scan_images(points, self.proj)
+        prev, self._prev = self._prev, current
+        if prev is None or current is None:
+            self._t_prev = torch.zeros(1, 3)
+            return np.zeros(3 + len(QUALITY_NAMES), np.float32)
+        R = torch.from_numpy(geometry.so3_exp(np.asarray(rotvec_prev_curr, np.float64)))[None].float()
+        t, quality = translation_prior(prev[0][None], prev[1][None], current[0][None], R, self._t_prev, self.proj, self.cfg)
+        self._t_prev = t
+        return torch.cat([t[0], quality[0]]).numpy()
+
+
+def sequence_lidar_priors(seq: Sequence, rot_priors: np.ndarray, columns: int = 1024) -> np.ndarray:
+    """(N, 9) float32: row i is the prior of the motion from frame i - 1 to frame i (zeros for
+    frame 0 and where a scan is missing), given the gyro rotations of the same steps."""
+    prior = LidarTranslationPrior(seq.calibration.lidar, columns)
+    return np.stack([prior.step(frame.points, rot_priors[i]) for i, frame in enumerate(seq.frames)])
+
+
+def prior_features(prior: torch.Tensor) -> torch.Tensor:
+    """(..., PRIOR_FEATURES) network input from priors (..., 9) [t, quality], scaled to about unit size."""
+    scale = torch.tensor([1.0, 1.0, 1.0, 1.0, 10.0, 0.1, 0.1, 0.1, 1.0], device=prior.device, dtype=prior.dtype)
+    return prior * scale

@@ -1,0 +1,184 @@
+"""The LiDAR translation prior: the projective point-to-plane solve on real KITTI scans and on a
+foggy simulated drive, the clutter filter, and how the network uses the prior (a correction on
+top, dropped with the LiDAR, added to a checkpoint without it)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from a2do_slam.config import DatasetConfig
+from a2do_slam.datasets import open_sequence
+from a2do_slam.simulation.scenarios import SCENARIOS
+from a2do_slam.simulation.writer import simulate
+from frontend.data import true_relative_motions
+from frontend.imu_prior import sequence_rotation_priors
+from frontend.lidar_prior import LidarPriorConfig, QUALITY_NAMES, prior_projection, sequence_lidar_priors, surface_mask, translation_prior
+from frontend.model import A2do, A2doConfig
+from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
+
+TINY = dict(lidar_hw=(16, 64), rgb_hw=(32, 64), widths=(8, 16, 16, 32), feature_dim=32, imu_hidden=32, decoder_hidden=64)
+
+
+@pytest.fixture(scope="module")
+def foggy_drive(tmp_path_factory):
+    path = simulate(SCENARIOS["Town02_static_foggy_noon"], 12, 3, tmp_path_factory.mktemp("fog") / "drive", workers=2)
+    return open_sequence(path)
+
+
+def test_the_prior_recovers_the_translation_of_real_kitti_scans(kitti07, oxts07, kitti_gt_poses):
+    """KITTI 07's first ten scans with the OXTS gyro: every step's translation (0.09-0.17 m)
+    within 2 cm of the ground truth."""
+    seq = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt"), oxts_dir=str(oxts07), gt_file=str(kitti_gt_poses / "07.txt")))
+    priors = sequence_lidar_priors(seq, sequence_rotation_priors(seq))
+    truth = true_relative_motions(seq)[:, 3:]
+    assert priors.shape == (len(seq), 3 + len(QUALITY_NAMES))
+    assert not priors[0].any()  # no motion into the first frame
+    errors_m = np.linalg.norm(priors[1:, :3] - truth, axis=1)
+    assert errors_m.max() < 0.02, errors_m
+    assert np.linalg.norm(truth, axis=1).min() > 0.08  # the motion is not trivially small
+    inlier_share = priors[1:, 3 + QUALITY_NAMES.index("inlier_share")]
+    assert (inlier_share > 0.3).all(), inlier_share
+
+
+def test_in_fog_the_full_resolution_prior_holds_where_the_coarse_image_fails(foggy_drive):
+    """Fog backscatter returns at a few metres. In the network's 32x256 image, where the nearest of
+    several returns wins, it hides most surfaces; in one pixel per return it stays isolated
+    and the clutter filter removes it."""
+    seq = foggy_drive
+    rot = sequence_rotation_priors(seq)
+    truth = true_relative_motions(seq)[:, 3:]
+    fine = sequence_lidar_priors(seq, rot)[1:, :3]
+    fine_err = np.linalg.norm(fine - truth, axis=1)
+    coarse_proj = ProjectionConfig(height=32, width=256)
+    coarse_err = []
+    from a2do_slam import geometry
+
+    images = []
+    for frame in seq.frames:
+        v, m = spherical_projection(frame.points, coarse_proj)
+        images.append((torch.from_numpy(v.transpose(2, 0, 1).copy()), torch.from_numpy(normals_from_vertex(v, m).transpose(2, 0, 1).copy())))
+    for i in range(1, len(seq)):
+        R = torch.from_numpy(geometry.so3_exp(rot[i].astype(np.float64)))[None].float()
+        t, _ = translation_prior(images[i - 1][0][None], images[i - 1][1][None], images[i][0][None], R, proj=coarse_proj)
+        coarse_err.append(float(np.linalg.norm(t[0].numpy() - truth[i - 1])))
+    assert np.median(fine_err) < 0.03, fine_err
+    assert np.median(coarse_err) > 3 * np.median(fine_err), (coarse_err, fine_err)
+
+
+def test_the_clutter_filter_keeps_surfaces_and_drops_isolated_returns():
+    """A wall at 10 m seen on every pixel of a row, with every fifth pixel replaced by a return at
+    2 m: the wall pixels beside no clutter stay, the clutter goes."""
+    W = 40
+    y = np.linspace(-5, 5, W)
+    vertex = np.zeros((1, 3, 1, W), np.float32)
+    vertex[0, 0, 0], vertex[0, 1, 0] = 10.0, y
+    clutter = np.arange(W) % 5 == 2
+    vertex[0, :2, 0, clutter] *= 0.2
+    mask = surface_mask(torch.from_numpy(vertex), LidarPriorConfig())[0, 0].numpy()
+    assert not mask[clutter].any()
+    beside = np.roll(clutter, 1) | np.roll(clutter, -1)
+    assert mask[~clutter & ~beside].all()
+
+
+def test_the_prior_projection_has_a_row_per_beam():
+    from a2do_slam.types import LidarModel
+
+    proj = prior_projection(LidarModel(beams=64, fov_up_deg=2.0, fov_down_deg=-24.8))
+    elevations = np.linspace(2.0, -24.8, 64)
+    rows = np.floor((proj.fov_up_deg - elevations) / (proj.fov_up_deg - proj.fov_down_deg) * proj.height).astype(int)
+    assert proj.height == 64 and (rows == np.arange(64)).all()
+
+
+def _inputs(cfg: A2doConfig, B=2, T=3):
+    g = torch.Generator().manual_seed(0)
+    H, W = cfg.lidar_hw
+    h, w = cfg.rgb_hw
+    lidar_prior = torch.zeros(B, T, 3 + len(QUALITY_NAMES))
+    lidar_prior[..., 0] = 1.25  # metres forward
+    lidar_prior[..., 3] = 0.8
+    return dict(
+        vertex=torch.randn(B, T, 6, H, W, generator=g), normal=torch.randn(B, T, 6, H, W, generator=g),
+        rgb=torch.randn(B, T, 6, h, w, generator=g), imu=torch.randn(B, T, 2, cfg.imu_samples, 6, generator=g),
+        present=torch.ones(B, T, 3), rot_prior=torch.zeros(B, T, 3), lidar_prior=lidar_prior,
+    )
+
+
+def test_the_translation_is_a_correction_to_the_prior_and_goes_with_the_lidar():
+    cfg = A2doConfig.compact(**TINY, translation_prior=True, ablation="base")
+    model = A2do(cfg).eval()
+    x = _inputs(cfg)
+    out = model(**x)
+    # Untrained (zero head): the translation is the prior's.
+    torch.testing.assert_close(out["pose"][..., 3:], x["lidar_prior"][..., :3])
+    with pytest.raises(ValueError, match="lidar_prior"):
+        model(**{**x, "lidar_prior": None})
+    # Without the LiDAR (missing in the frame) the prior does not count: the (zero) head's translation.
+    x["present"][:, 1, 0] = 0.0
+    out = model(**x)
+    assert torch.all(out["pose"][:, 1, 3:] == 0) and torch.all(out["pose"][:, 0, 3] == 1.25)
+    # A failed alignment (no point matched: zero inlier share) counts as no prior.
+    x["present"][:, 1, 0] = 1.0
+    x["lidar_prior"][:, 2, 3] = 0.0
+    out = model(**x)
+    assert torch.all(out["pose"][:, 2, 3:] == 0) and torch.all(out["pose"][:, 1, 3] == 1.25)
+    # A VIO model has no prior to use.
+    assert not A2doConfig.compact(**TINY, translation_prior=True, variant="vio").uses_translation_prior
+
+
+def test_fine_tuning_adds_the_prior_to_a_model_without_it():
+    """From a trained-looking model without the prior: every weight carried over; the new model
+    starts from the prior's translation where the LiDAR is kept and gives the old model's where
+    it is dropped; a model without the prior ignores the prior's weights of its init."""
+    from frontend.train import init_weights
+
+    torch.manual_seed(1)
+    old = A2do(A2doConfig.compact(**TINY, ablation="base")).eval()
+    torch.nn.init.normal_(old.pose_head.weight, std=0.1)
+    new = A2do(A2doConfig.compact(**TINY, ablation="base", translation_prior=True)).eval()
+    init_weights(new, old)
+    torch.testing.assert_close(new.lidar_encoder.stem[0].weight, old.lidar_encoder.stem[0].weight)
+    torch.testing.assert_close(new.pose_head.weight, old.pose_head.weight)
+    x = _inputs(new.config)
+    torch.testing.assert_close(new(**x)["pose"][..., 3:], x["lidar_prior"][..., :3])
+    x["present"][:, :, 0] = 0.0  # no LiDAR: the old model's translation
+    torch.testing.assert_close(new(**x)["pose"], old(**{k: v for k, v in x.items() if k != "lidar_prior"})["pose"])
+    vio = A2do(A2doConfig.compact(**TINY, ablation="base", variant="vio"))
+    init_weights(vio, new)  # no error: the prior projection is not part of a VIO model
+
+
+def test_the_streaming_odometry_uses_the_prior_training_saw(foggy_drive):
+    """An untrained model with the prior (its translation is the prior's): the streamed motions'
+    translations are the priors the training data gets for the same drive."""
+    from frontend.odometry import A2doOdometry
+
+    seq = foggy_drive
+    odometry = A2doOdometry(A2do(A2doConfig.compact(**TINY, ablation="base", translation_prior=True)), context_steps=3, lidar=seq.calibration.lidar)
+    odometry.T_body_imu = seq.calibration.T_body_imu
+    streamed = [m.T_prev_curr[:3, 3] for m in (odometry.step(f) for f in seq.frames) if m is not None]
+    expected = sequence_lidar_priors(seq, sequence_rotation_priors(seq))[1:, :3]
+    np.testing.assert_allclose(np.array(streamed), expected, atol=1e-5)
+
+
+def test_without_the_translation_correction_the_translation_is_the_priors_where_the_lidar_is_kept(tmp_path):
+    """A trained-looking model (random correction and translation heads) exported with
+    translation_correction off: the prior's translation exactly where the LiDAR is kept, the
+    same sigmas and, where the LiDAR is missing, the same translation as with it on."""
+    from frontend.checkpoint import export_checkpoint, load_checkpoint, save_checkpoint
+
+    torch.manual_seed(2)
+    model = A2do(A2doConfig.compact(**TINY, ablation="base", translation_prior=True)).eval()
+    for layer in (model.prior_correction_head, model.pose_head):
+        torch.nn.init.normal_(layer.weight, std=0.1)
+    save_checkpoint(tmp_path / "trained.pt", model, 1.0)
+    export_checkpoint(tmp_path / "trained.pt", tmp_path / "prior.pt", {"translation_correction": False})
+    plain, _ = load_checkpoint(tmp_path / "prior.pt")
+    x = _inputs(model.config)
+    x["present"][:, 2, 0] = 0.0  # the last step has no LiDAR
+    with torch.no_grad():
+        corrected, as_is = model(**x), plain(**x)
+    assert not torch.allclose(corrected["pose"][:, :2, 3:], x["lidar_prior"][:, :2, :3])
+    torch.testing.assert_close(as_is["pose"][:, :2, 3:], x["lidar_prior"][:, :2, :3])
+    torch.testing.assert_close(as_is["pose"][:, 2], corrected["pose"][:, 2])
+    torch.testing.assert_close(as_is["logvar"], corrected["logvar"])
