@@ -279,7 +279,7 @@ def calibrate(
         scale, inflation = fit(model, resolved.training, refit_scale)
     except (A2doError, ValueError) as err:
         _fail(str(err))
-    typer.echo(f"{model}: covariance scale {scale:.4g}, factor inflation (rotation, translation) " + " ".join(f"{x:.3g}" for x in inflation))
+    typer.echo(f"{model}: covariance scale " + " ".join(f"{x:.3g}" for x in scale) + ", factor inflation " + " ".join(f"{x:.3g}" for x in inflation) + " (rotation, translation)")
 
 
 @app.command()

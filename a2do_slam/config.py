@@ -137,6 +137,8 @@ class TrainingConfig(Section):
     usage_visual: float = 0.002
     usage_imu: float = 0.001
     nll_weight: float = 0.1
+    # How validation fits the covariance scale per DoF (frontend.train.fit_covariance_scale).
+    covariance_fit: Literal["coverage", "mean"] = "coverage"
     max_steps_per_epoch: int | None = None
     seed: int = 0
     num_workers: int = 0

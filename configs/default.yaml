@@ -77,6 +77,7 @@ training:
   usage_visual: 0.002
   usage_imu: 0.001
   nll_weight: 0.1
+  covariance_fit: coverage
   max_steps_per_epoch: null
   seed: 0
   num_workers: 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from frontend.model import A2do, A2doConfig
@@ -12,10 +13,13 @@ from frontend.model import A2do, A2doConfig
 SHIPPED_MODEL = Path(__file__).resolve().parent / "models" / "a2do_compact_lvio.pt"
 
 
-def save_checkpoint(path: Path | str, model: A2do, covariance_scale: float = 1.0, extra: dict | None = None, factor_inflation: list[float] | None = None) -> None:
-    """factor_inflation: per DoF (rotation first), how much the smoother's factor covariance
-    exceeds the per-step one (frontend.train.validate); None is no inflation."""
-    blob = {"config": model.config.as_dict(), "state_dict": model.state_dict(), "covariance_scale": float(covariance_scale), "extra": extra or {}}
+def save_checkpoint(
+    path: Path | str, model: A2do, covariance_scale: float | list[float] = 1.0, extra: dict | None = None, factor_inflation: list[float] | None = None,
+) -> None:
+    """covariance_scale: one for every DoF or 6 (rotation first), what the predicted variances are
+    multiplied by (frontend.train.fit_covariance_scale). factor_inflation: per DoF, how much the
+    smoother's factor covariance exceeds the per-step one (frontend.train.validate); None is none."""
+    blob = {"config": model.config.as_dict(), "state_dict": model.state_dict(), "covariance_scale": _scale(covariance_scale), "extra": extra or {}}
     if factor_inflation is not None:
         blob["factor_inflation"] = [float(x) for x in factor_inflation]
     _atomic_save(blob, Path(path))
@@ -28,12 +32,19 @@ def _atomic_save(blob: dict, path: Path) -> None:
     tmp.replace(path)
 
 
-def set_calibration(path: Path | str, covariance_scale: float, factor_inflation: list[float]) -> None:
+def _scale(covariance_scale) -> float | list[float]:
+    values = [float(x) for x in np.atleast_1d(np.asarray(covariance_scale, dtype=np.float64))]
+    if len(values) not in (1, 6) or min(values) <= 0:
+        raise ValueError(f"covariance_scale must be one or 6 positive values, got {covariance_scale}")
+    return values[0] if len(values) == 1 else values
+
+
+def set_calibration(path: Path | str, covariance_scale: float | list[float], factor_inflation: list[float]) -> None:
     """Replace a model file's covariance scale and factor inflation (weights untouched)."""
     if len(factor_inflation) != 6 or min(factor_inflation) < 1.0:
         raise ValueError(f"factor_inflation must be 6 values >= 1, got {factor_inflation}")
     blob = torch.load(Path(path), map_location="cpu", weights_only=False)
-    blob["covariance_scale"] = float(covariance_scale)
+    blob["covariance_scale"] = _scale(covariance_scale)
     blob["factor_inflation"] = [float(x) for x in factor_inflation]
     _atomic_save(blob, Path(path))
 

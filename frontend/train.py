@@ -23,6 +23,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 
 from a2do_slam.config import DatasetConfig, TrainingConfig
 from a2do_slam.datasets import open_sequence
+from a2do_slam.errors import ConfigError
 from frontend.checkpoint import load_checkpoint
 from frontend.data import WindowDataset, prepare_sequence
 from frontend.losses import A2doLoss, LossWeights
@@ -40,7 +41,7 @@ class TrainModule(nn.Module):
         self.loss = loss
 
     def forward(self, batch: dict, forced_keep=None) -> tuple[dict, dict]:
-        out = self.model(batch["vertex"], batch["normal"], batch["rgb"], batch["imu"], batch["present"], forced_keep, batch["rot_prior"])
+        out = self.model(batch["vertex"], batch["normal"], batch["rgb"], batch["imu"], batch["present"], forced_keep, batch["rot_prior"], batch.get("lidar_prior"))
         return out, self.loss(out, batch["motion"])
 
 
@@ -75,15 +76,15 @@ def _to(batch: dict, device) -> dict:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
-def validate(module: TrainModule, loader, device, scale: float | None = None) -> tuple[float, dict]:
-    """On held-out windows: the covariance scale s making mean(err^2 / (s sigma^2)) = 1, the
+def validate(module: TrainModule, loader, device, scale: list[float] | None = None, fit: str = "coverage") -> tuple[list[float], dict]:
+    """On held-out windows: the covariance scale per DoF (see fit_covariance_scale), the
     coverage of the translation errors at 1 and 2 sigma after scaling, the mean squared errors
     of the per-step (local) and window-composed (global) translation and rotation, and the
     factor inflation per DoF: mean over windows of (sum of the steps' errors)^2 / (sum of their
     scaled variances), at least 1. Errors that persist from step to step (a speed the network
     keeps getting wrong) add up over a window faster than independent ones; the smoother treats
     each step's factor as independent, so its covariance is inflated by this much. A given
-    `scale` is used instead of the fitted one."""
+    `scale` (6 values, or one for all) is used instead of the fitted one."""
     module.eval()
     ratios, trans_err, trans_sigma, window_err2, window_var = [], [], [], [], []
     sums, windows = {"val_local_t": 0.0, "val_global_t": 0.0, "val_global_r": 0.0}, 0
@@ -102,15 +103,46 @@ def validate(module: TrainModule, loader, device, scale: float | None = None) ->
             trans_sigma.append(var[..., 3:].reshape(-1, 3).sqrt().cpu())
             window_err2.append(((out["pose"] - batch["motion"]).sum(dim=1) ** 2).cpu())  # (B, 6) summed over the T steps
             window_var.append(var.sum(dim=1).cpu())  # (B, 6)
-    r = torch.cat(ratios)
-    scale = float(r.mean()) if scale is None else float(scale)
-    e, s = torch.cat(trans_err), torch.cat(trans_sigma) * np.sqrt(scale)
-    inflation = (torch.cat(window_err2) / (scale * torch.cat(window_var))).mean(dim=0).clamp(min=1.0)
+    r = torch.cat(ratios)  # (N, 6)
+    scale_t = fit_covariance_scale(r, fit) if scale is None else torch.as_tensor(scale, dtype=r.dtype).expand(6).clone()
+    e, s = torch.cat(trans_err), torch.cat(trans_sigma) * scale_t[3:].sqrt()
+    inflation = (torch.cat(window_err2) / (scale_t * torch.cat(window_var))).mean(dim=0).clamp(min=1.0)
+    scale = [float(x) for x in scale_t]
     metrics = {k: v / max(windows, 1) for k, v in sums.items()}
     return scale, {
         "coverage_1sigma": float((e <= s).float().mean()), "coverage_2sigma": float((e <= 2 * s).float().mean()),
         "factor_inflation": [float(x) for x in inflation], **metrics,
     }
+
+
+def init_weights(model: A2do, init_model: A2do) -> None:
+    """Fine-tuning: start from another model's weights. A model with the translation prior may
+    start from one without it: its prior projection and correction head start at zero, so it
+    starts with the prior's translation where the LiDAR is kept, the old model's elsewhere."""
+    missing, unexpected = model.load_state_dict(init_model.state_dict(), strict=False)
+    added = model.config.uses_translation_prior and not init_model.config.uses_translation_prior
+    prior_keys = ("prior_proj.", "prior_correction_head.")
+    missing = [k for k in missing if not (added and k.startswith(prior_keys))]
+    unexpected = [k for k in unexpected if not k.startswith(prior_keys)]  # a model without the prior ignores them
+    if missing or unexpected:
+        raise ConfigError(f"the init checkpoint does not fit this model: missing {missing}, unexpected {unexpected}")
+    log.info("fine-tuning from a %s %s model%s", init_model.config.size, init_model.config.variant, " (translation prior added)" if added else "")
+
+
+COVERAGE_1SIGMA = 0.6827  # of a Gaussian
+
+
+def fit_covariance_scale(ratios: torch.Tensor, fit: str) -> torch.Tensor:
+    """(6,) scale per DoF from ratios (N, 6) of err^2 / sigma^2. "mean": mean of the ratios (so
+    mean(err^2 / (s sigma^2)) = 1, as TLIO scales its covariance). "coverage": the square of the
+    68.27th percentile of |err| / sigma, so that as many errors fall inside 1 sigma as a Gaussian's
+    would; with heavy-tailed errors (most steps very good, a few off) the mean is set by the few
+    and leaves nearly every error inside 1 sigma."""
+    if fit == "mean":
+        return ratios.mean(dim=0)
+    if fit == "coverage":
+        return torch.quantile(ratios.double().sqrt(), COVERAGE_1SIGMA, dim=0).to(ratios.dtype).clamp(min=1e-12) ** 2
+    raise ValueError(f"unknown covariance fit {fit!r} (mean or coverage)")
 
 
 def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, progress: bool = True) -> Path:
@@ -136,8 +168,7 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
         opt.load_state_dict(blob["extra"]["optimizer"])
         start_epoch, history = blob["extra"]["epoch"] + 1, blob["extra"]["history"]
     elif init is not None:
-        init_model, _ = load_checkpoint(init, device)
-        model.load_state_dict(init_model.state_dict())
+        init_weights(model, load_checkpoint(init, device)[0])
     train_set = WindowDataset(_prepared(cfg.train_sequences, mcfg, cfg.cache_dir), cfg.window, cfg.stride)
     sampler = DistributedSampler(train_set, world, rank, shuffle=True, seed=cfg.seed) if world > 1 else None
     loader = DataLoader(train_set, batch_size=cfg.batch_size, shuffle=sampler is None, sampler=sampler, num_workers=cfg.num_workers, drop_last=False)
@@ -179,7 +210,7 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
                 break
         if bar is not None:
             bar.close()
-        scale, validation = validate(module, val_loader, device)
+        scale, validation = validate(module, val_loader, device, fit=cfg.covariance_fit)
         record = {"epoch": epoch, "warmup": warmup, "tau": model.config.gumbel_tau, **{k: v / max(steps, 1) for k, v in sums.items()}, "covariance_scale": scale, **validation}
         history.append(record)
         if rank == 0:
@@ -203,7 +234,7 @@ def _save(path: Path, model, loss_fn, opt, scale, epoch, history, cfg) -> None:
     (path.parent / "history.json").write_text(json.dumps(history, indent=1) + "\n")
 
 
-def calibrate(model_path: Path, cfg: TrainingConfig, refit_scale: bool = False) -> tuple[float, list[float]]:
+def calibrate(model_path: Path, cfg: TrainingConfig, refit_scale: bool = False) -> tuple[list[float], list[float]]:
     """Fit a model's factor inflation on cfg's validation sequences (as training does after each
     epoch), relative to its covariance scale (or, with refit_scale, to a refitted one), and write
     both into the model file."""
@@ -212,6 +243,6 @@ def calibrate(model_path: Path, cfg: TrainingConfig, refit_scale: bool = False) 
     device = torch.device(cfg.device)
     model, blob = load_checkpoint(model_path, device)
     module = TrainModule(model, A2doLoss().to(device))
-    scale, validation = validate(module, _validation_loader(cfg, model.config), device, None if refit_scale else blob.get("covariance_scale", 1.0))
+    scale, validation = validate(module, _validation_loader(cfg, model.config), device, None if refit_scale else blob.get("covariance_scale", 1.0), cfg.covariance_fit)
     set_calibration(model_path, scale, validation["factor_inflation"])
     return scale, validation["factor_inflation"]

@@ -49,7 +49,7 @@ def test_tiny_run_trains_checkpoints_and_resumes(drives, tmp_path):
     val = [h["val_global_t"] for h in history]
     assert best.name == "best.pt" and load_checkpoint(best)[1]["extra"]["epoch"] == val.index(min(val))
     assert history[-1]["pose"] < history[0]["pose"]  # the loss goes down
-    assert blob["covariance_scale"] > 0 and "coverage_1sigma" in history[-1]
+    assert len(blob["covariance_scale"]) == 6 and min(blob["covariance_scale"]) > 0 and "coverage_1sigma" in history[-1]
     assert blob["factor_inflation"] == history[-1]["factor_inflation"] and len(blob["factor_inflation"]) == 6
     assert min(blob["factor_inflation"]) >= 1.0
     assert model.config.lidar_hw == (16, 64)
@@ -69,6 +69,20 @@ def test_fine_tuning_starts_from_the_checkpoint(drives, tmp_path):
     for (name, a), (_, b) in zip(start.state_dict().items(), tuned.state_dict().items()):
         if a.dtype.is_floating_point and "running" not in name:
             assert torch.equal(a, b), name
+
+
+def test_with_the_translation_prior_training_caches_the_priors_and_starts_far_better(drives, tmp_path):
+    """One epoch of the tiny model with the LiDAR prior against one without: the priors are
+    cached beside the frames, and the validation translation error is a fraction of the other's."""
+    with_prior = tiny_config(drives, tmp_path / "prior", epochs=1, warmup_epochs=0, model_overrides={**TINY, "translation_prior": True})
+    without = tiny_config(drives, tmp_path / "plain", epochs=1, warmup_epochs=0)
+    err = {}
+    for name, cfg in (("prior", with_prior), ("plain", without)):
+        train(cfg, progress=False)
+        err[name] = json.loads((tmp_path / name / "run" / "history.json").read_text())[-1]["val_local_t"]
+    assert len(list((tmp_path / "prior" / "cache").glob("*-prior-*.pt"))) == 2  # a training and a validation drive
+    assert not list((tmp_path / "plain" / "cache").glob("*-prior-*.pt"))
+    assert err["prior"] < 0.2 * err["plain"], err
 
 
 def test_two_processes_with_gloo(drives, tmp_path):
@@ -102,8 +116,14 @@ def test_the_shipped_model_is_small_and_loaded_by_default():
     assert "optimizer" not in extra and len(extra["history"]) == extra["epoch"] + 1 <= extra["training_config"]["epochs"]
     val = [h["val_global_t"] for h in extra["history"]]
     assert val[-1] == min(val)
-    assert c.rotation_prior and c.rotation_correction is False and extra["export_overrides"] == {"rotation_correction": False}
-    assert odometry.covariance_scale == blob["covariance_scale"] > 0
+    # The gyro's rotation and the LiDAR's translation as they are; the network gives the sigmas
+    # and the translation where the LiDAR is dropped.
+    assert c.rotation_prior and c.rotation_correction is False
+    assert c.uses_translation_prior and c.translation_correction is False
+    assert extra["export_overrides"] == {"rotation_correction": False, "translation_correction": False}
+    assert odometry.lidar_prior is not None
+    np.testing.assert_array_equal(odometry.covariance_scale, blob["covariance_scale"])
+    assert odometry.covariance_scale.min() > 0
     assert odometry.context_steps == blob["extra"]["training_config"]["window"] - 1
 
 
@@ -122,7 +142,7 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
         c = model.config
         assert (c.variant, c.ablation) == (variant, ablation or "full"), path.name
         assert blob["extra"]["training_config"]["variant"] == variant, path.name
-        assert "optimizer" not in blob["extra"] and blob["covariance_scale"] > 0, path.name
+        assert "optimizer" not in blob["extra"] and np.min(blob["covariance_scale"]) > 0, path.name
         val = [h["val_global_t"] for h in blob["extra"]["history"]]
         assert val[-1] == min(val), path.name
 
@@ -141,6 +161,7 @@ def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_
     export_checkpoint(train(cfg, progress=False), path)
     model, blob = load_checkpoint(path)
     scale = blob["covariance_scale"]
+    scale_t = torch.tensor(scale)
     windows = WindowDataset(_prepared(cfg.val_sequences, model.config, cfg.cache_dir), cfg.window, cfg.window)
     ratios = []
     with torch.no_grad():
@@ -148,7 +169,7 @@ def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_
             w = {k: v[None] for k, v in windows[i].items()}
             out = model(w["vertex"], w["normal"], w["rgb"], w["imu"], w["present"], None, w["rot_prior"])
             err = (out["pose"][0] - w["motion"][0]).sum(0)
-            ratios.append((err**2 / (scale * torch.exp(out["logvar"][0]).sum(0))).double().numpy())
+            ratios.append((err**2 / (scale_t * torch.exp(out["logvar"][0]).sum(0))).double().numpy())
     expected = np.maximum(np.mean(ratios, axis=0), 1.0)
     set_calibration(path, scale, [1.0] * 6)
     got_scale, inflation = calibrate(path, cfg)
@@ -158,6 +179,7 @@ def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_
     set_calibration(path, 7.0, [1.0] * 6)  # refit: the scale training fitted, from the same weights and drives
     refit_scale, _ = calibrate(path, cfg, refit_scale=True)
     assert refit_scale == pytest.approx(scale, rel=1e-5)
+    assert calibrate(path, cfg.model_copy(update={"covariance_fit": "mean"}), refit_scale=True)[0] != pytest.approx(scale, rel=1e-3)
     set_calibration(path, scale, [1.0, 1.0, 1.0, 4.0, 2.0, 1.0])
     with pytest.raises(ValueError, match="6 values >= 1"):
         set_calibration(path, scale, [0.5] * 6)
@@ -185,3 +207,21 @@ def test_the_run_uses_the_shipped_inflation_only_when_asked(drives):
     (on,) = build_sources(seq, load_config(None, ["run.mode=learned", "run.learned_factor_inflation=true"]))
     np.testing.assert_array_equal(off.factor_inflation, np.ones(6))
     np.testing.assert_allclose(on.factor_inflation, inflation)
+
+
+def test_the_coverage_fit_puts_68_percent_inside_one_sigma_where_the_mean_fit_does_not():
+    """Per DoF. Gaussian errors of twice the predicted sigma: both fits give a scale of 4.
+    Heavy tails (95 % of errors at sigma 1, 5 % at sigma 20): the mean fit, set by the few,
+    leaves nearly every error inside 1 sigma; the coverage fit 68 %."""
+    from frontend.train import fit_covariance_scale
+
+    g = torch.Generator().manual_seed(0)
+    err = torch.randn(20000, 6, generator=g) * 2.0
+    for fit in ("mean", "coverage"):
+        torch.testing.assert_close(fit_covariance_scale(err**2, fit), torch.full((6,), 4.0), rtol=0.05, atol=0.0)
+    heavy = torch.randn(20000, 6, generator=g) * torch.where(torch.rand(20000, 1, generator=g) < 0.05, 20.0, 1.0)
+    for fit, low, high in (("mean", 0.95, 1.0), ("coverage", 0.67, 0.70)):
+        inside = (heavy.abs() <= fit_covariance_scale(heavy**2, fit).sqrt()).float().mean(dim=0)
+        assert torch.all((inside >= low) & (inside <= high)), (fit, inside)
+    with pytest.raises(ValueError, match="unknown covariance fit"):
+        fit_covariance_scale(err**2, "median")
