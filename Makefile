@@ -19,29 +19,38 @@ test: $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/a2do-slam demo
 
-# The shipped model: render the training and validation drives, train the compact LVIO, export it.
+# Exported models take the gyro's rotation and the LiDAR's translation without the network's
+# corrections (which measured worse; see the README), so their covariance scale is refitted.
+PRIORS_AS_THEY_ARE = --set rotation_correction=false --set translation_correction=false
+
+# The shipped model: render the training and validation drives, train the compact LVIO (stage 1),
+# fine-tune it with the LiDAR translation prior (stage 2), export and calibrate it.
 model: $(STAMP)
 	$(VENV)/bin/a2do-slam simulate --suite training --frames 150 --seed 0 --camera-scale 0.5 --out data/sim/training
 	$(VENV)/bin/a2do-slam simulate --suite validation --frames 100 --seed 500 --camera-scale 0.5 --out data/sim/validation
 	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio.yaml
-	$(VENV)/bin/a2do-slam export runs/train/compact_lvio/best.pt frontend/models/a2do_compact_lvio.pt --set rotation_correction=false
-	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt --config configs/train_compact_lvio.yaml
+	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_prior.yaml --init runs/train/compact_lvio/best.pt
+	$(VENV)/bin/a2do-slam export runs/train/compact_lvio_prior/best.pt frontend/models/a2do_compact_lvio.pt $(PRIORS_AS_THEY_ARE)
+	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt --config configs/train_compact_lvio_prior.yaml --refit-scale
 
-# The VIO, LIO and ablation models (Table I and III): each fine-tuned from the shipped LVIO for
-# 3 epochs on the same drives (`make model` first), stored in float16, then calibrated.
-FINETUNE = --init frontend/models/a2do_compact_lvio.pt
-ABLATION_SCHEDULE = --set training.epochs=3 --set training.warmup_epochs=0 --set training.lr=3e-4 --set training.tau_start=0.5
+# The VIO, LIO and ablation models (Table I and III): each fine-tuned for 3 epochs on the same
+# drives (`make model` first), stored in float16, then calibrated. The VIO, which has no LiDAR
+# prior, starts from the stage-1 LVIO; the others from the shipped LVIO, prior included.
+INIT_vio = runs/train/compact_lvio/best.pt
+INIT_lio = frontend/models/a2do_compact_lvio.pt
+ABLATION_SCHEDULE = --set training.epochs=3 --set training.warmup_epochs=0
 variants: $(STAMP)
 	for v in vio lio; do \
-	  $(VENV)/bin/a2do-slam train --config configs/train_compact_$$v.yaml $(FINETUNE) && \
-	  $(VENV)/bin/a2do-slam export runs/train/compact_$$v/best.pt frontend/models/a2do_compact_$$v.pt --set rotation_correction=false --half && \
-	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_$$v.pt --config configs/train_compact_$$v.yaml || exit 1; \
+	  init=$(INIT_vio); [ $$v = lio ] && init=$(INIT_lio); \
+	  $(VENV)/bin/a2do-slam train --config configs/train_compact_$$v.yaml --init $$init && \
+	  $(VENV)/bin/a2do-slam export runs/train/compact_$$v/best.pt frontend/models/a2do_compact_$$v.pt $(PRIORS_AS_THEY_ARE) --half && \
+	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_$$v.pt --config configs/train_compact_$$v.yaml --refit-scale || exit 1; \
 	done
 	for a in base tf sf; do \
-	  $(VENV)/bin/a2do-slam train --config configs/train_compact_lvio.yaml $(FINETUNE) $(ABLATION_SCHEDULE) \
+	  $(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_prior.yaml --init $(INIT_lio) $(ABLATION_SCHEDULE) \
 	    --set training.ablation=$$a --set training.out_dir=runs/train/compact_lvio_$$a && \
-	  $(VENV)/bin/a2do-slam export runs/train/compact_lvio_$$a/best.pt frontend/models/a2do_compact_lvio_$$a.pt --set rotation_correction=false --half && \
-	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio_$$a.pt --config configs/train_compact_lvio.yaml || exit 1; \
+	  $(VENV)/bin/a2do-slam export runs/train/compact_lvio_$$a/best.pt frontend/models/a2do_compact_lvio_$$a.pt $(PRIORS_AS_THEY_ARE) --half && \
+	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio_$$a.pt --config configs/train_compact_lvio_prior.yaml --refit-scale || exit 1; \
 	done
 
 clean:

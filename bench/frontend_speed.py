@@ -1,6 +1,7 @@
 """Frontend speed: the streaming step (projection, RGB resize, IMU resampling, network) per
 frame at the compact size and the paper size, on simulated frames (64 x 1024 LiDAR, 1241 x 376
-camera). Prints JSON.
+camera), and the compact size with the LiDAR translation prior (the shipped model's: its
+alignment runs in the step too). Prints JSON.
 
     .venv/bin/python -m bench.frontend_speed [--frames 30] [--device cpu]
 """
@@ -52,10 +53,11 @@ def main() -> None:
     args = parser.parse_args()
     frames = frames_from_sim(args.frames)
     out = {"bench": "frontend_speed", "device": args.device, "torch_threads": torch.get_num_threads()}
-    for name, cfg in (("compact", A2doConfig.compact()), ("paper", A2doConfig.paper())):
+    configs = (("compact", A2doConfig.compact()), ("compact_with_lidar_prior", A2doConfig.compact(translation_prior=True)), ("paper", A2doConfig.paper()))
+    for name, cfg in configs:
         model = A2do(cfg)
         odo = A2doOdometry(model, device=args.device)
-        out[name] = {"lidar_hw": cfg.lidar_hw, "rgb_hw": cfg.rgb_hw, "parameters": sum(p.numel() for p in model.parameters()), **time_steps(odo, frames if name == "compact" else frames[:8])}
+        out[name] = {"lidar_hw": cfg.lidar_hw, "rgb_hw": cfg.rgb_hw, "parameters": sum(p.numel() for p in model.parameters()), **time_steps(odo, frames if name != "paper" else frames[:8])}
     out["goal"] = {"compact_hz": 20, "paper_fps_reported_rtx3060ti": [40, 50]}
     print(json.dumps(out, indent=2))
 

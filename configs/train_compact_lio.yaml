@@ -1,4 +1,5 @@
-# The compact LIO model, fine-tuned from the shipped LVIO (`make variants`; see the README).
+# The compact LIO model with the LiDAR translation prior, fine-tuned from the shipped LVIO
+# (`make variants`; see the README).
 training:
   train_sequences:
     - data/sim/training/Town01_static_clear_noon
@@ -55,4 +56,6 @@ training:
   warmup_epochs: 0
   lr: 3.0e-4
   tau_start: 0.5
+  model_overrides:
+    translation_prior: true
   seed: 0

@@ -1,4 +1,5 @@
-# The shipped compact LVIO model: `make model` renders the drives and trains it (see the README).
+# The compact LVIO, stage 1 (no translation prior): `make model` renders the drives, trains this,
+# then fine-tunes it with the prior (configs/train_compact_lvio_prior.yaml; see the README).
 training:
   train_sequences:
     - data/sim/training/Town01_static_clear_noon

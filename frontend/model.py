@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from frontend.lidar_prior import PRIOR_FEATURES, prior_features
+from frontend.lidar_prior import INLIER_SHARE, PRIOR_FEATURES, prior_features
 
 MODALITIES = ("lidar", "visual", "imu")
 
@@ -369,7 +369,7 @@ class A2do(nn.Module):
         if c.uses_translation_prior:
             # Where the LiDAR is kept (and was there in both frames) and the alignment found
             # matching points: the prior plus a correction; elsewhere the translation head's own.
-            kept = keep[:, :1] * (lidar_prior[:, 3:4] > 0).to(keep.dtype)
+            kept = keep[:, :1] * (lidar_prior[:, INLIER_SHARE : INLIER_SHARE + 1] > 0).to(keep.dtype)
             corrected = lidar_prior[:, :3] + self.prior_correction_head(h) if c.translation_correction else lidar_prior[:, :3]
             pose = torch.cat([pose[:, :3], kept * corrected + (1.0 - kept) * pose[:, 3:]], dim=1)
         return {

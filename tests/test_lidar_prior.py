@@ -14,7 +14,7 @@ from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
 from frontend.data import true_relative_motions
 from frontend.imu_prior import sequence_rotation_priors
-from frontend.lidar_prior import LidarPriorConfig, QUALITY_NAMES, prior_projection, sequence_lidar_priors, surface_mask, translation_prior
+from frontend.lidar_prior import INLIER_SHARE, LidarPriorConfig, QUALITY_NAMES, prior_projection, sequence_lidar_priors, surface_mask, translation_prior
 from frontend.model import A2do, A2doConfig
 from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
 
@@ -38,7 +38,7 @@ def test_the_prior_recovers_the_translation_of_real_kitti_scans(kitti07, oxts07,
     errors_m = np.linalg.norm(priors[1:, :3] - truth, axis=1)
     assert errors_m.max() < 0.02, errors_m
     assert np.linalg.norm(truth, axis=1).min() > 0.08  # the motion is not trivially small
-    inlier_share = priors[1:, 3 + QUALITY_NAMES.index("inlier_share")]
+    inlier_share = priors[1:, INLIER_SHARE]
     assert (inlier_share > 0.3).all(), inlier_share
 
 
@@ -97,7 +97,7 @@ def _inputs(cfg: A2doConfig, B=2, T=3):
     h, w = cfg.rgb_hw
     lidar_prior = torch.zeros(B, T, 3 + len(QUALITY_NAMES))
     lidar_prior[..., 0] = 1.25  # metres forward
-    lidar_prior[..., 3] = 0.8
+    lidar_prior[..., INLIER_SHARE] = 0.8
     return dict(
         vertex=torch.randn(B, T, 6, H, W, generator=g), normal=torch.randn(B, T, 6, H, W, generator=g),
         rgb=torch.randn(B, T, 6, h, w, generator=g), imu=torch.randn(B, T, 2, cfg.imu_samples, 6, generator=g),
@@ -120,7 +120,7 @@ def test_the_translation_is_a_correction_to_the_prior_and_goes_with_the_lidar():
     assert torch.all(out["pose"][:, 1, 3:] == 0) and torch.all(out["pose"][:, 0, 3] == 1.25)
     # A failed alignment (no point matched: zero inlier share) counts as no prior.
     x["present"][:, 1, 0] = 1.0
-    x["lidar_prior"][:, 2, 3] = 0.0
+    x["lidar_prior"][:, 2, INLIER_SHARE] = 0.0
     out = model(**x)
     assert torch.all(out["pose"][:, 2, 3:] == 0) and torch.all(out["pose"][:, 1, 3] == 1.25)
     # A VIO model has no prior to use.
