@@ -21,6 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from a2do_slam import geometry
 from a2do_slam.types import LidarModel, Sequence
 from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
 
@@ -80,23 +81,22 @@ def translation_prior(
     proj = proj or ProjectionConfig(height=H, width=W)
     if (proj.height, proj.width) != (H, W):
         raise ValueError(f"vertex images are {H}x{W} but the projection is {proj.height}x{proj.width}")
-    dtype = torch.float32
-    a_all = vertex_prev.to(dtype).flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) previous points
-    n_all = normal_prev.to(dtype).flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) their normals
-    p = vertex_curr.to(dtype).flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) current points
+    a_all = vertex_prev.float().flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) previous points
+    n_all = normal_prev.float().flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) their normals
+    p = vertex_curr.float().flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) current points
     smooth_prev = surface_mask(vertex_prev, cfg)  # (B, H, W)
     # A previous point counts where it and the four neighbours its normal came from lie on surfaces.
     around = smooth_prev & torch.roll(smooth_prev, 1, 2) & torch.roll(smooth_prev, -1, 2)
     around = around & F.pad(around[:, 1:], (0, 0, 0, 1)) & F.pad(around[:, :-1], (0, 0, 1, 0))
     has_prev = around.flatten(1) & (n_all.abs().sum(-1) > 0.5)  # (B, HW)
-    table = torch.cat([a_all, n_all, has_prev[..., None].to(dtype)], dim=-1)  # (B, HW, 7) what a pixel gives
+    table = torch.cat([a_all, n_all, has_prev[..., None].float()], dim=-1)  # (B, HW, 7) what a pixel gives
     has_curr = surface_mask(vertex_curr, cfg).flatten(1)  # (B, HW)
     used = has_curr.any(0)  # pixels no scan of the batch has are left out (all empty ones when B = 1)
     p, has_curr = p[:, used], has_curr[:, used]  # (B, P, 3), (B, P)
-    rp = p @ R_prev_curr.to(dtype).transpose(1, 2)  # (B, P, 3) rotated into the previous frame
-    t = torch.zeros(B, 3, dtype=dtype, device=p.device) if t_start is None else t_start.to(dtype).clone()
+    rp = p @ R_prev_curr.float().transpose(1, 2)  # (B, P, 3) rotated into the previous frame
+    t = torch.zeros(B, 3, device=p.device) if t_start is None else t_start.float().clone()
     t0 = t.clone()
-    eye = torch.eye(3, dtype=dtype, device=p.device)
+    eye = torch.eye(3, device=p.device)
 
     def associate(t: torch.Tensor, gate: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Weights (B, P) of the pairs inside the gate, their residuals and normals."""
@@ -107,7 +107,7 @@ def translation_prior(
         d = q - a
         ok = has_curr & inside & (g[..., 6] > 0) & ((d * d).sum(-1) < cfg.max_point_distance_m**2)
         r = (n * d).sum(-1)  # (B, P) point-to-plane residual
-        return (ok & (r.abs() < gate)).to(dtype), r, n
+        return (ok & (r.abs() < gate)).float(), r, n
 
     for gate in np.geomspace(cfg.gate_start_m, cfg.gate_end_m, cfg.iterations):
         w, r, n = associate(t, gate)
@@ -118,10 +118,10 @@ def translation_prior(
     # Quality at the solution, with the last gate.
     w, r, n = associate(t, cfg.gate_end_m)
     count = w.sum(-1).clamp(min=1.0)
-    valid = has_curr.to(dtype).sum(-1).clamp(min=1.0)  # (B,) surface points of the current scan
+    valid = has_curr.float().sum(-1).clamp(min=1.0)  # (B,) surface points of the current scan
     info = torch.einsum("bp,bpi,bpi->bi", w, n, n)  # (B, 3) information along x, y, z
     quality = torch.stack([w.sum(-1) / valid, ((w * r**2).sum(-1) / count).sqrt(), *torch.log1p(info).unbind(-1), valid / (H * W)], dim=-1)
-    return t.float(), quality.float()
+    return t, quality
 
 
 def prior_projection(lidar: LidarModel | None, columns: int = 1024) -> ProjectionConfig:
@@ -160,8 +160,6 @@ class LidarTranslationPrior:
         self._prev, self._t_prev = None, torch.zeros(1, 3)
 
     def step(self, points: np.ndarray | None, rotvec_prev_curr: np.ndarray) -> np.ndarray:
-        from a2do_slam import geometry
-
         current = scan_images(points, self.proj)
         prev, self._prev = self._prev, current
         if prev is None or current is None:
