@@ -20,8 +20,11 @@ demo: $(STAMP)
 	$(VENV)/bin/a2do-slam demo
 
 # Exported models take the gyro's rotation and the LiDAR's translation without the network's
-# corrections (which measured worse; see the README), so their covariance scale is refitted.
+# corrections (which measured worse; see the README), so their covariance scale is refitted;
+# models with the LiDAR prior also get its sigma, fitted on the training drives (the prior's own
+# errors, frontend.prior_sigma).
 PRIORS_AS_THEY_ARE = --set rotation_correction=false --set translation_correction=false
+PRIOR_SIGMA = --refit-scale --fit-prior-sigma
 
 # The shipped model: render the training and validation drives, train the compact LVIO (stage 1),
 # fine-tune it with the LiDAR translation prior (stage 2), export and calibrate it.
@@ -31,7 +34,7 @@ model: $(STAMP)
 	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio.yaml
 	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_prior.yaml --init runs/train/compact_lvio/best.pt
 	$(VENV)/bin/a2do-slam export runs/train/compact_lvio_prior/best.pt frontend/models/a2do_compact_lvio.pt $(PRIORS_AS_THEY_ARE)
-	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt --config configs/train_compact_lvio_prior.yaml --refit-scale
+	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt --config configs/train_compact_lvio_prior.yaml $(PRIOR_SIGMA)
 
 # The VIO, LIO and ablation models (Table I and III): each fine-tuned for 3 epochs on the same
 # drives (`make model` first), stored in float16, then calibrated. The VIO, which has no LiDAR
@@ -41,16 +44,16 @@ INIT_lio = frontend/models/a2do_compact_lvio.pt
 ABLATION_SCHEDULE = --set training.epochs=3 --set training.warmup_epochs=0
 variants: $(STAMP)
 	for v in vio lio; do \
-	  init=$(INIT_vio); [ $$v = lio ] && init=$(INIT_lio); \
+	  init=$(INIT_vio); fit=--refit-scale; [ $$v = lio ] && init=$(INIT_lio) && fit="$(PRIOR_SIGMA)"; \
 	  $(VENV)/bin/a2do-slam train --config configs/train_compact_$$v.yaml --init $$init && \
 	  $(VENV)/bin/a2do-slam export runs/train/compact_$$v/best.pt frontend/models/a2do_compact_$$v.pt $(PRIORS_AS_THEY_ARE) --half && \
-	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_$$v.pt --config configs/train_compact_$$v.yaml --refit-scale || exit 1; \
+	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_$$v.pt --config configs/train_compact_$$v.yaml $$fit || exit 1; \
 	done
 	for a in base tf sf; do \
 	  $(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_prior.yaml --init $(INIT_lio) $(ABLATION_SCHEDULE) \
 	    --set training.ablation=$$a --set training.out_dir=runs/train/compact_lvio_$$a && \
 	  $(VENV)/bin/a2do-slam export runs/train/compact_lvio_$$a/best.pt frontend/models/a2do_compact_lvio_$$a.pt $(PRIORS_AS_THEY_ARE) --half && \
-	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio_$$a.pt --config configs/train_compact_lvio_prior.yaml --refit-scale || exit 1; \
+	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio_$$a.pt --config configs/train_compact_lvio_prior.yaml $(PRIOR_SIGMA) || exit 1; \
 	done
 
 clean:

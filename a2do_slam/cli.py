@@ -259,6 +259,9 @@ def calibrate(
     config: Path = typer.Option(..., "--config", help="YAML with a `training:` section: its val_sequences are used."),
     set_: list[str] = typer.Option([], "--set", help="key=value override, repeatable."),
     refit_scale: bool = typer.Option(False, "--refit-scale", help="Also refit the per-step covariance scale."),
+    fit_prior_sigma: bool = typer.Option(
+        False, "--fit-prior-sigma", help="First fit the LiDAR prior's sigma on the training sequences (models that take the prior as it is).",
+    ),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
     """Fit a model's factor inflation (the smoother's covariance over the per-step one) on validation sequences."""
@@ -276,7 +279,7 @@ def calibrate(
     from frontend.train import calibrate as fit
 
     try:
-        scale, inflation = fit(model, resolved.training, refit_scale)
+        scale, inflation = fit(model, resolved.training, refit_scale, fit_prior_sigma)
     except (A2doError, ValueError) as err:
         _fail(str(err))
     typer.echo(f"{model}: covariance scale " + " ".join(f"{x:.3g}" for x in scale) + ", factor inflation " + " ".join(f"{x:.3g}" for x in inflation) + " (rotation, translation)")

@@ -49,6 +49,20 @@ def set_calibration(path: Path | str, covariance_scale: float | list[float], fac
     _atomic_save(blob, Path(path))
 
 
+def set_prior_sigma(path: Path | str, weight: torch.Tensor, bias: torch.Tensor) -> None:
+    """Give a model file the prior's sigma (frontend.prior_sigma): weight (3, SIGMA_FEATURES) and
+    bias (3,) of log sigma per axis, kept in float32 in a float16 file too (they multiply squared
+    log features of up to about 100)."""
+    blob = torch.load(Path(path), map_location="cpu", weights_only=False)
+    config = dict(blob["config"], prior_sigma=True)
+    if not A2doConfig.from_dict(config).uses_translation_prior:
+        raise ValueError(f"{path}: the model has no LiDAR translation prior to give a sigma")
+    blob["config"] = config
+    blob["state_dict"]["prior_sigma_head.weight"] = weight.detach().float().cpu().clone()
+    blob["state_dict"]["prior_sigma_head.bias"] = bias.detach().float().cpu().clone()
+    _atomic_save(blob, Path(path))
+
+
 def load_checkpoint(path: Path | str, device: str | torch.device = "cpu") -> tuple[A2do, dict]:
     blob = torch.load(Path(path), map_location=device, weights_only=False)
     model = A2do(A2doConfig.from_dict(blob["config"])).to(device)

@@ -24,7 +24,7 @@ from frontend.projection import ProjectionConfig, frame_inputs
 log = logging.getLogger(__name__)
 
 
-def _cache_key(seq: Sequence, source: str, cfg: A2doConfig, prior: bool = False) -> str:
+def _cache_key(seq: Sequence, source: str, cfg: A2doConfig | None, prior: bool = False) -> str:
     if prior:  # the LiDAR prior depends on the scans and the solver's settings only
         text = json.dumps({"source": source, "frames": len(seq), "prior": asdict(LidarPriorConfig()), "v": 1}, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:16]
@@ -54,10 +54,17 @@ def prepare_sequence(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Pat
     rot_prior = sequence_rotation_priors(seq)
     data["rot_prior"] = torch.from_numpy(rot_prior)
     if cfg.uses_translation_prior:
-        data["lidar_prior"] = _cached(cache_dir, f"{seq.name}-prior-{_cache_key(seq, source, cfg, prior=True)}.pt", lambda: {
-            "lidar_prior": torch.from_numpy(sequence_lidar_priors(seq, rot_prior))
-        })["lidar_prior"]
+        data["lidar_prior"] = lidar_priors(seq, source, cache_dir, rot_prior)
     return data
+
+
+def lidar_priors(seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None = None) -> torch.Tensor:
+    """(N, 9) the sequence's LiDAR priors (frontend.lidar_prior), cached apart from the frames."""
+    if rot_prior is None:
+        rot_prior = sequence_rotation_priors(seq)
+    return _cached(cache_dir, f"{seq.name}-prior-{_cache_key(seq, source, None, prior=True)}.pt", lambda: {
+        "lidar_prior": torch.from_numpy(sequence_lidar_priors(seq, rot_prior))
+    })["lidar_prior"]
 
 
 def _cached(cache_dir: Path | None, name: str, make) -> dict[str, torch.Tensor]:

@@ -24,6 +24,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from frontend.lidar_prior import INLIER_SHARE, PRIOR_FEATURES, prior_features
+from frontend.prior_sigma import SIGMA_FEATURES, sigma_features
 
 MODALITIES = ("lidar", "visual", "imu")
 
@@ -65,6 +66,13 @@ class A2doConfig:
     # enter the LiDAR feature, so dropping the LiDAR drops them too. LiDAR variants only.
     translation_prior: bool = False
     translation_correction: bool = True  # off: the prior's translation as it is where the LiDAR is kept
+    # Where the prior is taken as it is, its sigma from the alignment's quality (frontend.prior_sigma,
+    # fitted by `a2do-slam calibrate --fit-prior-sigma`) instead of the network's.
+    prior_sigma: bool = False
+
+    def __post_init__(self):
+        if self.prior_sigma and self.translation_correction:
+            raise ValueError("prior_sigma describes the LiDAR prior's own errors: it needs translation_correction=false")
 
     @classmethod
     def paper(cls, **overrides) -> "A2doConfig":
@@ -286,6 +294,8 @@ class A2do(nn.Module):
             for layer in (self.prior_proj, self.prior_correction_head):
                 nn.init.zeros_(layer.weight)
                 nn.init.zeros_(layer.bias)
+            if c.prior_sigma:
+                self.prior_sigma_head = nn.Linear(SIGMA_FEATURES, 3)  # log sigma per axis
         self.temporal = TemporalFilter(D, c.decoder_hidden, c.hidden_tokens, c.filter_heads)
         self.spatial = SpatialFilter(D, len(MODALITIES), c.filter_heads)
         self.decoder = nn.LSTM(len(MODALITIES) * D, c.decoder_hidden, num_layers=c.decoder_layers, batch_first=True)
@@ -363,6 +373,7 @@ class A2do(nn.Module):
         out, state = self.decoder(x.reshape(B, 1, M * D), state)
         h = out[:, 0]
         pose = self.pose_head(h)  # (B, 6): rotation vector (rad), translation (m)
+        logvar = self.logvar_head(h).clamp(-16.0, 6.0)  # (B, 6), same order
         if c.rotation_prior:
             rotation = rot_prior + pose[:, :3] if c.rotation_correction else rot_prior
             pose = torch.cat([rotation, pose[:, 3:]], dim=1)
@@ -372,9 +383,13 @@ class A2do(nn.Module):
             kept = keep[:, :1] * (lidar_prior[:, INLIER_SHARE : INLIER_SHARE + 1] > 0).to(keep.dtype)
             corrected = lidar_prior[:, :3] + self.prior_correction_head(h) if c.translation_correction else lidar_prior[:, :3]
             pose = torch.cat([pose[:, :3], kept * corrected + (1.0 - kept) * pose[:, 3:]], dim=1)
+            if c.prior_sigma:  # the prior's sigma where it is taken
+                # (B, 3); the alignment's sigma along z on a flat road can be a tenth of a millimetre
+                prior_logvar = (2.0 * self.prior_sigma_head(sigma_features(lidar_prior))).clamp(-24.0, 6.0)
+                logvar = torch.cat([logvar[:, :3], kept * prior_logvar + (1.0 - kept) * logvar[:, 3:]], dim=1)
         return {
             "pose": pose,
-            "logvar": self.logvar_head(h).clamp(-16.0, 6.0),  # (B, 6), same order
+            "logvar": logvar,
             "keep": keep,
             "keep_prob": prob * available,
             "spatial_keep_ratio": keep_ratio,

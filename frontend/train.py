@@ -25,9 +25,10 @@ from a2do_slam.config import DatasetConfig, TrainingConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.errors import ConfigError
 from frontend.checkpoint import load_checkpoint
-from frontend.data import WindowDataset, prepare_sequence
+from frontend.data import WindowDataset, lidar_priors, prepare_sequence, true_relative_motions
 from frontend.losses import A2doLoss, LossWeights
 from frontend.model import MODALITIES, A2do, A2doConfig
+from frontend.prior_sigma import COVERAGE_1SIGMA, fit_prior_sigma
 
 log = logging.getLogger(__name__)
 
@@ -57,6 +58,19 @@ def _prepared(paths: list[str], mcfg: A2doConfig, cache_dir: str) -> list[dict]:
         seq = open_sequence(p, DatasetConfig())
         out.append(prepare_sequence(seq, str(Path(p).resolve()), mcfg, Path(cache_dir)))
     return out
+
+
+def _training_priors(cfg: TrainingConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """The LiDAR priors (N, 9) of every step of the training sequences and the true translations
+    (N, 3) of the same steps (cached priors are reused)."""
+    if not cfg.train_sequences:
+        raise ConfigError("training.train_sequences is empty: no steps to fit the prior's sigma on")
+    priors, true_t = [], []
+    for p in cfg.train_sequences:
+        seq = open_sequence(p, DatasetConfig())
+        priors.append(lidar_priors(seq, str(Path(p).resolve()), Path(cfg.cache_dir))[1:])  # row i: step i - 1 -> i
+        true_t.append(torch.from_numpy(true_relative_motions(seq))[:, 3:])
+    return torch.cat(priors), torch.cat(true_t)
 
 
 def _validation_loader(cfg: TrainingConfig, mcfg: A2doConfig) -> DataLoader:
@@ -123,13 +137,11 @@ def init_weights(model: A2do, init_model: A2do) -> None:
     added = model.config.uses_translation_prior and not init_model.config.uses_translation_prior
     prior_keys = ("prior_proj.", "prior_correction_head.")
     missing = [k for k in missing if not (added and k.startswith(prior_keys))]
-    unexpected = [k for k in unexpected if not k.startswith(prior_keys)]  # a model without the prior ignores them
+    # A model without the prior ignores its weights; the prior's sigma is refitted at calibration.
+    unexpected = [k for k in unexpected if not k.startswith((*prior_keys, "prior_sigma_head."))]
     if missing or unexpected:
         raise ConfigError(f"the init checkpoint does not fit this model: missing {missing}, unexpected {unexpected}")
     log.info("fine-tuning from a %s %s model%s", init_model.config.size, init_model.config.variant, " (translation prior added)" if added else "")
-
-
-COVERAGE_1SIGMA = 0.6827  # of a Gaussian
 
 
 def fit_covariance_scale(ratios: torch.Tensor, fit: str) -> torch.Tensor:
@@ -234,13 +246,22 @@ def _save(path: Path, model, loss_fn, opt, scale, epoch, history, cfg) -> None:
     (path.parent / "history.json").write_text(json.dumps(history, indent=1) + "\n")
 
 
-def calibrate(model_path: Path, cfg: TrainingConfig, refit_scale: bool = False) -> tuple[list[float], list[float]]:
+def calibrate(model_path: Path, cfg: TrainingConfig, refit_scale: bool = False, prior_sigma: bool = False) -> tuple[list[float], list[float]]:
     """Fit a model's factor inflation on cfg's validation sequences (as training does after each
     epoch), relative to its covariance scale (or, with refit_scale, to a refitted one), and write
-    both into the model file."""
-    from frontend.checkpoint import load_checkpoint, set_calibration
+    both into the model file. prior_sigma first fits the LiDAR prior's sigma on cfg's training
+    sequences (frontend.prior_sigma) and gives it to the model (which must take the prior as it is)."""
+    from frontend.checkpoint import load_checkpoint, set_calibration, set_prior_sigma
 
     device = torch.device(cfg.device)
+    if prior_sigma:
+        model, _ = load_checkpoint(model_path, device)
+        if not model.config.uses_translation_prior:
+            raise ConfigError(f"{model_path}: a {model.config.variant} model without the LiDAR prior has no prior sigma to fit")
+        priors, true_t = _training_priors(cfg)
+        weight, bias = fit_prior_sigma(priors, true_t)
+        set_prior_sigma(model_path, weight, bias)
+        log.info("prior sigma fitted on %d steps of %d training sequences", len(priors), len(cfg.train_sequences))
     model, blob = load_checkpoint(model_path, device)
     module = TrainModule(model, A2doLoss().to(device))
     scale, validation = validate(module, _validation_loader(cfg, model.config), device, None if refit_scale else blob.get("covariance_scale", 1.0), cfg.covariance_fit)

@@ -193,6 +193,41 @@ def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_
     np.testing.assert_array_equal(a.T_prev_curr, b.T_prev_curr)
 
 
+def test_calibrate_fits_the_prior_sigma_on_the_training_drives(drives, tmp_path, monkeypatch):
+    """calibrate with prior_sigma: the fit of the training drive's priors against its true motions
+    goes into the model file, which then rebuilds a model that uses it, and the scale is
+    refitted on top; models that correct the prior or have none are refused."""
+    import frontend.prior_sigma as prior_sigma
+    from a2do_slam.errors import ConfigError
+    from frontend.checkpoint import save_checkpoint
+    from frontend.model import A2do
+    from frontend.train import _training_priors, calibrate, model_config
+
+    monkeypatch.setattr(prior_sigma, "MIN_STEPS_PER_PARAMETER", 1)  # a 24-frame drive has 23 steps
+    cfg = tiny_config(drives, tmp_path, model_overrides={**TINY, "translation_prior": True, "translation_correction": False})
+    torch.manual_seed(0)
+    path = tmp_path / "model.pt"
+    save_checkpoint(path, A2do(model_config(cfg)), 1.0)
+    scale_before, _ = calibrate(path, cfg, refit_scale=True)
+    scale_after, _ = calibrate(path, cfg, refit_scale=True, prior_sigma=True)
+    model, blob = load_checkpoint(path)
+    assert model.config.prior_sigma and blob["covariance_scale"] == scale_after
+    assert scale_after[:3] == pytest.approx(scale_before[:3]) and scale_after[3:] != pytest.approx(scale_before[3:], rel=1e-2)
+    priors, true_t = _training_priors(cfg)
+    assert len(priors) == 23 and len(list((tmp_path / "cache").glob("*-prior-*.pt"))) == 2  # a training and a validation drive
+    weight, bias = prior_sigma.fit_prior_sigma(priors, true_t)
+    torch.testing.assert_close(model.prior_sigma_head.weight, weight)
+    torch.testing.assert_close(model.prior_sigma_head.bias, bias)
+    corrected = tmp_path / "corrected.pt"
+    save_checkpoint(corrected, A2do(model_config(cfg.model_copy(update={"model_overrides": {**TINY, "translation_prior": True}}))), 1.0)
+    with pytest.raises(ValueError, match="translation_correction=false"):
+        calibrate(corrected, cfg, prior_sigma=True)
+    plain = tmp_path / "plain.pt"
+    save_checkpoint(plain, A2do(model_config(cfg.model_copy(update={"model_overrides": TINY}))), 1.0)
+    with pytest.raises(ConfigError, match="without the LiDAR prior"):
+        calibrate(plain, cfg, prior_sigma=True)
+
+
 def test_the_run_uses_the_shipped_inflation_only_when_asked(drives):
     """run.learned_factor_inflation: off, the learned source gives the per-step covariance; on, the
     shipped model's fitted inflation (translation x well above 1)."""

@@ -1,0 +1,76 @@
+"""The sigma of the LiDAR prior's translation, from how well the alignment fitted.
+
+A model that takes the prior's translation as it is (translation_correction off) knows each
+step's error only through the alignment's quality: the share of points that agreed, their
+residual, the information along each axis, the share of the scan on surfaces, and the speed.
+Fog and rain take inliers and information away, and the errors grow with it; a sigma from the
+network's hidden state, trained on the whole window's loss, did not follow them (too wide in
+clear noon, too narrow at night in the rain).
+
+Per axis, log sigma is a quadratic (without cross terms) in the log quality (`sigma_features`;
+a linear one left the static drives in fog and rain too wide and the dynamic ones too narrow on
+the validation drives), fitted by quantile regression: the 68.27th percentile of log |error|
+given the features (a linear program; quantiles commute with the monotone log), so that in any
+condition the features tell apart about as many errors fall inside 1 sigma as a Gaussian's
+would. The fit needs only the priors and the true motions, not the network.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from scipy import sparse
+from scipy.optimize import linprog
+
+from frontend.lidar_prior import QUALITY_NAMES
+
+SIGMA_FEATURES = 14
+COVERAGE_1SIGMA = 0.6827  # of a Gaussian
+MIN_STEPS_PER_PARAMETER = 10  # steps with a prior a fit needs, per parameter of an axis
+_Q = {name: 3 + i for i, name in enumerate(QUALITY_NAMES)}  # column of each quality in a prior
+
+
+def sigma_features(prior: torch.Tensor) -> torch.Tensor:
+    """(..., SIGMA_FEATURES) from priors (..., 9) [t, quality]: log residual, log inlier share,
+    log information along x, y, z (already logarithmic), log valid share, log speed (m/step),
+    then their squares."""
+    log_floor = lambda x, floor: torch.log(x.clamp(min=floor))  # noqa: E731
+    x = torch.stack([
+        log_floor(prior[..., _Q["residual_rms_m"]], 1e-4),
+        log_floor(prior[..., _Q["inlier_share"]], 1e-3),
+        prior[..., _Q["log_info_x"]],
+        prior[..., _Q["log_info_y"]],
+        prior[..., _Q["log_info_z"]],
+        log_floor(prior[..., _Q["valid_share"]], 1e-3),
+        torch.log(prior[..., :3].norm(dim=-1) + 0.05),
+    ], dim=-1)  # (..., 7)
+    return torch.cat([x, x * x], dim=-1)
+
+
+def fit_prior_sigma(priors: torch.Tensor, true_t: torch.Tensor, quantile: float = COVERAGE_1SIGMA) -> tuple[torch.Tensor, torch.Tensor]:
+    """weight (3, SIGMA_FEATURES) and bias (3,) of log sigma per axis, from priors (N, 9) and the
+    true translations (N, 3) of the same steps (rows whose alignment matched no point are left
+    out: the model does not use the prior there). Each axis is a linear program (the exact
+    quantile regression): minimise sum(q u+ + (1 - q) u-) subject to X w + u+ - u- = log |error|."""
+    used = priors[:, _Q["inlier_share"]] > 0
+    need = MIN_STEPS_PER_PARAMETER * (SIGMA_FEATURES + 1)
+    if int(used.sum()) < need:
+        raise ValueError(f"only {int(used.sum())} steps with a LiDAR prior to fit its sigma on; need {need}")
+    x = sigma_features(priors[used].double()).numpy()  # (N, F)
+    mean, std = x.mean(0), np.maximum(x.std(0), 1e-6)
+    X = np.hstack([(x - mean) / std, np.ones((len(x), 1))])  # (N, F + 1), normalised for the solver
+    errors = (priors[used, :3].double() - true_t[used].double()).abs().numpy()
+    N, P = X.shape
+    A_eq = sparse.hstack([sparse.csr_matrix(X), sparse.identity(N), -sparse.identity(N)]).tocsr()
+    cost = np.r_[np.zeros(P), np.full(N, quantile), np.full(N, 1.0 - quantile)]
+    bounds = [(None, None)] * P + [(0.0, None)] * (2 * N)
+    weight, bias = np.zeros((3, x.shape[1])), np.zeros(3)
+    for axis in range(3):
+        y = np.log(np.maximum(errors[:, axis], 1e-7))
+        result = linprog(cost, A_eq=A_eq, b_eq=y, bounds=bounds, method="highs")
+        if not result.success:
+            raise RuntimeError(f"the prior sigma's quantile regression failed on axis {'xyz'[axis]}: {result.message}")
+        w = result.x[:P]
+        weight[axis] = w[:-1] / std  # back to the unnormalised features
+        bias[axis] = w[-1] - (mean * weight[axis]).sum()
+    return torch.from_numpy(weight).float(), torch.from_numpy(bias).float()
