@@ -2,9 +2,10 @@
 --suite heldout`), against constant-velocity and IMU-only dead reckoning. Per condition: t_rel /
 r_rel (KITTI devkit) and APE of each model's composed motions; the temporal filter's keep rate
 per modality (whole drive and the denser stretch midway); coverage of the relative-translation
-errors by the predicted 1-sigma and 2-sigma bounds. Prints JSON.
+errors by the predicted 1-sigma and 2-sigma bounds; with --drop, the same model with one
+modality treated as missing (what that modality is worth in each condition). Prints JSON.
 
-    .venv/bin/python -m bench.frontend_accuracy [--data data/sim/heldout] [--model lvio=PATH ...]
+    .venv/bin/python -m bench.frontend_accuracy [--data data/sim/heldout] [--model lvio=PATH ...] [--drop vio=visual]
 
 Baselines start from the true initial state: constant velocity repeats the first true motion;
 gyro + constant velocity takes each step's rotation from the gyro (the network's prior) and
@@ -126,11 +127,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default="data/sim/heldout")
     parser.add_argument("--model", action="append", default=[], help="name=checkpoint (default: every frontend/models/a2do_compact_*.pt)")
+    parser.add_argument(
+        "--drop", action="append", default=[],
+        help="name=modality: also run that model with the modality treated as missing (as name-without-modality), repeatable",
+    )
     parser.add_argument("--frames", type=int, default=None)
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     models = dict(m.split("=", 1) for m in args.model) or {p.stem.split("_")[-1]: str(p) for p in sorted(MODEL_DIR.glob("a2do_compact_*.pt"))}
     odometries = {name: A2doOdometry.from_checkpoint(path, args.device, per_step=True) for name, path in models.items()}
+    for item in args.drop:  # what a modality is worth: the same model without it
+        name, modality = item.split("=", 1)
+        odometries[f"{name}-without-{modality}"] = A2doOdometry.from_checkpoint(models[name], args.device, per_step=True, drop_modalities=(modality,))
     results = {"models": models, "conditions": {}}
     for name in SUITES["heldout"]:
         seq = open_sequence(Path(args.data) / name)

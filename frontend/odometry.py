@@ -11,6 +11,8 @@ or with an empty scan has that modality dropped (not a crash).
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import torch
 
@@ -22,6 +24,7 @@ from frontend.model import MODALITIES, A2do
 from frontend.projection import ProjectionConfig, frame_inputs
 
 SOURCE_NAME = "learned"
+DROPPABLE = {"lidar": "points", "visual": "image"}  # modality -> the Frame field a missing sensor leaves empty
 
 
 class A2doOdometry:
@@ -30,7 +33,11 @@ class A2doOdometry:
     def __init__(
         self, model: A2do, covariance_scale: float | list[float] = 1.0, device: str | torch.device = "cpu", projection: ProjectionConfig | None = None,
         context_steps: int = 10, T_body_imu: np.ndarray | None = None, factor_inflation=None, lidar: LidarModel | None = None,
+        drop_modalities: tuple[str, ...] = (),
     ):
+        unknown = set(drop_modalities) - set(DROPPABLE)
+        if unknown:
+            raise ValueError(f"unknown modalities to drop: {', '.join(sorted(unknown))} (droppable: {', '.join(DROPPABLE)})")
         self.model = model.to(device).eval()
         self.device = torch.device(device)
         self.covariance_scale = np.broadcast_to(np.asarray(covariance_scale, np.float64), (6,)).copy()  # per DoF
@@ -43,6 +50,8 @@ class A2doOdometry:
         self.T_body_imu = None if T_body_imu is None else np.asarray(T_body_imu, np.float64)
         # The LiDAR's translation prior (for models that correct it), from the sensor's own geometry.
         self.lidar_prior = LidarTranslationPrior(lidar) if c.uses_translation_prior else None
+        # Sensors treated as missing in every frame (to measure what each one is worth).
+        self._blank = {DROPPABLE[m]: None for m in drop_modalities}
         self._prev = None
         self._prev_stamp_ns: int | None = None
         # (features (1, M, D), present (1, M), gyro rotation prior (1, 3), LiDAR prior (1, 9) or
@@ -52,17 +61,22 @@ class A2doOdometry:
     @classmethod
     def from_checkpoint(
         cls, path, device="cpu", T_body_imu: np.ndarray | None = None, per_step: bool = False, lidar: LidarModel | None = None,
+        drop_modalities: tuple[str, ...] = (),
     ) -> "A2doOdometry":
         """The model of a checkpoint; T_body_imu (the sequence's calibration) turns the gyro's
         rotation into the body frame for models that correct it, lidar (the calibration's sensor
         model) sets the LiDAR prior's image. per_step: the per-step covariance, without the
-        checkpoint's factor inflation (the default run's; coverage is measured on it)."""
+        checkpoint's factor inflation (the default run's; coverage is measured on it).
+        drop_modalities: sensors (lidar, visual) treated as missing in every frame."""
         from frontend.checkpoint import load_checkpoint
 
         model, blob = load_checkpoint(path, device)
         window = blob.get("extra", {}).get("training_config", {}).get("window", 11)
         inflation = None if per_step else blob.get("factor_inflation")
-        return cls(model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1, T_body_imu=T_body_imu, factor_inflation=inflation, lidar=lidar)
+        return cls(
+            model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1, T_body_imu=T_body_imu, factor_inflation=inflation, lidar=lidar,
+            drop_modalities=drop_modalities,
+        )
 
     @property
     def last_stamp_ns(self) -> int | None:
@@ -77,6 +91,8 @@ class A2doOdometry:
     @torch.no_grad()
     def step(self, frame: Frame) -> Motion | None:
         c = self.model.config
+        if self._blank:
+            frame = dataclasses.replace(frame, **self._blank)
         current = frame_inputs(frame, self._prev_stamp_ns, self.projection, c.rgb_hw, c.imu_samples)
         prev, self._prev = self._prev, current
         step_start_ns, self._prev_stamp_ns = self._prev_stamp_ns, int(frame.stamp_ns)

@@ -222,6 +222,27 @@ def test_streaming_odometry_handles_missing_modalities():
     assert np.all(np.isfinite(m.T_prev_curr))
 
 
+def test_a_dropped_modality_counts_as_missing_in_every_frame():
+    """drop_modalities (what bench.frontend_accuracy --drop measures): the camera treated as
+    missing gives the motion of frames without images; the IMU (the gyro prior) cannot be dropped."""
+    torch.manual_seed(0)
+    model = A2do(A2doConfig.compact(**TINY)).eval()
+    torch.nn.init.normal_(model.pose_head.weight, std=0.1)
+    rng = np.random.default_rng(2)
+    points = np.c_[rng.uniform(-30, 30, (3000, 3)), rng.uniform(0, 1, 3000)].astype(np.float32)
+    image = rng.integers(0, 255, (60, 100, 3), dtype=np.uint8)
+    imu = ImuSamples(np.arange(1, 11) * 10_000_000, rng.normal(size=(10, 3)), rng.normal(size=(10, 3)) + [0, 0, 9.81])
+    frames = [Frame(i, i * 100_000_000, points=points, image=image, imu=imu) for i in range(3)]
+    blind = [Frame(i, i * 100_000_000, points=points, image=None, imu=imu) for i in range(3)]
+    with_camera, without, no_images = (A2doOdometry(model), A2doOdometry(model, drop_modalities=("visual",)), A2doOdometry(model))
+    a, b, c = ([o.step(f) for f in fs][-1] for o, fs in ((with_camera, frames), (without, frames), (no_images, blind)))
+    np.testing.assert_allclose(b.T_prev_curr, c.T_prev_curr, atol=1e-6)
+    assert not np.allclose(a.T_prev_curr, b.T_prev_curr, atol=1e-6)
+    assert b.diagnostics["keep"]["visual"] is False and b.diagnostics["present"]["visual"] is False
+    with pytest.raises(ValueError, match="unknown modalities to drop: imu"):
+        A2doOdometry(model, drop_modalities=("imu",))
+
+
 def test_streaming_step_equals_the_last_step_of_a_training_window():
     """Inference runs the decoder over the last S - 1 steps from a zero state, as training does."""
     from frontend.projection import frame_inputs
