@@ -273,6 +273,11 @@ class SpatialFilter(nn.Module):
         return self.logits(ctx + tokens).reshape(B, M, D, 2)
 
 
+def _drop_stored_use_mask(module, state_dict, prefix, *args) -> None:
+    """Load hook: ignore the use_mask that checkpoints before it was derived from the config stored."""
+    state_dict.pop(prefix + "use_mask", None)
+
+
 class A2do(nn.Module):
     def __init__(self, config: A2doConfig):
         super().__init__()
@@ -305,7 +310,10 @@ class A2do(nn.Module):
         nn.init.zeros_(self.pose_head.bias)
         nn.init.zeros_(self.logvar_head.weight)
         nn.init.constant_(self.logvar_head.bias, -4.0)
-        self.register_buffer("use_mask", torch.tensor([float(c.uses[m]) for m in MODALITIES]))
+        # Which modalities the variant uses follows its config, never a checkpoint: a VIO fine-tuned
+        # from an LVIO must not inherit the LVIO's mask (older checkpoints stored it).
+        self.register_buffer("use_mask", torch.tensor([float(c.uses[m]) for m in MODALITIES]), persistent=False)
+        self.register_load_state_dict_pre_hook(_drop_stored_use_mask)
 
     def encode(self, vertex, normal, rgb, imu) -> torch.Tensor:
         """One step's features (B, M, D): vertex/normal (B, 6, H, W), rgb (B, 6, h, w), imu (B, 2, S, 6)."""

@@ -71,6 +71,20 @@ def test_fine_tuning_starts_from_the_checkpoint(drives, tmp_path):
             assert torch.equal(a, b), name
 
 
+def test_a_variant_fine_tuned_from_the_lvio_uses_only_its_own_modalities(drives, tmp_path):
+    """The VIO is fine-tuned from an LVIO: its mask comes from its own config, so the LiDAR is
+    never kept (also when an older checkpoint stored the LVIO's mask in its weights)."""
+    lvio = train(tiny_config(drives, tmp_path / "lvio", epochs=1, warmup_epochs=1), progress=False)
+    vio_path = train(tiny_config(drives, tmp_path / "vio", variant="vio", epochs=1, warmup_epochs=0), init=lvio, progress=False)
+    vio, blob = load_checkpoint(vio_path)
+    assert vio.use_mask.tolist() == [0.0, 1.0, 1.0]
+    history = blob["extra"]["history"][-1]
+    assert history["keep_lidar"] == 0.0 and history["keep_visual"] > 0.0
+    blob["state_dict"]["use_mask"] = torch.ones(3)  # as checkpoints before the fix stored it
+    torch.save(blob, tmp_path / "old.pt")
+    assert load_checkpoint(tmp_path / "old.pt")[0].use_mask.tolist() == [0.0, 1.0, 1.0]
+
+
 def test_with_the_translation_prior_training_caches_the_priors_and_starts_far_better(drives, tmp_path):
     """One epoch of the tiny model with the LiDAR prior against one without: the priors are
     cached beside the frames, and the validation translation error is a fraction of the other's."""
