@@ -37,20 +37,19 @@ model: $(STAMP)
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt --config configs/train_compact_lvio_prior.yaml $(PRIOR_SIGMA)
 
 # The VIO, LIO and ablation models (Table I and III): each fine-tuned for 3 epochs on the same
-# drives (`make model` first), stored in float16, then calibrated. The VIO, which has no LiDAR
-# prior, starts from the stage-1 LVIO; the others from the shipped LVIO, prior included.
-INIT_vio = runs/train/compact_lvio/best.pt
-INIT_lio = frontend/models/a2do_compact_lvio.pt
+# drives (`make model` first), stored in float16, then calibrated. All start from the shipped LVIO
+# (the VIO, which has no LiDAR, ignores its prior's weights).
+INIT = frontend/models/a2do_compact_lvio.pt
 ABLATION_SCHEDULE = --set training.epochs=3 --set training.warmup_epochs=0
 variants: $(STAMP)
 	for v in vio lio; do \
-	  init=$(INIT_vio); fit=--refit-scale; [ $$v = lio ] && init=$(INIT_lio) && fit="$(PRIOR_SIGMA)"; \
-	  $(VENV)/bin/a2do-slam train --config configs/train_compact_$$v.yaml --init $$init && \
+	  fit=--refit-scale; [ $$v = lio ] && fit="$(PRIOR_SIGMA)"; \
+	  $(VENV)/bin/a2do-slam train --config configs/train_compact_$$v.yaml --init $(INIT) && \
 	  $(VENV)/bin/a2do-slam export runs/train/compact_$$v/best.pt frontend/models/a2do_compact_$$v.pt $(PRIORS_AS_THEY_ARE) --half && \
 	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_$$v.pt --config configs/train_compact_$$v.yaml $$fit || exit 1; \
 	done
 	for a in base tf sf; do \
-	  $(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_prior.yaml --init $(INIT_lio) $(ABLATION_SCHEDULE) \
+	  $(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_prior.yaml --init $(INIT) $(ABLATION_SCHEDULE) \
 	    --set training.ablation=$$a --set training.out_dir=runs/train/compact_lvio_$$a && \
 	  $(VENV)/bin/a2do-slam export runs/train/compact_lvio_$$a/best.pt frontend/models/a2do_compact_lvio_$$a.pt $(PRIORS_AS_THEY_ARE) --half && \
 	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio_$$a.pt --config configs/train_compact_lvio_prior.yaml $(PRIOR_SIGMA) || exit 1; \

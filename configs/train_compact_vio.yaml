@@ -1,5 +1,5 @@
-# The compact VIO model, fine-tuned from the stage-1 LVIO (no LiDAR, so no translation prior;
-# `make variants`; see the README).
+# The compact VIO model, fine-tuned from the shipped LVIO (no LiDAR, so no translation prior: its
+# weights are ignored; `make variants`; see the README).
 training:
   train_sequences:
     - data/sim/training/Town01_static_clear_noon
