@@ -37,6 +37,8 @@ from frontend.model import MODALITIES
 from frontend.odometry import A2doOdometry
 
 MODEL_DIR = Path(__file__).resolve().parents[1] / "frontend" / "models"
+COVERAGE_BAND_1SIGMA = (0.60, 0.76)  # the share of errors inside 1 sigma that counts as calibrated
+COVERAGE_BAND_2SIGMA = (0.85, 0.99)
 
 
 def compose(T0: np.ndarray, motions: list[np.ndarray]) -> np.ndarray:
@@ -186,6 +188,12 @@ def main() -> None:
             checks["lvio_no_worse_than_best_of_vio_lio"] = sum(t(r, "lvio") <= min(t(r, "vio"), t(r, "lio")) for r in conds)
         for base in ("constant_velocity", "imu_only"):
             checks[f"lvio_at_least_twice_as_accurate_as_{base}"] = sum(2 * t(r, "lvio") <= t(r, base) for r in conds)
+        # The confidence goal: 60-76 % of the errors inside 1 sigma and 85-99 % inside 2 sigma.
+        cover = [r["methods"]["lvio"] for r in conds]
+        checks["lvio_coverage_inside_both_bands"] = sum(
+            COVERAGE_BAND_1SIGMA[0] <= c["coverage_1sigma"] <= COVERAGE_BAND_1SIGMA[1] and COVERAGE_BAND_2SIGMA[0] <= c["coverage_2sigma"] <= COVERAGE_BAND_2SIGMA[1]
+            for c in cover
+        )
         checks["conditions"] = len(conds)
         results["checks"] = checks
     print(json.dumps(results, indent=2))
