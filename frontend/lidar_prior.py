@@ -28,7 +28,8 @@ from frontend.projection import ProjectionConfig, normals_from_vertex, spherical
 # Quality features that go with a prior (their order in the `quality` tensor).
 QUALITY_NAMES = ("inlier_share", "residual_rms_m", "log_info_x", "log_info_y", "log_info_z", "valid_share")
 PRIOR_FEATURES = 3 + len(QUALITY_NAMES)
-INLIER_SHARE = 3 + QUALITY_NAMES.index("inlier_share")  # its column in a prior (t, quality)
+QUALITY_COLUMN = {name: 3 + i for i, name in enumerate(QUALITY_NAMES)}  # each one's column in a prior (t, quality)
+INLIER_SHARE = QUALITY_COLUMN["inlier_share"]
 
 
 @dataclass(frozen=True)

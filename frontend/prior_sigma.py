@@ -22,12 +22,11 @@ import torch
 from scipy import sparse
 from scipy.optimize import linprog
 
-from frontend.lidar_prior import QUALITY_NAMES
+from frontend.lidar_prior import INLIER_SHARE, QUALITY_COLUMN
 
 SIGMA_FEATURES = 14
 COVERAGE_1SIGMA = 0.6827  # of a Gaussian
 MIN_STEPS_PER_PARAMETER = 10  # steps with a prior a fit needs, per parameter of an axis
-_Q = {name: 3 + i for i, name in enumerate(QUALITY_NAMES)}  # column of each quality in a prior
 
 
 def sigma_features(prior: torch.Tensor) -> torch.Tensor:
@@ -36,12 +35,12 @@ def sigma_features(prior: torch.Tensor) -> torch.Tensor:
     then their squares."""
     log_floor = lambda x, floor: torch.log(x.clamp(min=floor))  # noqa: E731
     x = torch.stack([
-        log_floor(prior[..., _Q["residual_rms_m"]], 1e-4),
-        log_floor(prior[..., _Q["inlier_share"]], 1e-3),
-        prior[..., _Q["log_info_x"]],
-        prior[..., _Q["log_info_y"]],
-        prior[..., _Q["log_info_z"]],
-        log_floor(prior[..., _Q["valid_share"]], 1e-3),
+        log_floor(prior[..., QUALITY_COLUMN["residual_rms_m"]], 1e-4),
+        log_floor(prior[..., QUALITY_COLUMN["inlier_share"]], 1e-3),
+        prior[..., QUALITY_COLUMN["log_info_x"]],
+        prior[..., QUALITY_COLUMN["log_info_y"]],
+        prior[..., QUALITY_COLUMN["log_info_z"]],
+        log_floor(prior[..., QUALITY_COLUMN["valid_share"]], 1e-3),
         torch.log(prior[..., :3].norm(dim=-1) + 0.05),
     ], dim=-1)  # (..., 7)
     return torch.cat([x, x * x], dim=-1)
@@ -52,7 +51,7 @@ def fit_prior_sigma(priors: torch.Tensor, true_t: torch.Tensor, quantile: float 
     true translations (N, 3) of the same steps (rows whose alignment matched no point are left
     out: the model does not use the prior there). Each axis is a linear program (the exact
     quantile regression): minimise sum(q u+ + (1 - q) u-) subject to X w + u+ - u- = log |error|."""
-    used = priors[:, _Q["inlier_share"]] > 0
+    used = priors[:, INLIER_SHARE] > 0
     need = MIN_STEPS_PER_PARAMETER * (SIGMA_FEATURES + 1)
     if int(used.sum()) < need:
         raise ValueError(f"only {int(used.sum())} steps with a LiDAR prior to fit its sigma on; need {need}")

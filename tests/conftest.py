@@ -9,6 +9,8 @@ import pytest
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("A2DO_SHARED_DATA", REPO_ROOT.parent / "shared" / "data"))
+# A network small enough for unit tests (A2doConfig.compact overrides).
+TINY = dict(lidar_hw=(16, 64), rgb_hw=(32, 64), widths=(8, 16, 16, 32), feature_dim=32, imu_hidden=32, decoder_hidden=64)
 
 
 def shared_path(*parts: str) -> Path:

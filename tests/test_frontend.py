@@ -15,8 +15,8 @@ from frontend.imu_prior import gyro_rotation_prior
 from frontend.model import A2do, A2doConfig, gumbel_decision
 from frontend.odometry import A2doOdometry
 from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
+from tests.conftest import TINY
 
-TINY = dict(lidar_hw=(16, 64), rgb_hw=(32, 64), widths=(8, 16, 16, 32), feature_dim=32, imu_hidden=32, decoder_hidden=64)
 
 # ResNet feature extractors (no fc): torchvision's counts, plus the stem's 3 extra input channels.
 RESNET18_FEATURES = 11_176_512

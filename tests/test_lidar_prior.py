@@ -17,8 +17,8 @@ from frontend.imu_prior import sequence_rotation_priors
 from frontend.lidar_prior import INLIER_SHARE, LidarPriorConfig, QUALITY_NAMES, prior_projection, sequence_lidar_priors, surface_mask, translation_prior
 from frontend.model import A2do, A2doConfig
 from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
+from tests.conftest import TINY
 
-TINY = dict(lidar_hw=(16, 64), rgb_hw=(32, 64), widths=(8, 16, 16, 32), feature_dim=32, imu_hidden=32, decoder_hidden=64)
 
 
 @pytest.fixture(scope="module")

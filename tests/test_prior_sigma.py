@@ -10,8 +10,8 @@ import torch
 from frontend.lidar_prior import INLIER_SHARE, QUALITY_NAMES
 from frontend.model import A2do, A2doConfig
 from frontend.prior_sigma import COVERAGE_1SIGMA, SIGMA_FEATURES, fit_prior_sigma, sigma_features
+from tests.conftest import TINY
 
-TINY = dict(lidar_hw=(16, 64), rgb_hw=(32, 64), widths=(8, 16, 16, 32), feature_dim=32, imu_hidden=32, decoder_hidden=64)
 # Typical alignment quality (validation drives): clear noon and a rainy night.
 CLEAR = dict(inlier_share=0.87, residual_rms_m=0.017, log_info_x=7.7, log_info_y=9.4, log_info_z=10.6, valid_share=0.94)
 RAIN = dict(inlier_share=0.09, residual_rms_m=0.022, log_info_x=5.0, log_info_y=6.3, log_info_z=7.9, valid_share=0.58)
