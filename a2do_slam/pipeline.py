@@ -86,7 +86,7 @@ def build_sources(sequence: Sequence, config: Config) -> list:
 
         sources.append(A2doOdometry.from_checkpoint(
             checkpoint_path(config), device=config.run.device, T_body_imu=sequence.calibration.T_body_imu, per_step=not config.run.learned_factor_inflation,
-            lidar=sequence.calibration.lidar,
+            lidar=sequence.calibration.lidar, camera=sequence.calibration.camera, T_body_cam=sequence.calibration.T_body_cam,
         ))
     if "icp" in names and not sequence.has_lidar:
         if names == ("icp",):

@@ -6,12 +6,14 @@ errors by the predicted 1-sigma and 2-sigma bounds; with --drop, the same model 
 modality treated as missing (what that modality is worth in each condition). Prints JSON.
 
     .venv/bin/python -m bench.frontend_accuracy [--data data/sim/heldout] [--model lvio=PATH ...] [--drop vio=visual]
+    .venv/bin/python -m bench.frontend_accuracy --suite robustness --data data/sim/robustness  # keep rates over severity
 
 Baselines start from the true initial state: constant velocity repeats the first true motion;
 gyro + constant velocity takes each step's rotation from the gyro (the network's prior) and
 repeats the first true translation; gyro + LiDAR prior takes the translation of the LiDAR
 alignment instead (the priors alone, without the network's correction; from the first model
-that has the translation prior, of models exported without the rotation correction);
+that has the translation prior, of models exported without the rotation correction); gyro +
+camera prior the translation of the camera's road alignment (zero where it failed);
 IMU-only integrates the noisy, biased IMU from the true pose and velocity, with gravity's
 direction in the ground-truth frame fitted from the ground truth and the accelerometer.
 """
@@ -97,10 +99,9 @@ def gyro_constant_velocity(seq, T0: np.ndarray, first_motion: np.ndarray, frames
 
 def run_models(odometries: dict[str, A2doOdometry], seq, frames: int) -> dict[str, dict]:
     """Every model over the same frames (each frame read once)."""
-    rows = {name: {"motions": [], "keep": [], "keep_prob": [], "sigma_t": [], "prior_motions": []} for name in odometries}
+    rows = {name: {"motions": [], "keep": [], "keep_prob": [], "sigma_t": [], "prior_motions": [], "visual_prior_motions": []} for name in odometries}
     for odometry in odometries.values():
-        odometry.reset()
-        odometry.T_body_imu = seq.calibration.T_body_imu
+        odometry.use_calibration(seq.calibration)
     for i in range(frames):
         frame = seq[i]
         for name, odometry in odometries.items():
@@ -114,6 +115,8 @@ def run_models(odometries: dict[str, A2doOdometry], seq, frames: int) -> dict[st
             r["sigma_t"].append(np.sqrt(np.diag(m.covariance)[3:]))
             if "lidar_prior" in m.diagnostics:  # the priors alone: the gyro's rotation, the LiDAR's translation
                 r["prior_motions"].append(geometry.make_pose(m.T_prev_curr[:3, :3], m.diagnostics["lidar_prior"]["t_m"]))
+            if "visual_prior" in m.diagnostics:  # the gyro's rotation, the camera's translation (zero where it failed)
+                r["visual_prior_motions"].append(geometry.make_pose(m.T_prev_curr[:3, :3], m.diagnostics["visual_prior"]["t_m"]))
     for r in rows.values():
         for key in ("keep", "keep_prob", "sigma_t"):
             r[key] = np.array(r[key], dtype=float)
@@ -127,6 +130,7 @@ def scores(traj_ref: Trajectory, poses: np.ndarray) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--suite", default="heldout", choices=("heldout", "robustness"), help="the six conditions, or one degradation at three severities")
     parser.add_argument("--data", default="data/sim/heldout")
     parser.add_argument("--model", action="append", default=[], help="name=checkpoint (default: every frontend/models/a2do_compact_*.pt)")
     parser.add_argument(
@@ -142,7 +146,7 @@ def main() -> None:
         name, modality = item.split("=", 1)
         odometries[f"{name}-without-{modality}"] = A2doOdometry.from_checkpoint(models[name], args.device, per_step=True, drop_modalities=(modality,))
     results = {"models": models, "conditions": {}}
-    for name in SUITES["heldout"]:
+    for name in SUITES[args.suite]:
         seq = open_sequence(Path(args.data) / name)
         frames = min(len(seq), args.frames or len(seq))
         poses = seq.ground_truth.interpolate(seq.stamps_ns[:frames]).poses_T_world_body
@@ -159,6 +163,8 @@ def main() -> None:
         for model_name, out in run_models(odometries, seq, frames).items():
             if out["prior_motions"] and "gyro_lidar_prior" not in row["methods"]:
                 row["methods"]["gyro_lidar_prior"] = scores(traj_ref, compose(poses[0], out["prior_motions"]))
+            if out["visual_prior_motions"] and "gyro_visual_prior" not in row["methods"] and len(out["visual_prior_motions"]) == frames - 1:
+                row["methods"]["gyro_visual_prior"] = scores(traj_ref, compose(poses[0], out["visual_prior_motions"]))
             s = scores(traj_ref, compose(poses[0], out["motions"]))
             err_t = np.abs(np.array([geometry.relative(M_true, M)[:3, 3] for M_true, M in zip(true_rel, out["motions"])]))
             s["coverage_1sigma"] = float(np.mean(err_t <= out["sigma_t"]))

@@ -1,7 +1,8 @@
 """Frontend speed: the streaming step (projection, RGB resize, IMU resampling, network) per
 frame at the compact size and the paper size, on simulated frames (64 x 1024 LiDAR, 1241 x 376
-camera), and the compact size with the LiDAR translation prior (the shipped model's: its
-alignment runs in the step too). Prints JSON.
+camera), the compact size with the LiDAR translation prior (the shipped LVIO's: its alignment
+runs in the step too) and the compact VIO with the camera's road prior (the shipped VIO's: corner
+tracking and the ground-plane solve in the step). Prints JSON.
 
     .venv/bin/python -m bench.frontend_speed [--frames 30] [--device cpu]
 """
@@ -16,13 +17,15 @@ import numpy as np
 import torch
 
 from a2do_slam.simulation.scenarios import SCENARIOS
-from a2do_slam.simulation.writer import build_world
+from a2do_slam import geometry
+from a2do_slam.simulation.writer import T_CAM0_VELO, build_world
 from a2do_slam.types import Frame
 from frontend.model import A2do, A2doConfig
 from frontend.odometry import A2doOdometry
 
 
-def frames_from_sim(n: int) -> list[Frame]:
+def frames_from_sim(n: int) -> tuple[list[Frame], dict]:
+    """The frames and the camera's calibration (intrinsics, T_body_cam)."""
     world = build_world(SCENARIOS["Town05_dynamic_clear_noon"], n, seed=0)
     rng = np.random.default_rng(0)
     imu, _, _ = world.drive.imu(100.0, np.eye(4))
@@ -31,7 +34,7 @@ def frames_from_sim(n: int) -> list[Frame]:
         f = world.render_frame(i, rng)
         prev = None if i == 0 else int(world.stamps_ns[i - 1])
         frames.append(Frame(i, f["stamp_ns"], points=f["points"], point_times_s=f["point_times_s"], image=f["image"], imu=imu.between(prev, f["stamp_ns"])))
-    return frames
+    return frames, {"camera": world.camera.intrinsics, "T_body_cam": geometry.inverse(T_CAM0_VELO)}
 
 
 def time_steps(odometry: A2doOdometry, frames: list[Frame]) -> dict:
@@ -51,12 +54,15 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=30)
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
-    frames = frames_from_sim(args.frames)
+    frames, camera = frames_from_sim(args.frames)
     out = {"bench": "frontend_speed", "device": args.device, "torch_threads": torch.get_num_threads()}
-    configs = (("compact", A2doConfig.compact()), ("compact_with_lidar_prior", A2doConfig.compact(translation_prior=True)), ("paper", A2doConfig.paper()))
+    configs = (
+        ("compact", A2doConfig.compact()), ("compact_with_lidar_prior", A2doConfig.compact(translation_prior=True)),
+        ("compact_vio_with_camera_prior", A2doConfig.compact(variant="vio", visual_prior=True)), ("paper", A2doConfig.paper()),
+    )
     for name, cfg in configs:
         model = A2do(cfg)
-        odo = A2doOdometry(model, device=args.device)
+        odo = A2doOdometry(model, device=args.device, **camera)
         out[name] = {"lidar_hw": cfg.lidar_hw, "rgb_hw": cfg.rgb_hw, "parameters": sum(p.numel() for p in model.parameters()), **time_steps(odo, frames if name != "paper" else frames[:8])}
     out["goal"] = {"compact_hz": 20, "paper_fps_reported_rtx3060ti": [40, 50]}
     print(json.dumps(out, indent=2))

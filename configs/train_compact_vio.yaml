@@ -1,5 +1,6 @@
-# The compact VIO model, fine-tuned from the shipped LVIO (no LiDAR, so no translation prior: its
-# weights are ignored; `make variants`; see the README).
+# The compact VIO model, fine-tuned from the shipped LVIO (no LiDAR, so no LiDAR prior: its
+# weights are ignored) with the camera's road prior added (frontend.visual_prior; `make variants`;
+# see the README).
 training:
   train_sequences:
     - data/sim/training/Town01_static_clear_noon
@@ -56,4 +57,6 @@ training:
   warmup_epochs: 0
   lr: 3.0e-4
   tau_start: 0.5
+  model_overrides:
+    visual_prior: true
   seed: 0

@@ -20,13 +20,17 @@ from frontend.imu_prior import sequence_rotation_priors
 from frontend.lidar_prior import LidarPriorConfig, sequence_lidar_priors
 from frontend.model import A2doConfig
 from frontend.projection import ProjectionConfig, frame_inputs
+from frontend.visual_prior import VisualPriorConfig, sequence_visual_priors
 
 log = logging.getLogger(__name__)
 
 
-def _cache_key(seq: Sequence, source: str, cfg: A2doConfig | None, prior: bool = False) -> str:
+def _cache_key(seq: Sequence, source: str, cfg: A2doConfig | None, prior: bool = False, visual_prior: bool = False) -> str:
     if prior:  # the LiDAR prior depends on the scans and the solver's settings only
         text = json.dumps({"source": source, "frames": len(seq), "prior": asdict(LidarPriorConfig()), "v": 1}, sort_keys=True)
+        return hashlib.sha1(text.encode()).hexdigest()[:16]
+    if visual_prior:  # the camera's prior: the images, the calibration and the tracker's settings
+        text = json.dumps({"source": source, "frames": len(seq), "prior": asdict(VisualPriorConfig()), "v": 1}, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:16]
     text = json.dumps({"source": source, "frames": len(seq), "lidar_hw": cfg.lidar_hw, "rgb_hw": cfg.rgb_hw, "imu": cfg.imu_samples, "v": 1}, sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:16]
@@ -49,12 +53,15 @@ def prepare_sequence(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Pat
     """Per-frame tensors: vertex, normal (N, 3, H, W) float16, rgb (N, 3, h, w) float16,
     imu (N, S, 6), present (N, 3), motion (N - 1, 6), rot_prior (N, 3), the gyro's rotation
     since the previous frame (computed fresh: it needs only the IMU stream), and, for models
-    with a translation prior, lidar_prior (N, 9) (frontend.lidar_prior; cached apart)."""
+    with a translation prior, lidar_prior (N, 9) (frontend.lidar_prior; cached apart), and for
+    models with the camera's, visual_prior (N, 7) (frontend.visual_prior; cached apart)."""
     data = _prepare_frames(seq, source, cfg, cache_dir)
     rot_prior = sequence_rotation_priors(seq)
     data["rot_prior"] = torch.from_numpy(rot_prior)
     if cfg.uses_translation_prior:
         data["lidar_prior"] = lidar_priors(seq, source, cache_dir, rot_prior)
+    if cfg.uses_visual_prior:
+        data["visual_prior"] = visual_priors(seq, source, cache_dir, rot_prior)
     return data
 
 
@@ -65,6 +72,15 @@ def lidar_priors(seq: Sequence, source: str, cache_dir: Path | None, rot_prior: 
     return _cached(cache_dir, f"{seq.name}-prior-{_cache_key(seq, source, None, prior=True)}.pt", lambda: {
         "lidar_prior": torch.from_numpy(sequence_lidar_priors(seq, rot_prior))
     })["lidar_prior"]
+
+
+def visual_priors(seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None = None) -> torch.Tensor:
+    """(N, 7) the sequence's camera priors (frontend.visual_prior), cached apart from the frames."""
+    if rot_prior is None:
+        rot_prior = sequence_rotation_priors(seq)
+    return _cached(cache_dir, f"{seq.name}-vprior-{_cache_key(seq, source, None, visual_prior=True)}.pt", lambda: {
+        "visual_prior": torch.from_numpy(sequence_visual_priors(seq, rot_prior))
+    })["visual_prior"]
 
 
 def _cached(cache_dir: Path | None, name: str, make) -> dict[str, torch.Tensor]:
@@ -134,4 +150,5 @@ class WindowDataset(Dataset):
             "motion": d["motion"][a : b - 1],
             "rot_prior": d["rot_prior"][a + 1 : b],  # (T, 3) the gyro's rotation of each step
             **({"lidar_prior": d["lidar_prior"][a + 1 : b]} if "lidar_prior" in d else {}),  # (T, 9)
+            **({"visual_prior": d["visual_prior"][a + 1 : b]} if "visual_prior" in d else {}),  # (T, 7)
         }

@@ -10,7 +10,8 @@ vertex and normal images (6 channels each), RGB (6 channels) and the IMU samples
     temporal filter: MHA(query f_m(t), key/value tokens of h(t-1)) -> keep/drop per modality
     spatial filter: self-attention over F_t -> per-channel keep mask
     decoder: LSTM -> 6-DoF relative pose (rotation vector, translation) + log-variance per DoF
-    (with the priors: corrections to the gyro's rotation and to the LiDAR alignment's translation)
+    (with the priors: corrections to the gyro's rotation and to the LiDAR alignment's translation;
+    the camera's ground-plane translation where the camera is kept)
 
 Hard decisions come from Gumbel-softmax (straight-through) in training and argmax at inference.
 """
@@ -25,6 +26,7 @@ from torch import nn
 
 from frontend.lidar_prior import INLIER_SHARE, PRIOR_FEATURES, prior_features
 from frontend.prior_sigma import SIGMA_FEATURES, sigma_features
+from frontend.visual_prior import VISUAL_PRIOR_FEATURES, visual_prior_features
 
 MODALITIES = ("lidar", "visual", "imu")
 
@@ -69,6 +71,10 @@ class A2doConfig:
     # Where the prior is taken as it is, its sigma from the alignment's quality (frontend.prior_sigma,
     # fitted by `a2do-slam calibrate --fit-prior-sigma`) instead of the network's.
     prior_sigma: bool = False
+    # Take the camera's translation from the road it sees (frontend.visual_prior) where the
+    # temporal filter keeps the camera (and no LiDAR prior is taken); the prior and its quality
+    # enter the camera's feature, so the filter can learn when the road is too faint to trust.
+    visual_prior: bool = False
 
     def __post_init__(self):
         if self.prior_sigma and self.translation_correction:
@@ -96,6 +102,10 @@ class A2doConfig:
     @property
     def uses_translation_prior(self) -> bool:
         return self.translation_prior and self.uses["lidar"]
+
+    @property
+    def uses_visual_prior(self) -> bool:
+        return self.visual_prior and self.uses["visual"]
 
     @property
     def temporal_filter(self) -> bool:
@@ -301,6 +311,10 @@ class A2do(nn.Module):
                 nn.init.zeros_(layer.bias)
             if c.prior_sigma:
                 self.prior_sigma_head = nn.Linear(SIGMA_FEATURES, 3)  # log sigma per axis
+        if c.uses_visual_prior:
+            self.visual_prior_proj = nn.Linear(VISUAL_PRIOR_FEATURES, D)  # starts at zero, as prior_proj
+            nn.init.zeros_(self.visual_prior_proj.weight)
+            nn.init.zeros_(self.visual_prior_proj.bias)
         self.temporal = TemporalFilter(D, c.decoder_hidden, c.hidden_tokens, c.filter_heads)
         self.spatial = SpatialFilter(D, len(MODALITIES), c.filter_heads)
         self.decoder = nn.LSTM(len(MODALITIES) * D, c.decoder_hidden, num_layers=c.decoder_layers, batch_first=True)
@@ -341,14 +355,15 @@ class A2do(nn.Module):
 
     def step(
         self, feats: torch.Tensor, present: torch.Tensor, state=None, forced_keep: torch.Tensor | None = None, rot_prior: torch.Tensor | None = None,
-        lidar_prior: torch.Tensor | None = None,
+        lidar_prior: torch.Tensor | None = None, visual_prior: torch.Tensor | None = None,
     ) -> dict:
         """One decoder step from features (B, M, D), with present (B, M) marking modalities the
         frame actually has. state: the decoder LSTM (h, c) or None. forced_keep (B, M): decisions
         imposed from outside (the warm-up's random frame rejection) instead of the filter's.
         rot_prior (B, 3): the gyro's rotation vector, required when config.rotation_prior.
         lidar_prior (B, 9): the LiDAR's translation and its quality (frontend.lidar_prior),
-        required when config.uses_translation_prior."""
+        required when config.uses_translation_prior. visual_prior (B, 7): the camera's translation
+        and its quality (frontend.visual_prior), required when config.uses_visual_prior."""
         B, M, D = feats.shape
         c = self.config
         if c.rotation_prior and rot_prior is None:
@@ -358,6 +373,11 @@ class A2do(nn.Module):
                 raise ValueError("this model predicts a correction to the LiDAR translation: lidar_prior (B, 9) is required")
             lidar_token = feats[:, 0] + self.prior_proj(prior_features(lidar_prior))  # (B, D)
             feats = torch.cat([lidar_token[:, None], feats[:, 1:]], dim=1)
+        if c.uses_visual_prior:
+            if visual_prior is None:
+                raise ValueError("this model takes the camera's translation: visual_prior (B, 7) is required")
+            visual_token = feats[:, 1] + self.visual_prior_proj(visual_prior_features(visual_prior))  # (B, D)
+            feats = torch.cat([feats[:, :1], visual_token[:, None], feats[:, 2:]], dim=1)
         if state is None:
             h0 = feats.new_zeros(c.decoder_layers, B, c.decoder_hidden)
             state = (h0, h0.clone())
@@ -385,6 +405,11 @@ class A2do(nn.Module):
         if c.rotation_prior:
             rotation = rot_prior + pose[:, :3] if c.rotation_correction else rot_prior
             pose = torch.cat([rotation, pose[:, 3:]], dim=1)
+        if c.uses_visual_prior:
+            # Where the filter keeps the camera, the road's translation as it is, whatever its
+            # quality: telling a failed prior from a good one is the filter's to learn.
+            taken = keep[:, 1:2]
+            pose = torch.cat([pose[:, :3], taken * visual_prior[:, :3] + (1.0 - taken) * pose[:, 3:]], dim=1)
         if c.uses_translation_prior:
             # Where the LiDAR is kept (and was there in both frames) and the alignment found
             # matching points: the prior plus a correction; elsewhere the translation head's own.
@@ -404,9 +429,10 @@ class A2do(nn.Module):
             "state": state,
         }
 
-    def forward(self, vertex, normal, rgb, imu, present, forced_keep=None, rot_prior=None, lidar_prior=None) -> dict:
+    def forward(self, vertex, normal, rgb, imu, present, forced_keep=None, rot_prior=None, lidar_prior=None, visual_prior=None) -> dict:
         """A window: vertex/normal (B, T, 6, H, W), rgb (B, T, 6, h, w), imu (B, T, 2, S, 6),
-        present (B, T, M), rot_prior (B, T, 3) or None, lidar_prior (B, T, 9) or None. Returns
+        present (B, T, M), rot_prior (B, T, 3) or None, lidar_prior (B, T, 9) or None,
+        visual_prior (B, T, 7) or None. Returns
         poses (B, T, 6), logvars (B, T, 6), keeps (B, T, M)."""
         B, T = vertex.shape[:2]
         flat = lambda x: x.reshape(B * T, *x.shape[2:])  # noqa: E731
@@ -416,7 +442,7 @@ class A2do(nn.Module):
         for t in range(T):
             o = self.step(
                 feats[:, t], present[:, t], state, None if forced_keep is None else forced_keep[:, t], None if rot_prior is None else rot_prior[:, t],
-                None if lidar_prior is None else lidar_prior[:, t],
+                None if lidar_prior is None else lidar_prior[:, t], None if visual_prior is None else visual_prior[:, t],
             )
             state = o["state"]
             outs.append(o)

@@ -5,8 +5,9 @@ steps. Each step runs the filters and the decoder from a zero state over that co
 network sees at inference exactly what it saw in training (windows of S - 1 steps, the newest
 last); the encoders, which cost most, run once per frame. A model with the translation prior also
 keeps the previous scan's full-resolution range image for the LiDAR alignment
-(frontend.lidar_prior); its result is in each Motion's diagnostics. A frame without an image
-or with an empty scan has that modality dropped (not a crash).
+(frontend.lidar_prior), one with the camera's prior the previous image (frontend.visual_prior);
+their results are in each Motion's diagnostics. A frame without an image or with an empty scan
+has that modality dropped (not a crash).
 """
 
 from __future__ import annotations
@@ -17,11 +18,13 @@ import numpy as np
 import torch
 
 from a2do_slam import geometry
-from a2do_slam.types import Frame, LidarModel, Motion
+from a2do_slam.types import Calibration, CameraIntrinsics, Frame, LidarModel, Motion
 from frontend.imu_prior import gyro_rotation_prior
 from frontend.lidar_prior import QUALITY_NAMES, LidarTranslationPrior
 from frontend.model import MODALITIES, A2do
 from frontend.projection import ProjectionConfig, frame_inputs
+from frontend.visual_prior import QUALITY_NAMES as VISUAL_QUALITY_NAMES
+from frontend.visual_prior import VisualTranslationPrior
 
 SOURCE_NAME = "learned"
 DROPPABLE = {"lidar": "points", "visual": "image"}  # modality -> the Frame field a missing sensor leaves empty
@@ -33,7 +36,7 @@ class A2doOdometry:
     def __init__(
         self, model: A2do, covariance_scale: float | list[float] = 1.0, device: str | torch.device = "cpu", projection: ProjectionConfig | None = None,
         context_steps: int = 10, T_body_imu: np.ndarray | None = None, factor_inflation=None, lidar: LidarModel | None = None,
-        drop_modalities: tuple[str, ...] = (),
+        drop_modalities: tuple[str, ...] = (), camera: CameraIntrinsics | None = None, T_body_cam: np.ndarray | None = None,
     ):
         unknown = set(drop_modalities) - set(DROPPABLE)
         if unknown:
@@ -50,22 +53,37 @@ class A2doOdometry:
         self.T_body_imu = None if T_body_imu is None else np.asarray(T_body_imu, np.float64)
         # The LiDAR's translation prior (for models that correct it), from the sensor's own geometry.
         self.lidar_prior = LidarTranslationPrior(lidar) if c.uses_translation_prior else None
+        self.visual_prior = self._visual_prior(camera, T_body_cam)
         # Sensors treated as missing in every frame (to measure what each one is worth).
         self._blank = {DROPPABLE[m]: None for m in drop_modalities}
         self._prev = None
         self._prev_stamp_ns: int | None = None
         # (features (1, M, D), present (1, M), gyro rotation prior (1, 3), LiDAR prior (1, 9) or
-        # None) of the last steps
-        self._context: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None]] = []
+        # None, camera prior (1, 7) or None) of the last steps
+        self._context: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]] = []
+
+    def _visual_prior(self, camera: CameraIntrinsics | None, T_body_cam: np.ndarray | None) -> VisualTranslationPrior | None:
+        if not self.model.config.uses_visual_prior or camera is None or T_body_cam is None:
+            return None  # a model that needs it says so at its first step
+        return VisualTranslationPrior(camera, T_body_cam)
+
+    def use_calibration(self, calibration: Calibration) -> None:
+        """Take a sequence's extrinsics and sensor models (and start afresh)."""
+        self.T_body_imu = None if calibration.T_body_imu is None else np.asarray(calibration.T_body_imu, np.float64)
+        if self.lidar_prior is not None:
+            self.lidar_prior = LidarTranslationPrior(calibration.lidar)
+        self.visual_prior = self._visual_prior(calibration.camera, calibration.T_body_cam)
+        self.reset()
 
     @classmethod
     def from_checkpoint(
         cls, path, device="cpu", T_body_imu: np.ndarray | None = None, per_step: bool = False, lidar: LidarModel | None = None,
-        drop_modalities: tuple[str, ...] = (),
+        drop_modalities: tuple[str, ...] = (), camera: CameraIntrinsics | None = None, T_body_cam: np.ndarray | None = None,
     ) -> "A2doOdometry":
         """The model of a checkpoint; T_body_imu (the sequence's calibration) turns the gyro's
         rotation into the body frame for models that correct it, lidar (the calibration's sensor
-        model) sets the LiDAR prior's image. per_step: the per-step covariance, without the
+        model) sets the LiDAR prior's image, camera and T_body_cam the camera prior's geometry (for
+        models that take it). per_step: the per-step covariance, without the
         checkpoint's factor inflation (the default run's; coverage is measured on it).
         drop_modalities: sensors (lidar, visual) treated as missing in every frame."""
         from frontend.checkpoint import load_checkpoint
@@ -75,7 +93,7 @@ class A2doOdometry:
         inflation = None if per_step else blob.get("factor_inflation")
         return cls(
             model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1, T_body_imu=T_body_imu, factor_inflation=inflation, lidar=lidar,
-            drop_modalities=drop_modalities,
+            drop_modalities=drop_modalities, camera=camera, T_body_cam=T_body_cam,
         )
 
     @property
@@ -87,10 +105,14 @@ class A2doOdometry:
         self._prev, self._prev_stamp_ns, self._context = None, None, []
         if self.lidar_prior is not None:
             self.lidar_prior.reset()
+        if self.visual_prior is not None:
+            self.visual_prior.reset()
 
     @torch.no_grad()
     def step(self, frame: Frame) -> Motion | None:
         c = self.model.config
+        if c.uses_visual_prior and self.visual_prior is None:
+            raise ValueError("this model takes the camera's translation from the road: it needs the camera's intrinsics and T_body_cam")
         if self._blank:
             frame = dataclasses.replace(frame, **self._blank)
         current = frame_inputs(frame, self._prev_stamp_ns, self.projection, c.rgb_hw, c.imu_samples)
@@ -99,6 +121,8 @@ class A2doOdometry:
         if prev is None:
             if self.lidar_prior is not None:
                 self.lidar_prior.step(frame.points, np.zeros(3))  # keeps the scan for the next step
+            if self.visual_prior is not None:
+                self.visual_prior.step(frame.image, np.zeros(3))  # keeps the image
             return None
         d = self.device
         # Stack previous and current frames on channels: (1, 6, H, W); IMU (1, 2, S, 6).
@@ -112,11 +136,14 @@ class A2doOdometry:
         lidar_prior = None
         if self.lidar_prior is not None:
             lidar_prior = torch.from_numpy(self.lidar_prior.step(frame.points, rotvec))[None].to(d)  # (1, 9)
-        self._context.append((self.model.encode(vertex, normal, rgb, imu), present, rot_prior, lidar_prior))
+        visual_prior = None
+        if self.visual_prior is not None:
+            visual_prior = torch.from_numpy(self.visual_prior.step(frame.image, rotvec))[None].to(d)  # (1, 7)
+        self._context.append((self.model.encode(vertex, normal, rgb, imu), present, rot_prior, lidar_prior, visual_prior))
         self._context = self._context[-self.context_steps :]
         state = None
-        for feats, present_k, rot_prior_k, lidar_prior_k in self._context:
-            out = self.model.step(feats, present_k, state, rot_prior=rot_prior_k, lidar_prior=lidar_prior_k)
+        for feats, present_k, rot_prior_k, lidar_prior_k, visual_prior_k in self._context:
+            out = self.model.step(feats, present_k, state, rot_prior=rot_prior_k, lidar_prior=lidar_prior_k, visual_prior=visual_prior_k)
             state = out["state"]
         pose = out["pose"][0].double().cpu().numpy()
         logvar = out["logvar"][0].double().cpu().numpy()
@@ -133,4 +160,7 @@ class A2doOdometry:
         if lidar_prior is not None:  # what the LiDAR alignment alone gave, and how well it fitted
             values = lidar_prior[0].double().cpu().numpy()
             diagnostics["lidar_prior"] = {"t_m": values[:3].tolist(), **{k: float(v) for k, v in zip(QUALITY_NAMES, values[3:])}}
+        if visual_prior is not None:  # what the camera's road alignment alone gave
+            values = visual_prior[0].double().cpu().numpy()
+            diagnostics["visual_prior"] = {"t_m": values[:3].tolist(), **{k: float(v) for k, v in zip(VISUAL_QUALITY_NAMES, values[3:])}}
         return Motion(T_prev_curr, covariance, SOURCE_NAME, int(frame.stamp_ns), diagnostics)

@@ -42,7 +42,7 @@ class TrainModule(nn.Module):
         self.loss = loss
 
     def forward(self, batch: dict, forced_keep=None) -> tuple[dict, dict]:
-        out = self.model(batch["vertex"], batch["normal"], batch["rgb"], batch["imu"], batch["present"], forced_keep, batch["rot_prior"], batch.get("lidar_prior"))
+        out = self.model(batch["vertex"], batch["normal"], batch["rgb"], batch["imu"], batch["present"], forced_keep, batch["rot_prior"], batch.get("lidar_prior"), batch.get("visual_prior"))
         return out, self.loss(out, batch["motion"])
 
 
@@ -135,13 +135,15 @@ def init_weights(model: A2do, init_model: A2do) -> None:
     starts with the prior's translation where the LiDAR is kept, the old model's elsewhere."""
     missing, unexpected = model.load_state_dict(init_model.state_dict(), strict=False)
     added = model.config.uses_translation_prior and not init_model.config.uses_translation_prior
+    added_visual = model.config.uses_visual_prior and not init_model.config.uses_visual_prior
     prior_keys = ("prior_proj.", "prior_correction_head.")
-    missing = [k for k in missing if not (added and k.startswith(prior_keys))]
-    # A model without the prior ignores its weights; the prior's sigma is refitted at calibration.
-    unexpected = [k for k in unexpected if not k.startswith((*prior_keys, "prior_sigma_head."))]
+    missing = [k for k in missing if not (added and k.startswith(prior_keys)) and not (added_visual and k.startswith("visual_prior_proj."))]
+    # A model without a prior ignores its weights; the prior's sigma is refitted at calibration.
+    unexpected = [k for k in unexpected if not k.startswith((*prior_keys, "prior_sigma_head.", "visual_prior_proj."))]
     if missing or unexpected:
         raise ConfigError(f"the init checkpoint does not fit this model: missing {missing}, unexpected {unexpected}")
-    log.info("fine-tuning from a %s %s model%s", init_model.config.size, init_model.config.variant, " (translation prior added)" if added else "")
+    note = " (translation prior added)" if added else " (camera prior added)" if added_visual else ""
+    log.info("fine-tuning from a %s %s model%s", init_model.config.size, init_model.config.variant, note)
 
 
 def fit_covariance_scale(ratios: torch.Tensor, fit: str) -> torch.Tensor:

@@ -1,0 +1,193 @@
+"""The camera's road prior: the ground-plane solve on exact and corrupted correspondences, on real
+KITTI images and on simulated drives by day and at night in the rain, and how the network takes
+it (the translation where the camera is kept, a gradient that teaches the filter when not to)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from a2do_slam import geometry
+from a2do_slam.config import DatasetConfig
+from a2do_slam.datasets import open_sequence
+from a2do_slam.simulation.scenarios import SCENARIOS
+from a2do_slam.simulation.writer import simulate
+from frontend.data import true_relative_motions
+from frontend.imu_prior import sequence_rotation_priors
+from frontend.model import A2do, A2doConfig
+from frontend.odometry import A2doOdometry
+from frontend.train import init_weights
+from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VISUAL_QUALITY_COLUMN, ground_translation, sequence_visual_priors
+from tests.conftest import TINY, shared_path
+
+K = np.array([[360.0, 0.0, 310.0], [0.0, 360.0, 94.0], [0.0, 0.0, 1.0]])
+DOWN_CAM = np.array([0.0, 1.0, 0.0])  # a level camera: x right, y down, z forward
+
+
+def project(X_cam: np.ndarray) -> np.ndarray:
+    uv = X_cam @ K.T
+    return uv[:, :2] / uv[:, 2:]
+
+
+def test_the_ground_plane_solve_recovers_the_translation_and_leaves_out_points_off_the_road():
+    """Road points 4-30 m ahead seen from 1.65 m, the camera turning 2 degrees and moving 1.2 m:
+    the translation to a micrometre from exact pixels, with a third of the corners on a car
+    (not on the road) or mistracked."""
+    rng = np.random.default_rng(4)
+    n = 120
+    X_prev = np.c_[rng.uniform(-6, 6, n), np.full(n, 1.65), rng.uniform(4, 30, n)]  # on the road, camera frame
+    R = geometry.so3_exp(np.array([0.0, np.radians(2.0), 0.0]))
+    t = np.array([0.05, 0.0, 1.2])
+    X_curr = (X_prev - t) @ R  # R^T (X - t) row-wise
+    px_prev, px_curr = project(X_prev), project(X_curr)
+    t_est, inliers, _ = ground_translation(px_prev, px_curr, R, K, DOWN_CAM, 1.65)
+    np.testing.assert_allclose(t_est, t, atol=1e-6)
+    assert inliers.all()
+    bad = rng.choice(n, n // 3, replace=False)
+    corrupted = px_curr.copy()
+    corrupted[bad] += rng.uniform(3.0, 15.0, (len(bad), 2)) * rng.choice([-1, 1], (len(bad), 2))
+    t_est, inliers, _ = ground_translation(px_prev, corrupted, R, K, DOWN_CAM, 1.65)
+    np.testing.assert_allclose(t_est, t, atol=1e-6)
+    assert not inliers[bad].any() and inliers.sum() == n - len(bad)
+    # Too few corners on the road: no answer rather than a guess.
+    t_none, _, _ = ground_translation(px_prev[:5], px_curr[:5], R, K, DOWN_CAM, 1.65)
+    assert t_none is None
+
+
+def test_on_real_kitti_images_the_prior_finds_every_step_with_a_scale_error_from_the_road_pitch(kitti07, kitti_gt_poses):
+    """KITTI 07's first ten images with the OXTS gyro, the road taken as level with the
+    Velodyne frame 1.73 m above it: every step found, the forward motion (0.09-0.17 m) within
+    25 % and the sideways and vertical within 2 cm. The bias (the prior 10-20 % long here) is
+    the road plane's pitch against the body frame, which the prior does not estimate."""
+    root = shared_path("kitti_raw_oxts", "2011_09_30_drive_0027_oxts")
+    seq = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt"), oxts_dir=str(root), gt_file=str(kitti_gt_poses / "07.txt")))
+    priors = sequence_visual_priors(seq, sequence_rotation_priors(seq))
+    truth = true_relative_motions(seq)[:, 3:]
+    assert priors.shape == (len(seq), VISUAL_PRIOR_FEATURES)
+    assert not priors[0].any()
+    assert (priors[1:, VISUAL_INLIER_SHARE] > 0.3).all(), priors[1:, VISUAL_INLIER_SHARE]
+    ratio = priors[1:, 0] / truth[:, 0]
+    assert ((ratio > 0.9) & (ratio < 1.25)).all(), ratio
+    assert np.abs(priors[1:, 1:3] - truth[:, 1:3]).max() < 0.02
+
+
+@pytest.fixture(scope="module")
+def day_and_night(tmp_path_factory):
+    root = tmp_path_factory.mktemp("vprior")
+    drives = {}
+    for name in ("Town02_dynamic_clear_noon", "Town02_dynamic_rainy_night"):
+        drives[name] = open_sequence(simulate(SCENARIOS[name], 10, 5, root / name, workers=2, camera_scale=0.5))
+    return drives
+
+
+def test_the_road_prior_holds_by_day_and_fails_at_night_in_the_rain(day_and_night):
+    """By day every step is found and within 10 % of the simulator's true translation; at night
+    in the rain (headlights only, blurred by rain) too few corners agree on any step, and the
+    prior says so (zero translation, zero inliers) rather than guessing."""
+    day = day_and_night["Town02_dynamic_clear_noon"]
+    priors = sequence_visual_priors(day, sequence_rotation_priors(day))[1:]
+    truth = true_relative_motions(day)[:, 3:]
+    errors = np.linalg.norm(priors[:, :3] - truth, axis=1)
+    assert (priors[:, VISUAL_INLIER_SHARE] > 0).all()
+    assert (errors < 0.1 * np.linalg.norm(truth, axis=1)).all(), (errors, truth)
+    night = day_and_night["Town02_dynamic_rainy_night"]
+    priors = sequence_visual_priors(night, sequence_rotation_priors(night))[1:]
+    assert (priors[:, VISUAL_INLIER_SHARE] == 0).mean() > 0.8
+    assert not priors[priors[:, VISUAL_INLIER_SHARE] == 0, :3].any()
+    assert priors[:, VISUAL_QUALITY_COLUMN["tracked_share"]].mean() < 0.2
+
+
+def _window(cfg: A2doConfig, B: int = 2, T: int = 3) -> dict:
+    torch.manual_seed(0)
+    return dict(
+        vertex=torch.zeros(B, T, 6, *cfg.lidar_hw), normal=torch.zeros(B, T, 6, *cfg.lidar_hw), rgb=torch.rand(B, T, 6, *cfg.rgb_hw),
+        imu=torch.randn(B, T, 2, cfg.imu_samples, 6), present=torch.ones(B, T, 3), rot_prior=torch.zeros(B, T, 3),
+    )
+
+
+def test_the_vio_takes_the_road_translation_where_it_keeps_the_camera_and_its_own_where_not():
+    cfg = A2doConfig.compact(**TINY, variant="vio", visual_prior=True)
+    model = A2do(cfg).eval()
+    x = _window(cfg)
+    prior = torch.zeros(2, 3, VISUAL_PRIOR_FEATURES)
+    prior[..., 0] = 1.1
+    prior[..., VISUAL_INLIER_SHARE] = 0.7
+    out = model(**x, visual_prior=prior)
+    assert (out["keep"][..., 1] == 1).all()
+    torch.testing.assert_close(out["pose"][..., 3:], prior[..., :3])
+    x["present"][:, 1, 1] = 0.0  # the second step has no image
+    out = model(**x, visual_prior=prior)
+    assert not torch.allclose(out["pose"][:, 1, 3:], prior[:, 1, :3])
+    torch.testing.assert_close(out["pose"][:, 0, 3:], prior[:, 0, :3])
+    with pytest.raises(ValueError, match="visual_prior"):
+        model(**x)
+
+
+def test_the_loss_teaches_the_filter_to_drop_the_camera_where_its_prior_failed():
+    """Straight through the hard decision: a kept camera whose prior is far off (0 m where the car
+    moved 1 m and the network's own says 1 m) gets its keep logit lowered by gradient descent; a
+    dropped camera whose prior would have been right gets it raised."""
+    cfg = A2doConfig.compact(**TINY, variant="vio", visual_prior=True)
+    model = A2do(cfg).train()
+    x = _window(cfg, B=1, T=1)
+    truth = torch.tensor([1.0, 0.0, 0.0])
+    captured = {}
+    model.temporal.head.register_forward_hook(lambda module, args, out: captured.__setitem__("logits", out) or out.retain_grad())
+    grads = {}
+    for case, t_prior, t_network, keep_bias in (("kept, failed", 0.0, 1.0, 6.0), ("dropped, right", 1.0, 0.0, -6.0)):
+        with torch.no_grad():
+            model.pose_head.bias[3] = t_network  # the translation head's own (its weights are zero)
+            model.temporal.head[-1].bias[1] = keep_bias
+        prior = torch.zeros(1, 1, VISUAL_PRIOR_FEATURES)
+        prior[..., 0] = t_prior
+        torch.manual_seed(1)
+        out = model(**x, visual_prior=prior)
+        assert out["keep"][0, 0, 1] == (1.0 if keep_bias > 0 else 0.0)
+        ((out["pose"][0, 0, 3:] - truth) ** 2).sum().backward()
+        grads[case] = captured["logits"].grad[0, 1]  # (2,) [drop, keep] of the camera
+        model.zero_grad()
+    assert grads["kept, failed"][1] > 0 > grads["kept, failed"][0]  # descent lowers keep
+    assert grads["dropped, right"][1] < 0 < grads["dropped, right"][0]  # descent raises keep
+
+
+def test_a_vio_fine_tuned_with_the_road_prior_starts_from_a_model_without_it():
+    old = A2do(A2doConfig.compact(**TINY, variant="lvio", translation_prior=True))
+    new = A2do(A2doConfig.compact(**TINY, variant="vio", visual_prior=True))
+    init_weights(new, old)
+    torch.testing.assert_close(new.rgb_encoder.stem[0].weight, old.rgb_encoder.stem[0].weight)
+    assert not new.visual_prior_proj.weight.any()
+
+
+def test_odometry_of_a_road_prior_model_needs_the_camera_calibration(day_and_night):
+    seq = day_and_night["Town02_dynamic_clear_noon"]
+    model = A2do(A2doConfig.compact(**TINY, variant="vio", visual_prior=True, ablation="base"))
+    odometry = A2doOdometry(model, context_steps=3)
+    with pytest.raises(ValueError, match="T_body_cam"):
+        odometry.step(seq[0])
+    odometry.use_calibration(seq.calibration)
+    odometry.step(seq[0])
+    motion = odometry.step(seq[1])
+    expected = sequence_visual_priors(seq, sequence_rotation_priors(seq))[1, :3]
+    np.testing.assert_allclose(motion.T_prev_curr[:3, 3], expected, atol=1e-5)
+    assert motion.diagnostics["visual_prior"]["inlier_share"] > 0
+
+
+def test_the_shipped_vio_keeps_its_camera_by_day_and_drops_it_at_night_in_the_rain(day_and_night):
+    """The shipped VIO on drives it was not trained on (another seed): by day the camera is kept
+    on every step and its translation is the road prior's; at night in the rain, where the prior
+    fails, the temporal filter drops the camera on most steps."""
+    from frontend.checkpoint import SHIPPED_MODEL
+
+    path = SHIPPED_MODEL.parent / "a2do_compact_vio.pt"
+    assert A2doOdometry.from_checkpoint(path).model.config.uses_visual_prior
+    kept = {}
+    for name, seq in day_and_night.items():
+        odometry = A2doOdometry.from_checkpoint(path, camera=seq.calibration.camera, T_body_cam=seq.calibration.T_body_cam, T_body_imu=seq.calibration.T_body_imu)
+        motions = [m for m in (odometry.step(frame) for frame in seq.frames) if m is not None]
+        kept[name] = np.array([m.diagnostics["keep"]["visual"] for m in motions])
+        if name.endswith("clear_noon"):
+            for m in motions:
+                np.testing.assert_allclose(m.T_prev_curr[:3, 3], m.diagnostics["visual_prior"]["t_m"], atol=1e-6)
+    assert kept["Town02_dynamic_clear_noon"].all()
+    assert kept["Town02_dynamic_rainy_night"].mean() < 0.2, kept
