@@ -38,7 +38,7 @@ model: $(STAMP)
 
 # The VIO, LIO and ablation models (Table I and III): each fine-tuned for 3 epochs on the same
 # drives (`make model` first), stored in float16, then calibrated. All start from the shipped LVIO
-# (the VIO, which has no LiDAR, ignores its prior's weights).
+# (the VIO, which has no LiDAR, ignores its prior's weights and takes the camera's road prior).
 INIT = frontend/models/a2do_compact_lvio.pt
 ABLATION_SCHEDULE = --set training.epochs=3 --set training.warmup_epochs=0
 variants: $(STAMP)
