@@ -131,6 +131,10 @@ class TrainingConfig(Section):
     epochs: int = 10
     warmup_epochs: int = 2
     warmup_rejection_probability: float = 0.5
+    # Share of training steps whose camera road prior is replaced by a failed one (models with
+    # visual_prior; frontend.visual_prior.with_failures), so that the temporal filter learns a
+    # failure from the prior's quality, not from how the image looks.
+    visual_prior_failures: float = Field(default=0.0, ge=0.0, le=1.0)
     tau_start: float = 1.0
     tau_end: float = 0.2
     usage_lidar: float = 0.002

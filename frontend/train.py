@@ -29,6 +29,7 @@ from frontend.data import WindowDataset, lidar_priors, prepare_sequence, true_re
 from frontend.losses import A2doLoss, LossWeights
 from frontend.model import MODALITIES, A2do, A2doConfig
 from frontend.prior_sigma import COVERAGE_1SIGMA, fit_prior_sigma
+from frontend.visual_prior import with_failures
 
 log = logging.getLogger(__name__)
 
@@ -207,6 +208,8 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
             if warmup:
                 B, T = batch["present"].shape[:2]
                 forced = (torch.rand(B, T, len(MODALITIES), device=device) >= cfg.warmup_rejection_probability).float()
+            if cfg.visual_prior_failures > 0 and "visual_prior" in batch:
+                batch["visual_prior"] = with_failures(batch["visual_prior"], cfg.visual_prior_failures)
             out, losses = ddp(batch, forced)
             opt.zero_grad()
             losses["total"].backward()

@@ -181,6 +181,18 @@ def sequence_visual_priors(seq: Sequence, rot_priors: np.ndarray, cfg: VisualPri
     return np.stack([prior.step(frame.image, rot_priors[i]) for i, frame in enumerate(seq.frames)])
 
 
+def with_failures(prior: torch.Tensor, share: float) -> torch.Tensor:
+    """Training augmentation: priors (..., 7) with `share` of the steps, drawn at random, turned
+    into failed ones, as the solve returns them when too few corners agree (zeros but for the
+    share of corners tracked). In the training drives every dark drive is rainy too and every
+    failure falls in the dark, so without it the filter can learn "dark: drop" from the image
+    instead of "failed: drop" from the prior's quality."""
+    failed = torch.rand(prior.shape[:-1], device=prior.device) < share  # (...,)
+    kept_columns = torch.zeros(prior.shape[-1], dtype=prior.dtype, device=prior.device)
+    kept_columns[VISUAL_QUALITY_COLUMN["tracked_share"]] = 1.0
+    return torch.where(failed[..., None], prior * kept_columns, prior)
+
+
 def visual_prior_features(prior: torch.Tensor) -> torch.Tensor:
     """(..., VISUAL_PRIOR_FEATURES) network input from priors [t, quality], scaled to about unit size."""
     scale = torch.tensor([1.0, 1.0, 1.0, 1.0, 0.2, 1.0, 1.0], device=prior.device, dtype=prior.dtype)

@@ -18,7 +18,7 @@ from frontend.imu_prior import sequence_rotation_priors
 from frontend.model import A2do, A2doConfig
 from frontend.odometry import A2doOdometry
 from frontend.train import init_weights
-from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VISUAL_QUALITY_COLUMN, ground_translation, sequence_visual_priors
+from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VISUAL_QUALITY_COLUMN, ground_translation, sequence_visual_priors, with_failures
 from tests.conftest import TINY, shared_path
 
 K = np.array([[360.0, 0.0, 310.0], [0.0, 360.0, 94.0], [0.0, 0.0, 1.0]])
@@ -151,6 +151,20 @@ def test_the_loss_teaches_the_filter_to_drop_the_camera_where_its_prior_failed()
     assert grads["dropped, right"][1] < 0 < grads["dropped, right"][0]  # descent raises keep
 
 
+def test_training_turns_a_share_of_the_road_priors_into_failed_ones_that_look_like_real_failures():
+    torch.manual_seed(0)
+    prior = torch.rand(4, 500, VISUAL_PRIOR_FEATURES) + 0.1
+    out = with_failures(prior, 0.3)
+    failed = (out[..., VISUAL_INLIER_SHARE] == 0)
+    assert 0.25 < failed.float().mean() < 0.35
+    tracked = VISUAL_QUALITY_COLUMN["tracked_share"]
+    others = [c for c in range(VISUAL_PRIOR_FEATURES) if c != tracked]
+    assert not out[failed][:, others].any()  # as the solve returns a failure: no translation, no inliers
+    torch.testing.assert_close(out[failed][:, tracked], prior[failed][:, tracked])
+    torch.testing.assert_close(out[~failed], prior[~failed])
+    assert torch.equal(with_failures(prior, 0.0), prior)
+
+
 def test_a_vio_fine_tuned_with_the_road_prior_starts_from_a_model_without_it():
     old = A2do(A2doConfig.compact(**TINY, variant="lvio", translation_prior=True))
     new = A2do(A2doConfig.compact(**TINY, variant="vio", visual_prior=True))
@@ -191,3 +205,16 @@ def test_the_shipped_vio_keeps_its_camera_by_day_and_drops_it_at_night_in_the_ra
                 np.testing.assert_allclose(m.T_prev_curr[:3, 3], m.diagnostics["visual_prior"]["t_m"], atol=1e-6)
     assert kept["Town02_dynamic_clear_noon"].all()
     assert kept["Town02_dynamic_rainy_night"].mean() < 0.2, kept
+
+
+def test_the_training_night_suite_is_dark_without_rain_and_keeps_out_of_the_held_out_town():
+    from a2do_slam.simulation.scenarios import HELD_OUT_TOWN, SUITES
+
+    names = SUITES["training-night"]
+    assert len(names) == 24 and all(n.endswith("clear_night") for n in names[:12])  # rendered first: their seeds stay put
+    for name in names:
+        scenario = SCENARIOS[name]
+        assert scenario.town != HELD_OUT_TOWN
+        start, midway = scenario.timeline(15.0).at(0.5), scenario.timeline(15.0).at(8.0)
+        assert start.night == (1.0 if name.endswith("clear_night") else 0.6)
+        assert start.rain == start.fog_beta_per_m == 0.0 and midway.glare > 0  # oncoming headlights midway

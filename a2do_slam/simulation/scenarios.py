@@ -1,5 +1,7 @@
 """Scenario presets mirroring CARLA-Loc: towns x {static, dynamic} x {clear noon, foggy noon,
-rainy night}, one town held out for testing, and long drives with revisits for mapping."""
+rainy night}, one town held out for testing, and long drives with revisits for mapping. Two more
+weathers, clear night and dusk, are there for training only (the dark without the rain: a camera
+that can still see the road by its headlights and the last daylight)."""
 
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ TOWNS = {
 HELD_OUT_TOWN = "Town05"
 TRAINING_TOWNS = tuple(t for t in TOWNS if t != HELD_OUT_TOWN)
 WEATHERS = ("clear_noon", "foggy_noon", "rainy_night")
+EXTRA_WEATHERS = ("clear_night", "dusk")  # not among CARLA-Loc's six conditions: training drives only
 MAX_SPEED_M_S = {"downtown": 11.0, "suburb": 13.0, "highway": 20.0}
 
 
@@ -43,6 +46,9 @@ class Scenario:
             return Timeline(CLEAR_NOON)
         if self.weather == "foggy_noon":
             base, peak = Conditions(fog_beta_per_m=0.02), Conditions(fog_beta_per_m=0.05)
+        elif self.weather in ("clear_night", "dusk"):  # midway, oncoming headlights
+            night = 1.0 if self.weather == "clear_night" else 0.6
+            base, peak = Conditions(night=night), Conditions(night=night, glare=0.4)
         else:
             base, peak = Conditions(night=1.0, rain=0.5, glare=0.15), Conditions(night=1.0, rain=1.0, glare=0.4, lens_occlusion=0.3)
         if self.onset_fraction is not None:
@@ -77,7 +83,7 @@ def _build() -> dict[str, Scenario]:
     out = {}
     for town, (style, seed) in TOWNS.items():
         for dynamic in (False, True):
-            for weather in WEATHERS:
+            for weather in WEATHERS + EXTRA_WEATHERS:
                 name = f"{town}_{'dynamic' if dynamic else 'static'}_{weather}"
                 out[name] = Scenario(name, town, style, seed, dynamic, weather)
     for town in ("Town01", "Town02", "Town05"):
@@ -95,11 +101,14 @@ def _build() -> dict[str, Scenario]:
 
 SCENARIOS = _build()
 
-# Named sets of drives: the training set (every training town in every condition), a validation
-# set (one training-town drive per condition, rendered with another seed) and the held-out town.
+# Named sets of drives: the training set (every training town in every condition), clear nights
+# and dusks in the training towns (for the VIO experiment of configs/train_compact_vio_night.yaml),
+# a validation set (one training-town drive per condition, rendered with another seed) and the
+# held-out town.
 _CONDITIONS = [(d, w) for d in ("static", "dynamic") for w in WEATHERS]
 SUITES = {
     "training": [f"{t}_{d}_{w}" for t in TRAINING_TOWNS for d, w in _CONDITIONS],
+    "training-night": [f"{t}_{d}_{w}" for w in EXTRA_WEATHERS for t in TRAINING_TOWNS for d in ("static", "dynamic")],
     "validation": [f"{t}_{d}_{w}" for t, (d, w) in zip(("Town01", "Town02", "Town04", "Town07", "Town03", "Town06"), _CONDITIONS)],
     "heldout": [f"{HELD_OUT_TOWN}_{d}_{w}" for d, w in _CONDITIONS],
     "robustness": [f"{HELD_OUT_TOWN}_static_clear_noon"] + [f"{HELD_OUT_TOWN}_static_{k}_s{i + 1}" for k, (_, lv) in SEVERITIES.items() for i in range(len(lv))],
