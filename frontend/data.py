@@ -25,12 +25,9 @@ from frontend.visual_prior import VisualPriorConfig, sequence_visual_priors
 log = logging.getLogger(__name__)
 
 
-def _cache_key(seq: Sequence, source: str, cfg: A2doConfig | None, prior: bool = False, visual_prior: bool = False) -> str:
-    if prior:  # the LiDAR prior depends on the scans and the solver's settings only
-        text = json.dumps({"source": source, "frames": len(seq), "prior": asdict(LidarPriorConfig()), "v": 1}, sort_keys=True)
-        return hashlib.sha1(text.encode()).hexdigest()[:16]
-    if visual_prior:  # the camera's prior: the images, the calibration and the tracker's settings
-        text = json.dumps({"source": source, "frames": len(seq), "prior": asdict(VisualPriorConfig()), "v": 1}, sort_keys=True)
+def _cache_key(seq: Sequence, source: str, cfg: A2doConfig | None, prior_settings: dict | None = None) -> str:
+    if prior_settings is not None:  # a prior depends on the sensor data and its solver's settings only
+        text = json.dumps({"source": source, "frames": len(seq), "prior": prior_settings, "v": 1}, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:16]
     text = json.dumps({"source": source, "frames": len(seq), "lidar_hw": cfg.lidar_hw, "rgb_hw": cfg.rgb_hw, "imu": cfg.imu_samples, "v": 1}, sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:16]
@@ -67,20 +64,21 @@ def prepare_sequence(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Pat
 
 def lidar_priors(seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None = None) -> torch.Tensor:
     """(N, 9) the sequence's LiDAR priors (frontend.lidar_prior), cached apart from the frames."""
-    if rot_prior is None:
-        rot_prior = sequence_rotation_priors(seq)
-    return _cached(cache_dir, f"{seq.name}-prior-{_cache_key(seq, source, None, prior=True)}.pt", lambda: {
-        "lidar_prior": torch.from_numpy(sequence_lidar_priors(seq, rot_prior))
-    })["lidar_prior"]
+    return _sequence_priors(seq, source, cache_dir, rot_prior, "lidar_prior", "prior", LidarPriorConfig(), sequence_lidar_priors)
 
 
 def visual_priors(seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None = None) -> torch.Tensor:
     """(N, 7) the sequence's camera priors (frontend.visual_prior), cached apart from the frames."""
+    return _sequence_priors(seq, source, cache_dir, rot_prior, "visual_prior", "vprior", VisualPriorConfig(), sequence_visual_priors)
+
+
+def _sequence_priors(seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None, name: str, tag: str, settings, compute) -> torch.Tensor:
+    """compute(seq, rot_prior) -> (N, F) priors, cached under the sequence's name, `tag` and a key
+    of the solver's settings (the gyro's rotations are recomputed when not given)."""
     if rot_prior is None:
         rot_prior = sequence_rotation_priors(seq)
-    return _cached(cache_dir, f"{seq.name}-vprior-{_cache_key(seq, source, None, visual_prior=True)}.pt", lambda: {
-        "visual_prior": torch.from_numpy(sequence_visual_priors(seq, rot_prior))
-    })["visual_prior"]
+    key = _cache_key(seq, source, None, prior_settings=asdict(settings))
+    return _cached(cache_dir, f"{seq.name}-{tag}-{key}.pt", lambda: {name: torch.from_numpy(compute(seq, rot_prior))})[name]
 
 
 def _cached(cache_dir: Path | None, name: str, make) -> dict[str, torch.Tensor]:
