@@ -110,19 +110,19 @@ def ground_translation(
     return solve(np.flatnonzero(best)), best, errors
 
 
-def track_corners(gray_prev: np.ndarray, gray_curr: np.ndarray, horizon_row: int, cfg: VisualPriorConfig) -> tuple[np.ndarray, np.ndarray, int]:
+def track_corners(gray_prev: np.ndarray, gray_curr: np.ndarray, horizon_row: int, cfg: VisualPriorConfig) -> tuple[np.ndarray, np.ndarray]:
     """Corners below the horizon row tracked from the previous image into the current:
-    (pixels_prev (N, 2), pixels_curr (N, 2), how many corners were found)."""
+    (pixels_prev (N, 2), pixels_curr (N, 2))."""
     mask = np.zeros_like(gray_prev)
     mask[max(0, horizon_row) :, :] = 255
     found = cv2.goodFeaturesToTrack(gray_prev, cfg.corners, cfg.corner_quality, cfg.corner_spacing_px, mask=mask)
     if found is None:
-        return np.zeros((0, 2)), np.zeros((0, 2)), 0
+        return np.zeros((0, 2)), np.zeros((0, 2))
     lk = dict(winSize=(cfg.lk_window_px, cfg.lk_window_px), maxLevel=cfg.lk_levels)
     ahead, ok_ahead, _ = cv2.calcOpticalFlowPyrLK(gray_prev, gray_curr, found, None, **lk)
     back, ok_back, _ = cv2.calcOpticalFlowPyrLK(gray_curr, gray_prev, ahead, None, **lk)
     good = (ok_ahead[:, 0] == 1) & (ok_back[:, 0] == 1) & (np.linalg.norm(back - found, axis=2)[:, 0] < cfg.max_forward_backward_px)
-    return found[good, 0].astype(np.float64), ahead[good, 0].astype(np.float64), len(found)
+    return found[good, 0].astype(np.float64), ahead[good, 0].astype(np.float64)
 
 
 class VisualTranslationPrior:
@@ -151,7 +151,7 @@ class VisualTranslationPrior:
         if prev is None or current is None or prev.shape != current.shape:
             return out
         self._steps += 1
-        pixels_prev, pixels_curr, found = track_corners(prev, current, self.horizon_row, self.cfg)
+        pixels_prev, pixels_curr = track_corners(prev, current, self.horizon_row, self.cfg)
         tracked = len(pixels_prev)
         out[VISUAL_QUALITY_COLUMN["tracked_share"]] = tracked / max(self.cfg.corners, 1)
         if tracked < self.cfg.min_inliers:
