@@ -260,7 +260,7 @@ def calibrate(
     set_: list[str] = typer.Option([], "--set", help="key=value override, repeatable."),
     refit_scale: bool = typer.Option(False, "--refit-scale", help="Also refit the per-step covariance scale."),
     fit_prior_sigma: bool = typer.Option(
-        False, "--fit-prior-sigma", help="First fit the LiDAR prior's sigma on the training sequences (models that take the prior as it is).",
+        False, "--fit-prior-sigma", help="First fit the sigma of each prior the model takes as it is (the LiDAR's, the camera's) on the training sequences.",
     ),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
@@ -279,10 +279,11 @@ def calibrate(
     from frontend.train import calibrate as fit
 
     try:
-        scale, inflation = fit(model, resolved.training, refit_scale, fit_prior_sigma)
+        scale, own_scale, inflation = fit(model, resolved.training, refit_scale, fit_prior_sigma)
     except (A2doError, ValueError) as err:
         _fail(str(err))
-    typer.echo(f"{model}: covariance scale " + " ".join(f"{x:.3g}" for x in scale) + ", factor inflation " + " ".join(f"{x:.3g}" for x in inflation) + " (rotation, translation)")
+    numbers = lambda xs: " ".join(f"{x:.3g}" for x in xs)  # noqa: E731
+    typer.echo(f"{model}: covariance scale {numbers(scale)} (rotation, translation; the network's own translation: {numbers(own_scale)}), factor inflation {numbers(inflation)}")
 
 
 @app.command()

@@ -15,13 +15,18 @@ SHIPPED_MODEL = Path(__file__).resolve().parent / "models" / "a2do_compact_lvio.
 
 def save_checkpoint(
     path: Path | str, model: A2do, covariance_scale: float | list[float] = 1.0, extra: dict | None = None, factor_inflation: list[float] | None = None,
+    own_translation_scale: list[float] | None = None,
 ) -> None:
     """covariance_scale: one for every DoF or 6 (rotation first), what the predicted variances are
     multiplied by (frontend.train.fit_covariance_scale). factor_inflation: per DoF, how much the
-    smoother's factor covariance exceeds the per-step one (frontend.train.validate); None is none."""
+    smoother's factor covariance exceeds the per-step one (frontend.train.validate); None is none.
+    own_translation_scale: 3 values that replace covariance_scale's translation part on the steps
+    where the translation is the network's own, not a prior's (None: the same scale for both)."""
     blob = {"config": model.config.as_dict(), "state_dict": model.state_dict(), "covariance_scale": _scale(covariance_scale), "extra": extra or {}}
     if factor_inflation is not None:
         blob["factor_inflation"] = [float(x) for x in factor_inflation]
+    if own_translation_scale is not None:
+        blob["own_translation_scale"] = _own_scale(own_translation_scale)
     _atomic_save(blob, Path(path))
 
 
@@ -39,27 +44,41 @@ def _scale(covariance_scale) -> float | list[float]:
     return values[0] if len(values) == 1 else values
 
 
-def set_calibration(path: Path | str, covariance_scale: float | list[float], factor_inflation: list[float]) -> None:
-    """Replace a model file's covariance scale and factor inflation (weights untouched)."""
+def _own_scale(own_translation_scale) -> list[float]:
+    values = [float(x) for x in np.atleast_1d(np.asarray(own_translation_scale, dtype=np.float64))]
+    if len(values) != 3 or min(values) <= 0:
+        raise ValueError(f"own_translation_scale must be 3 positive values, got {own_translation_scale}")
+    return values
+
+
+def set_calibration(path: Path | str, covariance_scale: float | list[float], factor_inflation: list[float], own_translation_scale: list[float] | None = None) -> None:
+    """Replace a model file's covariance scale, factor inflation and (given) own-translation scale
+    (weights untouched)."""
     if len(factor_inflation) != 6 or min(factor_inflation) < 1.0:
         raise ValueError(f"factor_inflation must be 6 values >= 1, got {factor_inflation}")
     blob = torch.load(Path(path), map_location="cpu", weights_only=False)
     blob["covariance_scale"] = _scale(covariance_scale)
     blob["factor_inflation"] = [float(x) for x in factor_inflation]
+    if own_translation_scale is not None:
+        blob["own_translation_scale"] = _own_scale(own_translation_scale)
     _atomic_save(blob, Path(path))
 
 
-def set_prior_sigma(path: Path | str, weight: torch.Tensor, bias: torch.Tensor) -> None:
-    """Give a model file the prior's sigma (frontend.prior_sigma): weight (3, SIGMA_FEATURES) and
-    bias (3,) of log sigma per axis, kept in float32 in a float16 file too (they multiply squared
-    log features of up to about 100)."""
+def set_prior_sigma(path: Path | str, weight: torch.Tensor, bias: torch.Tensor, kind: str = "lidar") -> None:
+    """Give a model file a prior's sigma (frontend.prior_sigma), the LiDAR's or the camera's by
+    `kind`: weight (3, features) and bias (3,) of log sigma per axis, kept in float32 in a float16
+    file too (they multiply squared log features of up to about 100)."""
+    switch, head, uses, what = {
+        "lidar": ("prior_sigma", "prior_sigma_head", "uses_translation_prior", "LiDAR translation prior"),
+        "visual": ("visual_prior_sigma", "visual_prior_sigma_head", "uses_visual_prior", "camera translation prior"),
+    }[kind]
     blob = torch.load(Path(path), map_location="cpu", weights_only=False)
-    config = dict(blob["config"], prior_sigma=True)
-    if not A2doConfig.from_dict(config).uses_translation_prior:
-        raise ValueError(f"{path}: the model has no LiDAR translation prior to give a sigma")
+    config = dict(blob["config"], **{switch: True})
+    if not getattr(A2doConfig.from_dict(config), uses):
+        raise ValueError(f"{path}: the model has no {what} to give a sigma")
     blob["config"] = config
-    blob["state_dict"]["prior_sigma_head.weight"] = weight.detach().float().cpu().clone()
-    blob["state_dict"]["prior_sigma_head.bias"] = bias.detach().float().cpu().clone()
+    blob["state_dict"][f"{head}.weight"] = weight.detach().float().cpu().clone()
+    blob["state_dict"][f"{head}.bias"] = bias.detach().float().cpu().clone()
     _atomic_save(blob, Path(path))
 
 
@@ -89,7 +108,8 @@ def export_checkpoint(src: Path | str, dst: Path | str, model_overrides: dict | 
     A2doConfig.from_dict(config)  # the overrides must still describe a model
     state_dict = {k: v.half() if half and v.is_floating_point() else v for k, v in blob["state_dict"].items()}
     out = {"config": config, "state_dict": state_dict, "covariance_scale": blob["covariance_scale"], "extra": extra}
-    if "factor_inflation" in blob:
-        out["factor_inflation"] = blob["factor_inflation"]
+    for key in ("factor_inflation", "own_translation_scale"):
+        if key in blob:
+            out[key] = blob[key]
     _atomic_save(out, Path(dst))
     return Path(dst)

@@ -25,7 +25,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from frontend.lidar_prior import INLIER_SHARE, PRIOR_FEATURES, prior_features
-from frontend.prior_sigma import SIGMA_FEATURES, sigma_features
+from frontend.prior_sigma import SIGMA_FEATURES, VISUAL_SIGMA_FEATURES, sigma_features, visual_sigma_features
 from frontend.visual_prior import VISUAL_PRIOR_FEATURES, visual_prior_features
 
 MODALITIES = ("lidar", "visual", "imu")
@@ -75,10 +75,15 @@ class A2doConfig:
     # temporal filter keeps the camera (and no LiDAR prior is taken); the prior and its quality
     # enter the camera's feature, so the filter can learn when the road is too faint to trust.
     visual_prior: bool = False
+    # Where the camera's translation is taken, its sigma from the road alignment's quality
+    # (frontend.prior_sigma.visual_sigma_features, fitted by `a2do-slam calibrate --fit-prior-sigma`).
+    visual_prior_sigma: bool = False
 
     def __post_init__(self):
         if self.prior_sigma and self.translation_correction:
             raise ValueError("prior_sigma describes the LiDAR prior's own errors: it needs translation_correction=false")
+        if self.visual_prior_sigma and not self.visual_prior:
+            raise ValueError("visual_prior_sigma describes the camera prior's errors: it needs visual_prior=true")
 
     @classmethod
     def paper(cls, **overrides) -> "A2doConfig":
@@ -315,6 +320,8 @@ class A2do(nn.Module):
             self.visual_prior_proj = nn.Linear(VISUAL_PRIOR_FEATURES, D)  # starts at zero, as prior_proj
             nn.init.zeros_(self.visual_prior_proj.weight)
             nn.init.zeros_(self.visual_prior_proj.bias)
+            if c.visual_prior_sigma:
+                self.visual_prior_sigma_head = nn.Linear(VISUAL_SIGMA_FEATURES, 3)  # log sigma per axis
         self.temporal = TemporalFilter(D, c.decoder_hidden, c.hidden_tokens, c.filter_heads)
         self.spatial = SpatialFilter(D, len(MODALITIES), c.filter_heads)
         self.decoder = nn.LSTM(len(MODALITIES) * D, c.decoder_hidden, num_layers=c.decoder_layers, batch_first=True)
@@ -405,17 +412,23 @@ class A2do(nn.Module):
         if c.rotation_prior:
             rotation = rot_prior + pose[:, :3] if c.rotation_correction else rot_prior
             pose = torch.cat([rotation, pose[:, 3:]], dim=1)
+        prior_taken = pose.new_zeros(B)  # 1 where the translation is a prior's, not the head's own
         if c.uses_visual_prior:
             # Where the filter keeps the camera, the road's translation as it is, whatever its
             # quality: telling a failed prior from a good one is the filter's to learn.
             taken = keep[:, 1:2]
             pose = torch.cat([pose[:, :3], taken * visual_prior[:, :3] + (1.0 - taken) * pose[:, 3:]], dim=1)
+            if c.visual_prior_sigma:  # the prior's sigma where it is taken
+                visual_logvar = (2.0 * self.visual_prior_sigma_head(visual_sigma_features(visual_prior))).clamp(-24.0, 6.0)
+                logvar = torch.cat([logvar[:, :3], taken * visual_logvar + (1.0 - taken) * logvar[:, 3:]], dim=1)
+            prior_taken = torch.maximum(prior_taken, taken[:, 0])
         if c.uses_translation_prior:
             # Where the LiDAR is kept (and was there in both frames) and the alignment found
             # matching points: the prior plus a correction; elsewhere the translation head's own.
             kept = keep[:, :1] * (lidar_prior[:, INLIER_SHARE : INLIER_SHARE + 1] > 0).to(keep.dtype)
             corrected = lidar_prior[:, :3] + self.prior_correction_head(h) if c.translation_correction else lidar_prior[:, :3]
             pose = torch.cat([pose[:, :3], kept * corrected + (1.0 - kept) * pose[:, 3:]], dim=1)
+            prior_taken = torch.maximum(prior_taken, kept[:, 0])
             if c.prior_sigma:  # the prior's sigma where it is taken
                 # (B, 3); the alignment's sigma along z on a flat road can be a tenth of a millimetre
                 prior_logvar = (2.0 * self.prior_sigma_head(sigma_features(lidar_prior))).clamp(-24.0, 6.0)
@@ -426,6 +439,7 @@ class A2do(nn.Module):
             "keep": keep,
             "keep_prob": prob * available,
             "spatial_keep_ratio": keep_ratio,
+            "prior_taken": prior_taken,
             "state": state,
         }
 
@@ -433,7 +447,7 @@ class A2do(nn.Module):
         """A window: vertex/normal (B, T, 6, H, W), rgb (B, T, 6, h, w), imu (B, T, 2, S, 6),
         present (B, T, M), rot_prior (B, T, 3) or None, lidar_prior (B, T, 9) or None,
         visual_prior (B, T, 7) or None. Returns
-        poses (B, T, 6), logvars (B, T, 6), keeps (B, T, M)."""
+        poses (B, T, 6), logvars (B, T, 6), keeps (B, T, M), prior_taken (B, T) (1 where the translation is a prior's)."""
         B, T = vertex.shape[:2]
         flat = lambda x: x.reshape(B * T, *x.shape[2:])  # noqa: E731
         feats = self.encode(flat(vertex), flat(normal), flat(rgb), flat(imu)).reshape(B, T, len(MODALITIES), -1)
@@ -452,4 +466,5 @@ class A2do(nn.Module):
             "keep": torch.stack([o["keep"] for o in outs], 1),
             "keep_prob": torch.stack([o["keep_prob"] for o in outs], 1),
             "spatial_keep_ratio": torch.stack([o["spatial_keep_ratio"] for o in outs], 1),
+            "prior_taken": torch.stack([o["prior_taken"] for o in outs], 1),
         }

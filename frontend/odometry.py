@@ -37,6 +37,7 @@ class A2doOdometry:
         self, model: A2do, covariance_scale: float | list[float] = 1.0, device: str | torch.device = "cpu", projection: ProjectionConfig | None = None,
         context_steps: int = 10, T_body_imu: np.ndarray | None = None, factor_inflation=None, lidar: LidarModel | None = None,
         drop_modalities: tuple[str, ...] = (), camera: CameraIntrinsics | None = None, T_body_cam: np.ndarray | None = None,
+        own_translation_scale=None,
     ):
         unknown = set(drop_modalities) - set(DROPPABLE)
         if unknown:
@@ -44,6 +45,8 @@ class A2doOdometry:
         self.model = model.to(device).eval()
         self.device = torch.device(device)
         self.covariance_scale = np.broadcast_to(np.asarray(covariance_scale, np.float64), (6,)).copy()  # per DoF
+        # The translation's scale on the steps where it is the network's own, not a prior's.
+        self.own_translation_scale = self.covariance_scale[3:].copy() if own_translation_scale is None else np.asarray(own_translation_scale, np.float64)
         # Per DoF, times the scale: a Motion's covariance is what the smoother's factor uses, and
         # the network's errors persist from step to step (frontend.train.validate). Ones: per step.
         self.factor_inflation = np.ones(6) if factor_inflation is None else np.asarray(factor_inflation, np.float64)
@@ -93,7 +96,7 @@ class A2doOdometry:
         inflation = None if per_step else blob.get("factor_inflation")
         return cls(
             model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1, T_body_imu=T_body_imu, factor_inflation=inflation, lidar=lidar,
-            drop_modalities=drop_modalities, camera=camera, T_body_cam=T_body_cam,
+            drop_modalities=drop_modalities, camera=camera, T_body_cam=T_body_cam, own_translation_scale=blob.get("own_translation_scale"),
         )
 
     @property
@@ -148,13 +151,16 @@ class A2doOdometry:
         pose = out["pose"][0].double().cpu().numpy()
         logvar = out["logvar"][0].double().cpu().numpy()
         T_prev_curr = geometry.make_pose(geometry.so3_exp(pose[:3]), pose[3:])
-        covariance = np.diag(np.exp(logvar) * self.factor_inflation * self.covariance_scale)  # rotation first, as GTSAM
+        prior_taken = bool(out["prior_taken"][0] > 0.5)
+        scale = self.covariance_scale if prior_taken else np.r_[self.covariance_scale[:3], self.own_translation_scale]
+        covariance = np.diag(np.exp(logvar) * self.factor_inflation * scale)  # rotation first, as GTSAM
         keep = out["keep"][0].cpu().numpy()
         keep_prob = out["keep_prob"][0].cpu().numpy()
         diagnostics = {
             "keep_prob": {m: float(keep_prob[i]) for i, m in enumerate(MODALITIES)},
             "keep": {m: bool(keep[i] > 0.5) for i, m in enumerate(MODALITIES)},
             "spatial_keep_ratio": float(out["spatial_keep_ratio"][0]),
+            "prior_taken": prior_taken,
             "present": {m: bool(present[0, i] > 0.5) for i, m in enumerate(MODALITIES)},
         }
         if lidar_prior is not None:  # what the LiDAR alignment alone gave, and how well it fitted

@@ -13,6 +13,11 @@ the validation drives), fitted by quantile regression: the 68.27th percentile of
 given the features (a linear program; quantiles commute with the monotone log), so that in any
 condition the features tell apart about as many errors fall inside 1 sigma as a Gaussian's
 would. The fit needs only the priors and the true motions, not the network.
+
+The camera's road prior gets the same treatment (`visual_sigma_features`: the share of corners
+that agreed and how many, their residual, the share tracked, the speed, a flag for a failed
+solve): where the VIO keeps its camera it takes that translation as it is, and the network's own
+sigma for it was nearly constant (0.07 m forward by day and at night alike).
 """
 
 from __future__ import annotations
@@ -23,8 +28,10 @@ from scipy import sparse
 from scipy.optimize import linprog
 
 from frontend.lidar_prior import INLIER_SHARE, QUALITY_COLUMN
+from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_QUALITY_COLUMN
 
 SIGMA_FEATURES = 14
+VISUAL_SIGMA_FEATURES = 11
 COVERAGE_1SIGMA = 0.6827  # of a Gaussian
 MIN_STEPS_PER_PARAMETER = 10  # steps with a prior a fit needs, per parameter of an axis
 
@@ -46,19 +53,50 @@ def sigma_features(prior: torch.Tensor) -> torch.Tensor:
     return torch.cat([x, x * x], dim=-1)
 
 
+def visual_sigma_features(prior: torch.Tensor) -> torch.Tensor:
+    """(..., VISUAL_SIGMA_FEATURES) from camera priors (..., 7) [t, quality]: log inlier share,
+    log inliers (already logarithmic), log residual (px), log tracked share, log speed (m/step),
+    their squares, and 1 where the solve failed (no inliers: the translation is zero)."""
+    log_floor = lambda x, floor: torch.log(x.clamp(min=floor))  # noqa: E731
+    x = torch.stack([
+        log_floor(prior[..., VISUAL_INLIER_SHARE], 1e-3),
+        prior[..., VISUAL_QUALITY_COLUMN["log_inliers"]],
+        log_floor(prior[..., VISUAL_QUALITY_COLUMN["residual_px"]], 1e-2),
+        log_floor(prior[..., VISUAL_QUALITY_COLUMN["tracked_share"]], 1e-3),
+        torch.log(prior[..., :3].norm(dim=-1) + 0.05),
+    ], dim=-1)  # (..., 5)
+    failed = (prior[..., VISUAL_INLIER_SHARE] <= 0).to(prior.dtype)[..., None]
+    return torch.cat([x, x * x, failed], dim=-1)
+
+
 def fit_prior_sigma(priors: torch.Tensor, true_t: torch.Tensor, quantile: float = COVERAGE_1SIGMA) -> tuple[torch.Tensor, torch.Tensor]:
-    """weight (3, SIGMA_FEATURES) and bias (3,) of log sigma per axis, from priors (N, 9) and the
-    true translations (N, 3) of the same steps (rows whose alignment matched no point are left
-    out: the model does not use the prior there). Each axis is a linear program (the exact
-    quantile regression): minimise sum(q u+ + (1 - q) u-) subject to X w + u+ - u- = log |error|."""
+    """weight (3, SIGMA_FEATURES) and bias (3,) of the LiDAR prior's log sigma per axis, from
+    priors (N, 9) and the true translations (N, 3) of the same steps (rows whose alignment matched
+    no point are left out: the model does not use the prior there)."""
     used = priors[:, INLIER_SHARE] > 0
-    need = MIN_STEPS_PER_PARAMETER * (SIGMA_FEATURES + 1)
-    if int(used.sum()) < need:
-        raise ValueError(f"only {int(used.sum())} steps with a LiDAR prior to fit its sigma on; need {need}")
-    x = sigma_features(priors[used].double()).numpy()  # (N, F)
+    return fit_log_sigma(sigma_features(priors[used].double()), priors[used, :3].double() - true_t[used].double(), quantile, "LiDAR")
+
+
+def fit_visual_prior_sigma(priors: torch.Tensor, true_t: torch.Tensor, quantile: float = COVERAGE_1SIGMA) -> tuple[torch.Tensor, torch.Tensor]:
+    """weight (3, VISUAL_SIGMA_FEATURES) and bias (3,) of the camera prior's log sigma per axis,
+    from priors (N, 7) and the true translations (N, 3). Failed solves stay in: where the filter
+    keeps the camera the model takes the prior's (zero) translation all the same, and their sigma
+    has to say so. Rows with no image pair (nothing tracked, the first frame) are left out."""
+    used = (priors[:, VISUAL_QUALITY_COLUMN["tracked_share"]] > 0) | (priors[:, VISUAL_INLIER_SHARE] > 0)
+    return fit_log_sigma(visual_sigma_features(priors[used].double()), priors[used, :3].double() - true_t[used].double(), quantile, "camera")
+
+
+def fit_log_sigma(features: torch.Tensor, errors: torch.Tensor, quantile: float = COVERAGE_1SIGMA, what: str = "the") -> tuple[torch.Tensor, torch.Tensor]:
+    """weight (3, F) and bias (3,) of log sigma per axis from features (N, F) and errors (N, 3).
+    Each axis is a linear program (the exact quantile regression): minimise sum(q u+ + (1 - q) u-)
+    subject to X w + u+ - u- = log |error|."""
+    need = MIN_STEPS_PER_PARAMETER * (features.shape[1] + 1)
+    if len(features) < need:
+        raise ValueError(f"only {len(features)} steps with a {what} prior to fit its sigma on; need {need}")
+    x = features.double().numpy()  # (N, F)
     mean, std = x.mean(0), np.maximum(x.std(0), 1e-6)
     X = np.hstack([(x - mean) / std, np.ones((len(x), 1))])  # (N, F + 1), normalised for the solver
-    errors = (priors[used, :3].double() - true_t[used].double()).abs().numpy()
+    errors = errors.double().abs().numpy()
     N, P = X.shape
     A_eq = sparse.hstack([sparse.csr_matrix(X), sparse.identity(N), -sparse.identity(N)]).tocsr()
     cost = np.r_[np.zeros(P), np.full(N, quantile), np.full(N, 1.0 - quantile)]
@@ -68,7 +106,7 @@ def fit_prior_sigma(priors: torch.Tensor, true_t: torch.Tensor, quantile: float 
         y = np.log(np.maximum(errors[:, axis], 1e-7))
         result = linprog(cost, A_eq=A_eq, b_eq=y, bounds=bounds, method="highs")
         if not result.success:
-            raise RuntimeError(f"the prior sigma's quantile regression failed on axis {'xyz'[axis]}: {result.message}")
+            raise RuntimeError(f"the {what} prior sigma's quantile regression failed on axis {'xyz'[axis]}: {result.message}")
         w = result.x[:P]
         weight[axis] = w[:-1] / std  # back to the unnormalised features
         bias[axis] = w[-1] - (mean * weight[axis]).sum()

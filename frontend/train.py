@@ -25,13 +25,14 @@ from a2do_slam.config import DatasetConfig, TrainingConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.errors import ConfigError
 from frontend.checkpoint import load_checkpoint
-from frontend.data import WindowDataset, lidar_priors, prepare_sequence, true_relative_motions
+from frontend.data import WindowDataset, lidar_priors, prepare_sequence, true_relative_motions, visual_priors
 from frontend.losses import A2doLoss, LossWeights
 from frontend.model import MODALITIES, A2do, A2doConfig
-from frontend.prior_sigma import COVERAGE_1SIGMA, fit_prior_sigma
+from frontend.prior_sigma import COVERAGE_1SIGMA, fit_prior_sigma, fit_visual_prior_sigma
 from frontend.visual_prior import with_failures
 
 log = logging.getLogger(__name__)
+MIN_STEPS_PER_SCALE = 50  # validation steps of a kind (prior taken or not) its own translation scale needs
 
 
 class TrainModule(nn.Module):
@@ -61,15 +62,16 @@ def _prepared(paths: list[str], mcfg: A2doConfig, cache_dir: str) -> list[dict]:
     return out
 
 
-def _training_priors(cfg: TrainingConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """The LiDAR priors (N, 9) of every step of the training sequences and the true translations
-    (N, 3) of the same steps (cached priors are reused)."""
+def _training_priors(cfg: TrainingConfig, kind: str = "lidar") -> tuple[torch.Tensor, torch.Tensor]:
+    """The priors of every step of the training sequences, the LiDAR's (N, 9) or the camera's
+    (N, 7) by `kind`, and the true translations (N, 3) of the same steps (cached priors are reused)."""
     if not cfg.train_sequences:
         raise ConfigError("training.train_sequences is empty: no steps to fit the prior's sigma on")
+    of_sequence = {"lidar": lidar_priors, "visual": visual_priors}[kind]
     priors, true_t = [], []
     for p in cfg.train_sequences:
         seq = open_sequence(p, DatasetConfig())
-        priors.append(lidar_priors(seq, str(Path(p).resolve()), Path(cfg.cache_dir))[1:])  # row i: step i - 1 -> i
+        priors.append(of_sequence(seq, str(Path(p).resolve()), Path(cfg.cache_dir))[1:])  # row i: step i - 1 -> i
         true_t.append(torch.from_numpy(true_relative_motions(seq))[:, 3:])
     return torch.cat(priors), torch.cat(true_t)
 
@@ -91,17 +93,26 @@ def _to(batch: dict, device) -> dict:
     return {k: v.to(device, non_blocking=True) for k, v in batch.items()}
 
 
-def validate(module: TrainModule, loader, device, scale: list[float] | None = None, fit: str = "coverage") -> tuple[list[float], dict]:
+def validate(
+    module: TrainModule, loader, device, scale: list[float] | None = None, fit: str = "coverage", own_scale: list[float] | None = None,
+) -> tuple[list[float], list[float], dict]:
     """On held-out windows: the covariance scale per DoF (see fit_covariance_scale), the
     coverage of the translation errors at 1 and 2 sigma after scaling, the mean squared errors
     of the per-step (local) and window-composed (global) translation and rotation, and the
     factor inflation per DoF: mean over windows of (sum of the steps' errors)^2 / (sum of their
     scaled variances), at least 1. Errors that persist from step to step (a speed the network
     keeps getting wrong) add up over a window faster than independent ones; the smoother treats
-    each step's factor as independent, so its covariance is inflated by this much. A given
-    `scale` (6 values, or one for all) is used instead of the fitted one."""
+    each step's factor as independent, so its covariance is inflated by this much.
+
+    Where a prior's translation is taken and where the head's own is, the errors differ by an
+    order of magnitude (the VIO's camera prior by day, its own at night in the rain) while the
+    head's sigma hardly does; so the translation's scale is fitted on each kind of step apart:
+    the returned scale's translation part is for the steps that take a prior, own_scale (3) for
+    the others (either falls back to all steps when a kind has fewer than MIN_STEPS_PER_SCALE).
+    A given `scale` (6 values, or one for all) and `own_scale` (3; by default scale's
+    translation part) are used instead of fitted ones."""
     module.eval()
-    ratios, trans_err, trans_sigma, window_err2, window_var = [], [], [], [], []
+    errs, variances, taken = [], [], []
     sums, windows = {"val_local_t": 0.0, "val_global_t": 0.0, "val_global_r": 0.0}, 0
     with torch.no_grad():
         for batch in loader:
@@ -111,22 +122,27 @@ def validate(module: TrainModule, loader, device, scale: list[float] | None = No
             for k in sums:
                 sums[k] += float(losses[k.removeprefix("val_")]) * n
             windows += n
-            err2 = (out["pose"] - batch["motion"]) ** 2
-            var = torch.exp(out["logvar"])
-            ratios.append((err2 / var).reshape(-1, 6).cpu())
-            trans_err.append(err2[..., 3:].reshape(-1, 3).sqrt().cpu())
-            trans_sigma.append(var[..., 3:].reshape(-1, 3).sqrt().cpu())
-            window_err2.append(((out["pose"] - batch["motion"]).sum(dim=1) ** 2).cpu())  # (B, 6) summed over the T steps
-            window_var.append(var.sum(dim=1).cpu())  # (B, 6)
-    r = torch.cat(ratios)  # (N, 6)
-    scale_t = fit_covariance_scale(r, fit) if scale is None else torch.as_tensor(scale, dtype=r.dtype).expand(6).clone()
-    e, s = torch.cat(trans_err), torch.cat(trans_sigma) * scale_t[3:].sqrt()
-    inflation = (torch.cat(window_err2) / (scale_t * torch.cat(window_var))).mean(dim=0).clamp(min=1.0)
-    scale = [float(x) for x in scale_t]
+            errs.append((out["pose"] - batch["motion"]).cpu())  # (B, T, 6)
+            variances.append(torch.exp(out["logvar"]).cpu())  # (B, T, 6)
+            taken.append(out["prior_taken"].cpu() > 0.5)  # (B, T)
+    err, var, prior = torch.cat(errs), torch.cat(variances), torch.cat(taken)
+    ratios = (err**2 / var).reshape(-1, 6)  # (N, 6)
+    prior = prior.reshape(-1)  # (N,)
+    if scale is None:
+        scale_t, own_t = fit_scales(ratios, prior, fit)
+    else:
+        scale_t = torch.as_tensor(scale, dtype=ratios.dtype).expand(6).clone()
+        own_t = scale_t[3:].clone() if own_scale is None else torch.as_tensor(own_scale, dtype=ratios.dtype).expand(3).clone()
+    step_scale = scale_t.expand(len(ratios), 6).clone()  # (N, 6) the scale each step gets
+    step_scale[~prior, 3:] = own_t
+    scaled_var = var * step_scale.reshape(var.shape)  # (W, T, 6)
+    e, s = err[..., 3:].abs().reshape(-1, 3), scaled_var[..., 3:].sqrt().reshape(-1, 3)
+    inflation = (err.sum(dim=1) ** 2 / scaled_var.sum(dim=1)).mean(dim=0).clamp(min=1.0)  # (6,) over windows
     metrics = {k: v / max(windows, 1) for k, v in sums.items()}
-    return scale, {
+    return [float(x) for x in scale_t], [float(x) for x in own_t], {
         "coverage_1sigma": float((e <= s).float().mean()), "coverage_2sigma": float((e <= 2 * s).float().mean()),
-        "factor_inflation": [float(x) for x in inflation], **metrics,
+        "coverage_1sigma_axis": [float(x) for x in (e <= s).float().mean(dim=0)],
+        "factor_inflation": [float(x) for x in inflation], "prior_taken_share": float(prior.float().mean()), **metrics,
     }
 
 
@@ -145,6 +161,19 @@ def init_weights(model: A2do, init_model: A2do) -> None:
         raise ConfigError(f"the init checkpoint does not fit this model: missing {missing}, unexpected {unexpected}")
     note = " (translation prior added)" if added else " (camera prior added)" if added_visual else ""
     log.info("fine-tuning from a %s %s model%s", init_model.config.size, init_model.config.variant, note)
+
+
+def fit_scales(ratios: torch.Tensor, prior_taken: torch.Tensor, fit: str) -> tuple[torch.Tensor, torch.Tensor]:
+    """The scale (6,) and the own-translation scale (3,) from ratios (N, 6) of err^2 / sigma^2 and
+    prior_taken (N,) bool: rotation from every step, translation from the steps that take a prior
+    and, apart, from those that do not; all steps for both when either kind has fewer than
+    MIN_STEPS_PER_SCALE."""
+    scale = fit_covariance_scale(ratios, fit)
+    own = scale[3:].clone()
+    if prior_taken.sum() >= MIN_STEPS_PER_SCALE and (~prior_taken).sum() >= MIN_STEPS_PER_SCALE:
+        scale[3:] = fit_covariance_scale(ratios[prior_taken], fit)[3:]
+        own = fit_covariance_scale(ratios[~prior_taken], fit)[3:]
+    return scale, own
 
 
 def fit_covariance_scale(ratios: torch.Tensor, fit: str) -> torch.Tensor:
@@ -227,48 +256,57 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
                 break
         if bar is not None:
             bar.close()
-        scale, validation = validate(module, val_loader, device, fit=cfg.covariance_fit)
-        record = {"epoch": epoch, "warmup": warmup, "tau": model.config.gumbel_tau, **{k: v / max(steps, 1) for k, v in sums.items()}, "covariance_scale": scale, **validation}
+        scale, own_scale, validation = validate(module, val_loader, device, fit=cfg.covariance_fit)
+        record = {
+            "epoch": epoch, "warmup": warmup, "tau": model.config.gumbel_tau, **{k: v / max(steps, 1) for k, v in sums.items()},
+            "covariance_scale": scale, "own_translation_scale": own_scale, **validation,
+        }
         history.append(record)
         if rank == 0:
             log.info("epoch %d: %s", epoch, json.dumps(record))
-            _save(ckpt_path, model, loss_fn, opt, scale, epoch, history, cfg)
+            _save(ckpt_path, model, loss_fn, opt, epoch, history, cfg)
             if record["val_global_t"] <= min(h.get("val_global_t", float("inf")) for h in history):
-                _save(best_path, model, loss_fn, opt, scale, epoch, history, cfg)
+                _save(best_path, model, loss_fn, opt, epoch, history, cfg)
                 log.info("epoch %d is the best so far (validation global_t %.4g m^2): %s", epoch, record["val_global_t"], best_path)
     if world > 1:
         dist.barrier()
     return best_path if best_path.is_file() else ckpt_path
 
 
-def _save(path: Path, model, loss_fn, opt, scale, epoch, history, cfg) -> None:
+def _save(path: Path, model, loss_fn, opt, epoch, history, cfg) -> None:
     from frontend.checkpoint import save_checkpoint
 
-    save_checkpoint(path, model, scale, factor_inflation=history[-1]["factor_inflation"], extra={
+    last = history[-1]
+    save_checkpoint(path, model, last["covariance_scale"], factor_inflation=last["factor_inflation"], own_translation_scale=last["own_translation_scale"], extra={
         "epoch": epoch, "history": history, "optimizer": opt.state_dict(), "loss_state": loss_fn.state_dict(),
         "training_config": cfg.model_dump(mode="json"),
     })
     (path.parent / "history.json").write_text(json.dumps(history, indent=1) + "\n")
 
 
-def calibrate(model_path: Path, cfg: TrainingConfig, refit_scale: bool = False, prior_sigma: bool = False) -> tuple[list[float], list[float]]:
+def calibrate(model_path: Path, cfg: TrainingConfig, refit_scale: bool = False, prior_sigma: bool = False) -> tuple[list[float], list[float], list[float]]:
     """Fit a model's factor inflation on cfg's validation sequences (as training does after each
     epoch), relative to its covariance scale (or, with refit_scale, to a refitted one), and write
-    both into the model file. prior_sigma first fits the LiDAR prior's sigma on cfg's training
-    sequences (frontend.prior_sigma) and gives it to the model (which must take the prior as it is)."""
+    both into the model file; returns the scale, the own-translation scale and the inflation. prior_sigma first fits the sigma of each prior the model takes as it
+    is (the LiDAR's, the camera's; frontend.prior_sigma) on cfg's training sequences and gives it
+    to the model."""
     from frontend.checkpoint import load_checkpoint, set_calibration, set_prior_sigma
 
     device = torch.device(cfg.device)
     if prior_sigma:
         model, _ = load_checkpoint(model_path, device)
-        if not model.config.uses_translation_prior:
-            raise ConfigError(f"{model_path}: a {model.config.variant} model without the LiDAR prior has no prior sigma to fit")
-        priors, true_t = _training_priors(cfg)
-        weight, bias = fit_prior_sigma(priors, true_t)
-        set_prior_sigma(model_path, weight, bias)
-        log.info("prior sigma fitted on %d steps of %d training sequences", len(priors), len(cfg.train_sequences))
+        kinds = [k for k, used in (("lidar", model.config.uses_translation_prior), ("visual", model.config.uses_visual_prior)) if used]
+        if not kinds:
+            raise ConfigError(f"{model_path}: a {model.config.variant} model that takes no prior (LiDAR or camera) has no prior sigma to fit")
+        for kind in kinds:
+            priors, true_t = _training_priors(cfg, kind)
+            weight, bias = (fit_prior_sigma if kind == "lidar" else fit_visual_prior_sigma)(priors, true_t)
+            set_prior_sigma(model_path, weight, bias, kind)
+            log.info("%s prior sigma fitted on %d steps of %d training sequences", kind, len(priors), len(cfg.train_sequences))
     model, blob = load_checkpoint(model_path, device)
     module = TrainModule(model, A2doLoss().to(device))
-    scale, validation = validate(module, _validation_loader(cfg, model.config), device, None if refit_scale else blob.get("covariance_scale", 1.0), cfg.covariance_fit)
-    set_calibration(model_path, scale, validation["factor_inflation"])
-    return scale, validation["factor_inflation"]
+    given = None if refit_scale else blob.get("covariance_scale", 1.0)
+    scale, own_scale, validation = validate(module, _validation_loader(cfg, model.config), device, given, cfg.covariance_fit, None if refit_scale else blob.get("own_translation_scale"))
+    set_calibration(model_path, scale, validation["factor_inflation"], own_scale)
+    log.info("validation coverage %.3f / %.3f at 1 / 2 sigma (per axis at 1 sigma %s)", validation["coverage_1sigma"], validation["coverage_2sigma"], validation["coverage_1sigma_axis"])
+    return scale, own_scale, validation["factor_inflation"]

@@ -1,5 +1,5 @@
-"""The LiDAR prior's sigma: the quantile fit gives each condition its own 1-sigma coverage where a
-single sigma cannot, and the model takes it only where it takes the prior."""
+"""The priors' sigma (the LiDAR's, the camera's): the quantile fit gives each condition its own
+1-sigma coverage where a single sigma cannot, and the model takes it only where it takes the prior."""
 
 from __future__ import annotations
 
@@ -9,7 +9,10 @@ import torch
 
 from frontend.lidar_prior import INLIER_SHARE, QUALITY_NAMES
 from frontend.model import A2do, A2doConfig
-from frontend.prior_sigma import COVERAGE_1SIGMA, SIGMA_FEATURES, fit_prior_sigma, sigma_features
+from frontend.prior_sigma import (
+    COVERAGE_1SIGMA, SIGMA_FEATURES, VISUAL_SIGMA_FEATURES, fit_prior_sigma, fit_visual_prior_sigma, sigma_features, visual_sigma_features,
+)
+from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VISUAL_QUALITY_COLUMN
 from tests.conftest import TINY
 
 # Typical alignment quality (validation drives): clear noon and a rainy night.
@@ -83,3 +86,70 @@ def test_the_model_takes_the_priors_sigma_only_where_it_takes_the_prior():
     torch.testing.assert_close(out["logvar"][:, 0, 3:], expected.expand(B, 3))
     torch.testing.assert_close(out["logvar"][:, 1:, 3:], network[:, 1:, 3:])  # no LiDAR / no match: the network's
     torch.testing.assert_close(out["logvar"][..., :3], network[..., :3])  # the rotation's is the network's
+
+
+def _camera_steps(inlier_share: float, error_scale_m: float, n: int, g: np.random.Generator, failed: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+    """Camera priors (n, 7) at one quality, 0.8 m forward (zero where the solve failed), and true
+    translations whose errors are Laplace-distributed."""
+    prior = np.zeros((n, VISUAL_PRIOR_FEATURES))
+    true_t = np.zeros((n, 3))
+    true_t[:, 0] = 0.8 + 0.1 * g.standard_normal(n)
+    prior[:, VISUAL_QUALITY_COLUMN["tracked_share"]] = (0.05 if failed else 0.6) * np.exp(0.1 * g.standard_normal(n))
+    if not failed:
+        prior[:, VISUAL_INLIER_SHARE] = inlier_share * np.exp(0.05 * g.standard_normal(n))
+        prior[:, VISUAL_QUALITY_COLUMN["log_inliers"]] = np.log1p(240 * prior[:, VISUAL_INLIER_SHARE])
+        prior[:, VISUAL_QUALITY_COLUMN["residual_px"]] = 0.3 / inlier_share * np.exp(0.05 * g.standard_normal(n))
+        prior[:, :3] = true_t + g.laplace(0.0, error_scale_m, (n, 3))
+    return torch.tensor(prior, dtype=torch.float32), torch.tensor(true_t, dtype=torch.float32)
+
+
+def test_the_camera_priors_sigma_follows_its_quality_and_says_when_the_solve_failed():
+    """By day (most corners agree) the errors are centimetres, in fog (a third agree) ten times
+    that, and a failed solve (zero translation) is off by the whole motion: after the fit each
+    has about 68 % of its errors inside 1 sigma, and the failed steps' sigma is as large as the
+    motion."""
+    g = np.random.default_rng(2)
+    kinds = {"day": (0.9, 0.01, False), "fog": (0.3, 0.1, False), "failed": (0.0, 0.0, True)}
+    fit_on = [_camera_steps(*kind[:2], 800, g, failed=kind[2]) for kind in kinds.values()]
+    weight, bias = fit_visual_prior_sigma(torch.cat([p for p, _ in fit_on]), torch.cat([t for _, t in fit_on]))
+    assert weight.shape == (3, VISUAL_SIGMA_FEATURES) and bias.shape == (3,)
+    sigma = lambda p: torch.exp(visual_sigma_features(p) @ weight.T + bias)  # noqa: E731
+    forward_sigma = {}
+    for name, (share, scale, failed) in kinds.items():
+        p, t = _camera_steps(share, scale, 2000, g, failed=failed)
+        inside = ((p[:, 0] - t[:, 0]).abs() <= sigma(p)[:, 0]).float().mean().item()
+        assert 0.62 <= inside <= 0.74, (name, inside)
+        forward_sigma[name] = sigma(p)[:, 0].median().item()
+    assert 5 < forward_sigma["fog"] / forward_sigma["day"] < 20, forward_sigma
+    assert 0.5 < forward_sigma["failed"] < 1.5, forward_sigma
+
+
+def test_the_vio_takes_the_camera_priors_sigma_only_where_it_keeps_the_camera():
+    with pytest.raises(ValueError, match="visual_prior=true"):
+        A2doConfig.compact(**TINY, variant="vio", visual_prior_sigma=True)
+    cfg = A2doConfig.compact(**TINY, variant="vio", ablation="base", visual_prior=True, visual_prior_sigma=True)
+    model = A2do(cfg).eval()
+    sigma_m = torch.tensor([0.03, 0.01, 0.005])
+    with torch.no_grad():
+        model.visual_prior_sigma_head.weight.zero_()
+        model.visual_prior_sigma_head.bias.copy_(torch.log(sigma_m))
+    B, T = 2, 3
+    g = torch.Generator().manual_seed(0)
+    prior = torch.zeros(B, T, VISUAL_PRIOR_FEATURES)
+    prior[..., 0], prior[..., VISUAL_INLIER_SHARE] = 0.8, 0.7
+    present = torch.ones(B, T, 3)
+    present[:, 1, 1] = 0.0  # the middle step has no image
+    x = dict(
+        vertex=torch.zeros(B, T, 6, *cfg.lidar_hw), normal=torch.zeros(B, T, 6, *cfg.lidar_hw), rgb=torch.rand(B, T, 6, *cfg.rgb_hw, generator=g),
+        imu=torch.randn(B, T, 2, cfg.imu_samples, 6, generator=g), present=present, rot_prior=torch.zeros(B, T, 3), visual_prior=prior,
+    )
+    with torch.no_grad():
+        out = model(**x)
+        plain = A2do(A2doConfig.compact(**TINY, variant="vio", ablation="base", visual_prior=True))
+        plain.load_state_dict({k: v for k, v in model.state_dict().items() if not k.startswith("visual_prior_sigma_head.")})
+        network = plain.eval()(**x)["logvar"]
+    taken = torch.tensor([1.0, 0.0, 1.0]).expand(B, T)
+    torch.testing.assert_close(out["prior_taken"], taken)
+    torch.testing.assert_close(out["logvar"][:, [0, 2], 3:], (2 * torch.log(sigma_m)).expand(B, 2, 3))
+    torch.testing.assert_close(out["logvar"][:, 1, 3:], network[:, 1, 3:])  # no image: the network's own
+    torch.testing.assert_close(out["logvar"][..., :3], network[..., :3])

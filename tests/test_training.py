@@ -186,12 +186,12 @@ def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_
             ratios.append((err**2 / (scale_t * torch.exp(out["logvar"][0]).sum(0))).double().numpy())
     expected = np.maximum(np.mean(ratios, axis=0), 1.0)
     set_calibration(path, scale, [1.0] * 6)
-    got_scale, inflation = calibrate(path, cfg)
+    got_scale, _, inflation = calibrate(path, cfg)
     assert got_scale == scale
     np.testing.assert_allclose(inflation, expected, rtol=1e-4)
     assert load_checkpoint(path)[1]["factor_inflation"] == inflation
     set_calibration(path, 7.0, [1.0] * 6)  # refit: the scale training fitted, from the same weights and drives
-    refit_scale, _ = calibrate(path, cfg, refit_scale=True)
+    refit_scale, _, _ = calibrate(path, cfg, refit_scale=True)
     assert refit_scale == pytest.approx(scale, rel=1e-5)
     assert calibrate(path, cfg.model_copy(update={"covariance_fit": "mean"}), refit_scale=True)[0] != pytest.approx(scale, rel=1e-3)
     set_calibration(path, scale, [1.0, 1.0, 1.0, 4.0, 2.0, 1.0])
@@ -222,8 +222,8 @@ def test_calibrate_fits_the_prior_sigma_on_the_training_drives(drives, tmp_path,
     torch.manual_seed(0)
     path = tmp_path / "model.pt"
     save_checkpoint(path, A2do(model_config(cfg)), 1.0)
-    scale_before, _ = calibrate(path, cfg, refit_scale=True)
-    scale_after, _ = calibrate(path, cfg, refit_scale=True, prior_sigma=True)
+    scale_before, _, _ = calibrate(path, cfg, refit_scale=True)
+    scale_after, _, _ = calibrate(path, cfg, refit_scale=True, prior_sigma=True)
     model, blob = load_checkpoint(path)
     assert model.config.prior_sigma and blob["covariance_scale"] == scale_after
     assert scale_after[:3] == pytest.approx(scale_before[:3]) and scale_after[3:] != pytest.approx(scale_before[3:], rel=1e-2)
@@ -238,7 +238,7 @@ def test_calibrate_fits_the_prior_sigma_on_the_training_drives(drives, tmp_path,
         calibrate(corrected, cfg, prior_sigma=True)
     plain = tmp_path / "plain.pt"
     save_checkpoint(plain, A2do(model_config(cfg.model_copy(update={"model_overrides": TINY}))), 1.0)
-    with pytest.raises(ConfigError, match="without the LiDAR prior"):
+    with pytest.raises(ConfigError, match="takes no prior"):
         calibrate(plain, cfg, prior_sigma=True)
 
 
@@ -274,3 +274,45 @@ def test_the_coverage_fit_puts_68_percent_inside_one_sigma_where_the_mean_fit_do
         assert torch.all((inside >= low) & (inside <= high)), (fit, inside)
     with pytest.raises(ValueError, match="unknown covariance fit"):
         fit_covariance_scale(err**2, "median")
+
+
+def test_the_translation_scale_is_fitted_apart_where_a_prior_is_taken_and_where_the_networks_own_is(drives):
+    """Steps whose translation is a prior's, 0.3 sigma off, and steps with the network's own, 4
+    sigma off (the VIO by day and at night in the rain, with a sigma that hardly changes): each
+    kind gets its own translation scale and 68 % of its errors inside 1 sigma, the rotation one
+    scale from all steps; with too few steps of a kind, both are fitted on all steps. The
+    streaming odometry gives each step the scale of its kind."""
+    from frontend.model import A2do, A2doConfig
+    from frontend.odometry import A2doOdometry
+    from frontend.train import MIN_STEPS_PER_SCALE, fit_covariance_scale, fit_scales
+
+    g = torch.Generator().manual_seed(0)
+    taken = torch.arange(6000) < 4000
+    err = torch.randn(6000, 6, generator=g) * torch.where(taken[:, None], 0.3, 4.0)
+    err[:, :3] = torch.randn(6000, 3, generator=g)
+    scale, own = fit_scales(err**2, taken, "coverage")
+    torch.testing.assert_close(scale, torch.tensor([1.0, 1.0, 1.0, 0.09, 0.09, 0.09]), rtol=0.08, atol=0.0)
+    torch.testing.assert_close(own, torch.full((3,), 16.0), rtol=0.08, atol=0.0)
+    for kind in (taken, ~taken):
+        inside = (err[kind, 3:].abs() <= torch.where(taken[kind, None], scale[3:], own).sqrt()).float().mean()
+        assert 0.66 < inside < 0.71, inside
+    few = torch.arange(6000) < MIN_STEPS_PER_SCALE - 1
+    scale_all, own_all = fit_scales(err**2, few, "coverage")
+    torch.testing.assert_close(scale_all, fit_covariance_scale(err**2, "coverage"))
+    torch.testing.assert_close(own_all, scale_all[3:])
+
+    # The odometry: a VIO without filters takes the road prior wherever there is an image.
+    seq = open_sequence(drives[0])
+    model = A2do(A2doConfig.compact(**TINY, variant="vio", ablation="base", visual_prior=True))
+    scale = [1.0, 1.0, 1.0, 2.0, 2.0, 2.0]
+    covariances = {}
+    for drop in ((), ("visual",)):
+        for own in (None, [50.0, 60.0, 70.0]):
+            odometry = A2doOdometry(model, covariance_scale=scale, own_translation_scale=own, context_steps=2, drop_modalities=drop)
+            odometry.use_calibration(seq.calibration)
+            odometry.step(seq[0])
+            motion = odometry.step(seq[1])
+            assert motion.diagnostics["prior_taken"] == (not drop)
+            covariances[drop, own is None] = np.diag(motion.covariance)
+    np.testing.assert_allclose(covariances[(), False] / covariances[(), True], np.ones(6), rtol=1e-9)
+    np.testing.assert_allclose(covariances[("visual",), False] / covariances[("visual",), True], [1, 1, 1, 25, 30, 35], rtol=1e-9)
