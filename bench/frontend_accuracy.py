@@ -2,8 +2,10 @@
 --suite heldout`), against constant-velocity and IMU-only dead reckoning. Per condition: t_rel /
 r_rel (KITTI devkit) and APE of each model's composed motions; the temporal filter's keep rate
 per modality (whole drive and the denser stretch midway); coverage of the relative-translation
-errors by the predicted 1-sigma and 2-sigma bounds; with --drop, the same model with one
-modality treated as missing (what that modality is worth in each condition). Prints JSON.
+errors by the predicted 1-sigma and 2-sigma bounds (pooled over x, y, z, and at 1 sigma per
+axis, since the pooled share can hide one axis too narrow and another too wide); with --drop,
+the same model with one modality treated as missing (what that modality is worth in each
+condition). Prints JSON.
 
     .venv/bin/python -m bench.frontend_accuracy [--data data/sim/heldout] [--model lvio=PATH ...] [--drop vio=visual]
     .venv/bin/python -m bench.frontend_accuracy --suite robustness --data data/sim/robustness  # keep rates over severity
@@ -169,6 +171,7 @@ def main() -> None:
             err_t = np.abs(np.array([geometry.relative(M_true, M)[:3, 3] for M_true, M in zip(true_rel, out["motions"])]))
             s["coverage_1sigma"] = float(np.mean(err_t <= out["sigma_t"]))
             s["coverage_2sigma"] = float(np.mean(err_t <= 2 * out["sigma_t"]))
+            s["coverage_1sigma_axis"] = np.mean(err_t <= out["sigma_t"], axis=0).round(3).tolist()  # x, y, z
             s["keep_rate"] = dict(zip(MODALITIES, out["keep"].mean(axis=0).round(4).tolist()))
             s["keep_prob_mean"] = dict(zip(MODALITIES, out["keep_prob"].mean(axis=0).round(4).tolist()))
             if in_peak.any():

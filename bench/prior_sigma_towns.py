@@ -1,0 +1,64 @@
+"""Does a prior's sigma fit carry over to a town it was not fitted on? Leave one town out: fit the
+LiDAR's or the camera's prior sigma (frontend.prior_sigma) on the training drives of the other
+towns, and count the left-out town's errors inside 1 and 2 sigma per axis. Prints JSON; a town
+far from 68 / 95 % would say the fit learnt its towns rather than the alignment's quality.
+
+    .venv/bin/python -m bench.prior_sigma_towns [--config configs/train_compact_vio.yaml] [--prior visual]
+
+Uses the config's training sequences and its cache (the priors are computed once and cached).
+Only the steps the fit itself uses are counted (the LiDAR's with matching points; the camera's
+with an image pair).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import torch
+
+from a2do_slam.config import load_config
+from frontend.lidar_prior import INLIER_SHARE
+from frontend.prior_sigma import fit_prior_sigma, fit_visual_prior_sigma, sigma_features, visual_sigma_features
+from frontend.train import _training_priors
+from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_QUALITY_COLUMN
+
+KINDS = {
+    "lidar": (fit_prior_sigma, sigma_features, lambda p: p[:, INLIER_SHARE] > 0),
+    "visual": (fit_visual_prior_sigma, visual_sigma_features, lambda p: (p[:, VISUAL_QUALITY_COLUMN["tracked_share"]] > 0) | (p[:, VISUAL_INLIER_SHARE] > 0)),
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default="configs/train_compact_vio.yaml")
+    parser.add_argument("--prior", choices=sorted(KINDS), default="visual")
+    args = parser.parse_args()
+    cfg = load_config(args.config).training
+    fit, features, used = KINDS[args.prior]
+    by_town = defaultdict(list)  # town -> [(priors (N, F), true translations (N, 3))]
+    for path in cfg.train_sequences:
+        one = cfg.model_copy(update={"train_sequences": [path]})
+        by_town[Path(path).name.split("_")[0]].append(_training_priors(one, args.prior))
+    results = {"prior": args.prior, "config": args.config, "towns": {}}
+    for town in sorted(by_town):
+        rest = [pair for other, pairs in by_town.items() if other != town for pair in pairs]
+        weight, bias = fit(torch.cat([p for p, _ in rest]), torch.cat([t for _, t in rest]))
+        priors = torch.cat([p for p, _ in by_town[town]])
+        true_t = torch.cat([t for _, t in by_town[town]])
+        keep = used(priors)
+        sigma = torch.exp(features(priors[keep].double()) @ weight.double().T + bias.double())  # (N, 3)
+        z = (priors[keep, :3].double() - true_t[keep].double()).abs() / sigma
+        results["towns"][town] = {
+            "steps": int(keep.sum()),
+            "coverage_1sigma_axis": (z <= 1).double().mean(dim=0).round(decimals=3).tolist(),
+            "coverage_2sigma_axis": (z <= 2).double().mean(dim=0).round(decimals=3).tolist(),
+        }
+        print(json.dumps({town: results["towns"][town]}), flush=True)
+    print(json.dumps(results, indent=2))
+
+
+if __name__ == "__main__":
+    main()
