@@ -21,8 +21,8 @@ demo: $(STAMP)
 
 # Exported models take the gyro's rotation and the LiDAR's translation without the network's
 # corrections (which measured worse; see the README), so their covariance scale is refitted;
-# models with the LiDAR prior also get its sigma, fitted on the training drives (the prior's own
-# errors, frontend.prior_sigma).
+# models with the LiDAR or the camera prior also get its sigma, fitted on the training drives (the
+# prior's own errors, frontend.prior_sigma).
 PRIORS_AS_THEY_ARE = --set rotation_correction=false --set translation_correction=false
 PRIOR_SIGMA = --refit-scale --fit-prior-sigma
 
@@ -43,10 +43,9 @@ INIT = frontend/models/a2do_compact_lvio.pt
 ABLATION_SCHEDULE = --set training.epochs=3 --set training.warmup_epochs=0
 variants: $(STAMP)
 	for v in vio lio; do \
-	  fit=--refit-scale; [ $$v = lio ] && fit="$(PRIOR_SIGMA)"; \
 	  $(VENV)/bin/a2do-slam train --config configs/train_compact_$$v.yaml --init $(INIT) && \
 	  $(VENV)/bin/a2do-slam export runs/train/compact_$$v/best.pt frontend/models/a2do_compact_$$v.pt $(PRIORS_AS_THEY_ARE) --half && \
-	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_$$v.pt --config configs/train_compact_$$v.yaml $$fit || exit 1; \
+	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_$$v.pt --config configs/train_compact_$$v.yaml $(PRIOR_SIGMA) || exit 1; \
 	done
 	for a in base tf sf; do \
 	  $(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_prior.yaml --init $(INIT) $(ABLATION_SCHEDULE) \
