@@ -9,6 +9,7 @@ condition). Prints JSON.
 
     .venv/bin/python -m bench.frontend_accuracy [--data data/sim/heldout] [--model lvio=PATH ...] [--drop vio=visual]
     .venv/bin/python -m bench.frontend_accuracy --suite robustness --data data/sim/robustness  # keep rates over severity
+    .venv/bin/python -m bench.frontend_accuracy --suite dense-fog --data data/sim/dense-fog  # where the road prior gives way
 
 Baselines start from the true initial state: constant velocity repeats the first true motion;
 gyro + constant velocity takes each step's rotation from the gyro (the network's prior) and
@@ -132,7 +133,10 @@ def scores(traj_ref: Trajectory, poses: np.ndarray) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--suite", default="heldout", choices=("heldout", "robustness"), help="the six conditions, or one degradation at three severities")
+    parser.add_argument(
+        "--suite", default="heldout", choices=("heldout", "robustness", "dense-fog"),
+        help="the six conditions, one degradation at three severities, or fog denser than the six conditions'",
+    )
     parser.add_argument("--data", default="data/sim/heldout")
     parser.add_argument("--model", action="append", default=[], help="name=checkpoint (default: every frontend/models/a2do_compact_*.pt)")
     parser.add_argument(

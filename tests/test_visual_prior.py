@@ -218,3 +218,21 @@ def test_the_training_night_suite_is_dark_without_rain_and_keeps_out_of_the_held
         start, midway = scenario.timeline(15.0).at(0.5), scenario.timeline(15.0).at(8.0)
         assert start.night == (1.0 if name.endswith("clear_night") else 0.6)
         assert start.rain == start.fog_beta_per_m == 0.0 and midway.glare > 0  # oncoming headlights midway
+
+
+def test_the_dense_fog_suites_train_outside_the_held_out_town_and_test_inside_it():
+    """Training: visibility about 60 m, then midway a bank of about 20 m (beta 0.15 per m), where
+    the road prior fails (README, "The VIO in dense fog"). Held out: the held-out town's static
+    drive in constant fog of beta 0.1, 0.15 and 0.25."""
+    from a2do_slam.simulation.scenarios import HELD_OUT_TOWN, SUITES
+
+    names = SUITES["training-dense-fog"]
+    assert len(names) == 12 and len({SCENARIOS[n].town for n in names}) == 6
+    for name in names:
+        timeline = SCENARIOS[name].timeline(15.0)
+        assert SCENARIOS[name].town != HELD_OUT_TOWN
+        assert timeline.at(0.5).fog_beta_per_m == pytest.approx(0.05) and timeline.at(8.0).fog_beta_per_m == pytest.approx(0.15)
+        assert timeline.at(8.0).night == timeline.at(8.0).rain == 0.0
+    held_out = SUITES["dense-fog"]
+    assert [SCENARIOS[n].timeline(15.0).at(t).fog_beta_per_m for n in held_out for t in (0.5, 8.0)] == [0.1, 0.1, 0.15, 0.15, 0.25, 0.25]
+    assert all(SCENARIOS[n].town == HELD_OUT_TOWN for n in held_out)

@@ -1,7 +1,8 @@
 """Scenario presets mirroring CARLA-Loc: towns x {static, dynamic} x {clear noon, foggy noon,
-rainy night}, one town held out for testing, and long drives with revisits for mapping. Two more
-weathers, clear night and dusk, are there for training only (the dark without the rain: a camera
-that can still see the road by its headlights and the last daylight)."""
+rainy night}, one town held out for testing, and long drives with revisits for mapping. Three more
+weathers are there for training only: clear night and dusk (the dark without the rain: a camera
+that can still see the road by its headlights and the last daylight) and dense fog (a fog bank
+thick enough, visibility about 20 m, that the camera loses the road)."""
 
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ HELD_OUT_TOWN = "Town05"
 TRAINING_TOWNS = tuple(t for t in TOWNS if t != HELD_OUT_TOWN)
 WEATHERS = ("clear_noon", "foggy_noon", "rainy_night")
 EXTRA_WEATHERS = ("clear_night", "dusk")  # not among CARLA-Loc's six conditions: training drives only
+DENSE_FOG = "dense_fog"  # a fog bank for training drives; held constant, the dense-fog suite of the held-out town
 MAX_SPEED_M_S = {"downtown": 11.0, "suburb": 13.0, "highway": 20.0}
 
 
@@ -46,6 +48,8 @@ class Scenario:
             return Timeline(CLEAR_NOON)
         if self.weather == "foggy_noon":
             base, peak = Conditions(fog_beta_per_m=0.02), Conditions(fog_beta_per_m=0.05)
+        elif self.weather == DENSE_FOG:  # visibility about 60 m, then a bank of about 20 m
+            base, peak = Conditions(fog_beta_per_m=0.05), Conditions(fog_beta_per_m=0.15)
         elif self.weather in ("clear_night", "dusk"):  # midway, oncoming headlights
             night = 1.0 if self.weather == "clear_night" else 0.6
             base, peak = Conditions(night=night), Conditions(night=night, glare=0.4)
@@ -65,6 +69,9 @@ SEVERITIES = {
     "night": ("night", (0.33, 0.67, 1.0)),
     "lidar_blockage": ("lidar_blockage", (0.25, 0.5, 0.75)),
 }
+# Fog denser than any of the six conditions' (visibility about 30, 20 and 12 m), on the same
+# static drive: where the camera's road prior gives way.
+DENSE_FOG_BETAS = (0.1, 0.15, 0.25)
 
 
 def severity_of(scenario_name: str) -> tuple[str, float] | None:
@@ -83,7 +90,7 @@ def _build() -> dict[str, Scenario]:
     out = {}
     for town, (style, seed) in TOWNS.items():
         for dynamic in (False, True):
-            for weather in WEATHERS + EXTRA_WEATHERS:
+            for weather in WEATHERS + EXTRA_WEATHERS + (DENSE_FOG,):
                 name = f"{town}_{'dynamic' if dynamic else 'static'}_{weather}"
                 out[name] = Scenario(name, town, style, seed, dynamic, weather)
     for town in ("Town01", "Town02", "Town05"):
@@ -95,6 +102,9 @@ def _build() -> dict[str, Scenario]:
         for i, level in enumerate(levels):
             name = f"{HELD_OUT_TOWN}_static_{kind}_s{i + 1}"
             out[name] = Scenario(name, HELD_OUT_TOWN, style, seed, False, f"{kind}_s{i + 1}", constant=Conditions(**{field_name: level}))
+    for i, beta in enumerate(DENSE_FOG_BETAS):
+        name = f"{HELD_OUT_TOWN}_static_{DENSE_FOG}_s{i + 1}"
+        out[name] = Scenario(name, HELD_OUT_TOWN, style, seed, False, f"{DENSE_FOG}_s{i + 1}", constant=Conditions(fog_beta_per_m=beta))
     out["demo"] = Scenario("demo", HELD_OUT_TOWN, TOWNS[HELD_OUT_TOWN][0], TOWNS[HELD_OUT_TOWN][1], True, "foggy_noon", onset_fraction=0.5)
     return out
 
@@ -103,15 +113,18 @@ SCENARIOS = _build()
 
 # Named sets of drives: the training set (every training town in every condition), clear nights
 # and dusks in the training towns (for the VIO experiment of configs/train_compact_vio_night.yaml),
-# a validation set (one training-town drive per condition, rendered with another seed) and the
-# held-out town.
+# dense fog in the training towns (configs/train_compact_vio.yaml),
+# a validation set (one training-town drive per condition, rendered with another seed), the
+# held-out town, and the held-out town over severity and in dense fog.
 _CONDITIONS = [(d, w) for d in ("static", "dynamic") for w in WEATHERS]
 SUITES = {
     "training": [f"{t}_{d}_{w}" for t in TRAINING_TOWNS for d, w in _CONDITIONS],
     "training-night": [f"{t}_{d}_{w}" for w in EXTRA_WEATHERS for t in TRAINING_TOWNS for d in ("static", "dynamic")],
+    "training-dense-fog": [f"{t}_{d}_{DENSE_FOG}" for t in TRAINING_TOWNS for d in ("static", "dynamic")],
     "validation": [f"{t}_{d}_{w}" for t, (d, w) in zip(("Town01", "Town02", "Town04", "Town07", "Town03", "Town06"), _CONDITIONS)],
     "heldout": [f"{HELD_OUT_TOWN}_{d}_{w}" for d, w in _CONDITIONS],
     "robustness": [f"{HELD_OUT_TOWN}_static_clear_noon"] + [f"{HELD_OUT_TOWN}_static_{k}_s{i + 1}" for k, (_, lv) in SEVERITIES.items() for i in range(len(lv))],
+    "dense-fog": [f"{HELD_OUT_TOWN}_static_{DENSE_FOG}_s{i + 1}" for i in range(len(DENSE_FOG_BETAS))],
 }
 
 
