@@ -102,7 +102,7 @@ def gyro_constant_velocity(seq, T0: np.ndarray, first_motion: np.ndarray, frames
 
 def run_models(odometries: dict[str, A2doOdometry], seq, frames: int) -> dict[str, dict]:
     """Every model over the same frames (each frame read once)."""
-    rows = {name: {"motions": [], "keep": [], "keep_prob": [], "sigma_t": [], "prior_motions": [], "visual_prior_motions": []} for name in odometries}
+    rows = {name: {"motions": [], "keep": [], "keep_prob": [], "sigma_t": [], "prior_taken": [], "prior_motions": [], "visual_prior_motions": []} for name in odometries}
     for odometry in odometries.values():
         odometry.use_calibration(seq.calibration)
     for i in range(frames):
@@ -116,12 +116,13 @@ def run_models(odometries: dict[str, A2doOdometry], seq, frames: int) -> dict[st
             r["keep"].append([m.diagnostics["keep"][k] for k in MODALITIES])
             r["keep_prob"].append([m.diagnostics["keep_prob"][k] for k in MODALITIES])
             r["sigma_t"].append(np.sqrt(np.diag(m.covariance)[3:]))
+            r["prior_taken"].append(m.diagnostics["prior_taken"])
             if "lidar_prior" in m.diagnostics:  # the priors alone: the gyro's rotation, the LiDAR's translation
                 r["prior_motions"].append(geometry.make_pose(m.T_prev_curr[:3, :3], m.diagnostics["lidar_prior"]["t_m"]))
             if "visual_prior" in m.diagnostics:  # the gyro's rotation, the camera's translation (zero where it failed)
                 r["visual_prior_motions"].append(geometry.make_pose(m.T_prev_curr[:3, :3], m.diagnostics["visual_prior"]["t_m"]))
     for r in rows.values():
-        for key in ("keep", "keep_prob", "sigma_t"):
+        for key in ("keep", "keep_prob", "sigma_t", "prior_taken"):
             r[key] = np.array(r[key], dtype=float)
     return rows
 
@@ -178,6 +179,7 @@ def main() -> None:
             s["coverage_1sigma_axis"] = np.mean(err_t <= out["sigma_t"], axis=0).round(3).tolist()  # x, y, z
             s["keep_rate"] = dict(zip(MODALITIES, out["keep"].mean(axis=0).round(4).tolist()))
             s["keep_prob_mean"] = dict(zip(MODALITIES, out["keep_prob"].mean(axis=0).round(4).tolist()))
+            s["prior_taken_rate"] = round(float(out["prior_taken"].mean()), 4)  # steps whose translation is a prior's (LiDAR or camera)
             if in_peak.any():
                 s["keep_rate_dense_stretch"] = dict(zip(MODALITIES, out["keep"][in_peak].mean(axis=0).round(4).tolist()))
             row["methods"][model_name] = s

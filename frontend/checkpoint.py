@@ -97,14 +97,14 @@ def export_checkpoint(src: Path | str, dst: Path | str, model_overrides: dict | 
     checkpoint as `export_overrides`. half stores the floating-point weights in float16 (half
     the file); loading copies them back into the float32 model."""
     blob = torch.load(Path(src), map_location="cpu", weights_only=False)
-    extra = {k: v for k, v in blob.get("extra", {}).items() if k in ("epoch", "history", "training_config")}
+    extra = {k: v for k, v in blob.get("extra", {}).items() if k in ("epoch", "history", "training_config", "export_overrides")}
     config = dict(blob["config"])
     if model_overrides:
         unknown = set(model_overrides) - set(A2doConfig().as_dict())
         if unknown:
             raise ValueError(f"unknown model config keys: {', '.join(sorted(unknown))}")
         config.update(model_overrides)
-        extra["export_overrides"] = dict(model_overrides)
+        extra["export_overrides"] = {**extra.get("export_overrides", {}), **model_overrides}  # an exported model exported again keeps the first's
     A2doConfig.from_dict(config)  # the overrides must still describe a model
     state_dict = {k: v.half() if half and v.is_floating_point() else v for k, v in blob["state_dict"].items()}
     out = {"config": config, "state_dict": state_dict, "covariance_scale": blob["covariance_scale"], "extra": extra}

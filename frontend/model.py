@@ -78,12 +78,19 @@ class A2doConfig:
     # Where the camera's translation is taken, its sigma from the road alignment's quality
     # (frontend.prior_sigma.visual_sigma_features, fitted by `a2do-slam calibrate --fit-prior-sigma`).
     visual_prior_sigma: bool = False
+    # Streaming inference only (frontend.odometry): where the temporal filter drops the camera, its
+    # translation is taken all the same if its calibrated sigma (above) is below that of the
+    # network's own translation (which training fits on just such steps). Not the other way round:
+    # where the camera is kept, training never fitted the network's own translation or its sigma.
+    visual_prior_rescue: bool = False
 
     def __post_init__(self):
         if self.prior_sigma and self.translation_correction:
             raise ValueError("prior_sigma describes the LiDAR prior's own errors: it needs translation_correction=false")
         if self.visual_prior_sigma and not self.visual_prior:
             raise ValueError("visual_prior_sigma describes the camera prior's errors: it needs visual_prior=true")
+        if self.visual_prior_rescue and not self.visual_prior_sigma:
+            raise ValueError("visual_prior_rescue compares the camera prior's sigma with the network's: it needs visual_prior_sigma=true")
 
     @classmethod
     def paper(cls, **overrides) -> "A2doConfig":
@@ -413,6 +420,7 @@ class A2do(nn.Module):
             rotation = rot_prior + pose[:, :3] if c.rotation_correction else rot_prior
             pose = torch.cat([rotation, pose[:, 3:]], dim=1)
         prior_taken = pose.new_zeros(B)  # 1 where the translation is a prior's, not the head's own
+        extra = {}  # the camera prior's log variance (B, 3), where it has one: streaming inference's rescue reads it
         if c.uses_visual_prior:
             # Where the filter keeps the camera, the road's translation as it is, whatever its
             # quality: telling a failed prior from a good one is the filter's to learn.
@@ -421,6 +429,7 @@ class A2do(nn.Module):
             if c.visual_prior_sigma:  # the prior's sigma where it is taken
                 visual_logvar = (2.0 * self.visual_prior_sigma_head(visual_sigma_features(visual_prior))).clamp(-24.0, 6.0)
                 logvar = torch.cat([logvar[:, :3], taken * visual_logvar + (1.0 - taken) * logvar[:, 3:]], dim=1)
+                extra["visual_prior_logvar"] = visual_logvar
             prior_taken = torch.maximum(prior_taken, taken[:, 0])
         if c.uses_translation_prior:
             # Where the LiDAR is kept (and was there in both frames) and the alignment found
@@ -440,6 +449,7 @@ class A2do(nn.Module):
             "keep_prob": prob * available,
             "spatial_keep_ratio": keep_ratio,
             "prior_taken": prior_taken,
+            **extra,
             "state": state,
         }
 

@@ -7,7 +7,10 @@ last); the encoders, which cost most, run once per frame. A model with the trans
 keeps the previous scan's full-resolution range image for the LiDAR alignment
 (frontend.lidar_prior), one with the camera's prior the previous image (frontend.visual_prior);
 their results are in each Motion's diagnostics. A frame without an image or with an empty scan
-has that modality dropped (not a crash).
+has that modality dropped (not a crash). The covariance is the per-step one times the
+checkpoint's scales (the translation's apart where a prior's is taken and where the network's
+own is) and, for the smoother, its factor inflation; with `visual_prior_rescue` a camera the
+filter dropped is taken where its calibrated sigma is below the network's.
 """
 
 from __future__ import annotations
@@ -111,6 +114,17 @@ class A2doOdometry:
         if self.visual_prior is not None:
             self.visual_prior.reset()
 
+    def _rescue_camera(self, out: dict, visual_prior: torch.Tensor, pose: np.ndarray, logvar: np.ndarray) -> bool:
+        """On a step whose translation is the network's own: put the camera's translation and its
+        sigma into pose and logvar (6,) instead if its calibrated variance (summed over the axes)
+        is the smaller; True if it did."""
+        prior_logvar = out["visual_prior_logvar"][0].double().cpu().numpy()
+        if np.sum(np.exp(prior_logvar) * self.covariance_scale[3:]) >= np.sum(np.exp(logvar[3:]) * self.own_translation_scale):
+            return False
+        pose[3:] = visual_prior[0, :3].double().cpu().numpy()
+        logvar[3:] = prior_logvar
+        return True
+
     @torch.no_grad()
     def step(self, frame: Frame) -> Motion | None:
         c = self.model.config
@@ -150,8 +164,11 @@ class A2doOdometry:
             state = out["state"]
         pose = out["pose"][0].double().cpu().numpy()
         logvar = out["logvar"][0].double().cpu().numpy()
-        T_prev_curr = geometry.make_pose(geometry.so3_exp(pose[:3]), pose[3:])
         prior_taken = bool(out["prior_taken"][0] > 0.5)
+        # A camera the filter dropped, taken all the same where its sigma is below the network's.
+        rescued = c.visual_prior_rescue and not prior_taken and bool(present[0, 1] > 0.5) and self._rescue_camera(out, visual_prior, pose, logvar)
+        prior_taken = prior_taken or rescued
+        T_prev_curr = geometry.make_pose(geometry.so3_exp(pose[:3]), pose[3:])
         scale = self.covariance_scale if prior_taken else np.r_[self.covariance_scale[:3], self.own_translation_scale]
         covariance = np.diag(np.exp(logvar) * self.factor_inflation * scale)  # rotation first, as GTSAM
         keep = out["keep"][0].cpu().numpy()
@@ -161,6 +178,7 @@ class A2doOdometry:
             "keep": {m: bool(keep[i] > 0.5) for i, m in enumerate(MODALITIES)},
             "spatial_keep_ratio": float(out["spatial_keep_ratio"][0]),
             "prior_taken": prior_taken,
+            "camera_rescued": rescued,
             "present": {m: bool(present[0, i] > 0.5) for i, m in enumerate(MODALITIES)},
         }
         if lidar_prior is not None:  # what the LiDAR alignment alone gave, and how well it fitted

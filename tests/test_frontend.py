@@ -368,6 +368,9 @@ def test_without_the_rotation_correction_the_rotation_is_the_gyros(tmp_path):
     torch.testing.assert_close(plain["pose"][..., 3:], corrected["pose"][..., 3:])
     with pytest.raises(ValueError, match="unknown model config keys"):
         export_checkpoint(tmp_path / "trained.pt", tmp_path / "bad.pt", {"rotation_corection": False})
+    export_checkpoint(tmp_path / "gyro.pt", tmp_path / "gyro.pt", {"dropout": 0.1})  # exported again, in place
+    again, blob = load_checkpoint(tmp_path / "gyro.pt")
+    assert again.config.rotation_correction is False and blob["extra"]["export_overrides"] == {"rotation_correction": False, "dropout": 0.1}
 
 
 def test_a_half_precision_export_is_half_the_size_and_gives_the_same_motions(tmp_path):

@@ -4,6 +4,8 @@ it (the translation where the camera is kept, a gradient that teaches the filter
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -185,6 +187,42 @@ def test_odometry_of_a_road_prior_model_needs_the_camera_calibration(day_and_nig
     expected = sequence_visual_priors(seq, sequence_rotation_priors(seq))[1, :3]
     np.testing.assert_allclose(motion.T_prev_curr[:3, 3], expected, atol=1e-5)
     assert motion.diagnostics["visual_prior"]["inlier_share"] > 0
+
+
+def test_the_rescue_takes_a_dropped_cameras_translation_where_its_sigma_is_the_smaller_and_never_overrides_a_kept_one(day_and_night):
+    """visual_prior_rescue: the temporal filter drops the camera (its keep logit far below drop),
+    yet the road's translation is taken, with its sigma, while its calibrated sigma is below the
+    network's; with the prior's sigma above the network's, the network's own translation stays,
+    with the own-translation scale. Where the filter keeps the camera, its translation is taken
+    however large its sigma."""
+    with pytest.raises(ValueError, match="visual_prior_sigma=true"):
+        A2doConfig.compact(**TINY, variant="vio", visual_prior=True, visual_prior_rescue=True)
+    seq = day_and_night["Town02_dynamic_clear_noon"]
+    model = A2do(A2doConfig.compact(**TINY, variant="vio", visual_prior=True, visual_prior_sigma=True, visual_prior_rescue=True))
+    plain = A2do(dataclasses.replace(model.config, visual_prior_rescue=False))
+    plain.load_state_dict(model.state_dict())
+    expected = sequence_visual_priors(seq, sequence_rotation_priors(seq))[2, :3]
+
+    def third_motion(m: A2do, keep_bias: float, prior_sigma_m: float):
+        with torch.no_grad():
+            m.temporal.head[-1].bias[1] = keep_bias
+            m.visual_prior_sigma_head.weight.zero_()
+            m.visual_prior_sigma_head.bias.fill_(np.log(prior_sigma_m))
+        odometry = A2doOdometry(m, covariance_scale=[1, 1, 1, 2, 2, 2], own_translation_scale=[3, 3, 3], context_steps=3)
+        odometry.use_calibration(seq.calibration)
+        return [odometry.step(seq[i]) for i in range(3)][2]
+
+    rescued, own, filtered = third_motion(model, -50.0, 0.01), third_motion(model, -50.0, 10.0), third_motion(plain, -50.0, 0.01)
+    assert not rescued.diagnostics["keep"]["visual"] and rescued.diagnostics["prior_taken"] and rescued.diagnostics["camera_rescued"]
+    np.testing.assert_allclose(rescued.T_prev_curr[:3, 3], expected, atol=1e-5)
+    np.testing.assert_allclose(np.diag(rescued.covariance)[3:], 2 * 0.01**2, rtol=1e-4)
+    assert not own.diagnostics["prior_taken"] and not filtered.diagnostics["prior_taken"]
+    np.testing.assert_allclose(own.T_prev_curr, filtered.T_prev_curr, atol=1e-6)  # what the filter chose: the network's own
+    assert np.abs(own.T_prev_curr[:3, 3] - expected).max() > 1e-3
+    np.testing.assert_allclose(np.diag(own.covariance), np.diag(filtered.covariance), rtol=1e-6)
+    kept = third_motion(model, 50.0, 10.0)
+    assert kept.diagnostics["keep"]["visual"] and kept.diagnostics["prior_taken"] and not kept.diagnostics["camera_rescued"]
+    np.testing.assert_allclose(kept.T_prev_curr[:3, 3], expected, atol=1e-5)
 
 
 def test_the_shipped_vio_keeps_its_camera_by_day_and_drops_it_at_night_in_the_rain(day_and_night):
