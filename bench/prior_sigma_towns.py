@@ -20,14 +20,14 @@ from pathlib import Path
 import torch
 
 from a2do_slam.config import load_config
-from frontend.lidar_prior import INLIER_SHARE
-from frontend.prior_sigma import fit_prior_sigma, fit_visual_prior_sigma, sigma_features, visual_sigma_features
+from frontend.prior_sigma import (
+    fit_prior_sigma, fit_visual_prior_sigma, lidar_steps_used, sigma_features, visual_sigma_features, visual_steps_used,
+)
 from frontend.train import _training_priors
-from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_QUALITY_COLUMN
 
 KINDS = {
-    "lidar": (fit_prior_sigma, sigma_features, lambda p: p[:, INLIER_SHARE] > 0),
-    "visual": (fit_visual_prior_sigma, visual_sigma_features, lambda p: (p[:, VISUAL_QUALITY_COLUMN["tracked_share"]] > 0) | (p[:, VISUAL_INLIER_SHARE] > 0)),
+    "lidar": (fit_prior_sigma, sigma_features, lidar_steps_used),
+    "visual": (fit_visual_prior_sigma, visual_sigma_features, visual_steps_used),
 }
 
 

@@ -73,7 +73,7 @@ def fit_prior_sigma(priors: torch.Tensor, true_t: torch.Tensor, quantile: float 
     """weight (3, SIGMA_FEATURES) and bias (3,) of the LiDAR prior's log sigma per axis, from
     priors (N, 9) and the true translations (N, 3) of the same steps (rows whose alignment matched
     no point are left out: the model does not use the prior there)."""
-    used = priors[:, INLIER_SHARE] > 0
+    used = lidar_steps_used(priors)
     return fit_log_sigma(sigma_features(priors[used].double()), priors[used, :3].double() - true_t[used].double(), quantile, "LiDAR")
 
 
@@ -82,8 +82,18 @@ def fit_visual_prior_sigma(priors: torch.Tensor, true_t: torch.Tensor, quantile:
     from priors (N, 7) and the true translations (N, 3). Failed solves stay in: where the filter
     keeps the camera the model takes the prior's (zero) translation all the same, and their sigma
     has to say so. Rows with no image pair (nothing tracked, the first frame) are left out."""
-    used = (priors[:, VISUAL_QUALITY_COLUMN["tracked_share"]] > 0) | (priors[:, VISUAL_INLIER_SHARE] > 0)
+    used = visual_steps_used(priors)
     return fit_log_sigma(visual_sigma_features(priors[used].double()), priors[used, :3].double() - true_t[used].double(), quantile, "camera")
+
+
+def lidar_steps_used(priors: torch.Tensor) -> torch.Tensor:
+    """(N,) bool: the LiDAR priors (N, 9) whose alignment matched points (the model takes no other)."""
+    return priors[:, INLIER_SHARE] > 0
+
+
+def visual_steps_used(priors: torch.Tensor) -> torch.Tensor:
+    """(N,) bool: the camera priors (N, 7) of steps with an image pair (something tracked or solved)."""
+    return (priors[:, VISUAL_QUALITY_COLUMN["tracked_share"]] > 0) | (priors[:, VISUAL_INLIER_SHARE] > 0)
 
 
 def fit_log_sigma(features: torch.Tensor, errors: torch.Tensor, quantile: float = COVERAGE_1SIGMA, what: str = "the") -> tuple[torch.Tensor, torch.Tensor]:

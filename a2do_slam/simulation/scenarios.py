@@ -113,7 +113,7 @@ SCENARIOS = _build()
 
 # Named sets of drives: the training set (every training town in every condition), clear nights
 # and dusks in the training towns (for the VIO experiment of configs/train_compact_vio_night.yaml),
-# dense fog in the training towns (configs/train_compact_vio.yaml),
+# dense fog in the training towns (the experiment of configs/train_compact_vio_fog.yaml),
 # a validation set (one training-town drive per condition, rendered with another seed), the
 # held-out town, and the held-out town over severity and in dense fog.
 _CONDITIONS = [(d, w) for d in ("static", "dynamic") for w in WEATHERS]
