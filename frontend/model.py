@@ -83,6 +83,15 @@ class A2doConfig:
     # network's own translation (which training fits on just such steps). Not the other way round:
     # where the camera is kept, training never fitted the network's own translation or its sigma.
     visual_prior_rescue: bool = False
+    # Streaming inference only: where the filter keeps the camera, the same step is also decoded
+    # with the camera dropped, and that step is taken instead if its translation's calibrated
+    # sigma is below the camera prior's. The dropped step's sigma is the one training fits (on
+    # the steps the filter drops), unlike the own head's sigma beside a kept camera.
+    visual_prior_veto: bool = False
+    # Streaming inference only: on a step whose road solve failed (no inliers, no translation)
+    # the camera counts as missing, as in a frame without an image, so that a filter that keeps
+    # it cannot take the failed solve's zero translation.
+    drop_failed_visual_prior: bool = False
 
     def __post_init__(self):
         if self.prior_sigma and self.translation_correction:
@@ -91,6 +100,10 @@ class A2doConfig:
             raise ValueError("visual_prior_sigma describes the camera prior's errors: it needs visual_prior=true")
         if self.visual_prior_rescue and not self.visual_prior_sigma:
             raise ValueError("visual_prior_rescue compares the camera prior's sigma with the network's: it needs visual_prior_sigma=true")
+        if self.drop_failed_visual_prior and not self.visual_prior:
+            raise ValueError("drop_failed_visual_prior drops the camera where its road prior failed: it needs visual_prior=true")
+        if self.visual_prior_veto and not self.visual_prior_sigma:
+            raise ValueError("visual_prior_veto compares the camera prior's sigma with the network's: it needs visual_prior_sigma=true")
 
     @classmethod
     def paper(cls, **overrides) -> "A2doConfig":
@@ -419,6 +432,7 @@ class A2do(nn.Module):
         if c.rotation_prior:
             rotation = rot_prior + pose[:, :3] if c.rotation_correction else rot_prior
             pose = torch.cat([rotation, pose[:, 3:]], dim=1)
+        own_translation = pose[:, 3:]  # (B, 3) the head's own, before any prior replaces it
         prior_taken = pose.new_zeros(B)  # 1 where the translation is a prior's, not the head's own
         extra = {}  # the camera prior's log variance (B, 3), where it has one: streaming inference's rescue reads it
         if c.uses_visual_prior:
@@ -449,6 +463,7 @@ class A2do(nn.Module):
             "keep_prob": prob * available,
             "spatial_keep_ratio": keep_ratio,
             "prior_taken": prior_taken,
+            "own_translation": own_translation,
             **extra,
             "state": state,
         }
@@ -457,7 +472,8 @@ class A2do(nn.Module):
         """A window: vertex/normal (B, T, 6, H, W), rgb (B, T, 6, h, w), imu (B, T, 2, S, 6),
         present (B, T, M), rot_prior (B, T, 3) or None, lidar_prior (B, T, 9) or None,
         visual_prior (B, T, 7) or None. Returns
-        poses (B, T, 6), logvars (B, T, 6), keeps (B, T, M), prior_taken (B, T) (1 where the translation is a prior's)."""
+        poses (B, T, 6), logvars (B, T, 6), keeps (B, T, M), prior_taken (B, T) (1 where the translation is a prior's),
+        own_translation (B, T, 3) (the translation head's, also where a prior's replaced it)."""
         B, T = vertex.shape[:2]
         flat = lambda x: x.reshape(B * T, *x.shape[2:])  # noqa: E731
         feats = self.encode(flat(vertex), flat(normal), flat(rgb), flat(imu)).reshape(B, T, len(MODALITIES), -1)
@@ -477,4 +493,5 @@ class A2do(nn.Module):
             "keep_prob": torch.stack([o["keep_prob"] for o in outs], 1),
             "spatial_keep_ratio": torch.stack([o["spatial_keep_ratio"] for o in outs], 1),
             "prior_taken": torch.stack([o["prior_taken"] for o in outs], 1),
+            "own_translation": torch.stack([o["own_translation"] for o in outs], 1),
         }

@@ -10,7 +10,10 @@ their results are in each Motion's diagnostics. A frame without an image or with
 has that modality dropped (not a crash). The covariance is the per-step one times the
 checkpoint's scales (the translation's apart where a prior's is taken and where the network's
 own is) and, for the smoother, its factor inflation; with `visual_prior_rescue` a camera the
-filter dropped is taken where its calibrated sigma is below the network's.
+filter dropped is taken where its calibrated sigma is below the network's, with
+`visual_prior_veto` a camera the filter kept is dropped where the step decoded without it has the
+smaller calibrated sigma, with `drop_failed_visual_prior` a step whose road solve failed has no
+camera.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ from frontend.lidar_prior import QUALITY_NAMES, LidarTranslationPrior
 from frontend.model import MODALITIES, A2do
 from frontend.projection import ProjectionConfig, frame_inputs
 from frontend.visual_prior import QUALITY_NAMES as VISUAL_QUALITY_NAMES
-from frontend.visual_prior import VisualTranslationPrior
+from frontend.visual_prior import VISUAL_INLIER_SHARE, VisualTranslationPrior
 
 SOURCE_NAME = "learned"
 DROPPABLE = {"lidar": "points", "visual": "image"}  # modality -> the Frame field a missing sensor leaves empty
@@ -119,11 +122,23 @@ class A2doOdometry:
         sigma into pose and logvar (6,) instead if its calibrated variance (summed over the axes)
         is the smaller; True if it did."""
         prior_logvar = out["visual_prior_logvar"][0].double().cpu().numpy()
-        if np.sum(np.exp(prior_logvar) * self.covariance_scale[3:]) >= np.sum(np.exp(logvar[3:]) * self.own_translation_scale):
+        if self._translation_variance(prior_logvar, own=False) >= self._translation_variance(logvar[3:], own=True):
             return False
         pose[3:] = visual_prior[0, :3].double().cpu().numpy()
         logvar[3:] = prior_logvar
         return True
+
+    def _translation_variance(self, logvar: np.ndarray, own: bool) -> float:
+        """The calibrated translation variance of a step (summed over the axes) from its logvar (3,)."""
+        return float(np.sum(np.exp(logvar) * (self.own_translation_scale if own else self.covariance_scale[3:])))
+
+    def _veto_camera(self, out: dict, dropped: dict) -> bool:
+        """On a step whose translation is the camera's: True if the same step decoded without the
+        camera (`dropped`, its translation the network's own) has the smaller calibrated variance."""
+        if bool(dropped["prior_taken"][0] > 0.5):
+            return False  # another prior's translation (the LiDAR's): not the comparison made here
+        prior_var = self._translation_variance(out["logvar"][0, 3:].double().cpu().numpy(), own=False)
+        return self._translation_variance(dropped["logvar"][0, 3:].double().cpu().numpy(), own=True) < prior_var
 
     @torch.no_grad()
     def step(self, frame: Frame) -> Motion | None:
@@ -156,12 +171,24 @@ class A2doOdometry:
         visual_prior = None
         if self.visual_prior is not None:
             visual_prior = torch.from_numpy(self.visual_prior.step(frame.image, rotvec))[None].to(d)  # (1, 7)
+            if c.drop_failed_visual_prior and not bool(visual_prior[0, VISUAL_INLIER_SHARE] > 0):
+                present = present.clone()
+                present[0, MODALITIES.index("visual")] = 0.0  # a failed road solve: no camera this step
         self._context.append((self.model.encode(vertex, normal, rgb, imu), present, rot_prior, lidar_prior, visual_prior))
         self._context = self._context[-self.context_steps :]
-        state = None
+        state = state_before = None
         for feats, present_k, rot_prior_k, lidar_prior_k, visual_prior_k in self._context:
+            state_before = state
             out = self.model.step(feats, present_k, state, rot_prior=rot_prior_k, lidar_prior=lidar_prior_k, visual_prior=visual_prior_k)
             state = out["state"]
+        # A camera the filter kept, dropped all the same where the step without it has the smaller sigma.
+        vetoed = False
+        if c.visual_prior_veto and bool(out["keep"][0, 1] > 0.5) and bool(out["prior_taken"][0] > 0.5):
+            forced = out["keep"].clone()
+            forced[:, 1] = 0.0
+            dropped = self.model.step(feats, present_k, state_before, forced, rot_prior_k, lidar_prior_k, visual_prior_k)
+            vetoed = self._veto_camera(out, dropped)
+            out = dropped if vetoed else out
         pose = out["pose"][0].double().cpu().numpy()
         logvar = out["logvar"][0].double().cpu().numpy()
         prior_taken = bool(out["prior_taken"][0] > 0.5)
@@ -179,6 +206,7 @@ class A2doOdometry:
             "spatial_keep_ratio": float(out["spatial_keep_ratio"][0]),
             "prior_taken": prior_taken,
             "camera_rescued": rescued,
+            "camera_vetoed": vetoed,
             "present": {m: bool(present[0, i] > 0.5) for i, m in enumerate(MODALITIES)},
         }
         if lidar_prior is not None:  # what the LiDAR alignment alone gave, and how well it fitted

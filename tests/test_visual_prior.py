@@ -173,6 +173,10 @@ def test_a_vio_fine_tuned_with_the_road_prior_starts_from_a_model_without_it():
     init_weights(new, old)
     torch.testing.assert_close(new.rgb_encoder.stem[0].weight, old.rgb_encoder.stem[0].weight)
     assert not new.visual_prior_proj.weight.any()
+    # From a calibrated VIO (its camera prior's sigma head, refitted at calibration): the rest carries over.
+    calibrated = A2do(A2doConfig.compact(**TINY, variant="vio", visual_prior=True, visual_prior_sigma=True))
+    init_weights(new, calibrated)
+    torch.testing.assert_close(new.visual_prior_proj.weight, calibrated.visual_prior_proj.weight)
 
 
 def test_odometry_of_a_road_prior_model_needs_the_camera_calibration(day_and_night):
@@ -223,6 +227,75 @@ def test_the_rescue_takes_a_dropped_cameras_translation_where_its_sigma_is_the_s
     kept = third_motion(model, 50.0, 10.0)
     assert kept.diagnostics["keep"]["visual"] and kept.diagnostics["prior_taken"] and not kept.diagnostics["camera_rescued"]
     np.testing.assert_allclose(kept.T_prev_curr[:3, 3], expected, atol=1e-5)
+
+
+def test_the_veto_drops_a_kept_camera_where_the_step_without_it_has_the_smaller_sigma(day_and_night):
+    """visual_prior_veto: the temporal filter keeps the camera, but where the road prior's
+    calibrated sigma is above that of the same step decoded without the camera, that step is
+    taken: the same motion and covariance (with the own-translation scale) as where the filter
+    itself drops the camera. With a small prior sigma the road's translation stays."""
+    with pytest.raises(ValueError, match="visual_prior_sigma=true"):
+        A2doConfig.compact(**TINY, variant="vio", visual_prior=True, visual_prior_veto=True)
+    seq = day_and_night["Town02_dynamic_clear_noon"]
+    model = A2do(A2doConfig.compact(**TINY, variant="vio", visual_prior=True, visual_prior_sigma=True, visual_prior_veto=True))
+    plain = A2do(dataclasses.replace(model.config, visual_prior_veto=False))
+    plain.load_state_dict(model.state_dict())
+    expected = sequence_visual_priors(seq, sequence_rotation_priors(seq))[2, :3]
+
+    def third_motion(m: A2do, keep_bias: float, prior_sigma_m: float):
+        with torch.no_grad():
+            m.temporal.head[-1].bias[1] = keep_bias
+            m.visual_prior_sigma_head.weight.zero_()
+            m.visual_prior_sigma_head.bias.fill_(np.log(prior_sigma_m))
+            m.logvar_head.bias.fill_(np.log(0.05**2))  # the network's own sigma about 5 cm
+        # One step of context: the veto's step and the filter's drop then start from the same state.
+        odometry = A2doOdometry(m, covariance_scale=[1, 1, 1, 2, 2, 2], own_translation_scale=[3, 3, 3], context_steps=1)
+        odometry.use_calibration(seq.calibration)
+        return [odometry.step(seq[i]) for i in range(3)][2]
+
+    vetoed, dropped = third_motion(model, 50.0, 10.0), third_motion(plain, -50.0, 10.0)
+    assert vetoed.diagnostics["keep_prob"]["visual"] > 0.99  # the filter kept it
+    assert vetoed.diagnostics["camera_vetoed"] and not vetoed.diagnostics["keep"]["visual"] and not vetoed.diagnostics["prior_taken"]
+    np.testing.assert_allclose(vetoed.T_prev_curr, dropped.T_prev_curr, atol=1e-6)
+    np.testing.assert_allclose(np.diag(vetoed.covariance), np.diag(dropped.covariance), rtol=1e-6)
+    assert np.abs(vetoed.T_prev_curr[:3, 3] - expected).max() > 1e-3
+    trusted = third_motion(model, 50.0, 0.01)
+    assert not trusted.diagnostics["camera_vetoed"] and trusted.diagnostics["keep"]["visual"] and trusted.diagnostics["prior_taken"]
+    np.testing.assert_allclose(trusted.T_prev_curr[:3, 3], expected, atol=1e-5)
+    np.testing.assert_allclose(np.diag(trusted.covariance)[3:], 2 * 0.01**2, rtol=1e-4)
+
+
+def test_a_failed_road_solve_counts_as_a_missing_camera_where_asked(day_and_night):
+    """drop_failed_visual_prior: with a filter that keeps the camera on every step, a step of the
+    rainy night whose road solve failed has no camera (not present, not kept, the network's own
+    translation, not the failed solve's zero); by day, where every solve holds, nothing changes."""
+    with pytest.raises(ValueError, match="visual_prior=true"):
+        A2doConfig.compact(**TINY, variant="vio", drop_failed_visual_prior=True)
+    model = A2do(A2doConfig.compact(**TINY, variant="vio", visual_prior=True, drop_failed_visual_prior=True))
+    plain = A2do(dataclasses.replace(model.config, drop_failed_visual_prior=False))
+    with torch.no_grad():
+        model.temporal.head[-1].bias[1] = 50.0
+        model.pose_head.bias[3:] = torch.tensor([0.5, 0.0, 0.0])  # the network's own translation: 0.5 m forward
+    plain.load_state_dict(model.state_dict())
+
+    def motions(m: A2do, seq):
+        odometry = A2doOdometry(m, context_steps=3)
+        odometry.use_calibration(seq.calibration)
+        return [odometry.step(frame) for frame in seq.frames][1:]
+
+    night = day_and_night["Town02_dynamic_rainy_night"]
+    failed = sequence_visual_priors(night, sequence_rotation_priors(night))[1:, VISUAL_INLIER_SHARE] == 0
+    gated, kept = motions(model, night), motions(plain, night)
+    assert failed.any()
+    for k in np.flatnonzero(failed):
+        g = gated[k].diagnostics
+        assert not g["present"]["visual"] and not g["keep"]["visual"] and not g["prior_taken"]
+        assert kept[k].diagnostics["prior_taken"] and not kept[k].T_prev_curr[:3, 3].any()  # the failed solve's zero
+        np.testing.assert_allclose(gated[k].T_prev_curr[:3, 3], [0.5, 0.0, 0.0], atol=1e-6)
+    day = day_and_night["Town02_dynamic_clear_noon"]
+    for g, p in zip(motions(model, day), motions(plain, day)):
+        assert g.diagnostics["prior_taken"] and g.diagnostics["present"]["visual"]
+        np.testing.assert_allclose(g.T_prev_curr, p.T_prev_curr, atol=1e-9)
 
 
 def test_the_shipped_vio_keeps_its_camera_by_day_and_drops_it_at_night_in_the_rain(day_and_night):
