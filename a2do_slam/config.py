@@ -7,7 +7,7 @@ ignored setting. The resolved config is what a run saves next to its results.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -135,6 +135,12 @@ class TrainingConfig(Section):
     # visual_prior; frontend.visual_prior.with_failures), so that the temporal filter learns a
     # failure from the prior's quality, not from how the image looks.
     visual_prior_failures: float = Field(default=0.0, ge=0.0, le=1.0)
+    # After the warm-up: per modality (lidar, visual, imu), the share of steps it is marked
+    # missing, so that the decoder's estimate without it is trained in every condition, not only
+    # where the filter drops it.
+    rejection_after_warmup: dict[Literal["lidar", "visual", "imu"], Annotated[float, Field(ge=0.0, le=1.0)]] = {}
+    # Weight of the translation head's own error on the steps that take a prior (frontend.losses).
+    own_translation_weight: float = 0.0
     tau_start: float = 1.0
     tau_end: float = 0.2
     usage_lidar: float = 0.002

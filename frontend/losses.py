@@ -54,6 +54,10 @@ class LossWeights:
     usage_visual: float = 0.0
     usage_imu: float = 0.0
     nll: float = 0.1
+    # The translation head's own error also where a prior's translation is taken (which the pose
+    # loss then does not see): keeps the head's estimate, and so the filter's choice between it
+    # and the prior, meaningful on the steps that keep a prior.
+    own_translation: float = 0.0
 
 
 class A2doLoss(nn.Module):
@@ -79,5 +83,10 @@ class A2doLoss(nn.Module):
         usage = w.usage_lidar * usage_rates[0] + w.usage_visual * usage_rates[1] + w.usage_imu * usage_rates[2]
         err2 = (pred - target) ** 2
         nll = 0.5 * (err2.detach() * torch.exp(-out["logvar"]) + out["logvar"]).sum(-1).mean()
-        total = pose + usage + w.nll * nll
-        return {"total": total, "pose": pose, "local_t": local_t, "local_r": local_r, "global_t": global_t, "global_r": global_r, "usage": usage, "nll": nll}
+        taken = out["prior_taken"].detach()  # (B, T)
+        own_t = (((out["own_translation"] - target[..., 3:]) ** 2).sum(-1) * taken).sum() / taken.sum().clamp(min=1.0)
+        total = pose + usage + w.nll * nll + w.own_translation * own_t * torch.exp(-self.s1)
+        return {
+            "total": total, "pose": pose, "local_t": local_t, "local_r": local_r, "global_t": global_t, "global_r": global_r, "usage": usage, "nll": nll,
+            "own_t": own_t,
+        }

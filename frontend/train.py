@@ -146,6 +146,15 @@ def validate(
     }
 
 
+def with_rejections(present: torch.Tensor, probability: dict[str, float]) -> torch.Tensor:
+    """present (B, T, M) with each modality marked missing on a random share of the steps."""
+    present = present.clone()
+    for m, p in probability.items():
+        k = MODALITIES.index(m)
+        present[..., k] *= (torch.rand(present.shape[:-1], device=present.device) >= p).to(present.dtype)
+    return present
+
+
 def init_weights(model: A2do, init_model: A2do) -> None:
     """Fine-tuning: start from another model's weights. A model with the translation prior may
     start from one without it: its prior projection and correction head start at zero, so it
@@ -156,7 +165,7 @@ def init_weights(model: A2do, init_model: A2do) -> None:
     prior_keys = ("prior_proj.", "prior_correction_head.")
     missing = [k for k in missing if not (added and k.startswith(prior_keys)) and not (added_visual and k.startswith("visual_prior_proj."))]
     # A model without a prior ignores its weights; the prior's sigma is refitted at calibration.
-    unexpected = [k for k in unexpected if not k.startswith((*prior_keys, "prior_sigma_head.", "visual_prior_proj."))]
+    unexpected = [k for k in unexpected if not k.startswith((*prior_keys, "prior_sigma_head.", "visual_prior_proj.", "visual_prior_sigma_head."))]
     if missing or unexpected:
         raise ConfigError(f"the init checkpoint does not fit this model: missing {missing}, unexpected {unexpected}")
     note = " (translation prior added)" if added else " (camera prior added)" if added_visual else ""
@@ -201,7 +210,7 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
     best_path = out_dir / "best.pt"
     mcfg = model_config(cfg)
     model = A2do(mcfg).to(device)
-    loss_fn = A2doLoss(LossWeights(cfg.usage_lidar, cfg.usage_visual, cfg.usage_imu, cfg.nll_weight)).to(device)
+    loss_fn = A2doLoss(LossWeights(cfg.usage_lidar, cfg.usage_visual, cfg.usage_imu, cfg.nll_weight, cfg.own_translation_weight)).to(device)
     module = TrainModule(model, loss_fn)
     opt = torch.optim.Adam(module.parameters(), lr=cfg.lr)
     start_epoch, history = 0, []
@@ -237,6 +246,8 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
             if warmup:
                 B, T = batch["present"].shape[:2]
                 forced = (torch.rand(B, T, len(MODALITIES), device=device) >= cfg.warmup_rejection_probability).float()
+            elif cfg.rejection_after_warmup:
+                batch["present"] = with_rejections(batch["present"], cfg.rejection_after_warmup)
             if cfg.visual_prior_failures > 0 and "visual_prior" in batch:
                 batch["visual_prior"] = with_failures(batch["visual_prior"], cfg.visual_prior_failures)
             out, losses = ddp(batch, forced)

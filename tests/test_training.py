@@ -316,3 +316,48 @@ def test_the_translation_scale_is_fitted_apart_where_a_prior_is_taken_and_where_
             covariances[drop, own is None] = np.diag(motion.covariance)
     np.testing.assert_allclose(covariances[(), False] / covariances[(), True], np.ones(6), rtol=1e-9)
     np.testing.assert_allclose(covariances[("visual",), False] / covariances[("visual",), True], [1, 1, 1, 25, 30, 35], rtol=1e-9)
+
+
+def test_rejection_after_the_warm_up_marks_a_share_of_one_modalitys_steps_missing(drives, tmp_path):
+    """training.rejection_after_warmup: the camera marked missing on about a quarter of the steps,
+    the other modalities untouched; in a run, the camera's keep rate of an epoch after the
+    warm-up falls by about that share. Shares outside 0-1 or unknown modalities are refused."""
+    from pydantic import ValidationError
+
+    from frontend.train import with_rejections
+
+    torch.manual_seed(0)
+    present = torch.ones(8, 500, 3)
+    out = with_rejections(present, {"visual": 0.25})
+    assert 0.72 < out[..., 1].mean() < 0.78 and out[..., [0, 2]].all()
+    assert present.all()  # the batch's own tensor is left alone
+    for bad in ({"visual": 1.5}, {"radar": 0.1}):
+        with pytest.raises(ValidationError):
+            TrainingConfig(rejection_after_warmup=bad)
+    keep = {}
+    for share in (0.0, 0.5):
+        cfg = tiny_config(drives, tmp_path / str(share), variant="vio", epochs=1, warmup_epochs=0, lr=0.0, rejection_after_warmup={"visual": share})
+        train(cfg, progress=False)
+        keep[share] = json.loads((tmp_path / str(share) / "run" / "history.json").read_text())[-1]["keep_visual"]
+    assert keep[0.5] < 0.7 * keep[0.0], keep
+
+
+def test_the_own_translation_loss_counts_the_heads_error_only_where_a_prior_replaced_it():
+    """LossWeights.own_translation: the head's own translation error on the steps whose
+    translation is a prior's (where the pose loss does not see it), none elsewhere."""
+    from frontend.losses import A2doLoss, LossWeights
+
+    B, T = 2, 4
+    target = torch.zeros(B, T, 6)
+    out = {
+        "pose": torch.zeros(B, T, 6), "logvar": torch.zeros(B, T, 6), "keep": torch.ones(B, T, 3),
+        "own_translation": torch.full((B, T, 3), 0.5), "prior_taken": torch.zeros(B, T),
+    }
+    out["prior_taken"][:, :2] = 1.0
+    out["own_translation"][:, 2:] = 10.0  # where the head's own is taken, the pose loss has it already
+    losses = A2doLoss(LossWeights(own_translation=1.0))(out, target)
+    torch.testing.assert_close(losses["own_t"], torch.tensor(0.75))
+    plain = A2doLoss(LossWeights())(out, target)
+    torch.testing.assert_close(losses["total"] - plain["total"], torch.tensor(0.75))  # exp(-s1) = 1 at the start
+    out["prior_taken"].zero_()
+    assert float(A2doLoss(LossWeights(own_translation=1.0))(out, target)["own_t"]) == 0.0
