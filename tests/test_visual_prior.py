@@ -193,6 +193,27 @@ def test_odometry_of_a_road_prior_model_needs_the_camera_calibration(day_and_nig
     assert motion.diagnostics["visual_prior"]["inlier_share"] > 0
 
 
+def _with_and_without(switch: str) -> tuple[A2do, A2do]:
+    """A tiny VIO with the camera prior's sigma and an inference `switch` on, and the same weights with it off."""
+    model = A2do(A2doConfig.compact(**TINY, variant="vio", visual_prior=True, visual_prior_sigma=True, **{switch: True}))
+    plain = A2do(dataclasses.replace(model.config, **{switch: False}))
+    plain.load_state_dict(model.state_dict())
+    return model, plain
+
+
+def _third_motion(m: A2do, seq, keep_bias: float, prior_sigma_m: float, own_sigma_m: float | None = None, context_steps: int = 3):
+    """The third motion of `seq` with the filter's keep bias and the sigmas (the prior's, the network's own) set."""
+    with torch.no_grad():
+        m.temporal.head[-1].bias[1] = keep_bias
+        m.visual_prior_sigma_head.weight.zero_()
+        m.visual_prior_sigma_head.bias.fill_(np.log(prior_sigma_m))
+        if own_sigma_m is not None:
+            m.logvar_head.bias.fill_(np.log(own_sigma_m**2))
+    odometry = A2doOdometry(m, covariance_scale=[1, 1, 1, 2, 2, 2], own_translation_scale=[3, 3, 3], context_steps=context_steps)
+    odometry.use_calibration(seq.calibration)
+    return [odometry.step(seq[i]) for i in range(3)][2]
+
+
 def test_the_rescue_takes_a_dropped_cameras_translation_where_its_sigma_is_the_smaller_and_never_overrides_a_kept_one(day_and_night):
     """visual_prior_rescue: the temporal filter drops the camera (its keep logit far below drop),
     yet the road's translation is taken, with its sigma, while its calibrated sigma is below the
@@ -202,19 +223,9 @@ def test_the_rescue_takes_a_dropped_cameras_translation_where_its_sigma_is_the_s
     with pytest.raises(ValueError, match="visual_prior_sigma=true"):
         A2doConfig.compact(**TINY, variant="vio", visual_prior=True, visual_prior_rescue=True)
     seq = day_and_night["Town02_dynamic_clear_noon"]
-    model = A2do(A2doConfig.compact(**TINY, variant="vio", visual_prior=True, visual_prior_sigma=True, visual_prior_rescue=True))
-    plain = A2do(dataclasses.replace(model.config, visual_prior_rescue=False))
-    plain.load_state_dict(model.state_dict())
+    model, plain = _with_and_without("visual_prior_rescue")
     expected = sequence_visual_priors(seq, sequence_rotation_priors(seq))[2, :3]
-
-    def third_motion(m: A2do, keep_bias: float, prior_sigma_m: float):
-        with torch.no_grad():
-            m.temporal.head[-1].bias[1] = keep_bias
-            m.visual_prior_sigma_head.weight.zero_()
-            m.visual_prior_sigma_head.bias.fill_(np.log(prior_sigma_m))
-        odometry = A2doOdometry(m, covariance_scale=[1, 1, 1, 2, 2, 2], own_translation_scale=[3, 3, 3], context_steps=3)
-        odometry.use_calibration(seq.calibration)
-        return [odometry.step(seq[i]) for i in range(3)][2]
+    third_motion = lambda m, keep_bias, prior_sigma_m: _third_motion(m, seq, keep_bias, prior_sigma_m)  # noqa: E731
 
     rescued, own, filtered = third_motion(model, -50.0, 0.01), third_motion(model, -50.0, 10.0), third_motion(plain, -50.0, 0.01)
     assert not rescued.diagnostics["keep"]["visual"] and rescued.diagnostics["prior_taken"] and rescued.diagnostics["camera_rescued"]
@@ -237,21 +248,11 @@ def test_the_veto_drops_a_kept_camera_where_the_step_without_it_has_the_smaller_
     with pytest.raises(ValueError, match="visual_prior_sigma=true"):
         A2doConfig.compact(**TINY, variant="vio", visual_prior=True, visual_prior_veto=True)
     seq = day_and_night["Town02_dynamic_clear_noon"]
-    model = A2do(A2doConfig.compact(**TINY, variant="vio", visual_prior=True, visual_prior_sigma=True, visual_prior_veto=True))
-    plain = A2do(dataclasses.replace(model.config, visual_prior_veto=False))
-    plain.load_state_dict(model.state_dict())
+    model, plain = _with_and_without("visual_prior_veto")
     expected = sequence_visual_priors(seq, sequence_rotation_priors(seq))[2, :3]
-
-    def third_motion(m: A2do, keep_bias: float, prior_sigma_m: float):
-        with torch.no_grad():
-            m.temporal.head[-1].bias[1] = keep_bias
-            m.visual_prior_sigma_head.weight.zero_()
-            m.visual_prior_sigma_head.bias.fill_(np.log(prior_sigma_m))
-            m.logvar_head.bias.fill_(np.log(0.05**2))  # the network's own sigma about 5 cm
-        # One step of context: the veto's step and the filter's drop then start from the same state.
-        odometry = A2doOdometry(m, covariance_scale=[1, 1, 1, 2, 2, 2], own_translation_scale=[3, 3, 3], context_steps=1)
-        odometry.use_calibration(seq.calibration)
-        return [odometry.step(seq[i]) for i in range(3)][2]
+    # The network's own sigma about 5 cm; one step of context, so that the veto's step and the
+    # filter's drop start from the same state.
+    third_motion = lambda m, keep_bias, prior_sigma_m: _third_motion(m, seq, keep_bias, prior_sigma_m, own_sigma_m=0.05, context_steps=1)  # noqa: E731
 
     vetoed, dropped = third_motion(model, 50.0, 10.0), third_motion(plain, -50.0, 10.0)
     assert vetoed.diagnostics["keep_prob"]["visual"] > 0.99  # the filter kept it
