@@ -85,12 +85,13 @@ class A2doConfig:
     visual_prior_rescue: bool = False
     # Streaming inference only: where the filter keeps the camera, the same step is also decoded
     # with the camera dropped, and that step is taken instead if its translation's calibrated
-    # sigma is below the camera prior's. The dropped step's sigma is the one training fits (on
-    # the steps the filter drops), unlike the own head's sigma beside a kept camera.
+    # sigma is below the camera prior's. Training fits the dropped step's sigma only where the
+    # filter drops the camera (at night in the rain); by day the shipped VIO's dropped step says
+    # a near-constant speed, so the veto helps in dense fog and hurts in heavy rain (README).
     visual_prior_veto: bool = False
     # Streaming inference only: on a step whose road solve failed (no inliers, no translation)
     # the camera counts as missing, as in a frame without an image, so that a filter that keeps
-    # it cannot take the failed solve's zero translation.
+    # it cannot take the failed solve's zero translation (the shipped VIO has it on).
     drop_failed_visual_prior: bool = False
 
     def __post_init__(self):
