@@ -302,11 +302,13 @@ def test_a_failed_road_solve_counts_as_a_missing_camera_where_asked(day_and_nigh
 def test_the_shipped_vio_keeps_its_camera_by_day_and_drops_it_at_night_in_the_rain(day_and_night):
     """The shipped VIO on drives it was not trained on (another seed): by day the camera is kept
     on every step and its translation is the road prior's; at night in the rain, where the prior
-    fails, the temporal filter drops the camera on most steps."""
+    fails, the temporal filter drops the camera on most steps. It has its rescue and counts a
+    failed road solve as a missing camera."""
     from frontend.checkpoint import SHIPPED_MODEL
 
     path = SHIPPED_MODEL.parent / "a2do_compact_vio.pt"
-    assert A2doOdometry.from_checkpoint(path).model.config.uses_visual_prior
+    config = A2doOdometry.from_checkpoint(path).model.config
+    assert config.uses_visual_prior and config.visual_prior_rescue and config.drop_failed_visual_prior
     kept = {}
     for name, seq in day_and_night.items():
         odometry = A2doOdometry.from_checkpoint(path, camera=seq.calibration.camera, T_body_cam=seq.calibration.T_body_cam, T_body_imu=seq.calibration.T_body_imu)
