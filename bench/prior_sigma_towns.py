@@ -3,7 +3,7 @@ LiDAR's or the camera's prior sigma (frontend.prior_sigma) on the training drive
 towns, and count the left-out town's errors inside 1 and 2 sigma per axis. Prints JSON; a town
 far from 68 / 95 % would say the fit learnt its towns rather than the alignment's quality.
 
-    .venv/bin/python -m bench.prior_sigma_towns [--config configs/train_compact_vio.yaml] [--prior visual]
+    .venv/bin/python -m bench.prior_sigma_towns [--config configs/train_compact_vio.yaml] [--prior visual] [--corner-floor 0.0003]
 
 Uses the config's training sequences and its cache (the priors are computed once and cached).
 Only the steps the fit itself uses are counted (the LiDAR's with matching points; the camera's
@@ -13,6 +13,7 @@ with an image pair).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from collections import defaultdict
 from pathlib import Path
@@ -23,7 +24,7 @@ from a2do_slam.config import load_config
 from frontend.prior_sigma import (
     fit_prior_sigma, fit_visual_prior_sigma, lidar_steps_used, sigma_features, visual_sigma_features, visual_steps_used,
 )
-from frontend.train import _training_priors
+from frontend.train import _training_priors, model_config
 
 KINDS = {
     "lidar": (fit_prior_sigma, sigma_features, lidar_steps_used),
@@ -35,14 +36,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", default="configs/train_compact_vio.yaml")
     parser.add_argument("--prior", choices=sorted(KINDS), default="visual")
+    parser.add_argument("--corner-floor", type=float, default=None, help="the camera prior's min_corner_eigenvalue (default: the config's model's)")
     args = parser.parse_args()
     cfg = load_config(args.config).training
     fit, features, used = KINDS[args.prior]
+    mcfg = model_config(cfg)  # the camera prior's settings are the model's
+    if args.corner_floor is not None:
+        mcfg = dataclasses.replace(mcfg, visual_prior_min_corner_eigenvalue=args.corner_floor)
     by_town = defaultdict(list)  # town -> [(priors (N, F), true translations (N, 3))]
     for path in cfg.train_sequences:
         one = cfg.model_copy(update={"train_sequences": [path]})
-        by_town[Path(path).name.split("_")[0]].append(_training_priors(one, args.prior))
-    results = {"prior": args.prior, "config": args.config, "towns": {}}
+        by_town[Path(path).name.split("_")[0]].append(_training_priors(one, mcfg, args.prior))
+    results = {"prior": args.prior, "config": args.config, "corner_floor": mcfg.visual_prior_min_corner_eigenvalue, "towns": {}}
     for town in sorted(by_town):
         rest = [pair for other, pairs in by_town.items() if other != town for pair in pairs]
         weight, bias = fit(torch.cat([p for p, _ in rest]), torch.cat([t for _, t in rest]))

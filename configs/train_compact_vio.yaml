@@ -59,4 +59,8 @@ training:
   tau_start: 0.5
   model_overrides:
     visual_prior: true
+    # Trained on the camera prior without the floor on corner strength (as the shipped VIO was);
+    # `make variants` sets the floor at export (the same weights, the floor at inference). Trained
+    # with the floor, the VIO was worse at night in the rain (README, "The VIO in dense fog").
+    visual_prior_min_corner_eigenvalue: 0.0
   seed: 0

@@ -72,4 +72,5 @@ training:
   tau_start: 0.5
   model_overrides:
     visual_prior: true
+    visual_prior_min_corner_eigenvalue: 0.0  # the camera prior as it was when this was measured
   seed: 0

@@ -86,4 +86,5 @@ training:
   visual_prior_failures: 0.15
   model_overrides:
     visual_prior: true
+    visual_prior_min_corner_eigenvalue: 0.0  # the camera prior as it was when this was measured
   seed: 0

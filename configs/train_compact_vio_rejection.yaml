@@ -72,6 +72,7 @@ training:
   tau_start: 0.5
   model_overrides:
     visual_prior: true
+    visual_prior_min_corner_eigenvalue: 0.0  # the camera prior as it was when this was measured
   seed: 0
   rejection_after_warmup:
     visual: 0.15

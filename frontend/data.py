@@ -58,7 +58,7 @@ def prepare_sequence(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Pat
     if cfg.uses_translation_prior:
         data["lidar_prior"] = lidar_priors(seq, source, cache_dir, rot_prior)
     if cfg.uses_visual_prior:
-        data["visual_prior"] = visual_priors(seq, source, cache_dir, rot_prior)
+        data["visual_prior"] = visual_priors(seq, source, cache_dir, rot_prior, cfg.visual_prior_config)
     return data
 
 
@@ -67,9 +67,12 @@ def lidar_priors(seq: Sequence, source: str, cache_dir: Path | None, rot_prior: 
     return _sequence_priors(seq, source, cache_dir, rot_prior, "lidar_prior", "prior", LidarPriorConfig(), sequence_lidar_priors)
 
 
-def visual_priors(seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None = None) -> torch.Tensor:
+def visual_priors(
+    seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None = None, settings: VisualPriorConfig = VisualPriorConfig(),
+) -> torch.Tensor:
     """(N, 7) the sequence's camera priors (frontend.visual_prior), cached apart from the frames."""
-    return _sequence_priors(seq, source, cache_dir, rot_prior, "visual_prior", "vprior", VisualPriorConfig(), sequence_visual_priors)
+    compute = lambda s, r: sequence_visual_priors(s, r, settings)  # noqa: E731
+    return _sequence_priors(seq, source, cache_dir, rot_prior, "visual_prior", "vprior", settings, compute)
 
 
 def _sequence_priors(seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None, name: str, tag: str, settings, compute) -> torch.Tensor:

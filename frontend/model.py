@@ -26,7 +26,7 @@ from torch import nn
 
 from frontend.lidar_prior import INLIER_SHARE, PRIOR_FEATURES, prior_features
 from frontend.prior_sigma import SIGMA_FEATURES, VISUAL_SIGMA_FEATURES, sigma_features, visual_sigma_features
-from frontend.visual_prior import VISUAL_PRIOR_FEATURES, visual_prior_features
+from frontend.visual_prior import VISUAL_PRIOR_FEATURES, VisualPriorConfig, visual_prior_features
 
 MODALITIES = ("lidar", "visual", "imu")
 
@@ -93,6 +93,10 @@ class A2doConfig:
     # the camera counts as missing, as in a frame without an image, so that a filter that keeps
     # it cannot take the failed solve's zero translation (the shipped VIO has it on).
     drop_failed_visual_prior: bool = False
+    # The camera prior's floor on corner strength (frontend.visual_prior.VisualPriorConfig), for
+    # training and inference alike; checkpoints saved before it existed computed their priors
+    # without one (0.0), which is what they load with.
+    visual_prior_min_corner_eigenvalue: float = 3e-4
 
     def __post_init__(self):
         if self.prior_sigma and self.translation_correction:
@@ -105,6 +109,9 @@ class A2doConfig:
             raise ValueError("drop_failed_visual_prior drops the camera where its road prior failed: it needs visual_prior=true")
         if self.visual_prior_veto and not self.visual_prior_sigma:
             raise ValueError("visual_prior_veto compares the camera prior's sigma with the network's: it needs visual_prior_sigma=true")
+        floor = self.visual_prior_min_corner_eigenvalue
+        if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not floor >= 0.0:
+            raise ValueError(f"visual_prior_min_corner_eigenvalue must be a number >= 0 (e.g. 0.0003), got {floor!r}")
 
     @classmethod
     def paper(cls, **overrides) -> "A2doConfig":
@@ -134,6 +141,10 @@ class A2doConfig:
         return self.visual_prior and self.uses["visual"]
 
     @property
+    def visual_prior_config(self) -> VisualPriorConfig:
+        return VisualPriorConfig(min_corner_eigenvalue=self.visual_prior_min_corner_eigenvalue)
+
+    @property
     def temporal_filter(self) -> bool:
         return self.ablation in ("tf", "full")
 
@@ -148,6 +159,7 @@ class A2doConfig:
     def from_dict(cls, d: dict) -> "A2doConfig":
         d = dict(d)
         d.setdefault("rotation_prior", False)  # checkpoints saved before the prior existed
+        d.setdefault("visual_prior_min_corner_eigenvalue", 0.0)  # and before the corner floor
         for k in ("lidar_hw", "rgb_hw", "widths", "lidar_blocks", "rgb_blocks", "token_grid", "head_grid"):
             if k in d:
                 d[k] = tuple(d[k])

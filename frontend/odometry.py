@@ -74,7 +74,7 @@ class A2doOdometry:
     def _visual_prior(self, camera: CameraIntrinsics | None, T_body_cam: np.ndarray | None) -> VisualTranslationPrior | None:
         if not self.model.config.uses_visual_prior or camera is None or T_body_cam is None:
             return None  # a model that needs it says so at its first step
-        return VisualTranslationPrior(camera, T_body_cam)
+        return VisualTranslationPrior(camera, T_body_cam, self.model.config.visual_prior_config)
 
     def use_calibration(self, calibration: Calibration) -> None:
         """Take a sequence's extrinsics and sensor models (and start afresh)."""

@@ -62,12 +62,13 @@ def _prepared(paths: list[str], mcfg: A2doConfig, cache_dir: str) -> list[dict]:
     return out
 
 
-def _training_priors(cfg: TrainingConfig, kind: str = "lidar") -> tuple[torch.Tensor, torch.Tensor]:
+def _training_priors(cfg: TrainingConfig, mcfg: A2doConfig, kind: str = "lidar") -> tuple[torch.Tensor, torch.Tensor]:
     """The priors of every step of the training sequences, the LiDAR's (N, 9) or the camera's
-    (N, 7) by `kind`, and the true translations (N, 3) of the same steps (cached priors are reused)."""
+    (N, 7, with mcfg's settings) by `kind`, and the true translations (N, 3) of the same steps
+    (cached priors are reused)."""
     if not cfg.train_sequences:
         raise ConfigError("training.train_sequences is empty: no steps to fit the prior's sigma on")
-    of_sequence = {"lidar": lidar_priors, "visual": visual_priors}[kind]
+    of_sequence = {"lidar": lidar_priors, "visual": lambda *a: visual_priors(*a, settings=mcfg.visual_prior_config)}[kind]
     priors, true_t = [], []
     for p in cfg.train_sequences:
         seq = open_sequence(p, DatasetConfig())
@@ -310,7 +311,7 @@ def calibrate(model_path: Path, cfg: TrainingConfig, refit_scale: bool = False, 
         if not kinds:
             raise ConfigError(f"{model_path}: a {model.config.variant} model that takes no prior (LiDAR or camera) has no prior sigma to fit")
         for kind in kinds:
-            priors, true_t = _training_priors(cfg, kind)
+            priors, true_t = _training_priors(cfg, model.config, kind)
             weight, bias = (fit_prior_sigma if kind == "lidar" else fit_visual_prior_sigma)(priors, true_t)
             set_prior_sigma(model_path, weight, bias, kind)
             log.info("%s prior sigma fitted on %d steps of %d training sequences", kind, len(priors), len(cfg.train_sequences))

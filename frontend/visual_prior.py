@@ -38,6 +38,12 @@ class VisualPriorConfig:
     body_height_m: float = 1.73  # the body frame's height over the road (the LiDAR's, KITTI-style)
     corners: int = 400
     corner_quality: float = 0.005  # relative to the strongest corner (cv2.goodFeaturesToTrack)
+    # The weakest corner taken at all, as cv2.cornerMinEigenVal (3x3 block and Sobel) of the 8-bit
+    # image gives it. In dense fog the strongest corner is faint, so the relative floor above lets
+    # in corners of the camera's noise, which track to nearly nowhere in a textureless veil and
+    # agree on a near-zero translation (0.1 m a step at 0.83 m driven); the simulator's noise makes
+    # corners of about 1.6e-4, the held-out town's road by day 1.2e-3 (median).
+    min_corner_eigenvalue: float = 3e-4
     corner_spacing_px: float = 6.0
     horizon_margin_px: int = 10  # corners only this far below the principal point's row
     max_depth_m: float = 40.0  # road points farther than this say little about the motion
@@ -115,7 +121,13 @@ def track_corners(gray_prev: np.ndarray, gray_curr: np.ndarray, horizon_row: int
     (pixels_prev (N, 2), pixels_curr (N, 2))."""
     mask = np.zeros_like(gray_prev)
     mask[max(0, horizon_row) :, :] = 255
-    found = cv2.goodFeaturesToTrack(gray_prev, cfg.corners, cfg.corner_quality, cfg.corner_spacing_px, mask=mask)
+    # The absolute floor, as a quality relative to the strongest corner below the horizon.
+    strength = cv2.cornerMinEigenVal(gray_prev, 3, 3)[max(0, horizon_row) :]
+    strongest = float(strength.max()) if strength.size else 0.0
+    if strongest <= 0.0 or strongest < cfg.min_corner_eigenvalue:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    quality = max(cfg.corner_quality, cfg.min_corner_eigenvalue / strongest)
+    found = cv2.goodFeaturesToTrack(gray_prev, cfg.corners, quality, cfg.corner_spacing_px, mask=mask)
     if found is None:
         return np.zeros((0, 2)), np.zeros((0, 2))
     lk = dict(winSize=(cfg.lk_window_px, cfg.lk_window_px), maxLevel=cfg.lk_levels)

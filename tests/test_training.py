@@ -227,7 +227,7 @@ def test_calibrate_fits_the_prior_sigma_on_the_training_drives(drives, tmp_path,
     model, blob = load_checkpoint(path)
     assert model.config.prior_sigma and blob["covariance_scale"] == scale_after
     assert scale_after[:3] == pytest.approx(scale_before[:3]) and scale_after[3:] != pytest.approx(scale_before[3:], rel=1e-2)
-    priors, true_t = _training_priors(cfg)
+    priors, true_t = _training_priors(cfg, model.config)
     assert len(priors) == 23 and len(list((tmp_path / "cache").glob("*-prior-*.pt"))) == 2  # a training and a validation drive
     weight, bias = prior_sigma.fit_prior_sigma(priors, true_t)
     torch.testing.assert_close(model.prior_sigma_head.weight, weight)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -15,12 +16,16 @@ from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
-from frontend.data import true_relative_motions
+from frontend.checkpoint import load_checkpoint, save_checkpoint
+from frontend.data import prepare_sequence, true_relative_motions
 from frontend.imu_prior import sequence_rotation_priors
 from frontend.model import A2do, A2doConfig
 from frontend.odometry import A2doOdometry
 from frontend.train import init_weights
-from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VISUAL_QUALITY_COLUMN, ground_translation, sequence_visual_priors, with_failures
+from frontend.visual_prior import (
+    VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VISUAL_QUALITY_COLUMN, VisualPriorConfig, ground_translation, sequence_visual_priors, track_corners,
+    with_failures,
+)
 from tests.conftest import TINY, shared_path
 
 K = np.array([[360.0, 0.0, 310.0], [0.0, 360.0, 94.0], [0.0, 0.0, 1.0]])
@@ -98,6 +103,73 @@ def test_the_road_prior_holds_by_day_and_fails_at_night_in_the_rain(day_and_nigh
     assert (priors[:, VISUAL_INLIER_SHARE] == 0).mean() > 0.8
     assert not priors[priors[:, VISUAL_INLIER_SHARE] == 0, :3].any()
     assert priors[:, VISUAL_QUALITY_COLUMN["tracked_share"]].mean() < 0.2
+
+
+def test_corners_of_the_cameras_noise_are_not_tracked_but_the_roads_are():
+    """A textureless veil with the simulator's kind of noise (Gaussian, 2 grey levels) has
+    corners only as strong as the noise's: none is taken. The same noise over a textured road
+    still gives corners, moving with it (4 px to the right)."""
+    rng = np.random.default_rng(0)
+    cfg = VisualPriorConfig()
+    veil = lambda: np.clip(215 + rng.normal(0, 2.0, (188, 620)), 0, 255).astype(np.uint8)  # noqa: E731
+    prev, curr = track_corners(veil(), veil(), 100, cfg)
+    assert len(prev) == 0
+    # Without the floor, corners of the noise are found and "track" to nearly where they were.
+    prev, curr = track_corners(veil(), veil(), 100, dataclasses.replace(cfg, min_corner_eigenvalue=0.0))
+    assert len(prev) > 20
+    texture = cv2.GaussianBlur(rng.uniform(0, 255, (188, 624)), (0, 0), 2.0)
+    noisy = lambda x: np.clip(x + rng.normal(0, 2.0, x.shape), 0, 255).astype(np.uint8)  # noqa: E731
+    image_prev, image_curr = noisy(texture[:, 4:]), noisy(texture[:, :620])  # the texture 4 px further right
+    prev, curr = track_corners(image_prev, image_curr, 100, cfg)
+    assert len(prev) > 50
+    np.testing.assert_allclose(np.median(curr - prev, axis=0), [4.0, 0.0], atol=0.2)
+
+
+@pytest.fixture(scope="module")
+def dense_fog(tmp_path_factory):
+    name = "Town05_static_dense_fog_s2"  # the held-out town's static drive in fog of beta 0.15 per m
+    return open_sequence(simulate(SCENARIOS[name], 8, 5, tmp_path_factory.mktemp("fog") / name, workers=2, camera_scale=0.5))
+
+
+def test_in_dense_fog_the_road_prior_fails_instead_of_reading_the_veil_as_standing_still(dense_fog):
+    """Fog of about 20 m visibility: the road's texture is gone, and with corners of any strength
+    the solve agrees on a near-zero translation (the car drives 0.5 m a step); with the floor on
+    corner strength it fails on every step and says so (zero inliers), which the shipped VIO
+    reads as a missing camera."""
+    rot = sequence_rotation_priors(dense_fog)
+    truth = true_relative_motions(dense_fog)[:, 3:]
+    floorless = sequence_visual_priors(dense_fog, rot, VisualPriorConfig(min_corner_eigenvalue=0.0))[1:]
+    found = floorless[:, VISUAL_INLIER_SHARE] > 0
+    assert found.mean() > 0.8
+    assert np.median(floorless[found, 0] / truth[found, 0]) < 0.6, (floorless[:, 0], truth[:, 0])
+    priors = sequence_visual_priors(dense_fog, rot)[1:]
+    assert (priors[:, VISUAL_INLIER_SHARE] == 0).all()
+    assert not priors[:, :3].any()
+
+
+def test_the_corner_floor_is_the_models_in_training_and_inference_and_older_models_load_without_it(dense_fog, tmp_path):
+    """The floor is a model setting: training's cached priors and streaming inference both take
+    the model's, and a checkpoint saved before the setting existed loads with no floor (0.0), as
+    its priors were computed."""
+    floored = A2doConfig.compact(**TINY, variant="vio", visual_prior=True, ablation="base")
+    floorless = dataclasses.replace(floored, visual_prior_min_corner_eigenvalue=0.0)
+    inliers = {}
+    for cfg in (floored, floorless):
+        data = prepare_sequence(dense_fog, "fog", cfg, tmp_path / "cache")
+        inliers[cfg.visual_prior_min_corner_eigenvalue] = data["visual_prior"][1:, VISUAL_INLIER_SHARE]
+    assert (inliers[3e-4] == 0).all() and (inliers[0.0] > 0).float().mean() > 0.8
+    assert len(list((tmp_path / "cache").glob("*-vprior-*.pt"))) == 2  # cached apart
+    path = tmp_path / "vio.pt"
+    save_checkpoint(path, A2do(floored))
+    odometry = A2doOdometry.from_checkpoint(path, camera=dense_fog.calibration.camera, T_body_cam=dense_fog.calibration.T_body_cam)
+    assert odometry.visual_prior.cfg.min_corner_eigenvalue == 3e-4
+    blob = torch.load(path, weights_only=False)
+    del blob["config"]["visual_prior_min_corner_eigenvalue"]
+    torch.save(blob, path)
+    model, _ = load_checkpoint(path)
+    assert model.config.visual_prior_min_corner_eigenvalue == 0.0
+    with pytest.raises(ValueError, match="0.0003"):
+        dataclasses.replace(floored, visual_prior_min_corner_eigenvalue="3e-4")  # YAML 1.1 reads 3e-4 as a string
 
 
 def _window(cfg: A2doConfig, B: int = 2, T: int = 3) -> dict:
@@ -299,18 +371,20 @@ def test_a_failed_road_solve_counts_as_a_missing_camera_where_asked(day_and_nigh
         np.testing.assert_allclose(g.T_prev_curr, p.T_prev_curr, atol=1e-9)
 
 
-def test_the_shipped_vio_keeps_its_camera_by_day_and_drops_it_at_night_in_the_rain(day_and_night):
+def test_the_shipped_vio_keeps_its_camera_by_day_and_drops_it_at_night_in_the_rain_and_in_dense_fog(day_and_night, dense_fog):
     """The shipped VIO on drives it was not trained on (another seed): by day the camera is kept
     on every step and its translation is the road prior's; at night in the rain, where the prior
-    fails, the temporal filter drops the camera on most steps. It has its rescue and counts a
-    failed road solve as a missing camera."""
+    fails, the temporal filter drops the camera on most steps; in dense fog its road prior (with
+    the corner floor) fails and the camera counts as missing on every step, the translation
+    being the network's own. It has its rescue and counts a failed road solve as a missing camera."""
     from frontend.checkpoint import SHIPPED_MODEL
 
     path = SHIPPED_MODEL.parent / "a2do_compact_vio.pt"
     config = A2doOdometry.from_checkpoint(path).model.config
     assert config.uses_visual_prior and config.visual_prior_rescue and config.drop_failed_visual_prior
+    assert config.visual_prior_min_corner_eigenvalue == pytest.approx(3e-4)
     kept = {}
-    for name, seq in day_and_night.items():
+    for name, seq in {**day_and_night, "dense_fog": dense_fog}.items():
         odometry = A2doOdometry.from_checkpoint(path, camera=seq.calibration.camera, T_body_cam=seq.calibration.T_body_cam, T_body_imu=seq.calibration.T_body_imu)
         motions = [m for m in (odometry.step(frame) for frame in seq.frames) if m is not None]
         kept[name] = np.array([m.diagnostics["keep"]["visual"] for m in motions])
@@ -319,6 +393,8 @@ def test_the_shipped_vio_keeps_its_camera_by_day_and_drops_it_at_night_in_the_ra
                 np.testing.assert_allclose(m.T_prev_curr[:3, 3], m.diagnostics["visual_prior"]["t_m"], atol=1e-6)
     assert kept["Town02_dynamic_clear_noon"].all()
     assert kept["Town02_dynamic_rainy_night"].mean() < 0.2, kept
+    assert not kept["dense_fog"].any(), kept
+    assert min(np.linalg.norm(m.T_prev_curr[:3, 3]) for m in motions) > 0.1  # dense fog (the last drive): not the failed solve's zero
 
 
 def test_the_training_night_suite_is_dark_without_rain_and_keeps_out_of_the_held_out_town():
