@@ -41,8 +41,9 @@ class VisualPriorConfig:
     # The weakest corner taken at all, as cv2.cornerMinEigenVal (3x3 block and Sobel) of the 8-bit
     # image gives it. In dense fog the strongest corner is faint, so the relative floor above lets
     # in corners of the camera's noise, which track to nearly nowhere in a textureless veil and
-    # agree on a near-zero translation (0.1 m a step at 0.83 m driven); the simulator's noise makes
-    # corners of about 1.6e-4, the held-out town's road by day 1.2e-3 (median).
+    # agree on a near-zero translation. Noise of 2.7 grey levels (the simulator's in bright fog)
+    # makes corners up to 2.9e-4 in a 620x188 image; the held-out town's road by day gives corners
+    # of 1.1e-3, in rain by day 2.5e-4 (medians; bench.visual_prior_floor).
     min_corner_eigenvalue: float = 3e-4
     corner_spacing_px: float = 6.0
     horizon_margin_px: int = 10  # corners only this far below the principal point's row
