@@ -40,8 +40,9 @@ model: $(STAMP)
 # drives (`make model` first), stored in float16, then calibrated. All start from the shipped LVIO
 # (the VIO, which has no LiDAR, ignores its prior's weights and takes the camera's road prior;
 # once that prior has a sigma, the VIO takes it where the filter drops the camera but the sigma
-# is below the network's own, a step whose road solve failed counts as one without a camera, and
-# its road prior takes no corner fainter than the camera's noise; calibrated again for that).
+# is below the network's own; a step whose road solve failed counts as one without a camera; its
+# road prior takes no corner fainter than the camera's noise; up to 20 failed solves after a kept
+# camera step take that step's translation again. Calibrated again for the floor.)
 INIT = frontend/models/a2do_compact_lvio.pt
 ABLATION_SCHEDULE = --set training.epochs=3 --set training.warmup_epochs=0
 variants: $(STAMP)
@@ -51,7 +52,8 @@ variants: $(STAMP)
 	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_$$v.pt --config configs/train_compact_$$v.yaml $(PRIOR_SIGMA) || exit 1; \
 	done
 	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_vio.pt frontend/models/a2do_compact_vio.pt \
-	  --set visual_prior_rescue=true --set drop_failed_visual_prior=true --set visual_prior_min_corner_eigenvalue=0.0003
+	  --set visual_prior_rescue=true --set drop_failed_visual_prior=true --set visual_prior_min_corner_eigenvalue=0.0003 \
+	  --set bridge_failed_visual_prior_steps=20
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_vio.pt --config configs/train_compact_vio.yaml $(PRIOR_SIGMA)
 	for a in base tf sf; do \
 	  $(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_prior.yaml --init $(INIT) $(ABLATION_SCHEDULE) \

@@ -97,6 +97,14 @@ class A2doConfig:
     # training and inference alike; checkpoints saved before it existed computed their priors
     # without one (0.0), which is what they load with.
     visual_prior_min_corner_eigenvalue: float = 3e-4
+    # Streaming inference only: up to this many consecutive steps whose road solve failed (with
+    # drop_failed_visual_prior) after a step whose camera the filter kept take that step's
+    # translation again (a constant-velocity bridge over a lost step, as visual odometry does),
+    # instead of the network's own; its variance grows at the n-th bridged step by
+    # (n * bridge_accel_m_s2 * dt^2)^2 per axis, the speed change an acceleration that size could
+    # bring. 0: off.
+    bridge_failed_visual_prior_steps: int = 0
+    bridge_accel_m_s2: float = 2.0
 
     def __post_init__(self):
         if self.prior_sigma and self.translation_correction:
@@ -109,6 +117,11 @@ class A2doConfig:
             raise ValueError("drop_failed_visual_prior drops the camera where its road prior failed: it needs visual_prior=true")
         if self.visual_prior_veto and not self.visual_prior_sigma:
             raise ValueError("visual_prior_veto compares the camera prior's sigma with the network's: it needs visual_prior_sigma=true")
+        steps = self.bridge_failed_visual_prior_steps
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+            raise ValueError(f"bridge_failed_visual_prior_steps must be a whole number of steps >= 0, got {steps!r}")
+        if steps and not (self.drop_failed_visual_prior and self.visual_prior_sigma):
+            raise ValueError("bridge_failed_visual_prior_steps bridges failed road solves with the camera's calibrated translation: it needs drop_failed_visual_prior=true and visual_prior_sigma=true")
         floor = self.visual_prior_min_corner_eigenvalue
         if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not floor >= 0.0:
             raise ValueError(f"visual_prior_min_corner_eigenvalue must be a number >= 0 (e.g. 0.0003), got {floor!r}")

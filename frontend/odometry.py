@@ -26,6 +26,7 @@ import torch
 from a2do_slam import geometry
 from a2do_slam.types import Calibration, CameraIntrinsics, Frame, LidarModel, Motion
 from frontend.imu_prior import gyro_rotation_prior
+from frontend.lidar_prior import INLIER_SHARE as LIDAR_INLIER_SHARE
 from frontend.lidar_prior import QUALITY_NAMES, LidarTranslationPrior
 from frontend.model import MODALITIES, A2do
 from frontend.projection import ProjectionConfig, frame_inputs
@@ -70,6 +71,10 @@ class A2doOdometry:
         # (features (1, M, D), present (1, M), gyro rotation prior (1, 3), LiDAR prior (1, 9) or
         # None, camera prior (1, 7) or None) of the last steps
         self._context: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]] = []
+        # The last step whose camera the filter kept (translation (3,), calibrated variance (3,),
+        # its length in s) and how many failed road solves it has bridged since.
+        self._camera_step: tuple[np.ndarray, np.ndarray, float] | None = None
+        self._bridged = 0
 
     def _visual_prior(self, camera: CameraIntrinsics | None, T_body_cam: np.ndarray | None) -> VisualTranslationPrior | None:
         if not self.model.config.uses_visual_prior or camera is None or T_body_cam is None:
@@ -112,6 +117,7 @@ class A2doOdometry:
 
     def reset(self) -> None:
         self._prev, self._prev_stamp_ns, self._context = None, None, []
+        self._camera_step, self._bridged = None, 0
         if self.lidar_prior is not None:
             self.lidar_prior.reset()
         if self.visual_prior is not None:
@@ -139,6 +145,21 @@ class A2doOdometry:
             return False  # another prior's translation (the LiDAR's): not the comparison made here
         prior_var = self._translation_variance(out["logvar"][0, 3:].double().cpu().numpy(), own=False)
         return self._translation_variance(dropped["logvar"][0, 3:].double().cpu().numpy(), own=True) < prior_var
+
+    def _bridge_camera(self, pose: np.ndarray, logvar: np.ndarray, dt_s: float) -> bool:
+        """On a step whose road solve failed: put the last camera step's translation, scaled to
+        this step's length in time, and its variance grown for the steps bridged, into pose and
+        logvar (6,); False (nothing changed) past the limit or without a camera step to hold."""
+        c = self.model.config
+        if self._camera_step is None or self._bridged >= c.bridge_failed_visual_prior_steps:
+            return False
+        t_prev, var_prev, dt_prev_s = self._camera_step
+        self._bridged += 1
+        # A car's velocity turns with it: the same translation in the body frame of each step.
+        pose[3:] = t_prev * (dt_s / max(dt_prev_s, 1e-6))
+        var = var_prev + (self._bridged * c.bridge_accel_m_s2 * dt_s**2) ** 2  # (3,) calibrated, m^2
+        logvar[3:] = np.log(var / self.covariance_scale[3:])  # the taken-prior scale applies below
+        return True
 
     @torch.no_grad()
     def step(self, frame: Frame) -> Motion | None:
@@ -195,6 +216,21 @@ class A2doOdometry:
         # A camera the filter dropped, taken all the same where its sigma is below the network's.
         rescued = c.visual_prior_rescue and not prior_taken and bool(present[0, 1] > 0.5) and self._rescue_camera(out, visual_prior, pose, logvar)
         prior_taken = prior_taken or rescued
+        # A failed road solve between good ones: the last camera step held (a bridge, when enabled).
+        failed_solve = visual_prior is not None and c.drop_failed_visual_prior and not bool(visual_prior[0, VISUAL_INLIER_SHARE] > 0)
+        dt_s = (int(frame.stamp_ns) - step_start_ns) * 1e-9
+        bridged = bool(c.bridge_failed_visual_prior_steps) and failed_solve and not prior_taken and self._bridge_camera(pose, logvar, dt_s)
+        prior_taken = prior_taken or bridged
+        # Held for the bridge: a camera translation the filter kept, not one the rescue took (at
+        # night in the rain the rescue's rare steps are the failed prior's, and holding one for
+        # 20 steps took the held-out static rainy night from 18.6 to 28.8 % t_rel).
+        lidar_taken = lidar_prior is not None and bool(out["keep"][0, 0] > 0.5) and bool(lidar_prior[0, LIDAR_INLIER_SHARE] > 0)
+        camera_kept = visual_prior is not None and bool(out["keep"][0, 1] > 0.5) and not lidar_taken
+        if camera_kept:
+            self._camera_step = (pose[3:].copy(), np.exp(logvar[3:]) * self.covariance_scale[3:], dt_s)
+            self._bridged = 0
+        elif not bridged:
+            self._camera_step = None  # a step of the network's own: nothing to hold any more
         T_prev_curr = geometry.make_pose(geometry.so3_exp(pose[:3]), pose[3:])
         scale = self.covariance_scale if prior_taken else np.r_[self.covariance_scale[:3], self.own_translation_scale]
         covariance = np.diag(np.exp(logvar) * self.factor_inflation * scale)  # rotation first, as GTSAM
@@ -207,6 +243,7 @@ class A2doOdometry:
             "prior_taken": prior_taken,
             "camera_rescued": rescued,
             "camera_vetoed": vetoed,
+            "camera_bridged": bridged,
             "present": {m: bool(present[0, i] > 0.5) for i, m in enumerate(MODALITIES)},
         }
         if lidar_prior is not None:  # what the LiDAR alignment alone gave, and how well it fitted

@@ -382,7 +382,7 @@ def test_the_shipped_vio_keeps_its_camera_by_day_and_drops_it_at_night_in_the_ra
     path = SHIPPED_MODEL.parent / "a2do_compact_vio.pt"
     config = A2doOdometry.from_checkpoint(path).model.config
     assert config.uses_visual_prior and config.visual_prior_rescue and config.drop_failed_visual_prior
-    assert config.visual_prior_min_corner_eigenvalue == pytest.approx(3e-4)
+    assert config.visual_prior_min_corner_eigenvalue == pytest.approx(3e-4) and config.bridge_failed_visual_prior_steps == 20
     kept = {}
     for name, seq in {**day_and_night, "dense_fog": dense_fog}.items():
         odometry = A2doOdometry.from_checkpoint(path, camera=seq.calibration.camera, T_body_cam=seq.calibration.T_body_cam, T_body_imu=seq.calibration.T_body_imu)
@@ -426,3 +426,46 @@ def test_the_dense_fog_suites_train_outside_the_held_out_town_and_test_inside_it
     held_out = SUITES["dense-fog"]
     assert [SCENARIOS[n].timeline(15.0).at(t).fog_beta_per_m for n in held_out for t in (0.5, 8.0)] == [0.1, 0.1, 0.15, 0.15, 0.25, 0.25]
     assert all(SCENARIOS[n].town == HELD_OUT_TOWN for n in held_out)
+
+
+def test_failed_road_solves_between_good_ones_are_bridged_by_the_last_camera_step(day_and_night, monkeypatch):
+    """With the bridge on (2 steps): a road solve that fails after a good one takes the good
+    step's translation again, with its variance grown by (n * a * dt^2)^2 for the n-th bridged
+    step; past the limit, and on the first step after a failure without a camera step to hold,
+    the network's own translation is taken."""
+    seq = day_and_night["Town02_dynamic_clear_noon"]
+    with pytest.raises(ValueError, match="drop_failed_visual_prior"):
+        A2doConfig.compact(**TINY, variant="vio", visual_prior=True, visual_prior_sigma=True, bridge_failed_visual_prior_steps=2)
+    cfg = A2doConfig.compact(
+        **TINY, variant="vio", ablation="base", visual_prior=True, visual_prior_sigma=True, drop_failed_visual_prior=True, bridge_failed_visual_prior_steps=2,
+    )
+    model = A2do(cfg)
+    with torch.no_grad():
+        model.visual_prior_sigma_head.weight.zero_()
+        model.visual_prior_sigma_head.bias.fill_(float(np.log(0.05)))
+    odometry = A2doOdometry(model, context_steps=3)
+    odometry.use_calibration(seq.calibration)
+    solve = odometry.visual_prior.step
+    failing = {3, 4, 5}
+    frame_index = {"i": 0}
+
+    def step(image, rotvec):
+        out = solve(image, rotvec)
+        return np.zeros_like(out) if frame_index["i"] in failing else out
+
+    monkeypatch.setattr(odometry.visual_prior, "step", step)
+    motions = []
+    for i in range(7):
+        frame_index["i"] = i
+        motions.append(odometry.step(seq[i]))
+    good = motions[2]
+    assert not good.diagnostics["camera_bridged"] and good.diagnostics["keep"]["visual"]
+    dt_s = 0.1
+    for n, m in ((1, motions[3]), (2, motions[4])):
+        assert m.diagnostics["camera_bridged"] and m.diagnostics["prior_taken"]
+        np.testing.assert_allclose(m.T_prev_curr[:3, 3], good.T_prev_curr[:3, 3], atol=1e-9)
+        grown = np.diag(good.covariance)[3:] + (n * cfg.bridge_accel_m_s2 * dt_s**2) ** 2 * odometry.factor_inflation[3:]
+        np.testing.assert_allclose(np.diag(m.covariance)[3:], grown, rtol=1e-6)
+    assert not motions[5].diagnostics["camera_bridged"] and not motions[5].diagnostics["prior_taken"]  # past the limit
+    assert not np.allclose(motions[5].T_prev_curr[:3, 3], good.T_prev_curr[:3, 3])
+    assert motions[6].diagnostics["keep"]["visual"] and not motions[6].diagnostics["camera_bridged"]  # the camera back
