@@ -13,7 +13,8 @@ own is) and, for the smoother, its factor inflation; with `visual_prior_rescue` 
 filter dropped is taken where its calibrated sigma is below the network's, with
 `visual_prior_veto` a camera the filter kept is dropped where the step decoded without it has the
 smaller calibrated sigma, with `drop_failed_visual_prior` a step whose road solve failed has no
-camera.
+camera, and with `bridge_failed_visual_prior_steps` such a step after one whose camera the filter
+kept takes that step's translation again.
 """
 
 from __future__ import annotations
@@ -189,10 +190,11 @@ class A2doOdometry:
         lidar_prior = None
         if self.lidar_prior is not None:
             lidar_prior = torch.from_numpy(self.lidar_prior.step(frame.points, rotvec))[None].to(d)  # (1, 9)
-        visual_prior = None
+        visual_prior, failed_solve = None, False
         if self.visual_prior is not None:
             visual_prior = torch.from_numpy(self.visual_prior.step(frame.image, rotvec))[None].to(d)  # (1, 7)
-            if c.drop_failed_visual_prior and not bool(visual_prior[0, VISUAL_INLIER_SHARE] > 0):
+            failed_solve = c.drop_failed_visual_prior and not bool(visual_prior[0, VISUAL_INLIER_SHARE] > 0)
+            if failed_solve:
                 present = present.clone()
                 present[0, MODALITIES.index("visual")] = 0.0  # a failed road solve: no camera this step
         self._context.append((self.model.encode(vertex, normal, rgb, imu), present, rot_prior, lidar_prior, visual_prior))
@@ -217,7 +219,6 @@ class A2doOdometry:
         rescued = c.visual_prior_rescue and not prior_taken and bool(present[0, 1] > 0.5) and self._rescue_camera(out, visual_prior, pose, logvar)
         prior_taken = prior_taken or rescued
         # A failed road solve between good ones: the last camera step held (a bridge, when enabled).
-        failed_solve = visual_prior is not None and c.drop_failed_visual_prior and not bool(visual_prior[0, VISUAL_INLIER_SHARE] > 0)
         dt_s = (int(frame.stamp_ns) - step_start_ns) * 1e-9
         bridged = bool(c.bridge_failed_visual_prior_steps) and failed_solve and not prior_taken and self._bridge_camera(pose, logvar, dt_s)
         prior_taken = prior_taken or bridged
