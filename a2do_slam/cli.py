@@ -262,6 +262,9 @@ def calibrate(
     fit_prior_sigma: bool = typer.Option(
         False, "--fit-prior-sigma", help="First fit the sigma of each prior the model takes as it is (the LiDAR's, the camera's) on the training sequences.",
     ),
+    prior: list[str] = typer.Option(
+        [], "--prior", help="With --fit-prior-sigma: fit only this prior's sigma (lidar or visual), repeatable; the others keep theirs.",
+    ),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
     """Fit a model's factor inflation (the smoother's covariance over the per-step one) on validation sequences."""
@@ -276,10 +279,15 @@ def calibrate(
         _fail(str(err))
     if not (resolved.training.val_sequences or resolved.training.train_sequences):
         _fail(f"{config}: training.val_sequences is empty")
+    unknown = sorted(set(prior) - {"lidar", "visual"})
+    if unknown:
+        _fail(f"--prior {', '.join(unknown)}: expected lidar or visual")
+    if prior and not fit_prior_sigma:
+        _fail("--prior chooses which prior's sigma --fit-prior-sigma fits: give --fit-prior-sigma too")
     from frontend.train import calibrate as fit
 
     try:
-        scale, own_scale, inflation = fit(model, resolved.training, refit_scale, fit_prior_sigma)
+        scale, own_scale, inflation = fit(model, resolved.training, refit_scale, fit_prior_sigma, tuple(prior) or None)
     except (A2doError, ValueError) as err:
         _fail(str(err))
     numbers = lambda xs: " ".join(f"{x:.3g}" for x in xs)  # noqa: E731
@@ -372,8 +380,8 @@ def run(
 def compare(
     data: list[Path] = typer.Argument(..., help="Datasets to run every method on."),
     out: Path = typer.Option(..., "--out", help="Report folder: report.md, report.html, metrics.json, PNGs, runs/."),
-    methods: str = typer.Option("a2do-lvio,kiss-icp,imu,fused", help="Comma-separated: a2do-lvio, a2do-vio, a2do-lio, kiss-icp, imu, fused."),
-    model: list[str] = typer.Option([], "--model", help="variant=CHECKPOINT for lvio, vio or lio (default: the shipped ones)."),
+    methods: str = typer.Option("a2do-lvio,kiss-icp,imu,fused", help="Comma-separated: a2do-lvio, a2do-vio, a2do-lio, a2do-lvio-fused, kiss-icp, imu, fused."),
+    model: list[str] = typer.Option([], "--model", help="variant=CHECKPOINT for lvio, vio, lio or lvio_fused (default: the shipped ones)."),
     config: Optional[Path] = typer.Option(None, "--config", help="YAML overrides applied to every run."),
     set_: list[str] = typer.Option([], "--set", help="key=value override for every run, repeatable."),
     jobs: int = typer.Option(2, help="Runs in parallel (processes)."),

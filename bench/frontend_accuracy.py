@@ -5,7 +5,8 @@ per modality (whole drive and the denser stretch midway); coverage of the relati
 errors by the predicted 1-sigma and 2-sigma bounds (pooled over x, y, z, and at 1 sigma per
 axis, since the pooled share can hide one axis too narrow and another too wide); with --drop,
 the same model with one modality treated as missing (what that modality is worth in each
-condition). Prints JSON.
+condition); for a model that fuses the LiDAR's and the camera's priors, the LiDAR's mean share of
+each axis. Prints JSON.
 
     .venv/bin/python -m bench.frontend_accuracy [--data data/sim/heldout] [--model lvio=PATH ...] [--drop vio=visual]
     .venv/bin/python -m bench.frontend_accuracy --suite robustness --data data/sim/robustness  # keep rates over severity
@@ -102,7 +103,10 @@ def gyro_constant_velocity(seq, T0: np.ndarray, first_motion: np.ndarray, frames
 
 def run_models(odometries: dict[str, A2doOdometry], seq, frames: int) -> dict[str, dict]:
     """Every model over the same frames (each frame read once)."""
-    rows = {name: {"motions": [], "keep": [], "keep_prob": [], "sigma_t": [], "prior_taken": [], "prior_motions": [], "visual_prior_motions": []} for name in odometries}
+    rows = {
+        name: {"motions": [], "keep": [], "keep_prob": [], "sigma_t": [], "prior_taken": [], "prior_motions": [], "visual_prior_motions": [], "lidar_weight": []}
+        for name in odometries
+    }
     for odometry in odometries.values():
         odometry.use_calibration(seq.calibration)
     for i in range(frames):
@@ -117,12 +121,14 @@ def run_models(odometries: dict[str, A2doOdometry], seq, frames: int) -> dict[st
             r["keep_prob"].append([m.diagnostics["keep_prob"][k] for k in MODALITIES])
             r["sigma_t"].append(np.sqrt(np.diag(m.covariance)[3:]))
             r["prior_taken"].append(m.diagnostics["prior_taken"])
+            if "lidar_weight" in m.diagnostics:  # a model that fuses the two priors: the LiDAR's share per axis
+                r["lidar_weight"].append(m.diagnostics["lidar_weight"])
             if "lidar_prior" in m.diagnostics:  # the priors alone: the gyro's rotation, the LiDAR's translation
                 r["prior_motions"].append(geometry.make_pose(m.T_prev_curr[:3, :3], m.diagnostics["lidar_prior"]["t_m"]))
             if "visual_prior" in m.diagnostics:  # the gyro's rotation, the camera's translation (zero where it failed)
                 r["visual_prior_motions"].append(geometry.make_pose(m.T_prev_curr[:3, :3], m.diagnostics["visual_prior"]["t_m"]))
     for r in rows.values():
-        for key in ("keep", "keep_prob", "sigma_t", "prior_taken"):
+        for key in ("keep", "keep_prob", "sigma_t", "prior_taken", "lidar_weight"):
             r[key] = np.array(r[key], dtype=float)
     return rows
 
@@ -180,6 +186,8 @@ def main() -> None:
             s["keep_rate"] = dict(zip(MODALITIES, out["keep"].mean(axis=0).round(4).tolist()))
             s["keep_prob_mean"] = dict(zip(MODALITIES, out["keep_prob"].mean(axis=0).round(4).tolist()))
             s["prior_taken_rate"] = round(float(out["prior_taken"].mean()), 4)  # steps whose translation is a prior's (LiDAR or camera)
+            if len(out["lidar_weight"]):  # mean over the steps, per axis (x, y, z)
+                s["lidar_weight_mean"] = out["lidar_weight"].mean(axis=0).round(3).tolist()
             if in_peak.any():
                 s["keep_rate_dense_stretch"] = dict(zip(MODALITIES, out["keep"][in_peak].mean(axis=0).round(4).tolist()))
             row["methods"][model_name] = s

@@ -90,12 +90,32 @@ def load_checkpoint(path: Path | str, device: str | torch.device = "cpu") -> tup
     return model, blob
 
 
+# The priors' sigma heads stay in float32 in a float16 file (set_prior_sigma says why).
+SIGMA_HEADS = ("prior_sigma_head.", "visual_prior_sigma_head.")
+# Layers a prior switched on at export adds: each starts at zero, so the exported model behaves
+# as the one it came from wherever that prior is not taken.
+ZERO_START_LAYERS = ("prior_proj.", "prior_correction_head.", "visual_prior_proj.")
+
+
+def _with_added_priors(state_dict: dict, config: A2doConfig, src) -> dict:
+    """state_dict with the zero-start layers of a prior the config adds (an LVIO given the
+    camera's prior); any other weight the config needs and the checkpoint lacks is an error."""
+    fresh = A2do(config).state_dict()
+    missing = [k for k in fresh if k not in state_dict]
+    wrong = [k for k in missing if not k.startswith(ZERO_START_LAYERS)]
+    if wrong:
+        raise ValueError(f"{src}: the overrides need weights the checkpoint does not have: {', '.join(wrong)}")
+    return {**state_dict, **{k: fresh[k] for k in missing}}
+
+
 def export_checkpoint(src: Path | str, dst: Path | str, model_overrides: dict | None = None, half: bool = False) -> Path:
     """A training checkpoint without its optimizer state: the model, its config, the covariance
     scale, the training config and history (what inference and provenance need). model_overrides
     change inference switches of the config (e.g. rotation_correction); they are kept in the
-    checkpoint as `export_overrides`. half stores the floating-point weights in float16 (half
-    the file); loading copies them back into the float32 model."""
+    checkpoint as `export_overrides`; a prior they switch on starts with its zero-start layers
+    (ZERO_START_LAYERS) and its sigma unfitted (`a2do-slam calibrate --fit-prior-sigma`). half
+    stores the floating-point weights in float16 (half the file), the priors' sigma heads apart;
+    loading copies them back into the float32 model."""
     blob = torch.load(Path(src), map_location="cpu", weights_only=False)
     extra = {k: v for k, v in blob.get("extra", {}).items() if k in ("epoch", "history", "training_config", "export_overrides")}
     config = dict(blob["config"])
@@ -105,8 +125,8 @@ def export_checkpoint(src: Path | str, dst: Path | str, model_overrides: dict | 
             raise ValueError(f"unknown model config keys: {', '.join(sorted(unknown))}")
         config.update(model_overrides)
         extra["export_overrides"] = {**extra.get("export_overrides", {}), **model_overrides}  # an exported model exported again keeps the first's
-    A2doConfig.from_dict(config)  # the overrides must still describe a model
-    state_dict = {k: v.half() if half and v.is_floating_point() else v for k, v in blob["state_dict"].items()}
+    state_dict = _with_added_priors(blob["state_dict"], A2doConfig.from_dict(config), src)  # the overrides must still describe a model
+    state_dict = {k: v.half() if half and v.is_floating_point() and not k.startswith(SIGMA_HEADS) else v for k, v in state_dict.items()}
     out = {"config": config, "state_dict": state_dict, "covariance_scale": blob["covariance_scale"], "extra": extra}
     for key in ("factor_inflation", "own_translation_scale"):
         if key in blob:

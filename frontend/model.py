@@ -11,7 +11,8 @@ vertex and normal images (6 channels each), RGB (6 channels) and the IMU samples
     spatial filter: self-attention over F_t -> per-channel keep mask
     decoder: LSTM -> 6-DoF relative pose (rotation vector, translation) + log-variance per DoF
     (with the priors: corrections to the gyro's rotation and to the LiDAR alignment's translation;
-    the camera's ground-plane translation where the camera is kept)
+    the camera's ground-plane translation where the camera is kept; in an LVIO with both, the two
+    weighed by their sigmas)
 
 Hard decisions come from Gumbel-softmax (straight-through) in training and argmax at inference.
 """
@@ -26,7 +27,7 @@ from torch import nn
 
 from frontend.lidar_prior import INLIER_SHARE, PRIOR_FEATURES, prior_features
 from frontend.prior_sigma import SIGMA_FEATURES, VISUAL_SIGMA_FEATURES, sigma_features, visual_sigma_features
-from frontend.visual_prior import VISUAL_PRIOR_FEATURES, VisualPriorConfig, visual_prior_features
+from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VisualPriorConfig, visual_prior_features
 
 MODALITIES = ("lidar", "visual", "imu")
 
@@ -105,6 +106,15 @@ class A2doConfig:
     # bring. 0: off.
     bridge_failed_visual_prior_steps: int = 0
     bridge_accel_m_s2: float = 2.0
+    # An LVIO with both priors: where the LiDAR's translation is taken and the filter keeps a
+    # camera whose road solve succeeded, the translation is the two priors' inverse-variance mean
+    # per axis (their sigmas from the alignments' quality, prior_sigma and visual_prior_sigma),
+    # its variance theirs combined, instead of the LiDAR's alone. Where the two disagree by more
+    # than fuse_priors_gate (their squared difference over the summed variances, summed over the
+    # axes: chi-square with 3 degrees of freedom, 11.34 at 99 %), the one with the smaller
+    # variance is taken alone.
+    fuse_priors: bool = False
+    fuse_priors_gate: float = 11.34
 
     def __post_init__(self):
         if self.prior_sigma and self.translation_correction:
@@ -122,6 +132,14 @@ class A2doConfig:
             raise ValueError(f"bridge_failed_visual_prior_steps must be a whole number of steps >= 0, got {steps!r}")
         if steps and not (self.drop_failed_visual_prior and self.visual_prior_sigma):
             raise ValueError("bridge_failed_visual_prior_steps bridges failed road solves with the camera's calibrated translation: it needs drop_failed_visual_prior=true and visual_prior_sigma=true")
+        if self.fuse_priors and not (self.translation_prior and self.prior_sigma and self.visual_prior and self.visual_prior_sigma and self.variant == "lvio"):
+            raise ValueError(
+                "fuse_priors weighs the LiDAR's and the camera's translations by their sigmas: it needs an lvio with translation_prior, prior_sigma, "
+                "visual_prior and visual_prior_sigma all true"
+            )
+        gate = self.fuse_priors_gate
+        if isinstance(gate, bool) or not isinstance(gate, (int, float)) or not gate > 0.0:
+            raise ValueError(f"fuse_priors_gate must be a number > 0 (chi-square, 3 degrees of freedom), got {gate!r}")
         floor = self.visual_prior_min_corner_eigenvalue
         if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not floor >= 0.0:
             raise ValueError(f"visual_prior_min_corner_eigenvalue must be a number >= 0 (e.g. 0.0003), got {floor!r}")
@@ -482,6 +500,20 @@ class A2do(nn.Module):
                 # (B, 3); the alignment's sigma along z on a flat road can be a tenth of a millimetre
                 prior_logvar = (2.0 * self.prior_sigma_head(sigma_features(lidar_prior))).clamp(-24.0, 6.0)
                 logvar = torch.cat([logvar[:, :3], kept * prior_logvar + (1.0 - kept) * logvar[:, 3:]], dim=1)
+            if c.fuse_priors:
+                # Both priors where both are there: each axis weighted by the other's variance,
+                # unless they disagree beyond the gate; then the surer one alone.
+                both = kept * taken * (visual_prior[:, VISUAL_INLIER_SHARE : VISUAL_INLIER_SHARE + 1] > 0).to(keep.dtype)  # (B, 1)
+                summed_var = torch.exp(prior_logvar) + torch.exp(visual_logvar)  # (B, 3)
+                consistent = ((corrected - visual_prior[:, :3]) ** 2 / summed_var).sum(dim=1, keepdim=True) <= c.fuse_priors_gate  # (B, 1)
+                lidar_surer = (prior_logvar.exp().sum(dim=1, keepdim=True) <= visual_logvar.exp().sum(dim=1, keepdim=True)).to(keep.dtype)  # (B, 1)
+                lidar_weight = torch.where(consistent, torch.sigmoid(visual_logvar - prior_logvar), lidar_surer.expand(-1, 3))  # (B, 3) var_cam / (var_lidar + var_cam)
+                fused = lidar_weight * corrected + (1.0 - lidar_weight) * visual_prior[:, :3]
+                combined_logvar = prior_logvar + visual_logvar - torch.logaddexp(prior_logvar, visual_logvar)
+                fused_logvar = torch.where(consistent, combined_logvar, lidar_surer * prior_logvar + (1.0 - lidar_surer) * visual_logvar)
+                pose = torch.cat([pose[:, :3], both * fused + (1.0 - both) * pose[:, 3:]], dim=1)
+                logvar = torch.cat([logvar[:, :3], both * fused_logvar + (1.0 - both) * logvar[:, 3:]], dim=1)
+                extra["lidar_weight"] = both * lidar_weight + (1.0 - both) * kept  # 1 where the LiDAR's alone, 0 where not taken
         return {
             "pose": pose,
             "logvar": logvar,

@@ -20,6 +20,7 @@ kept takes that step's translation again.
 from __future__ import annotations
 
 import dataclasses
+import logging
 
 import numpy as np
 import torch
@@ -32,7 +33,9 @@ from frontend.lidar_prior import QUALITY_NAMES, LidarTranslationPrior
 from frontend.model import MODALITIES, A2do
 from frontend.projection import ProjectionConfig, frame_inputs
 from frontend.visual_prior import QUALITY_NAMES as VISUAL_QUALITY_NAMES
-from frontend.visual_prior import VISUAL_INLIER_SHARE, VisualTranslationPrior
+from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VisualTranslationPrior
+
+log = logging.getLogger(__name__)
 
 SOURCE_NAME = "learned"
 DROPPABLE = {"lidar": "points", "visual": "image"}  # modality -> the Frame field a missing sensor leaves empty
@@ -88,6 +91,8 @@ class A2doOdometry:
         if self.lidar_prior is not None:
             self.lidar_prior = LidarTranslationPrior(calibration.lidar)
         self.visual_prior = self._visual_prior(calibration.camera, calibration.T_body_cam)
+        if self.visual_prior is None and self.model.config.fuse_priors:
+            log.warning("no camera intrinsics or T_body_cam in the calibration: the LiDAR's translation is taken alone, without the camera's to fuse it with")
         self.reset()
 
     @classmethod
@@ -165,7 +170,7 @@ class A2doOdometry:
     @torch.no_grad()
     def step(self, frame: Frame) -> Motion | None:
         c = self.model.config
-        if c.uses_visual_prior and self.visual_prior is None:
+        if c.uses_visual_prior and self.visual_prior is None and not c.fuse_priors:
             raise ValueError("this model takes the camera's translation from the road: it needs the camera's intrinsics and T_body_cam")
         if self._blank:
             frame = dataclasses.replace(frame, **self._blank)
@@ -191,6 +196,8 @@ class A2doOdometry:
         if self.lidar_prior is not None:
             lidar_prior = torch.from_numpy(self.lidar_prior.step(frame.points, rotvec))[None].to(d)  # (1, 9)
         visual_prior, failed_solve = None, False
+        if c.uses_visual_prior and self.visual_prior is None:  # an LVIO that fuses, without camera geometry: the LiDAR's alone
+            visual_prior = torch.zeros(1, VISUAL_PRIOR_FEATURES, device=d)
         if self.visual_prior is not None:
             visual_prior = torch.from_numpy(self.visual_prior.step(frame.image, rotvec))[None].to(d)  # (1, 7)
             failed_solve = c.drop_failed_visual_prior and not bool(visual_prior[0, VISUAL_INLIER_SHARE] > 0)
@@ -247,10 +254,12 @@ class A2doOdometry:
             "camera_bridged": bridged,
             "present": {m: bool(present[0, i] > 0.5) for i, m in enumerate(MODALITIES)},
         }
+        if "lidar_weight" in out:  # per axis, the LiDAR prior's share of a translation fused with the camera's
+            diagnostics["lidar_weight"] = out["lidar_weight"][0].double().cpu().numpy().tolist()
         if lidar_prior is not None:  # what the LiDAR alignment alone gave, and how well it fitted
             values = lidar_prior[0].double().cpu().numpy()
             diagnostics["lidar_prior"] = {"t_m": values[:3].tolist(), **{k: float(v) for k, v in zip(QUALITY_NAMES, values[3:])}}
-        if visual_prior is not None:  # what the camera's road alignment alone gave
+        if self.visual_prior is not None:  # what the camera's road alignment alone gave
             values = visual_prior[0].double().cpu().numpy()
             diagnostics["visual_prior"] = {"t_m": values[:3].tolist(), **{k: float(v) for k, v in zip(VISUAL_QUALITY_NAMES, values[3:])}}
         return Motion(T_prev_curr, covariance, SOURCE_NAME, int(frame.stamp_ns), diagnostics)

@@ -296,12 +296,14 @@ def _save(path: Path, model, loss_fn, opt, epoch, history, cfg) -> None:
     (path.parent / "history.json").write_text(json.dumps(history, indent=1) + "\n")
 
 
-def calibrate(model_path: Path, cfg: TrainingConfig, refit_scale: bool = False, prior_sigma: bool = False) -> tuple[list[float], list[float], list[float]]:
+def calibrate(
+    model_path: Path, cfg: TrainingConfig, refit_scale: bool = False, prior_sigma: bool = False, prior_kinds: tuple[str, ...] | None = None,
+) -> tuple[list[float], list[float], list[float]]:
     """Fit a model's factor inflation on cfg's validation sequences (as training does after each
     epoch), relative to its covariance scale (or, with refit_scale, to a refitted one), and write
     both into the model file; returns the scale, the own-translation scale and the inflation. prior_sigma first fits the sigma of each prior the model takes as it
     is (the LiDAR's, the camera's; frontend.prior_sigma) on cfg's training sequences and gives it
-    to the model."""
+    to the model; prior_kinds ("lidar", "visual") limits the fit to those (the others keep theirs)."""
     from frontend.checkpoint import load_checkpoint, set_calibration, set_prior_sigma
 
     device = torch.device(cfg.device)
@@ -310,6 +312,11 @@ def calibrate(model_path: Path, cfg: TrainingConfig, refit_scale: bool = False, 
         kinds = [k for k, used in (("lidar", model.config.uses_translation_prior), ("visual", model.config.uses_visual_prior)) if used]
         if not kinds:
             raise ConfigError(f"{model_path}: a {model.config.variant} model that takes no prior (LiDAR or camera) has no prior sigma to fit")
+        if prior_kinds is not None:
+            absent = sorted(set(prior_kinds) - set(kinds))
+            if absent:
+                raise ConfigError(f"{model_path}: the {model.config.variant} model takes no {' or '.join(absent)} prior to fit a sigma for (it takes: {', '.join(kinds)})")
+            kinds = [k for k in kinds if k in prior_kinds]
         for kind in kinds:
             priors, true_t = _training_priors(cfg, model.config, kind)
             weight, bias = (fit_prior_sigma if kind == "lidar" else fit_visual_prior_sigma)(priors, true_t)
