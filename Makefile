@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test install model variants clean
+.PHONY: demo test install model variants fused clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -61,6 +61,16 @@ variants: $(STAMP)
 	  $(VENV)/bin/a2do-slam export runs/train/compact_lvio_$$a/best.pt frontend/models/a2do_compact_lvio_$$a.pt $(PRIORS_AS_THEY_ARE) --half && \
 	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio_$$a.pt --config configs/train_compact_lvio_prior.yaml $(PRIOR_SIGMA) || exit 1; \
 	done
+
+# The fused LVIO: the shipped LVIO's weights given the camera's road prior (with the corner floor)
+# as well, its sigma fitted on the training drives (the LiDAR's kept), then the two translations
+# weighed by their sigmas (fuse_priors) and the covariance scale refitted. Stored in float16.
+FUSED = frontend/models/a2do_compact_lvio_fused.pt
+fused: $(STAMP)
+	$(VENV)/bin/a2do-slam export $(INIT) $(FUSED) --half --set visual_prior=true --set visual_prior_min_corner_eigenvalue=0.0003
+	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior.yaml --fit-prior-sigma --prior visual
+	$(VENV)/bin/a2do-slam export $(FUSED) $(FUSED) --set fuse_priors=true
+	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior.yaml --refit-scale
 
 clean:
 	rm -rf $(VENV) build *.egg-info

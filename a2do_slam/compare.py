@@ -41,6 +41,7 @@ METHODS = {
         Method("a2do-lvio", "learned", "lvio", "A2DO LiDAR-visual-inertial network alone"),
         Method("a2do-vio", "learned", "vio", "A2DO visual-inertial network alone"),
         Method("a2do-lio", "learned", "lio", "A2DO LiDAR-inertial network alone"),
+        Method("a2do-lvio-fused", "learned", "lvio_fused", "A2DO LVIO weighing its LiDAR and camera priors by their sigmas, alone"),
         Method("kiss-icp", "icp", None, "KISS-ICP alone"),
         Method("imu", "imu", None, "IMU dead reckoning in the smoother"),
         Method("fused", "imu_learned_icp", "lvio", "IMU + A2DO LVIO + KISS-ICP, cross-checked (the default run)"),
@@ -54,7 +55,8 @@ def model_path(variant: str, overrides: dict[str, str]) -> Path:
 
     path = Path(overrides[variant]) if variant in overrides else SHIPPED_MODEL.with_name(f"a2do_compact_{variant}.pt")
     if not path.is_file():
-        raise ConfigError(f"no {variant.upper()} model at {path}: pass --model {variant}=CHECKPOINT or train one with configs/train_compact_{variant}.yaml")
+        how = "make one with `make fused`" if variant == "lvio_fused" else f"train one with configs/train_compact_{variant}.yaml"
+        raise ConfigError(f"no {variant.upper()} model at {path}: pass --model {variant}=CHECKPOINT or {how}")
     return path
 
 

@@ -142,9 +142,9 @@ def test_the_shipped_model_is_small_and_loaded_by_default():
 
 
 def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_budget():
-    """Every model in the package rebuilds the variant and ablation its file name says, was
-    exported from its best validation epoch without optimizer state, and all of them together
-    stay under 20 MB."""
+    """Every model in the package rebuilds the variant and ablation its file name says (`fused`:
+    the full LVIO that fuses its two priors), was exported from its best validation epoch without
+    optimizer state, and all of them together stay under 20 MB."""
     from frontend.checkpoint import SHIPPED_MODEL
 
     models = sorted(SHIPPED_MODEL.parent.glob("a2do_compact_*.pt"))
@@ -152,9 +152,10 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
     assert sum(p.stat().st_size for p in models) < 20 * 2**20
     for path in models:
         variant, _, ablation = path.stem.removeprefix("a2do_compact_").partition("_")
+        fused = ablation == "fused"
         model, blob = load_checkpoint(path)
         c = model.config
-        assert (c.variant, c.ablation) == (variant, ablation or "full"), path.name
+        assert (c.variant, c.ablation, c.fuse_priors) == (variant, "full" if fused else ablation or "full", fused), path.name
         assert blob["extra"]["training_config"]["variant"] == variant, path.name
         assert "optimizer" not in blob["extra"] and np.min(blob["covariance_scale"]) > 0, path.name
         val = [h["val_global_t"] for h in blob["extra"]["history"]]
