@@ -14,7 +14,8 @@ filter dropped is taken where its calibrated sigma is below the network's, with
 `visual_prior_veto` a camera the filter kept is dropped where the step decoded without it has the
 smaller calibrated sigma, with `drop_failed_visual_prior` a step whose road solve failed has no
 camera, and with `bridge_failed_visual_prior_steps` such a step after one whose camera the filter
-kept takes that step's translation again.
+kept takes that step's translation again. An LVIO that fuses its two priors (`fuse_priors`) says
+the LiDAR's share of each axis (`lidar_weight`); without camera geometry it takes the LiDAR's alone.
 """
 
 from __future__ import annotations
