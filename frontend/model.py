@@ -504,9 +504,9 @@ class A2do(nn.Module):
                 # Both priors where both are there: each axis weighted by the other's variance,
                 # unless they disagree beyond the gate; then the surer one alone.
                 both = kept * taken * (visual_prior[:, VISUAL_INLIER_SHARE : VISUAL_INLIER_SHARE + 1] > 0).to(keep.dtype)  # (B, 1)
-                summed_var = torch.exp(prior_logvar) + torch.exp(visual_logvar)  # (B, 3)
-                consistent = ((corrected - visual_prior[:, :3]) ** 2 / summed_var).sum(dim=1, keepdim=True) <= c.fuse_priors_gate  # (B, 1)
-                lidar_surer = (prior_logvar.exp().sum(dim=1, keepdim=True) <= visual_logvar.exp().sum(dim=1, keepdim=True)).to(keep.dtype)  # (B, 1)
+                var_lidar, var_camera = prior_logvar.exp(), visual_logvar.exp()  # (B, 3) each
+                consistent = ((corrected - visual_prior[:, :3]) ** 2 / (var_lidar + var_camera)).sum(dim=1, keepdim=True) <= c.fuse_priors_gate  # (B, 1)
+                lidar_surer = (var_lidar.sum(dim=1, keepdim=True) <= var_camera.sum(dim=1, keepdim=True)).to(keep.dtype)  # (B, 1)
                 lidar_weight = torch.where(consistent, torch.sigmoid(visual_logvar - prior_logvar), lidar_surer.expand(-1, 3))  # (B, 3) var_cam / (var_lidar + var_cam)
                 fused = lidar_weight * corrected + (1.0 - lidar_weight) * visual_prior[:, :3]
                 combined_logvar = prior_logvar + visual_logvar - torch.logaddexp(prior_logvar, visual_logvar)
