@@ -1,4 +1,5 @@
-"""Shared fixtures: the real data snippets in ../shared/data (read-only, never copied here)."""
+"""Shared fixtures and helpers: the real data snippets in ../shared/data (read-only, never copied
+here), a tiny network size, random window inputs."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import os
 from pathlib import Path
 
 import pytest
+import torch
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("A2DO_SHARED_DATA", REPO_ROOT.parent / "shared" / "data"))
@@ -58,3 +60,18 @@ def untrained_checkpoint(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("ckpt") / "untrained.pt"
     save_checkpoint(path, A2do(A2doConfig.compact()), 1.0)
     return path
+
+
+def batch(cfg, B=2, T=3, seed=0) -> dict:
+    """Random network inputs of a window for model config cfg: (B, T, ...) each, every modality present."""
+    g = torch.Generator().manual_seed(seed)
+    H, W = cfg.lidar_hw
+    h, w = cfg.rgb_hw
+    return {
+        "vertex": torch.randn(B, T, 6, H, W, generator=g),
+        "normal": torch.randn(B, T, 6, H, W, generator=g),
+        "rgb": torch.randn(B, T, 6, h, w, generator=g),
+        "imu": torch.randn(B, T, 2, cfg.imu_samples, 6, generator=g),
+        "present": torch.ones(B, T, 3),
+        "rot_prior": torch.zeros(B, T, 3),
+    }

@@ -15,27 +15,13 @@ from frontend.imu_prior import gyro_rotation_prior
 from frontend.model import A2do, A2doConfig, gumbel_decision
 from frontend.odometry import A2doOdometry
 from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
-from tests.conftest import TINY
+from tests.conftest import TINY, batch
 
 
 # ResNet feature extractors (no fc): torchvision's counts, plus the stem's 3 extra input channels.
 RESNET18_FEATURES = 11_176_512
 RESNET34_FEATURES = 21_284_672
 EXTRA_STEM = 64 * 3 * 7 * 7
-
-
-def batch(cfg: A2doConfig, B=2, T=3, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    H, W = cfg.lidar_hw
-    h, w = cfg.rgb_hw
-    return {
-        "vertex": torch.randn(B, T, 6, H, W, generator=g),
-        "normal": torch.randn(B, T, 6, H, W, generator=g),
-        "rgb": torch.randn(B, T, 6, h, w, generator=g),
-        "imu": torch.randn(B, T, 2, cfg.imu_samples, 6, generator=g),
-        "present": torch.ones(B, T, 3),
-        "rot_prior": torch.zeros(B, T, 3),
-    }
 
 
 @pytest.mark.parametrize("variant", ["lvio", "vio", "lio"])

@@ -19,7 +19,7 @@ from frontend.model import A2do, A2doConfig
 from frontend.odometry import A2doOdometry
 from frontend.prior_sigma import SIGMA_FEATURES, VISUAL_SIGMA_FEATURES
 from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES
-from tests.conftest import TINY
+from tests.conftest import TINY, batch
 
 BOTH_PRIORS = dict(variant="lvio", translation_prior=True, translation_correction=False, prior_sigma=True, visual_prior=True, visual_prior_sigma=True)
 
@@ -102,13 +102,9 @@ def test_an_lvio_exported_with_the_cameras_prior_starts_from_its_weights_and_giv
     export_checkpoint(tmp_path / "lvio.pt", tmp_path / "with_camera.pt", {"visual_prior": True})
     exported, _ = load_checkpoint(tmp_path / "with_camera.pt")
     assert exported.config.uses_visual_prior and not exported.config.fuse_priors
-    B, T = 2, 3
-    x = dict(
-        vertex=torch.randn(B, T, 6, *TINY["lidar_hw"]), normal=torch.randn(B, T, 6, *TINY["lidar_hw"]), rgb=torch.randn(B, T, 6, *TINY["rgb_hw"]),
-        imu=torch.randn(B, T, 2, cfg.imu_samples, 6), present=torch.ones(B, T, 3), rot_prior=torch.zeros(B, T, 3),
-    )
-    lidar_prior = torch.rand(B, T, PRIOR_FEATURES)
-    visual_prior = torch.rand(B, T, VISUAL_PRIOR_FEATURES)
+    x = batch(cfg, B=2, T=3)
+    lidar_prior = torch.rand(2, 3, PRIOR_FEATURES)
+    visual_prior = torch.rand(2, 3, VISUAL_PRIOR_FEATURES)
     with torch.no_grad():
         before = model(**x, lidar_prior=lidar_prior)
         after = exported(**x, lidar_prior=lidar_prior, visual_prior=visual_prior)
