@@ -31,24 +31,17 @@ sigma for it was nearly constant (0.07 m forward by day and at night alike).
 
 from __future__ import annotations
 
-import logging
-
-import numpy as np
 import torch
-from scipy import sparse
-from scipy.optimize import linprog
 
+from a2do_slam import sigma_fit
+from a2do_slam.sigma_fit import COVERAGE_1SIGMA
 from frontend.lidar_prior import INLIER_SHARE, QUALITY_COLUMN
 from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_QUALITY_COLUMN
 
 SIGMA_FEATURE_SETS = {"alignment": 14, "extent": 18}  # features of each LiDAR set
 SIGMA_FEATURES = SIGMA_FEATURE_SETS["alignment"]
 VISUAL_SIGMA_FEATURES = 11
-COVERAGE_1SIGMA = 0.6827  # of a Gaussian
-MIN_STEPS_PER_PARAMETER = 10  # steps with a prior a fit needs, per parameter of an axis
-MIN_FEATURE_SPREAD = 0.01  # a feature's standard deviation over the fit's steps below which it is left out
-
-log = logging.getLogger(__name__)
+MIN_STEPS_PER_PARAMETER = sigma_fit.MIN_STEPS_PER_PARAMETER  # steps with a prior a fit needs, per parameter of an axis
 
 
 def sigma_features(prior: torch.Tensor, feature_set: str = "alignment") -> torch.Tensor:
@@ -125,34 +118,9 @@ def visual_steps_used(priors: torch.Tensor) -> torch.Tensor:
 
 
 def fit_log_sigma(features: torch.Tensor, errors: torch.Tensor, quantile: float = COVERAGE_1SIGMA, what: str = "the") -> tuple[torch.Tensor, torch.Tensor]:
-    """weight (3, F) and bias (3,) of log sigma per axis from features (N, F) and errors (N, 3).
-    Each axis is a linear program (the exact quantile regression): minimise sum(q u+ + (1 - q) u-)
-    subject to X w + u+ - u- = log |error|."""
-    need = MIN_STEPS_PER_PARAMETER * (features.shape[1] + 1)
-    if len(features) < need:
-        raise ValueError(f"only {len(features)} steps with a {what} prior to fit its sigma on; need {need}")
-    x = features.double().numpy()  # (N, F)
-    mean, std = x.mean(0), x.std(0)
-    # A feature that does not vary over the fit's steps says nothing: weight 0 (a blocked cover's
-    # seen share where no drive had one), instead of a weight that only the solver's noise decides.
-    flat = std < MIN_FEATURE_SPREAD
-    if flat.any():
-        log.warning("%s prior sigma: %d of %d features do not vary over the %d steps (spread < %g): fitted with weight 0", what, flat.sum(), len(std), len(x), MIN_FEATURE_SPREAD)
-    std = np.where(flat, 1.0, std)
-    X = np.hstack([np.where(flat, 0.0, (x - mean) / std), np.ones((len(x), 1))])  # (N, F + 1), normalised for the solver
-    errors = errors.double().abs().numpy()
-    N, P = X.shape
-    A_eq = sparse.hstack([sparse.csr_matrix(X), sparse.identity(N), -sparse.identity(N)]).tocsr()
-    cost = np.r_[np.zeros(P), np.full(N, quantile), np.full(N, 1.0 - quantile)]
-    bounds = [(None, None)] * P + [(0.0, None)] * (2 * N)
-    weight, bias = np.zeros((3, x.shape[1])), np.zeros(3)
-    for axis in range(3):
-        y = np.log(np.maximum(errors[:, axis], 1e-7))
-        result = linprog(cost, A_eq=A_eq, b_eq=y, bounds=bounds, method="highs")
-        if not result.success:
-            raise RuntimeError(f"the {what} prior sigma's quantile regression failed on axis {'xyz'[axis]}: {result.message}")
-        w = result.x[:P].copy()
-        w[:-1][flat] = 0.0  # its column is zero: the solver may leave any value there
-        weight[axis] = w[:-1] / std  # back to the unnormalised features
-        bias[axis] = w[-1] - (mean * weight[axis]).sum()
+    """weight (3, F) and bias (3,) of log sigma per axis from features (N, F) and errors (N, 3)
+    (a2do_slam.sigma_fit: the exact quantile regression, a linear program per axis)."""
+    weight, bias = sigma_fit.fit_log_sigma(
+        features.double().numpy(), errors.double().abs().numpy(), quantile, f"a {what} prior", MIN_STEPS_PER_PARAMETER,
+    )
     return torch.from_numpy(weight).float(), torch.from_numpy(bias).float()
