@@ -15,6 +15,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from a2do_slam.errors import ConfigError
 
 
+SixFloats = tuple[float, float, float, float, float, float]  # one per DoF, rotation first
+
+
 class Section(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
@@ -109,6 +112,17 @@ class KissIcpConfig(Section):
     # is 5.5 (measured with scale 1; see the README), hence 5.
     covariance_scale: float = 5.0
     covariance_neighbours: int = 8
+    # Fog that returns little beyond a few metres leaves KISS-ICP sliding along the street while
+    # its fit looks as good as ever: below a full scan's reach (the 1st percentile of the clear
+    # simulated training scans'), the sigma of each DoF (rotation first) can grow as
+    # (full_reach_m / reach_m) ** reach_exponent, reach_m the reach_quantile quantile of the
+    # scan's ranges. Off by default (zeros): the exponents fitted on the simulated training drives
+    # (`python -m bench.kiss_icp_sigma`; configs/kiss_icp_dense_fog.yaml) made the default run
+    # much better in fog denser than the six conditions' and worse in the held-out town's
+    # dynamic foggy drive (see the README).
+    reach_quantile: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.9
+    full_reach_m: Annotated[float, Field(gt=0.0)] = 17.0
+    reach_exponent: SixFloats = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 class TrainingConfig(Section):

@@ -7,7 +7,10 @@ point's map neighbours. The covariance is the point-to-plane Gauss-Newton one,
     cov = sigma2 * (sum_i J_i^T J_i)^-1 * covariance_scale,   J_i = n_i^T R [-[p_i]x, I],
 with sigma2 the mean squared point-to-plane residual of the inliers. It grows where the geometry
 leaves a direction unconstrained (a tunnel, a flat field) and where the fit is poor. Rotation
-comes first, as in GTSAM's Pose3 tangent.
+comes first, as in GTSAM's Pose3 tangent. It does not grow in fog that empties the scan beyond a
+few metres, where the near points fit well and the estimate slides all the same; so a scan that
+reaches less far than a clear one widens it, by factors per DoF fitted on simulated drives
+(`sigma_factors`, backend.icp_sigma).
 
 Deskewing needs per-point times that differ: equal times abort KISS-ICP, so a frame without
 valid times is registered without deskewing.
@@ -41,6 +44,18 @@ def kiss_config(config: KissIcpConfig, deskew: bool) -> KISSConfig:
     kc.mapping.max_points_per_voxel = config.max_points_per_voxel
     kc.registration.max_num_threads = config.max_threads
     return kc
+
+
+def scan_reach_m(xyz: np.ndarray, quantile: float) -> float:
+    """How far the scan sees: the `quantile` quantile of its ranges (m), points (N, 3)."""
+    return float(np.quantile(np.linalg.norm(xyz, axis=1), quantile))
+
+
+def sigma_factors(reach_m: float, config: KissIcpConfig) -> np.ndarray:
+    """(6,) factors on the sigma per DoF of a scan that reaches reach_m: (full_reach_m /
+    reach_m) ** reach_exponent below a full scan's reach, 1 beyond it."""
+    shortfall = max(1.0, config.full_reach_m / max(reach_m, 1e-3))
+    return shortfall ** np.asarray(config.reach_exponent)
 
 
 def point_to_plane_covariance(
@@ -135,7 +150,14 @@ class KissIcpOdometry:
             T_prev_curr = self.T_body_lidar @ T_prev_curr_lidar @ T_lidar_body
             Ad = adjoint(self.T_body_lidar)
             cov_body = Ad @ cov @ Ad.T * self.config.covariance_scale
-            diag.update({"threshold_m": float(sigma), "source_points": int(len(source)), "deskewed": times is not None})
+            # Wider where the scan does not reach as far as a clear one (factors per DoF).
+            reach_m = scan_reach_m(xyz, self.config.reach_quantile)
+            factors = sigma_factors(reach_m, self.config)
+            cov_body = factors[:, None] * cov_body * factors[None, :]
+            diag.update({
+                "threshold_m": float(sigma), "source_points": int(len(source)), "deskewed": times is not None,
+                "reach_m": reach_m, "sigma_factors": factors.tolist(),
+            })
             motion = Motion(T_prev_curr, cov_body, SOURCE_NAME, int(frame.stamp_ns), diag)
         # KISS-ICP's update step: threshold model, local map, constant-velocity prediction.
         icp.adaptive_threshold.update_model_deviation(np.linalg.inv(initial_guess) @ new_pose)

@@ -126,3 +126,6 @@ kiss_icp:
   max_threads: 0
   covariance_scale: 5.0
   covariance_neighbours: 8
+  reach_quantile: 0.9
+  full_reach_m: 17.0
+  reach_exponent: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]

@@ -90,3 +90,23 @@ def test_empty_scan_is_skipped_with_a_warning(seq07, caplog):
     # The next valid frame gives the motion since the last registered one (frames 0 to 2).
     G = seq07.ground_truth.poses_T_world_body
     assert np.linalg.norm(m.T_prev_curr[:3, 3] - geometry.relative(G[0], G[2])[:3, 3]) < 0.05
+
+
+def test_real_clear_scans_reach_as_far_as_a_full_one(seq07):
+    """The reach factors (configs/kiss_icp_dense_fog.yaml) are for scans that see less far than
+    any clear simulated street: the real KITTI 07 scans (about 20 m) are beyond it, so their
+    covariance stays the point-to-plane one with covariance_scale."""
+    from pathlib import Path
+
+    from a2do_slam.config import load_config
+
+    config = load_config(Path(__file__).resolve().parents[1] / "configs" / "kiss_icp_dense_fog.yaml").kiss_icp
+    assert max(config.reach_exponent) > 0
+    with_factors, without = KissIcpOdometry(config), KissIcpOdometry(KissIcpConfig())
+    for frame in list(seq07.frames)[:4]:
+        motion, plain = with_factors.step(frame), without.step(frame)
+        if motion is None:
+            continue
+        assert motion.diagnostics["reach_m"] > config.full_reach_m
+        assert motion.diagnostics["sigma_factors"] == [1.0] * 6
+        np.testing.assert_allclose(motion.covariance, plain.covariance, rtol=1e-9)  # KISS-ICP threads: last bits
