@@ -24,7 +24,7 @@ from a2do_slam import geometry, sigma_fit
 from a2do_slam.config import KissIcpConfig
 from a2do_slam.errors import DataError
 from a2do_slam.types import Sequence
-from backend.kiss_icp_source import KissIcpOdometry, sigma_factors
+from backend.kiss_icp_source import KissIcpOdometry, reach_shortfall, sigma_factors
 
 
 @dataclass
@@ -70,8 +70,7 @@ def pooled(steps: list[IcpSteps]) -> IcpSteps:
 
 def coverage(steps: IcpSteps, config: KissIcpConfig, bound: float = 1.0) -> np.ndarray:
     """(6,) share of the errors inside `bound` sigmas per DoF, with the config's factors."""
-    factors = np.array([sigma_factors(r, config) for r in steps.reach_m]).reshape(-1, 6)
-    return np.mean(np.abs(steps.errors) < bound * steps.sigmas * factors, axis=0)
+    return np.mean(np.abs(steps.errors) < bound * steps.sigmas * sigma_factors(steps.reach_m, config), axis=0)
 
 
 def fit_icp_sigma(steps: list[IcpSteps], full_reach_m: float, config: KissIcpConfig | None = None) -> tuple[KissIcpConfig, np.ndarray]:
@@ -79,7 +78,7 @@ def fit_icp_sigma(steps: list[IcpSteps], full_reach_m: float, config: KissIcpCon
     a per-frame sigma would need beyond the full reach (see the module)."""
     config = config or KissIcpConfig()
     every = pooled(steps)
-    shortfall = np.log(np.maximum(1.0, full_reach_m / np.maximum(every.reach_m, 1e-3)))  # (N,)
-    weight, bias = sigma_fit.fit_log_sigma(shortfall[:, None], every.errors / every.sigmas, what="KISS-ICP")
+    log_shortfall = np.log(reach_shortfall(every.reach_m, full_reach_m))  # (N,)
+    weight, bias = sigma_fit.fit_log_sigma(log_shortfall[:, None], every.errors / every.sigmas, what="KISS-ICP")
     fitted = config.model_copy(update={"full_reach_m": full_reach_m, "reach_exponent": tuple(float(v) for v in weight[:, 0])})
     return fitted, np.exp(bias)

@@ -51,11 +51,17 @@ def scan_reach_m(xyz: np.ndarray, quantile: float) -> float:
     return float(np.quantile(np.linalg.norm(xyz, axis=1), quantile))
 
 
-def sigma_factors(reach_m: float, config: KissIcpConfig) -> np.ndarray:
-    """(6,) factors on the sigma per DoF of a scan that reaches reach_m: (full_reach_m /
-    reach_m) ** reach_exponent below a full scan's reach, 1 beyond it."""
-    shortfall = max(1.0, config.full_reach_m / max(reach_m, 1e-3))
-    return shortfall ** np.asarray(config.reach_exponent)
+def reach_shortfall(reach_m: float | np.ndarray, full_reach_m: float) -> np.ndarray:
+    """full_reach_m / reach_m, at least 1 (a scan that reaches as far as a full one falls short
+    by nothing); of one reach or of an array of them."""
+    return np.maximum(1.0, full_reach_m / np.maximum(reach_m, 1e-3))
+
+
+def sigma_factors(reach_m: float | np.ndarray, config: KissIcpConfig) -> np.ndarray:
+    """Factors on the sigma per DoF, (6,) for one reach or (N, 6) for (N,) of them:
+    (full_reach_m / reach_m) ** reach_exponent below a full scan's reach, 1 beyond it."""
+    shortfall = np.asarray(reach_shortfall(reach_m, config.full_reach_m))
+    return shortfall[..., None] ** np.asarray(config.reach_exponent)
 
 
 def point_to_plane_covariance(
