@@ -112,6 +112,10 @@ class KissIcpConfig(Section):
     # is 5.5 (measured with scale 1; see the README), hence 5.
     covariance_scale: float = 5.0
     covariance_neighbours: int = 8
+    # Only correspondences on a plane constrain a point-to-plane fit: the normal of a blob of
+    # points (fog's backscatter, foliage) points anywhere and would constrain every direction.
+    # The most a map neighbourhood's surface variation may be (0 = every correspondence).
+    covariance_max_surface_variation: Annotated[float, Field(ge=0.0, le=1.0 / 3.0)] = 0.0
     # Fog that returns little beyond a few metres leaves KISS-ICP sliding along the street while
     # its fit looks as good as ever: below a full scan's reach (the 1st percentile of the clear
     # simulated training scans'), the sigma of each DoF (rotation first) can grow as

@@ -7,10 +7,12 @@ point's map neighbours. The covariance is the point-to-plane Gauss-Newton one,
     cov = sigma2 * (sum_i J_i^T J_i)^-1 * covariance_scale,   J_i = n_i^T R [-[p_i]x, I],
 with sigma2 the mean squared point-to-plane residual of the inliers. It grows where the geometry
 leaves a direction unconstrained (a tunnel, a flat field) and where the fit is poor. Rotation
-comes first, as in GTSAM's Pose3 tangent. It does not grow in fog that empties the scan beyond a
-few metres, where the near points fit well and the estimate slides all the same; so a scan that
-reaches less far than a clear one widens it, by factors per DoF fitted on simulated drives
-(`sigma_factors`, backend.icp_sigma).
+comes first, as in GTSAM's Pose3 tangent. A neighbourhood that is no plane (fog's backscatter,
+foliage, a corner) has a "normal" that points anywhere and seems to constrain every direction:
+with `covariance_max_surface_variation` only planar neighbourhoods count, and in fog that leaves
+the road and the walls along it, which do not hold the forward motion. Where the scan reaches
+less far than a clear one, the sigma can also be widened by factors per DoF fitted on simulated
+drives (`sigma_factors`, backend.icp_sigma).
 
 Deskewing needs per-point times that differ: equal times abort KISS-ICP, so a frame without
 valid times is registered without deskewing.
@@ -64,32 +66,48 @@ def sigma_factors(reach_m: float | np.ndarray, config: KissIcpConfig) -> np.ndar
     return shortfall[..., None] ** np.asarray(config.reach_exponent)
 
 
+def surface_variation(neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Normals (M, 3) and surface variation (M,) of (M, k, 3) neighbourhoods: lambda_0 / (lambda_0
+    + lambda_1 + lambda_2) of their scatter (Pauly et al., 2002), 0 on a plane, 1/3 in a blob."""
+    centred = neighbours - neighbours.mean(axis=1, keepdims=True)
+    eigval, eigvec = np.linalg.eigh(np.einsum("mki,mkj->mij", centred, centred))
+    variation = eigval[:, 0] / np.maximum(eigval.sum(axis=1), 1e-12)
+    return eigvec[:, :, 0], variation  # the smallest eigenvalue's direction is the normal
+
+
 def point_to_plane_covariance(
     source_world: np.ndarray, source_local: np.ndarray, R_world_curr: np.ndarray, map_points: np.ndarray,
-    max_distance_m: float, neighbours: int,
+    max_distance_m: float, neighbours: int, max_surface_variation: float = 0.0,
 ) -> tuple[np.ndarray, dict]:
-    """Covariance (6x6, rotation first) of the registered pose from its point-to-plane fit."""
+    """Covariance (6x6, rotation first) of the registered pose from its point-to-plane fit, over
+    the correspondences whose map neighbourhood is a plane (surface variation at most
+    max_surface_variation; 0 takes every one)."""
     tree = cKDTree(map_points)
     k = min(neighbours, len(map_points))
     dist, idx = tree.query(source_world, k=k, distance_upper_bound=max_distance_m)
     if k == 1:
         dist, idx = dist[:, None], idx[:, None]
     inlier = np.isfinite(dist[:, 0]) & np.all(idx < len(map_points), axis=1)
-    if inlier.sum() < MIN_POINTS:
-        return np.diag([1.0, 1.0, 1.0, 100.0, 100.0, 100.0]), {"inliers": int(inlier.sum())}
     nb = map_points[idx[inlier]]  # (M, k, 3) neighbours of each inlier
-    centred = nb - nb.mean(axis=1, keepdims=True)
-    cov_nb = np.einsum("mki,mkj->mij", centred, centred)
-    _, eigvec = np.linalg.eigh(cov_nb)
-    normals = eigvec[:, :, 0]  # smallest eigenvalue's direction, (M, 3)
-    residual = np.einsum("mi,mi->m", source_world[inlier] - nb[:, 0], normals)
+    normals, variation = surface_variation(nb)
+    planar = variation <= max_surface_variation if max_surface_variation > 0 else np.ones(len(nb), dtype=bool)
+    counts = {"inliers": int(inlier.sum()), "planar": int(planar.sum())}
+    if planar.sum() < MIN_POINTS:
+        return np.diag([1.0, 1.0, 1.0, 100.0, 100.0, 100.0]), counts
+    source_world, source_local = source_world[inlier][planar], source_local[inlier][planar]
+    nb, normals = nb[planar], normals[planar]
+    residual = np.einsum("mi,mi->m", source_world - nb[:, 0], normals)
     # J = n^T R [-[p]x, I] = [ (p x (R^T n))^T , (R^T n)^T ] with n in the world frame.
     n_local = normals @ R_world_curr
-    J = np.hstack([np.cross(source_local[inlier], n_local), n_local])  # (M, 6)
+    J = np.hstack([np.cross(source_local, n_local), n_local])  # (M, 6)
     H = J.T @ J
     sigma2 = float(np.mean(residual**2))
-    cov = sigma2 * np.linalg.pinv(H, rcond=1e-12)
-    return cov, {"inliers": int(inlier.sum()), "residual_rms_m": float(np.sqrt(sigma2))}
+    # Inverse with a floor on the eigenvalues: a direction nothing constrains gets a huge
+    # variance, not the zero a pseudo-inverse would give it.
+    eigval, eigvec = np.linalg.eigh(H)
+    eigval = np.maximum(eigval, eigval[-1] * 1e-12)
+    cov = sigma2 * (eigvec / eigval) @ eigvec.T
+    return cov, {**counts, "residual_rms_m": float(np.sqrt(sigma2))}
 
 
 class KissIcpOdometry:
@@ -149,6 +167,7 @@ class KissIcpOdometry:
             cov, diag = point_to_plane_covariance(
                 geometry.transform_points(new_pose, source), source, new_pose[:3, :3],
                 icp.local_map.point_cloud(), 3 * sigma, self.config.covariance_neighbours,
+                self.config.covariance_max_surface_variation,
             )
             T_prev_curr_lidar = geometry.inverse(icp.last_pose) @ new_pose
             # Into the body frame: T_prev_curr_body = T_body_lidar T_lidar T_lidar_body.

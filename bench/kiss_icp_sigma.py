@@ -11,7 +11,8 @@ fitted ones:
         data/sim/training-blockage/* --eval data/sim/heldout/* data/sim/dense-fog/* [--workers 2]
 
 --save-steps FILE.npz keeps every step; --steps FILE.npz fits and counts from such a file instead
-of running KISS-ICP again (its --fit and --eval drives).
+of running KISS-ICP again (its --fit and --eval drives). --config FILE takes KISS-ICP's settings
+(the covariance's among them) from a run config's kiss_icp section.
 """
 
 from __future__ import annotations
@@ -33,15 +34,16 @@ FIELDS = ("errors", "sigmas", "reach_m")
 REPO = Path(__file__).resolve().parents[1]
 
 
-def drive_steps(path: str, max_frames: int | None) -> IcpSteps:
-    steps = icp_steps(open_sequence(path), KissIcpConfig(max_threads=1), max_frames)
+def drive_steps(path: str, max_frames: int | None, config: KissIcpConfig) -> IcpSteps:
+    steps = icp_steps(open_sequence(path), config.model_copy(update={"max_threads": 1}), max_frames)
     steps.drive = Path(path).name
     return steps
 
 
-def all_steps(paths: list[str], workers: int, max_frames: int | None, what: str) -> list[IcpSteps]:
+def all_steps(paths: list[str], workers: int, max_frames: int | None, config: KissIcpConfig, what: str) -> list[IcpSteps]:
+    n = len(paths)
     with ProcessPoolExecutor(max(workers, 1)) as pool:
-        return list(tqdm(pool.map(drive_steps, paths, [max_frames] * len(paths)), total=len(paths), desc=f"KISS-ICP on the {what} drives", unit="drive"))
+        return list(tqdm(pool.map(drive_steps, paths, [max_frames] * n, [config] * n), total=n, desc=f"KISS-ICP on the {what} drives", unit="drive"))
 
 
 def load_steps(path: Path) -> dict[str, list[IcpSteps]]:
@@ -74,6 +76,7 @@ def main() -> None:
     parser.add_argument("--max-frames", type=int, default=None)
     parser.add_argument("--save-steps", type=Path, default=None, help="also write every step (errors, sigmas, reach) to this .npz")
     parser.add_argument("--steps", type=Path, default=None, help="fit and count from a --save-steps file instead")
+    parser.add_argument("--config", type=Path, default=None, help="a run config whose kiss_icp section KISS-ICP runs with")
     args = parser.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     if args.steps:
@@ -82,8 +85,9 @@ def main() -> None:
     else:
         if not args.fit:
             raise SystemExit("--fit DRIVE ... or --steps FILE.npz")
-        fit = all_steps(args.fit, args.workers, args.max_frames, "fit")
-        evaluated = all_steps(args.eval, args.workers, args.max_frames, "eval") if args.eval else []
+        config = load_config(args.config).kiss_icp if args.config else KissIcpConfig()
+        fit = all_steps(args.fit, args.workers, args.max_frames, config, "fit")
+        evaluated = all_steps(args.eval, args.workers, args.max_frames, config, "eval") if args.eval else []
     if args.save_steps:
         np.savez(args.save_steps, **{f"{kind}/{s.drive}/{f}": getattr(s, f) for kind, group in (("fit", fit), ("eval", evaluated)) for s in group for f in FIELDS})
     clear = [s.reach_m for s in fit if "clear_noon" in s.drive]

@@ -11,7 +11,7 @@ from a2do_slam import geometry
 from a2do_slam.config import DatasetConfig, KissIcpConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.types import Frame
-from backend.kiss_icp_source import KissIcpOdometry
+from backend.kiss_icp_source import KissIcpOdometry, point_to_plane_covariance, surface_variation
 
 
 @pytest.fixture(scope="module")
@@ -110,3 +110,55 @@ def test_real_clear_scans_reach_as_far_as_a_full_one(seq07):
         assert motion.diagnostics["reach_m"] > config.full_reach_m
         assert motion.diagnostics["sigma_factors"] == [1.0] * 6
         np.testing.assert_allclose(motion.covariance, plain.covariance, rtol=1e-9)  # KISS-ICP threads: last bits
+
+
+def _corridor(clutter_points: int, walls: bool = True, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A map of a straight street (road at z = 0, walls at y = +-5 m, 0.25 m apart) and, if asked,
+    a blob of clutter round the sensor like fog's backscatter; and a scan of it with 2 cm noise."""
+    rng = np.random.default_rng(seed)
+    s = np.arange(-20.0, 20.0, 0.25)
+    gx, gy = np.meshgrid(s, np.arange(-4.75, 5.0, 0.25))
+    road = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
+    wx, wz = np.meshgrid(s, np.arange(0.25, 3.0, 0.25))
+    walls = [np.stack([wx.ravel(), np.full(wx.size, y), wz.ravel()], axis=1) for y in (-5.0, 5.0) if walls]
+    direction = rng.normal(size=(clutter_points, 3))
+    blob = direction / np.linalg.norm(direction, axis=1, keepdims=True) * rng.uniform(1.0, 3.0, (clutter_points, 1))
+    blob[:, 2] = np.abs(blob[:, 2]) + 0.5
+    map_points = np.concatenate([road, *walls, blob])
+    near = np.linalg.norm(map_points[:, :2], axis=1) < 15.0
+    scan = map_points[near] + rng.normal(scale=0.02, size=(int(near.sum()), 3))
+    return map_points, scan
+
+
+def test_only_planes_constrain_the_fit():
+    # Along a street between two walls nothing fixes the forward motion; a blob of clutter seems
+    # to, through normals that point anywhere, unless only planar neighbourhoods count.
+    map_points, scan = _corridor(clutter_points=400)
+    every, _ = point_to_plane_covariance(scan, scan, np.eye(3), map_points, 1.0, 8)
+    planes, counts = point_to_plane_covariance(scan, scan, np.eye(3), map_points, 1.0, 8, max_surface_variation=0.01)
+    sigma_every, sigma_planes = np.sqrt(np.diag(every)), np.sqrt(np.diag(planes))
+    assert counts["planar"] < counts["inliers"]
+    assert sigma_every[3] < 0.01  # the clutter's false confidence
+    # Forward barely held (by the odd blob of clutter that happens to look flat), sideways held
+    # by the walls.
+    assert sigma_planes[3] > 0.1 and sigma_planes[3] > 50 * sigma_every[3]
+    assert sigma_planes[3] > 100 * sigma_planes[4]
+    assert sigma_planes[5] == pytest.approx(sigma_every[5], rel=0.5)
+
+
+def test_an_unconstrained_direction_gets_a_huge_variance_not_zero():
+    # An open flat field: the road alone fixes roll, pitch and height, nothing else.
+    map_points, scan = _corridor(clutter_points=0, walls=False)
+    cov, _ = point_to_plane_covariance(scan, scan, np.eye(3), map_points, 1.0, 8)
+    sigma = np.sqrt(np.diag(cov))
+    assert np.all(np.isfinite(sigma))
+    assert min(sigma[2], sigma[3], sigma[4]) > 1000 * max(sigma[0], sigma[1], sigma[5])
+
+
+def test_surface_variation_of_a_plane_and_of_a_blob():
+    rng = np.random.default_rng(1)
+    plane = np.concatenate([rng.uniform(-1, 1, (50, 8, 2)), np.zeros((50, 8, 1))], axis=2)
+    normals, variation = surface_variation(plane)
+    assert np.allclose(variation, 0.0, atol=1e-12) and np.allclose(np.abs(normals[:, 2]), 1.0)
+    _, variation = surface_variation(rng.normal(size=(50, 8, 3)))
+    assert np.median(variation) > 0.1

@@ -77,14 +77,20 @@ def test_the_fit_needs_enough_steps():
         fit_icp_sigma([_synthetic_steps(1.0, 0.0, 20.0, n=15)], 20.0)
 
 
+EVERY = KissIcpConfig(covariance_max_surface_variation=0.0)
+PLANES = KissIcpConfig(covariance_max_surface_variation=0.01)
+
+
 @pytest.fixture(scope="module")
 def clear_and_dense_fog(tmp_path_factory):
     """KISS-ICP's steps on 16 frames of the held-out town's static drive, clear and in fog of
-    beta 0.15 (visibility about 20 m), LiDAR only."""
+    beta 0.15 (visibility about 20 m), LiDAR only; with the covariance from every correspondence
+    and from the planar ones only."""
     out = {}
     for name in ("Town05_static_clear_noon", "Town05_static_dense_fog_s2"):
         seq = open_sequence(simulate(SCENARIOS[name], 16, 5, tmp_path_factory.mktemp(name) / "drive", workers=2, camera=False))
-        out[name] = icp_steps(seq, KissIcpConfig())
+        out[name] = icp_steps(seq, EVERY)
+        out[name, "planes"] = icp_steps(seq, PLANES)
     return out
 
 
@@ -106,9 +112,21 @@ def test_in_dense_fog_the_reach_falls_and_the_fitted_factors_cover_the_slide(cle
     assert np.all(clear.reach_m > config.full_reach_m)
     assert coverage(clear, config).tolist() == coverage(clear, KissIcpConfig()).tolist()
     # In the fog the fit looks as good as ever and the estimate slides: few forward errors inside
-    # the point-to-plane sigma, many more inside the widened one.
+    # the point-to-plane sigma from every correspondence, many more inside the widened one.
     assert coverage(fog, KissIcpConfig())[3] < 0.2
     assert coverage(fog, config)[3] > 0.4
+
+
+def test_in_dense_fog_the_planes_alone_leave_the_forward_motion_open(clear_and_dense_fog):
+    # Fog's backscatter is a blob round the sensor whose "normals" seemed to hold every
+    # direction; the road and the walls along it do not hold the forward motion.
+    fog, fog_planes = clear_and_dense_fog["Town05_static_dense_fog_s2"], clear_and_dense_fog["Town05_static_dense_fog_s2", "planes"]
+    np.testing.assert_allclose(fog.errors, fog_planes.errors, atol=1e-9)  # the same registration (threads: last bits)
+    assert np.median(fog_planes.sigmas[:, 3]) > 10 * np.median(fog.sigmas[:, 3])
+    assert coverage(fog_planes, KissIcpConfig())[3] > 0.9
+    # A clear street's planes hold it: its forward sigma stays within a few times the old one.
+    clear, clear_planes = clear_and_dense_fog["Town05_static_clear_noon"], clear_and_dense_fog["Town05_static_clear_noon", "planes"]
+    assert np.median(clear_planes.sigmas[:, 3]) < 5 * np.median(clear.sigmas[:, 3])
 
 
 def test_the_steps_need_ground_truth(clear_and_dense_fog, tmp_path):
