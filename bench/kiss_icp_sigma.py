@@ -3,16 +3,16 @@
 Runs KISS-ICP over the --fit drives (the simulated training drives: the six conditions, dense fog
 and a blocked cover), takes a full scan's reach as the 1st percentile of their clear-noon scans'
 reach, fits the reach exponents (backend.icp_sigma.fit_icp_sigma), and counts per drive, fit and
---eval drives (the held-out town), the errors inside 1 and 2 sigma per DoF (rotation first):
-without the reach factors (the default), with configs/kiss_icp_dense_fog.yaml's and with the
-fitted ones:
+--eval drives (the held-out town), the errors inside 1 and 2 sigma per DoF (rotation first): with
+the config's sigma (the default's, or --config FILE's kiss_icp section, its reach factors
+included) and with the fitted reach factors on top of the config's point-to-plane sigma:
 
     .venv/bin/python -m bench.kiss_icp_sigma --fit data/sim/training/* data/sim/training-dense-fog/* \\
         data/sim/training-blockage/* --eval data/sim/heldout/* data/sim/dense-fog/* [--workers 2]
 
---save-steps FILE.npz keeps every step; --steps FILE.npz fits and counts from such a file instead
-of running KISS-ICP again (its --fit and --eval drives). --config FILE takes KISS-ICP's settings
-(the covariance's among them) from a run config's kiss_icp section.
+Without --fit it only counts on the --eval drives. --save-steps FILE.npz keeps every step;
+--steps FILE.npz fits and counts from such a file instead of running KISS-ICP again (its --fit
+and --eval drives; saved with the same config).
 """
 
 from __future__ import annotations
@@ -31,7 +31,6 @@ from a2do_slam.datasets.registry import open_sequence
 from backend.icp_sigma import IcpSteps, coverage, fit_icp_sigma, icp_steps, pooled
 
 FIELDS = ("errors", "sigmas", "reach_m")
-REPO = Path(__file__).resolve().parents[1]
 
 
 def drive_steps(path: str, max_frames: int | None, config: KissIcpConfig) -> IcpSteps:
@@ -79,37 +78,38 @@ def main() -> None:
     parser.add_argument("--config", type=Path, default=None, help="a run config whose kiss_icp section KISS-ICP runs with")
     args = parser.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    config = load_config(args.config).kiss_icp if args.config else KissIcpConfig()
     if args.steps:
         loaded = load_steps(args.steps)
         fit, evaluated = loaded["fit"], loaded["eval"]
     else:
-        if not args.fit:
-            raise SystemExit("--fit DRIVE ... or --steps FILE.npz")
-        config = load_config(args.config).kiss_icp if args.config else KissIcpConfig()
-        fit = all_steps(args.fit, args.workers, args.max_frames, config, "fit")
+        if not args.fit and not args.eval:
+            raise SystemExit("--fit DRIVE ..., --eval DRIVE ... or --steps FILE.npz")
+        fit = all_steps(args.fit, args.workers, args.max_frames, config, "fit") if args.fit else []
         evaluated = all_steps(args.eval, args.workers, args.max_frames, config, "eval") if args.eval else []
     if args.save_steps:
         np.savez(args.save_steps, **{f"{kind}/{s.drive}/{f}": getattr(s, f) for kind, group in (("fit", fit), ("eval", evaluated)) for s in group for f in FIELDS})
-    clear = [s.reach_m for s in fit if "clear_noon" in s.drive]
-    if not clear:
-        raise SystemExit("no clear_noon drive among the fit drives: a full scan's reach is taken from them")
-    full_reach_m = round(2 * float(np.percentile(np.concatenate(clear), 1))) / 2
-    fitted, level = fit_icp_sigma(fit, full_reach_m)
-    shipped = load_config(REPO / "configs" / "kiss_icp_dense_fog.yaml").kiss_icp
-    configs = {"none": KissIcpConfig(), "dense_fog_yaml": shipped, "fitted": fitted}
-    every = pooled(fit)
-    print(json.dumps({
-        "bench": "kiss_icp_sigma",
-        "fit": {
+    configs = {"config": config}
+    report: dict = {"bench": "kiss_icp_sigma", "config": str(args.config) if args.config else "defaults",
+                    "covariance_max_surface_variation": config.covariance_max_surface_variation,
+                    "reach_exponent": list(config.reach_exponent)}
+    if fit:
+        clear = [s.reach_m for s in fit if "clear_noon" in s.drive]
+        if not clear:
+            raise SystemExit("no clear_noon drive among the fit drives: a full scan's reach is taken from them")
+        full_reach_m = round(2 * float(np.percentile(np.concatenate(clear), 1))) / 2
+        fitted, level = fit_icp_sigma(fit, full_reach_m, config)
+        configs["fitted"] = fitted
+        every = pooled(fit)
+        report["fit"] = {
             "drives": len(fit), "steps": len(every.reach_m), "full_reach_m": full_reach_m,
             "short_reach_steps": int((every.reach_m < full_reach_m).sum()),
             "reach_exponent": [round(v, 3) for v in fitted.reach_exponent],
             "level_beyond_full_reach": [round(float(v), 3) for v in level],
-        },
-        "dense_fog_yaml": {"full_reach_m": shipped.full_reach_m, "reach_exponent": list(shipped.reach_exponent)},
-        "fit_drives": table(fit, configs),
-        "eval_drives": table(evaluated, configs),
-    }, indent=2))
+        }
+        report["fit_drives"] = table(fit, configs)
+    report["eval_drives"] = table(evaluated, configs)
+    print(json.dumps(report, indent=2))
 
 
 if __name__ == "__main__":

@@ -126,6 +126,7 @@ kiss_icp:
   max_threads: 0
   covariance_scale: 5.0
   covariance_neighbours: 8
+  covariance_max_surface_variation: 0.0
   reach_quantile: 0.9
   full_reach_m: 17.0
   reach_exponent: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]

@@ -75,3 +75,9 @@ def batch(cfg, B=2, T=3, seed=0) -> dict:
         "present": torch.ones(B, T, 3),
         "rot_prior": torch.zeros(B, T, 3),
     }
+
+
+# KISS-ICP's reach exponents per DoF (rotation first) that bench.kiss_icp_sigma fitted on the
+# simulated training drives' 8940 steps, with the covariance from every correspondence (README,
+# "KISS-ICP's sigma in fog"); full reach 17 m.
+FITTED_REACH_EXPONENT = (0.361, 0.369, 0.637, 4.291, 1.105, 0.709)

@@ -93,15 +93,12 @@ def test_empty_scan_is_skipped_with_a_warning(seq07, caplog):
 
 
 def test_real_clear_scans_reach_as_far_as_a_full_one(seq07):
-    """The reach factors (configs/kiss_icp_dense_fog.yaml) are for scans that see less far than
-    any clear simulated street: the real KITTI 07 scans (about 20 m) are beyond it, so their
-    covariance stays the point-to-plane one with covariance_scale."""
-    from pathlib import Path
+    """The reach factors are for scans that see less far than any clear simulated street: the
+    real KITTI 07 scans (about 20 m) are beyond it, so with the exponents bench.kiss_icp_sigma
+    fitted their covariance stays the point-to-plane one with covariance_scale."""
+    from tests.conftest import FITTED_REACH_EXPONENT
 
-    from a2do_slam.config import load_config
-
-    config = load_config(Path(__file__).resolve().parents[1] / "configs" / "kiss_icp_dense_fog.yaml").kiss_icp
-    assert max(config.reach_exponent) > 0
+    config = KissIcpConfig(full_reach_m=17.0, reach_exponent=FITTED_REACH_EXPONENT)
     with_factors, without = KissIcpOdometry(config), KissIcpOdometry(KissIcpConfig())
     for frame in list(seq07.frames)[:4]:
         motion, plain = with_factors.step(frame), without.step(frame)
@@ -110,6 +107,20 @@ def test_real_clear_scans_reach_as_far_as_a_full_one(seq07):
         assert motion.diagnostics["reach_m"] > config.full_reach_m
         assert motion.diagnostics["sigma_factors"] == [1.0] * 6
         np.testing.assert_allclose(motion.covariance, plain.covariance, rtol=1e-9)  # KISS-ICP threads: last bits
+
+
+def test_a_real_street_is_mostly_planes(seq07):
+    # On the real KITTI 07 scans 40-46 % of the correspondences are on planes, and the covariance
+    # from them alone stays within a factor 3 of the one from every correspondence (measured
+    # 0.6-2.3 per DoF).
+    every, planes = KissIcpOdometry(KissIcpConfig()), KissIcpOdometry(KissIcpConfig(covariance_max_surface_variation=0.01))
+    for frame in list(seq07.frames)[:5]:
+        motion, planar = every.step(frame), planes.step(frame)
+        if motion is None:
+            continue
+        assert 0.3 < planar.diagnostics["planar"] / planar.diagnostics["inliers"] < 0.7
+        ratio = np.sqrt(np.diag(planar.covariance) / np.diag(motion.covariance))
+        assert np.all((ratio > 1 / 3) & (ratio < 3))
 
 
 def _corridor(clutter_points: int, walls: bool = True, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

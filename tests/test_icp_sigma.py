@@ -15,6 +15,7 @@ from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
 from backend.icp_sigma import IcpSteps, coverage, fit_icp_sigma, icp_steps
 from backend.kiss_icp_source import scan_reach_m, sigma_factors
+from tests.conftest import FITTED_REACH_EXPONENT
 
 
 OFF = {"reach_exponent": (0.0,) * 6}
@@ -94,18 +95,24 @@ def clear_and_dense_fog(tmp_path_factory):
     return out
 
 
+FITTED_REACH = KissIcpConfig(full_reach_m=17.0, reach_exponent=FITTED_REACH_EXPONENT)
+
+
 def dense_fog_config() -> KissIcpConfig:
     return load_config(Path(__file__).resolve().parents[1] / "configs" / "kiss_icp_dense_fog.yaml").kiss_icp
 
 
-def test_the_reach_factors_are_off_by_default_and_the_dense_fog_config_turns_them_on():
+def test_the_reach_factors_are_off_by_default_and_the_dense_fog_config_takes_the_planes():
     assert sigma_factors(5.0, KissIcpConfig()).tolist() == [1.0] * 6
-    assert sigma_factors(8.0, dense_fog_config())[3] > 10.0
+    assert KissIcpConfig().covariance_max_surface_variation == 0.0
+    assert dense_fog_config().covariance_max_surface_variation == PLANES.covariance_max_surface_variation
+    assert sigma_factors(5.0, dense_fog_config()).tolist() == [1.0] * 6
 
 
 def test_in_dense_fog_the_reach_falls_and_the_fitted_factors_cover_the_slide(clear_and_dense_fog):
     clear, fog = clear_and_dense_fog["Town05_static_clear_noon"], clear_and_dense_fog["Town05_static_dense_fog_s2"]
-    config = dense_fog_config()
+    config = FITTED_REACH
+    assert sigma_factors(8.0, config)[3] > 10.0
     assert len(clear.reach_m) == len(fog.reach_m) == 15
     assert np.median(fog.reach_m) < 0.6 * np.median(clear.reach_m)
     # A clear scan of this town is a full one: its sigma is left alone.
