@@ -2,9 +2,10 @@
 fit of the factors on its sigma where the scan reaches less far than a clear one
 (`kiss_icp_source.sigma_factors`).
 
-The point-to-plane covariance knows how well the scan fitted, not how far it saw: in fog that
-returns little beyond a few metres the near points still fit, and the estimate slides along the
-street. Per DoF, log |error| = log(point-to-plane sigma) + a + b * max(0, log(full_reach /
+In fog that returns little beyond a few metres KISS-ICP slides along the street while the
+covariance from every correspondence stays narrow (fog's backscatter seems to hold the forward
+motion; `covariance_max_surface_variation` is the direct remedy, these factors the earlier one,
+fitted on the sigma the config gives). Per DoF, log |error| = log(point-to-plane sigma) + a + b * max(0, log(full_reach /
 reach)) is fitted by quantile regression (a2do_slam.sigma_fit; 68.27 % of the errors inside);
 b is the DoF's `reach_exponent`. The hinge leaves scans that reach as far as a clear one alone,
 whatever the street's width. The level a is reported, not used: in clear weather KISS-ICP's
