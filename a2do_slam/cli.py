@@ -179,14 +179,19 @@ def simulate(
         _fail(f"--camera-scale must be in [0.05, 1], got {camera_scale}")
     from tqdm import tqdm
 
+    from a2do_slam.simulation.provenance import render_mismatch
     from a2do_slam.simulation.writer import simulate as run_simulation
 
     # A suite gives each drive its own seed (seed + position), so routes differ between drives.
     jobs = [(name, seed + k, out / name) for k, name in enumerate(SUITES[suite])] if suite else [(scenario, seed, out)]
     for name, drive_seed, drive_out in jobs:
+        # A suite keeps a drive this simulator rendered with these settings and renders the rest.
         if suite and (drive_out / "scenario.json").is_file():
-            typer.echo(f"{drive_out} exists, kept")
-            continue
+            reason = render_mismatch(drive_out, frames, drive_seed, camera_scale, camera)
+            if reason is None:
+                typer.echo(f"{drive_out} exists, kept")
+                continue
+            typer.echo(f"{drive_out}: {reason}; rendering it again")
         with tqdm(total=frames, desc=f"simulate {name}", unit="frame") as bar:
             path = run_simulation(SCENARIOS[name], frames, drive_seed, drive_out, progress=bar.update, workers=workers, camera=camera, camera_scale=camera_scale)
         typer.echo(f"wrote {frames} frames to {path}")
@@ -420,7 +425,7 @@ def benchmark(
     out: Path = typer.Option(Path("runs/benchmark"), "--out", help="Report folder."),
     data: Path = typer.Option(Path("data/sim/benchmark"), help="Where the suite's drives are (rendered there when missing), or the KITTI odometry root."),
     frames: int = typer.Option(600, help="Frames per simulated drive."),
-    camera_scale: float = typer.Option(1.0, help="Render simulated drives at this image scale (same field of view)."),
+    camera_scale: Optional[float] = typer.Option(None, help="Render simulated drives at this image scale (same field of view); unset: reuse a drive at its own scale, render a new one at 1.0."),
     methods: str = typer.Option("a2do-lvio,a2do-vio,a2do-lio,kiss-icp,imu,fused", help="Comma-separated methods (see compare)."),
     ablations: bool = typer.Option(True, "--ablations/--no-ablations", help="Also the Table III ablations (where their models exist)."),
     jobs: int = typer.Option(2, help="Runs in parallel (processes)."),
@@ -479,15 +484,19 @@ def demo(
     from a2do_slam.config import Config
     from a2do_slam.datasets import open_sequence
     from a2do_slam.plots import plot_run
+    from a2do_slam.simulation.provenance import render_mismatch
     from a2do_slam.simulation.scenarios import SCENARIOS
     from a2do_slam.simulation.writer import simulate as run_simulation
 
     drive = data_dir / f"demo-{frames}"
-    if not (drive / "scenario.json").is_file():
+    reason = render_mismatch(drive, frames, seed=0, camera_scale=1.0, camera=True)
+    if reason is None:
+        typer.echo(f"simulated drive: {drive} (cached)")
+    else:
+        if (drive / "scenario.json").is_file():
+            typer.echo(f"{drive}: {reason}; rendering it again")
         with tqdm(total=frames, desc="simulate demo drive", unit="frame") as bar:
             run_simulation(SCENARIOS["demo"], frames, 0, drive, progress=bar.update)
-    else:
-        typer.echo(f"simulated drive: {drive} (cached)")
     try:
         resolved = Config()
         summary = _run_with_progress(drive, resolved, out, open_sequence(drive, resolved.dataset))

@@ -272,21 +272,27 @@ KITTI_TEST_SEQUENCES = ("05", "07", "10")
 SIMULATED_SUITES = {"carla-loc-like": "heldout", "robustness": "robustness"}
 
 
-def suite_datasets(suite: str, frames: int, data_root: Path, seed: int = 900, progress: Callable[[str], None] | None = None, camera_scale: float = 1.0) -> list[Path]:
+def suite_datasets(
+    suite: str, frames: int, data_root: Path, seed: int = 900, progress: Callable[[str], None] | None = None, camera_scale: float | None = None,
+) -> list[Path]:
     """The datasets of a suite: `carla-loc-like` renders (or reuses) the held-out town in all six
     conditions under data_root, `robustness` the held-out town under one degradation at a time at
-    three severities; `kitti` takes sequences 05, 07, 10 of a KITTI odometry root."""
+    three severities; `kitti` takes sequences 05, 07, 10 of a KITTI odometry root. A drive is
+    reused where this simulator rendered it with these frames and seed (and camera_scale, where
+    given; a new render takes 1.0 if not)."""
     if suite in SIMULATED_SUITES:
+        from a2do_slam.simulation.provenance import render_mismatch
         from a2do_slam.simulation.scenarios import SCENARIOS, SUITES
         from a2do_slam.simulation.writer import simulate
 
         out = []
         for k, name in enumerate(SUITES[SIMULATED_SUITES[suite]]):
             path = Path(data_root) / name
-            if not (path / "scenario.json").is_file() or json.loads((path / "scenario.json").read_text())["frames"] != frames:
+            reason = render_mismatch(path, frames, seed + k, camera_scale)
+            if reason is not None:
                 if progress:
-                    progress(f"simulate {name}")
-                simulate(SCENARIOS[name], frames, seed + k, path, camera_scale=camera_scale)
+                    progress(f"simulate {name}" + ("" if reason.startswith("not rendered") else f" ({reason})"))
+                simulate(SCENARIOS[name], frames, seed + k, path, camera_scale=1.0 if camera_scale is None else camera_scale)
             out.append(path)
         return out
     if suite == "kitti":

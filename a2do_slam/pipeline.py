@@ -305,6 +305,8 @@ def _metrics(trajectories: dict[str, Trajectory], sequence: Sequence, config: Co
     traj_ref = Trajectory(gt_poses[system.frame_indices], np.array(system.stamps_ns), np.array(system.frame_indices))
     e = config.evaluation
     out = {"sequence": sequence.name, "mode": config.run.mode, "frames": len(traj_ref), "sources": {}}
+    if sequence.provenance is not None:
+        out["provenance"] = sequence.provenance
     for name, traj_est in trajectories.items():
         try:
             out["sources"][name] = evaluate(traj_ref, traj_est, e.align, e.rpe_delta_frames, e.rpe_delta_m)

@@ -156,6 +156,8 @@ class Sequence:
     stamps_ns: np.ndarray
     imu: ImuSamples | None
     ground_truth: Trajectory | None
+    # Where the data came from, where a reader knows (a simulated drive's scenario and render).
+    provenance: dict | None = None
 
     def __init__(
         self,

@@ -169,7 +169,7 @@ def main() -> None:
         peak = description["timeline"]["segments"][0] if description["timeline"]["segments"] else None
         t_s = seq.stamps_ns[1:frames] * 1e-9
         in_peak = (t_s >= peak["start_s"] + peak["ramp_s"]) & (t_s <= peak["end_s"]) if peak else np.zeros_like(t_s, bool)
-        row = {"frames": frames, "path_length_m": traj_ref.path_length_m, "methods": {}}
+        row = {"frames": frames, "path_length_m": traj_ref.path_length_m, "provenance": seq.provenance, "methods": {}}
         row["methods"]["constant_velocity"] = scores(traj_ref, compose(poses[0], [true_rel[0]] * (frames - 1)))
         row["methods"]["imu_only"] = scores(traj_ref, imu_dead_reckoning(seq, poses))
         row["methods"]["gyro_constant_velocity"] = scores(traj_ref, gyro_constant_velocity(seq, poses[0], true_rel[0], frames))

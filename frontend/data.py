@@ -26,10 +26,12 @@ log = logging.getLogger(__name__)
 
 
 def _cache_key(seq: Sequence, source: str, cfg: A2doConfig | None, prior_settings: dict | None = None) -> str:
+    # A simulated drive rendered again (another seed, another simulator) at the same path is new data.
+    render = {"render": {k: v for k, v in seq.provenance.items() if k != "current_simulator"}} if seq.provenance is not None else {}
     if prior_settings is not None:  # a prior depends on the sensor data and its solver's settings only
-        text = json.dumps({"source": source, "frames": len(seq), "prior": prior_settings, "v": 1}, sort_keys=True)
+        text = json.dumps({"source": source, "frames": len(seq), "prior": prior_settings, "v": 1, **render}, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:16]
-    text = json.dumps({"source": source, "frames": len(seq), "lidar_hw": cfg.lidar_hw, "rgb_hw": cfg.rgb_hw, "imu": cfg.imu_samples, "v": 1}, sort_keys=True)
+    text = json.dumps({"source": source, "frames": len(seq), "lidar_hw": cfg.lidar_hw, "rgb_hw": cfg.rgb_hw, "imu": cfg.imu_samples, "v": 1, **render}, sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 

@@ -21,6 +21,7 @@ from a2do_slam import geometry
 from a2do_slam.pipeline import run
 from a2do_slam.pointcloud_io import read_ply
 from a2do_slam.recording_reader import read_messages, summarize_recording
+from a2do_slam.simulation.provenance import simulator_digest
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
 from a2do_slam.trajectory_io import read_kitti_times, read_trajectory
@@ -68,6 +69,8 @@ def test_default_run_writes_every_output_consistently(default_run, drive):
 def test_metrics_equal_evaluate_on_the_written_files(default_run):
     metrics = json.loads((default_run / "metrics.json").read_text())
     assert set(metrics["sources"]) == {"fused", "learned", "icp"}
+    # The figures name the render they came from.
+    assert metrics["provenance"]["simulator_digest"] == simulator_digest() and metrics["provenance"]["seed"] == 4
     traj_ref = read_trajectory(default_run / "ground_truth.tum.txt", "tum")
     for source, stem in (("fused", "trajectory"), ("icp", "trajectory_icp")):
         expected = evaluate(traj_ref, read_trajectory(default_run / f"{stem}.tum.txt", "tum"))

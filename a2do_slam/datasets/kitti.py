@@ -113,9 +113,10 @@ class KittiSequence(Sequence):
         imu = self._read_imu(root, config, all_stamps_ns)
         if imu is not None and calibration.T_body_imu is None:
             raise DataError(root, "an IMU stream is present but no IMU extrinsic is known")
+        self.provenance = _render_provenance(root)
         self.point_times = config.point_times
         if self.point_times == "auto":
-            self.point_times = "azimuth" if (root / "scenario.json").is_file() else "none"
+            self.point_times = "azimuth" if self.provenance is not None else "none"
         super().__init__(root.name, calibration, all_stamps_ns[self.frame_ids], imu, ground_truth)
 
     @staticmethod
@@ -211,3 +212,18 @@ def _looks_like_kitti(path: Path) -> bool:
 @register_reader("kitti", _looks_like_kitti, "KITTI odometry folder with velodyne/ or image_2/")
 def open_kitti(path: Path, config: DatasetConfig) -> Sequence:
     return KittiSequence(path, config)
+
+
+def _render_provenance(root: Path) -> dict | None:
+    """A simulated drive's scenario, seed and render (None for recorded data), with a warning when
+    another simulator than this one rendered it."""
+    from a2do_slam.simulation.provenance import description_mismatch, read_description
+
+    description = read_description(root)
+    if description is None:
+        return None
+    reason = description_mismatch(description)
+    if reason is not None:
+        log.warning("%s: %s; figures from it may differ from a fresh render's (`a2do-slam simulate` renders it again)", root, reason)
+    keys = ("scenario", "seed", "frames", "camera_scale", "simulator_digest")
+    return {**{k: description.get(k) for k in keys}, "current_simulator": reason is None}

@@ -2,7 +2,8 @@
 
 Writes velodyne/NNNNNN.bin, image_2/NNNNNN.png, calib.txt (P0..P3, Tr, T_velo_imu), times.txt,
 poses.txt (ground truth in cam0, KITTI convention), imu.csv and scenario.json. The same scenario,
-frame count and seed give the same bytes.
+frame count and seed give the same bytes from the same simulator (scenario.json names it:
+simulation.provenance).
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from a2do_slam.datasets.imu_csv import write_imu_csv
 from a2do_slam.simulation.camera_sim import CameraSimulator
 from a2do_slam.simulation.drive import Drive, SpeedProfile, default_T_body_imu
 from a2do_slam.simulation.lidar_sim import LidarSimulator, make_cast
+from a2do_slam.simulation.provenance import simulator_digest
 from a2do_slam.simulation.raycast import Scene
 from a2do_slam.simulation.scenarios import MAX_SPEED_M_S, Scenario
 from a2do_slam.simulation.town import MATERIAL_IDS, Town, generate_town, route_waypoints
@@ -215,10 +217,12 @@ def simulate(
         "imu_rate_hz": IMU_RATE_HZ,
         "lidar_columns": lidar_columns,
         "camera_size": [world.camera.intrinsics.width, world.camera.intrinsics.height] if camera else None,
+        "camera_scale": camera_scale,
         "path_length_m": world.drive.poses(world.stamps_ns).path_length_m,
         "timeline": world.scenario.timeline(world.duration_s).as_dict(),
         "conditions_per_frame": timeline,
         "version": __version__,
+        "simulator_digest": simulator_digest(),
     }
     (tmp / "scenario.json").write_text(json.dumps(description, indent=1, sort_keys=True) + "\n")
     if out_dir.exists():
