@@ -48,6 +48,7 @@ def summarize_sequence(seq: Sequence) -> dict:
         "ground_truth": None
         if gt is None
         else {"poses": len(gt), "path_length_m": gt.path_length_m},
+        "provenance": seq.provenance,
     }
 
 
@@ -68,4 +69,11 @@ def format_summary(summary: dict) -> str:
         lines.append(f"  ground truth: {g['poses']} poses, {g['path_length_m']:.1f} m")
     else:
         lines.append("  ground truth: none")
+    if s.get("provenance"):
+        r = s["provenance"]
+        if r["simulator_digest"] is None:
+            by = "an earlier simulator (no digest)"
+        else:
+            by = f"{'this' if r['current_simulator'] else 'another'} simulator (digest {r['simulator_digest']})"
+        lines.append(f"  simulated: {r['scenario']}, seed {r['seed']}, rendered by {by}")
     return "\n".join(lines)

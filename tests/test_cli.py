@@ -41,6 +41,7 @@ def test_info_json(tmp_path):
     assert result.returncode == 0, result.stderr
     s = json.loads(result.stdout)
     assert s["frames"] == 10 and s["image_size"] == [1226, 370]
+    assert s["provenance"] is None  # recorded data, not a render
 
 
 def test_help_lists_commands():

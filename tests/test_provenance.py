@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 from a2do_slam.cli import app
 from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
+from a2do_slam.info import format_summary, summarize_sequence
 from a2do_slam.simulation.provenance import PACKAGE_ROOT, render_mismatch, render_source_files, simulator_digest
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
@@ -47,6 +48,7 @@ def test_scenario_names_its_simulator(drive):
     assert render_mismatch(drive.parent / "nothing") == "not rendered (no scenario.json)"
     seq = open_sequence(drive, DatasetConfig())
     assert seq.provenance["current_simulator"] is True and seq.provenance["seed"] == 11
+    assert f"seed 11, rendered by this simulator (digest {simulator_digest()})" in format_summary(summarize_sequence(seq))
 
 
 def _stale_copy(drive, to, digest):
@@ -66,9 +68,11 @@ def test_a_drive_from_another_simulator_is_told_apart(drive, tmp_path, caplog):
     with caplog.at_level(logging.WARNING):
         seq = open_sequence(stale, DatasetConfig())
     assert seq.provenance["current_simulator"] is False
+    assert "rendered by another simulator (digest 0123456789abcdef)" in format_summary(summarize_sequence(seq))
     assert any(str(stale) in r.getMessage() and "another simulator" in r.getMessage() for r in caplog.records)
     older = _stale_copy(drive, tmp_path / "older", None)
     assert "earlier simulator" in render_mismatch(older)
+    assert "rendered by an earlier simulator (no digest)" in format_summary(summarize_sequence(open_sequence(older, DatasetConfig())))
 
 
 def test_suite_renders_a_stale_drive_again(tmp_path):
