@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 from a2do_slam.cli import app
 from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
+from a2do_slam.errors import DataError
 from a2do_slam.info import format_summary, summarize_sequence
 from a2do_slam.simulation.provenance import PACKAGE_ROOT, render_mismatch, render_source_files, simulator_digest
 from a2do_slam.simulation.scenarios import SCENARIOS
@@ -93,3 +94,10 @@ def test_suite_renders_a_stale_drive_again(tmp_path):
     assert render_mismatch(stale, frames=2, seed=6) is None  # rendered again, by this simulator
     other_seed = CliRunner().invoke(app, args[:6] + ["6"] + args[7:])
     assert other_seed.output.count("rendering it again") == 3
+
+
+def test_a_broken_scenario_file_is_named(drive, tmp_path):
+    broken = _stale_copy(drive, tmp_path / "broken", None)
+    (broken / "scenario.json").write_text('{"scenario": ')
+    with pytest.raises(DataError, match=r"scenario\.json: not a scenario description"):
+        open_sequence(broken, DatasetConfig())

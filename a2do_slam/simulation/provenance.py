@@ -14,6 +14,8 @@ import hashlib
 import json
 from pathlib import Path
 
+from a2do_slam.errors import DataError
+
 PACKAGE_ROOT = Path(__file__).resolve().parents[1]
 # What a render's bytes depend on, relative to the package (a test checks that every a2do_slam
 # module the writer imports is covered).
@@ -43,7 +45,13 @@ def read_description(drive: Path) -> dict | None:
     path = Path(drive) / "scenario.json"
     if not path.is_file():
         return None
-    return json.loads(path.read_text())
+    try:
+        description = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise DataError(path, f"not a scenario description ({err})") from None
+    if not isinstance(description, dict):
+        raise DataError(path, "not a scenario description (a JSON object expected)")
+    return description
 
 
 def render_mismatch(
