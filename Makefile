@@ -64,13 +64,14 @@ variants: $(STAMP)
 
 # The fused LVIO: the shipped LVIO's weights given the camera's road prior (with the corner floor)
 # as well, its sigma fitted on the training drives; the LiDAR's sigma refitted on those and 24
-# degraded ones (dense fog, a blocked cover; rendered when missing) from the scan's extent too;
+# degraded ones (dense fog, a blocked cover; rendered unless this simulator rendered them already)
+# from the scan's extent too;
 # then the two translations weighed by their sigmas (fuse_priors) and the covariance scale
 # refitted. Stored in float16.
 FUSED = frontend/models/a2do_compact_lvio_fused.pt
 fused: $(STAMP)
-	test -d data/sim/training-dense-fog || $(VENV)/bin/a2do-slam simulate --suite training-dense-fog --frames 150 --seed 2000 --camera-scale 0.5 --out data/sim/training-dense-fog
-	test -d data/sim/training-blockage || $(VENV)/bin/a2do-slam simulate --suite training-blockage --frames 150 --seed 3000 --camera-scale 0.5 --out data/sim/training-blockage
+	$(VENV)/bin/a2do-slam simulate --suite training-dense-fog --frames 150 --seed 2000 --camera-scale 0.5 --out data/sim/training-dense-fog
+	$(VENV)/bin/a2do-slam simulate --suite training-blockage --frames 150 --seed 3000 --camera-scale 0.5 --out data/sim/training-blockage
 	$(VENV)/bin/a2do-slam export $(INIT) $(FUSED) --half --set visual_prior=true --set visual_prior_min_corner_eigenvalue=0.0003
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior.yaml --fit-prior-sigma --prior visual
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior_degraded.yaml --fit-prior-sigma --prior lidar --sigma-features extent
