@@ -115,18 +115,19 @@ class KissIcpConfig(Section):
     # Only correspondences on a plane constrain a point-to-plane fit: the normal of a blob of
     # points (fog's backscatter, foliage) points anywhere and seems to constrain every direction.
     # The most a map neighbourhood's surface variation may be (0 = every correspondence, the
-    # default; 0.01 in configs/kiss_icp_dense_fog.yaml: much better in dense fog, worse in four
-    # of the held-out town's six drives, see the README).
+    # default; 0.01 in configs/kiss_icp_dense_fog.yaml, without the reach factors below: better
+    # than them in the two lighter dense fogs, worse in four of the held-out town's six drives,
+    # see the README).
     covariance_max_surface_variation: Annotated[float, Field(ge=0.0, le=1.0 / 3.0)] = 0.0
     # Below a full scan's reach (the 1st percentile of the clear simulated training scans'), the
-    # sigma of each DoF (rotation first) can grow as (full_reach_m / reach_m) ** reach_exponent,
-    # reach_m the reach_quantile quantile of the scan's ranges. Off (zeros): the exponents fitted
-    # by `python -m bench.kiss_icp_sigma` on the covariance from every correspondence helped in
-    # dense fog less than the planar covariance does and cost in the held-out town's dynamic
-    # foggy drive (see the README).
+    # sigma of each DoF (rotation first) grows as (full_reach_m / reach_m) ** reach_exponent,
+    # reach_m the reach_quantile quantile of the scan's ranges: fog that empties the scan beyond
+    # a few metres leaves KISS-ICP sliding while its fit looks as good as ever. The exponents are
+    # the ones `python -m bench.kiss_icp_sigma --fit` gave on the 60 simulated training drives
+    # with the covariance from every correspondence (zeros turn the factors off; see the README).
     reach_quantile: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.9
     full_reach_m: Annotated[float, Field(gt=0.0)] = 17.0
-    reach_exponent: SixFloats = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    reach_exponent: SixFloats = (0.311, 0.328, 0.497, 4.107, 0.832, 0.627)
 
 
 class TrainingConfig(Section):

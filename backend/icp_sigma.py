@@ -4,8 +4,9 @@ fit of the factors on its sigma where the scan reaches less far than a clear one
 
 In fog that returns little beyond a few metres KISS-ICP slides along the street while the
 covariance from every correspondence stays narrow (fog's backscatter seems to hold the forward
-motion; `covariance_max_surface_variation` is the direct remedy, these factors the earlier one,
-fitted on the sigma the config gives). Per DoF, log |error| = log(point-to-plane sigma) + a + b * max(0, log(full_reach /
+motion). These factors, fitted on the sigma from every correspondence, are the default's answer;
+`covariance_max_surface_variation` (planar correspondences only) is the direct one, better in
+dense fog and worse in most of the held-out town's drives (see the README). Per DoF, log |error| = log(point-to-plane sigma) + a + b * max(0, log(full_reach /
 reach)) is fitted by quantile regression (a2do_slam.sigma_fit; 68.27 % of the errors inside);
 b is the DoF's `reach_exponent`. The hinge leaves scans that reach as far as a clear one alone,
 whatever the street's width. The level a is reported, not used: in clear weather KISS-ICP's

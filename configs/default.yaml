@@ -129,4 +129,4 @@ kiss_icp:
   covariance_max_surface_variation: 0.0
   reach_quantile: 0.9
   full_reach_m: 17.0
-  reach_exponent: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+  reach_exponent: [0.311, 0.328, 0.497, 4.107, 0.832, 0.627]

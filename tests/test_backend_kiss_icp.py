@@ -99,7 +99,7 @@ def test_real_clear_scans_reach_as_far_as_a_full_one(seq07):
     from tests.conftest import FITTED_REACH_EXPONENT
 
     config = KissIcpConfig(full_reach_m=17.0, reach_exponent=FITTED_REACH_EXPONENT)
-    with_factors, without = KissIcpOdometry(config), KissIcpOdometry(KissIcpConfig())
+    with_factors, without = KissIcpOdometry(config), KissIcpOdometry(KissIcpConfig(reach_exponent=(0.0,) * 6))
     for frame in list(seq07.frames)[:4]:
         motion, plain = with_factors.step(frame), without.step(frame)
         if motion is None:

@@ -78,8 +78,8 @@ def test_the_fit_needs_enough_steps():
         fit_icp_sigma([_synthetic_steps(1.0, 0.0, 20.0, n=15)], 20.0)
 
 
-EVERY = KissIcpConfig(covariance_max_surface_variation=0.0)
-PLANES = KissIcpConfig(covariance_max_surface_variation=0.01)
+EVERY = KissIcpConfig(covariance_max_surface_variation=0.0, **OFF)
+PLANES = KissIcpConfig(covariance_max_surface_variation=0.01, **OFF)
 
 
 @pytest.fixture(scope="module")
@@ -102,8 +102,8 @@ def dense_fog_config() -> KissIcpConfig:
     return load_config(Path(__file__).resolve().parents[1] / "configs" / "kiss_icp_dense_fog.yaml").kiss_icp
 
 
-def test_the_reach_factors_are_off_by_default_and_the_dense_fog_config_takes_the_planes():
-    assert sigma_factors(5.0, KissIcpConfig()).tolist() == [1.0] * 6
+def test_the_default_takes_the_fitted_reach_factors_and_the_dense_fog_config_the_planes_alone():
+    assert KissIcpConfig().reach_exponent == FITTED_REACH_EXPONENT and KissIcpConfig().full_reach_m == 17.0
     assert KissIcpConfig().covariance_max_surface_variation == 0.0
     assert dense_fog_config().covariance_max_surface_variation == PLANES.covariance_max_surface_variation
     assert sigma_factors(5.0, dense_fog_config()).tolist() == [1.0] * 6
@@ -117,10 +117,10 @@ def test_in_dense_fog_the_reach_falls_and_the_fitted_factors_cover_the_slide(cle
     assert np.median(fog.reach_m) < 0.6 * np.median(clear.reach_m)
     # A clear scan of this town is a full one: its sigma is left alone.
     assert np.all(clear.reach_m > config.full_reach_m)
-    assert coverage(clear, config).tolist() == coverage(clear, KissIcpConfig()).tolist()
+    assert coverage(clear, config).tolist() == coverage(clear, KissIcpConfig(**OFF)).tolist()
     # In the fog the fit looks as good as ever and the estimate slides: few forward errors inside
     # the point-to-plane sigma from every correspondence, many more inside the widened one.
-    assert coverage(fog, KissIcpConfig())[3] < 0.2
+    assert coverage(fog, KissIcpConfig(**OFF))[3] < 0.2
     assert coverage(fog, config)[3] > 0.4
 
 
@@ -130,7 +130,7 @@ def test_in_dense_fog_the_planes_alone_leave_the_forward_motion_open(clear_and_d
     fog, fog_planes = clear_and_dense_fog["Town05_static_dense_fog_s2"], clear_and_dense_fog["Town05_static_dense_fog_s2", "planes"]
     np.testing.assert_allclose(fog.errors, fog_planes.errors, atol=1e-9)  # the same registration (threads: last bits)
     assert np.median(fog_planes.sigmas[:, 3]) > 10 * np.median(fog.sigmas[:, 3])
-    assert coverage(fog_planes, KissIcpConfig())[3] > 0.9
+    assert coverage(fog_planes, KissIcpConfig(**OFF))[3] > 0.9
     # A clear street's planes hold it: its forward sigma stays within a few times the old one.
     clear, clear_planes = clear_and_dense_fog["Town05_static_clear_noon"], clear_and_dense_fog["Town05_static_clear_noon", "planes"]
     assert np.median(clear_planes.sigmas[:, 3]) < 5 * np.median(clear.sigmas[:, 3])
