@@ -153,10 +153,11 @@ def _coverage(run_dir: Path, source: str) -> dict | None:
 
 
 def _conditions(dataset: Path) -> dict | None:
-    path = dataset / "scenario.json"
-    if not path.is_file():
+    from a2do_slam.simulation.provenance import read_description
+
+    d = read_description(dataset)
+    if d is None:
         return None
-    d = json.loads(path.read_text())
     return {"scenario": d["scenario"], "weather": d["weather"], "dynamic": d["dynamic"], "per_frame": d["conditions_per_frame"]}
 
 

@@ -12,6 +12,7 @@ import numpy as np
 from a2do_slam import geometry
 from a2do_slam.metrics import align_trajectory
 from a2do_slam.plots import pyplot, save_figure
+from a2do_slam.simulation.provenance import read_description
 from a2do_slam.trajectory_io import read_trajectory
 
 COLORS = {"a2do-lvio": "tab:blue", "a2do-vio": "tab:orange", "a2do-lio": "tab:green", "kiss-icp": "tab:olive", "imu": "tab:gray", "fused": "tab:red"}
@@ -83,9 +84,9 @@ def plot_decisions(out_dir: Path, dataset: Path, methods: list[str]) -> Path | N
     plt = pyplot()
     t = np.array([r["stamp_ns"] for r in rows]) * 1e-9
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True, gridspec_kw={"height_ratios": [1.2, 2, 1.2]})
-    cond_path = Path(dataset) / "scenario.json"
-    if cond_path.is_file():
-        per_frame = json.loads(cond_path.read_text())["conditions_per_frame"][: len(rows)]
+    description = read_description(Path(dataset))
+    if description is not None:
+        per_frame = description["conditions_per_frame"][: len(rows)]
         for key, color, scale, label in (("fog_beta_per_m", "tab:gray", 20.0, "fog beta x20 (1/m)"), ("rain", "tab:blue", 1.0, "rain"), ("night", "black", 1.0, "night"), ("glare", "gold", 1.0, "glare"), ("lens_occlusion", "tab:brown", 1.0, "lens occlusion")):
             v = np.array([c.get(key, 0.0) for c in per_frame]) * scale
             if np.any(v > 0):

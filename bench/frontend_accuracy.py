@@ -35,6 +35,7 @@ from a2do_slam import geometry
 from a2do_slam.config import SmootherConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.metrics import evaluate
+from a2do_slam.simulation.provenance import read_description
 from a2do_slam.simulation.scenarios import SUITES
 from a2do_slam.trajectory import Trajectory
 from backend.imu import ImuIntegrator, preintegration_params
@@ -165,7 +166,7 @@ def main() -> None:
         poses = seq.ground_truth.interpolate(seq.stamps_ns[:frames]).poses_T_world_body
         traj_ref = Trajectory(poses, seq.stamps_ns[:frames])
         true_rel = geometry.relative(poses[:-1], poses[1:])
-        description = json.loads((Path(args.data) / name / "scenario.json").read_text())
+        description = read_description(Path(args.data) / name)
         peak = description["timeline"]["segments"][0] if description["timeline"]["segments"] else None
         t_s = seq.stamps_ns[1:frames] * 1e-9
         in_peak = (t_s >= peak["start_s"] + peak["ramp_s"]) & (t_s <= peak["end_s"]) if peak else np.zeros_like(t_s, bool)
