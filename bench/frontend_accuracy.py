@@ -207,11 +207,13 @@ def main() -> None:
     conds = list(results["conditions"].values())
     if "lvio" in models:
         t = lambda r, m: r["methods"][m]["t_rel_pct"]  # noqa: E731
-        checks = {}
+        # Counted over the drives long enough for t_rel (at least 100 m).
+        rated = lambda *ms: [r for r in conds if all(t(r, m) is not None for m in ms)]  # noqa: E731
+        checks = {"conditions_with_t_rel": len(rated("lvio"))}
         if "vio" in models and "lio" in models:
-            checks["lvio_no_worse_than_best_of_vio_lio"] = sum(t(r, "lvio") <= min(t(r, "vio"), t(r, "lio")) for r in conds)
+            checks["lvio_no_worse_than_best_of_vio_lio"] = sum(t(r, "lvio") <= min(t(r, "vio"), t(r, "lio")) for r in rated("lvio", "vio", "lio"))
         for base in ("constant_velocity", "imu_only"):
-            checks[f"lvio_at_least_twice_as_accurate_as_{base}"] = sum(2 * t(r, "lvio") <= t(r, base) for r in conds)
+            checks[f"lvio_at_least_twice_as_accurate_as_{base}"] = sum(2 * t(r, "lvio") <= t(r, base) for r in rated("lvio", base))
         # The confidence goal: 60-76 % of the errors inside 1 sigma and 85-99 % inside 2 sigma.
         cover = [r["methods"]["lvio"] for r in conds]
         checks["lvio_coverage_inside_both_bands"] = sum(
