@@ -22,6 +22,7 @@ import numpy as np
 from a2do_slam.config import load_config
 from a2do_slam.datasets import open_sequence
 from a2do_slam.pipeline import run
+from a2do_slam.simulation.provenance import render_mismatch
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
 
@@ -58,8 +59,7 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=Path("data/bench/loop_drive"))
     parser.add_argument("--mode", default="icp", help="run.mode of both runs")
     args = parser.parse_args()
-    scenario_file = args.data / "scenario.json"
-    if not scenario_file.is_file() or json.loads(scenario_file.read_text())["frames"] != args.frames:
+    if render_mismatch(args.data, args.frames, args.seed, camera=False) is not None:
         simulate(SCENARIOS["Town01_long_drive"], args.frames, args.seed, args.data, camera=False)
     sequence = open_sequence(args.data)
     gt = sequence.ground_truth.interpolate(sequence.stamps_ns).poses_T_world_body

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from a2do_slam.config import load_config
 from a2do_slam.pipeline import run
+from a2do_slam.simulation.provenance import render_mismatch
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
 
@@ -28,7 +29,7 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
     drive = Path("data/bench") / f"{args.scenario}-{args.frames}"
-    if not (drive / "scenario.json").is_file():
+    if render_mismatch(drive, args.frames, seed=0, camera_scale=1.0, camera=True) is not None:
         simulate(SCENARIOS[args.scenario], args.frames, 0, drive)
     results = {"frames": args.frames, "scenario": args.scenario}
     common = [f"run.device={args.device}"] + ([f"run.checkpoint={args.checkpoint}"] if args.checkpoint else [])
