@@ -68,11 +68,18 @@ class SmootherConfig(Section):
     extra_iterations: int = 0
     gravity_m_s2: float = 9.81
     prior_rot_sigma_rad: float = 1.0e-3
+    # Roll and pitch of the first keyframe when they come from gravity (no initial pose given):
+    # the first samples' specific force holds the accelerometer's noise (0.6 degrees in one
+    # sample of the simulated IMU) and any acceleration of the car, so the drive refines them.
+    prior_tilt_sigma_rad: float = 0.02
     prior_trans_sigma_m: float = 1.0e-3
     prior_velocity_sigma_m_s: float = 5.0
     prior_bias_gyro_sigma_rad_s: float = 1.0e-2
     prior_bias_accel_sigma_m_s2: float = 1.0e-1
     imu_integration_sigma: float = 1.0e-4
+    # The trailing window over which the gyro is averaged to take the lever arm's alpha x r out of
+    # the accelerometer (backend.imu.ImuIntegrator; 0 leaves it in).
+    imu_angular_accel_window_s: Annotated[float, Field(ge=0.0)] = 0.1
     robust_kernel: Literal["none", "huber", "cauchy"] = "huber"
     robust_k: float = 2.0
     gap_rot_sigma_rad: float = 0.5

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+from collections import deque
 
 import gtsam
 import numpy as np
@@ -45,14 +46,31 @@ def gravity_aligned_rotation(mean_specific_force_imu: np.ndarray) -> np.ndarray:
 
 class ImuIntegrator:
     """Integrates samples into the current preintegrated measurement (midpoint rule between
-    samples, the last sample held up to a keyframe stamp that falls between samples). Samples that are not finite or not after the last one are skipped with a warning."""
+    samples, the last sample held up to a keyframe stamp that falls between samples). Samples that are not finite or not after the last one are skipped with a warning.
 
-    def __init__(self, params: gtsam.PreintegrationCombinedParams, bias: gtsam.imuBias.ConstantBias):
+    An IMU away from the body origin (the params' body_P_sensor) feels the body's angular
+    acceleration alpha as alpha x r besides the centripetal w x (w x r). GTSAM takes the
+    centripetal part out and not the tangential one: on a simulated drive with the KITTI-like
+    lever arm (0.87 m across) that left velocity errors of 3 cm/s over 1 s of noiseless samples,
+    which the smoother explained by tilting the car. The integrator takes it out: alpha between
+    two samples is the change of the gyro's mean over the trailing `angular_accel_window_s`
+    (body frame), so that over any stretch alpha integrates to the change of that mean and the
+    gyro's white noise does not pile up (0 leaves the term in)."""
+
+    def __init__(self, params: gtsam.PreintegrationCombinedParams, bias: gtsam.imuBias.ConstantBias, angular_accel_window_s: float = 0.1):
         self.pim = gtsam.PreintegratedCombinedMeasurements(params, bias)
         self.last_stamp_ns: int | None = None
         self.last_gyro = None
         self.last_accel = None
         self.skipped = 0
+        body_P_sensor = params.getBodyPSensor()
+        T_body_imu = np.eye(4) if body_P_sensor is None else body_P_sensor.matrix()
+        self._R_body_imu = T_body_imu[:3, :3]
+        self._r_body_m = T_body_imu[:3, 3]
+        self._window_ns = int(round(angular_accel_window_s * 1e9))
+        self._tangential = self._window_ns > 0 and bool(np.any(self._r_body_m != 0.0))
+        self._recent: deque[tuple[int, np.ndarray]] = deque()  # (stamp_ns, gyro in the body frame)
+        self._mean_gyro_body = None
 
     def add(self, imu: ImuSamples) -> int:
         """Integrate the samples; returns how many were skipped."""
@@ -65,16 +83,33 @@ class ImuIntegrator:
             if self.last_stamp_ns is not None and stamp <= self.last_stamp_ns:
                 skipped += 1
                 continue
+            tangential_imu = self._tangential_accel_imu(stamp, gyro)
             if self.last_stamp_ns is not None and self.last_gyro is not None:
                 # Midpoint rule between consecutive samples (second order in dt).
                 self.pim.integrateMeasurement(
-                    0.5 * (self.last_accel + accel), 0.5 * (self.last_gyro + gyro), (stamp - self.last_stamp_ns) * 1e-9
+                    0.5 * (self.last_accel + accel) - tangential_imu, 0.5 * (self.last_gyro + gyro), (stamp - self.last_stamp_ns) * 1e-9
                 )
             self.last_stamp_ns, self.last_gyro, self.last_accel = stamp, gyro, accel
         if skipped:
             log.warning("IMU: skipped %d samples (non-finite, or stamp not after the previous one)", skipped)
             self.skipped += skipped
         return skipped
+
+    def _tangential_accel_imu(self, stamp_ns: int, gyro: np.ndarray) -> np.ndarray:
+        """alpha x r in the IMU frame between the last sample and this one (zeros before a
+        previous sample or without a lever arm)."""
+        if not self._tangential:
+            return np.zeros(3)
+        # Trailing mean of the body-frame gyro over the window, this sample included.
+        self._recent.append((stamp_ns, self._R_body_imu @ np.asarray(gyro, np.float64)))
+        while self._recent[0][0] <= stamp_ns - self._window_ns:
+            self._recent.popleft()
+        mean_gyro_body = np.mean([w for _, w in self._recent], axis=0)
+        previous, self._mean_gyro_body = self._mean_gyro_body, mean_gyro_body
+        if previous is None or self.last_stamp_ns is None:
+            return np.zeros(3)
+        alpha_body = (mean_gyro_body - previous) / ((stamp_ns - self.last_stamp_ns) * 1e-9)
+        return self._R_body_imu.T @ np.cross(alpha_body, self._r_body_m)
 
     def close_interval(self, stamp_ns: int) -> float:
         """Integrate the held sample up to the keyframe stamp; returns the interval's length (s)."""

@@ -75,7 +75,7 @@ class Smoother:
         self.calibration = calibration
         self.use_imu = self.config.use_imu and calibration.T_body_imu is not None
         self._params = preintegration_params(calibration.imu_noise, calibration.T_body_imu, self.config) if self.use_imu else None
-        self._integrator = ImuIntegrator(self._params, gtsam.imuBias.ConstantBias()) if self.use_imu else None
+        self._integrator = ImuIntegrator(self._params, gtsam.imuBias.ConstantBias(), self.config.imu_angular_accel_window_s) if self.use_imu else None
         self._pre_init_accel: list[np.ndarray] = []
         self.isam = self._new_isam()
         self.stamps_ns: list[int] = []
@@ -312,18 +312,23 @@ class Smoother:
         return noise.regularize_covariance(covariance, self.config.min_rot_sigma_rad, self.config.min_trans_sigma_m)
 
     def _initialize(self, stamp_ns: int, T_world_body: np.ndarray | None = None) -> None:
+        c = self.config
+        rot_sigma_rad = np.full(3, c.prior_rot_sigma_rad)
         if T_world_body is None:
             T_world_body = np.eye(4)
             if self.use_imu and self._pre_init_accel:
                 R_world_imu = gravity_aligned_rotation(np.mean(self._pre_init_accel, axis=0))
                 T_world_body = geometry.make_pose(R_world_imu @ self.calibration.T_body_imu[:3, :3].T, np.zeros(3))
+                # Roll and pitch (about the body's x and y) as well as gravity gave them.
+                rot_sigma_rad[:2] = c.prior_tilt_sigma_rad
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        self._add_priors(graph, values, 0, T_world_body, np.zeros(3), gtsam.imuBias.ConstantBias(), self.config.prior_velocity_sigma_m_s)
+        self._add_priors(graph, values, 0, T_world_body, np.zeros(3), gtsam.imuBias.ConstantBias(), c.prior_velocity_sigma_m_s, rot_sigma_rad)
         self.isam.update(graph, values)
 
-    def _add_priors(self, graph, values, k: int, T_world_body, velocity, bias, velocity_sigma: float) -> None:
+    def _add_priors(self, graph, values, k: int, T_world_body, velocity, bias, velocity_sigma: float, rot_sigma_rad=None) -> None:
         c = self.config
-        graph.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(T_world_body), noise.pose_noise(c.prior_rot_sigma_rad, c.prior_trans_sigma_m)))
+        rot_sigma_rad = c.prior_rot_sigma_rad if rot_sigma_rad is None else rot_sigma_rad
+        graph.add(gtsam.PriorFactorPose3(X(k), gtsam.Pose3(T_world_body), noise.pose_noise(rot_sigma_rad, c.prior_trans_sigma_m)))
         values.insert(X(k), gtsam.Pose3(T_world_body))
         if self.use_imu:
             graph.add(gtsam.PriorFactorVector(V(k), velocity, gtsam.noiseModel.Isotropic.Sigma(3, velocity_sigma)))

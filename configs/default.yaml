@@ -98,11 +98,13 @@ smoother:
   extra_iterations: 0
   gravity_m_s2: 9.81
   prior_rot_sigma_rad: 0.001
+  prior_tilt_sigma_rad: 0.02
   prior_trans_sigma_m: 0.001
   prior_velocity_sigma_m_s: 5.0
   prior_bias_gyro_sigma_rad_s: 0.01
   prior_bias_accel_sigma_m_s2: 0.1
   imu_integration_sigma: 0.0001
+  imu_angular_accel_window_s: 0.1
   robust_kernel: huber
   robust_k: 2.0
   gap_rot_sigma_rad: 0.5

@@ -1,0 +1,60 @@
+"""IMU preintegration at a lever arm, against the simulator's exact kinematics."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from a2do_slam import geometry
+from a2do_slam.config import SmootherConfig
+from a2do_slam.types import ImuNoise
+from backend.imu import ImuIntegrator, preintegration_params
+from tests.sim_backend import make_case
+
+AT_THE_ORIGIN = geometry.make_pose(np.eye(3), np.zeros(3))
+
+
+@pytest.fixture(scope="module")
+def turning_case():
+    return make_case(40.0, seed=3, bias=False, initial_speed_m_s=8.0)
+
+
+def velocity_error_rms(case, T_body_imu: np.ndarray, noise: ImuNoise | None, window_s: float) -> float:
+    """RMS of the velocity the preintegration predicts over 1 s from the true state, against the
+    true velocity (m/s)."""
+    stamps_ns = np.round(np.arange(0.0, 40.0 + 1e-9, 1.0) * 1e9).astype(np.int64) + 5_000_000  # between samples
+    poses = case.drive.poses(stamps_ns).poses_T_world_body
+    velocities = case.drive.velocities_world(stamps_ns)
+    imu, _, _ = case.drive.imu(100.0, T_body_imu, noise, np.random.default_rng(5))
+    zero = gtsam.imuBias.ConstantBias()
+    integrator = ImuIntegrator(preintegration_params(ImuNoise(), T_body_imu, SmootherConfig()), zero, window_s)
+    integrator.add(imu.between(None, int(stamps_ns[0])))
+    errors = []
+    for k in range(1, len(stamps_ns)):
+        integrator.reset(zero)
+        integrator.add(imu.between(int(stamps_ns[k - 1]), int(stamps_ns[k])))
+        integrator.close_interval(int(stamps_ns[k]))
+        predicted = integrator.pim.predict(gtsam.NavState(gtsam.Pose3(poses[k - 1]), velocities[k - 1]), zero)
+        errors.append(predicted.velocity() - velocities[k])
+    return float(np.sqrt(np.mean(np.square(errors))))
+
+
+def test_lever_arm_angular_acceleration_is_taken_out(turning_case):
+    T_body_imu = turning_case.calibration.T_body_imu
+    assert np.linalg.norm(T_body_imu[:3, 3]) > 1.0
+    window_s = SmootherConfig().imu_angular_accel_window_s
+    # Noiseless samples: at the body origin the preintegration is exact up to integration error
+    # (the last sample held to a stamp between samples); at the lever arm, alpha x r left in
+    # costs about ten times that (measured 8.8 against 0.73 mm/s), taken out about nothing (0.78).
+    at_origin = velocity_error_rms(turning_case, AT_THE_ORIGIN, None, window_s)
+    left_in = velocity_error_rms(turning_case, T_body_imu, None, 0.0)
+    taken_out = velocity_error_rms(turning_case, T_body_imu, None, window_s)
+    assert at_origin < 1e-3
+    assert left_in > 5 * at_origin
+    assert taken_out < 1.5 * at_origin
+    # With the IMU's noise, alpha from the windowed gyro does not pile its noise up (measured
+    # 1.14 times the error at the origin; from consecutive samples alone, 1.7 times).
+    noisy_at_origin = velocity_error_rms(turning_case, AT_THE_ORIGIN, ImuNoise(), window_s)
+    assert velocity_error_rms(turning_case, T_body_imu, ImuNoise(), window_s) < 1.25 * noisy_at_origin
+    assert velocity_error_rms(turning_case, T_body_imu, ImuNoise(), 0.005) > 1.25 * noisy_at_origin
