@@ -70,8 +70,10 @@ class SmootherConfig(Section):
     prior_rot_sigma_rad: float = 1.0e-3
     # Roll and pitch of the first keyframe when they come from gravity (no initial pose given):
     # the first samples' specific force holds the accelerometer's noise (0.6 degrees in one
-    # sample of the simulated IMU) and any acceleration of the car, so the drive refines them.
-    prior_tilt_sigma_rad: float = 0.02
+    # sample of the simulated IMU) and any acceleration of the car. Wider lets the drive refine
+    # them: 0.02 was better on the validation drives and worse on the demo drive and in dense fog
+    # with the fused LVIO (see the README), so the default holds them as the yaw is held.
+    prior_tilt_sigma_rad: float = 1.0e-3
     prior_trans_sigma_m: float = 1.0e-3
     prior_velocity_sigma_m_s: float = 5.0
     prior_bias_gyro_sigma_rad_s: float = 1.0e-2

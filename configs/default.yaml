@@ -98,7 +98,7 @@ smoother:
   extra_iterations: 0
   gravity_m_s2: 9.81
   prior_rot_sigma_rad: 0.001
-  prior_tilt_sigma_rad: 0.02
+  prior_tilt_sigma_rad: 0.001
   prior_trans_sigma_m: 0.001
   prior_velocity_sigma_m_s: 5.0
   prior_bias_gyro_sigma_rad_s: 0.01

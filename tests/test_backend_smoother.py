@@ -246,8 +246,8 @@ def test_a_window_of_one_keyframe_is_refused(moving_case):
 
 def test_tilt_from_the_first_samples_is_refined_by_the_drive(moving_case):
     # No initial pose: roll and pitch come from the first accelerometer sample, taken while the
-    # car accelerates (about 3 degrees off here). Held to it (the prior's sigma of 1 mrad) the
-    # whole drive keeps that tilt; with the default sigma the IMU and the odometry correct it.
+    # car accelerates (about 3 degrees off here). Held to it (the default sigma, 1 mrad) the
+    # whole drive keeps that tilt; with a sigma of 0.02 rad the IMU and the odometry correct it.
     case = moving_case
     rng = np.random.default_rng(7)
     motions = {k: noisy_motion(case.true_motion(k), 2e-4, 0.004, rng, "learned") for k in range(1, len(case.gt))}
@@ -258,8 +258,8 @@ def test_tilt_from_the_first_samples_is_refined_by_the_drive(moving_case):
         up_world = smoother.trajectory().poses_T_world_body[:, :3, 2]  # the body's z axis; truth: world z
         return np.degrees(np.arccos(np.clip(up_world[:, 2], -1.0, 1.0)))
 
-    held = tilt_errors_deg(SmootherConfig(prior_tilt_sigma_rad=1e-3))
-    refined = tilt_errors_deg(SmootherConfig())
+    held = tilt_errors_deg(SmootherConfig())
+    refined = tilt_errors_deg(SmootherConfig(prior_tilt_sigma_rad=0.02))
     assert np.median(held) > 2.0
     assert np.median(refined) < 0.5
     assert refined.max() < 1.0
