@@ -70,6 +70,7 @@ class ImuIntegrator:
         self._window_ns = int(round(angular_accel_window_s * 1e9))
         self._tangential = self._window_ns > 0 and bool(np.any(self._r_body_m != 0.0))
         self._recent: deque[tuple[int, np.ndarray]] = deque()  # (stamp_ns, gyro in the body frame)
+        self._sum_gyro_body = np.zeros(3)
         self._mean_gyro_body = None
 
     def add(self, imu: ImuSamples) -> int:
@@ -101,15 +102,18 @@ class ImuIntegrator:
         if not self._tangential:
             return np.zeros(3)
         # Trailing mean of the body-frame gyro over the window, this sample included.
-        self._recent.append((stamp_ns, self._R_body_imu @ np.asarray(gyro, np.float64)))
+        gyro_body = self._R_body_imu @ np.asarray(gyro, np.float64)
+        self._recent.append((stamp_ns, gyro_body))
+        self._sum_gyro_body = self._sum_gyro_body + gyro_body
         while self._recent[0][0] <= stamp_ns - self._window_ns:
-            self._recent.popleft()
-        mean_gyro_body = np.mean([w for _, w in self._recent], axis=0)
+            self._sum_gyro_body = self._sum_gyro_body - self._recent.popleft()[1]
+        mean_gyro_body = self._sum_gyro_body / len(self._recent)
         previous, self._mean_gyro_body = self._mean_gyro_body, mean_gyro_body
         if previous is None or self.last_stamp_ns is None:
             return np.zeros(3)
-        alpha_body = (mean_gyro_body - previous) / ((stamp_ns - self.last_stamp_ns) * 1e-9)
-        return self._R_body_imu.T @ np.cross(alpha_body, self._r_body_m)
+        a = (mean_gyro_body - previous) / ((stamp_ns - self.last_stamp_ns) * 1e-9)  # alpha, body frame
+        r = self._r_body_m
+        return self._R_body_imu.T @ np.array([a[1] * r[2] - a[2] * r[1], a[2] * r[0] - a[0] * r[2], a[0] * r[1] - a[1] * r[0]])
 
     def close_interval(self, stamp_ns: int) -> float:
         """Integrate the held sample up to the keyframe stamp; returns the interval's length (s)."""
