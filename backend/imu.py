@@ -51,13 +51,14 @@ class ImuIntegrator:
     An IMU away from the body origin (the params' body_P_sensor) feels the body's angular
     acceleration alpha as alpha x r besides the centripetal w x (w x r). GTSAM takes the
     centripetal part out and not the tangential one: on a simulated drive with the KITTI-like
-    lever arm (0.87 m across) that left velocity errors of 3 cm/s over 1 s of noiseless samples,
-    which the smoother explained by tilting the car. The integrator takes it out: alpha between
-    two samples is the change of the gyro's mean over the trailing `angular_accel_window_s`
-    (body frame), so that over any stretch alpha integrates to the change of that mean and the
-    gyro's white noise does not pile up (0 leaves the term in)."""
+    lever arm (0.87 m across) that left the velocity predicted over 1 s from noiseless samples
+    8.8 mm/s RMS off, against 0.73 at the body origin (tests/test_backend_imu.py), which the
+    smoother explained by tilting the car. The integrator takes it out: alpha between two
+    samples is the change of the gyro's mean over the trailing `angular_accel_window_s` (body
+    frame; None: the smoother's default), so that over any stretch alpha integrates to the
+    change of that mean and the gyro's white noise does not pile up (0 leaves the term in)."""
 
-    def __init__(self, params: gtsam.PreintegrationCombinedParams, bias: gtsam.imuBias.ConstantBias, angular_accel_window_s: float = 0.1):
+    def __init__(self, params: gtsam.PreintegrationCombinedParams, bias: gtsam.imuBias.ConstantBias, angular_accel_window_s: float | None = None):
         self.pim = gtsam.PreintegratedCombinedMeasurements(params, bias)
         self.last_stamp_ns: int | None = None
         self.last_gyro = None
@@ -67,6 +68,8 @@ class ImuIntegrator:
         T_body_imu = np.eye(4) if body_P_sensor is None else body_P_sensor.matrix()
         self._R_body_imu = T_body_imu[:3, :3]
         self._r_body_m = T_body_imu[:3, 3]
+        if angular_accel_window_s is None:
+            angular_accel_window_s = SmootherConfig().imu_angular_accel_window_s
         self._window_ns = int(round(angular_accel_window_s * 1e9))
         self._tangential = self._window_ns > 0 and bool(np.any(self._r_body_m != 0.0))
         self._recent: deque[tuple[int, np.ndarray]] = deque()  # (stamp_ns, gyro in the body frame)
