@@ -238,6 +238,25 @@ def run(
         handler.close()
 
 
+def upper_correlations(covariance: np.ndarray) -> list[float]:
+    """The 15 correlation coefficients above the diagonal of a 6x6 covariance, row by row: with
+    the sigmas, what diagnostics.jsonl keeps of each motion's covariance."""
+    sigma = np.sqrt(np.clip(np.diag(covariance), 0.0, None))
+    scale = np.outer(sigma, sigma)
+    correlation = np.divide(covariance, scale, out=np.zeros((6, 6)), where=scale > 0)
+    return correlation[np.triu_indices(6, k=1)].tolist()
+
+
+def covariance_from(sigmas, correlations=None) -> np.ndarray:
+    """The 6x6 covariance of recorded sigmas and upper correlations (diagonal without them)."""
+    sigma = np.asarray(sigmas, dtype=np.float64)
+    correlation = np.eye(6)
+    if correlations is not None:
+        correlation[np.triu_indices(6, k=1)] = correlations
+        correlation = np.triu(correlation) + np.triu(correlation, k=1).T
+    return correlation * np.outer(sigma, sigma)
+
+
 def _frame_diagnostics(result) -> dict:
     """One line of diagnostics.jsonl: the frame, the keep decisions, the cross-check, times."""
     learned = result.motions.get("learned")
@@ -246,6 +265,7 @@ def _frame_diagnostics(result) -> dict:
         "sources": sorted(result.motions),
         "learned": learned.diagnostics if learned is not None else None,
         "sigmas": {name: np.sqrt(np.diag(m.covariance)).tolist() for name, m in result.motions.items()},
+        "correlations": {name: upper_correlations(m.covariance) for name, m in result.motions.items()},
         "crosscheck": result.crosscheck, "timing_s": result.timing_s, "events": result.events, "loops": result.loops,
     }
 

@@ -271,6 +271,28 @@ def test_run_plots_are_written(default_run):
     assert all(p.stat().st_size > 10_000 for p in paths)
 
 
+def test_backend_replay_gives_the_run_again(default_run, drive):
+    """bench.backend_replay rebuilds the run's motions from its trajectories, sigmas and
+    correlations and feeds them to a fresh smoother: with the run's settings its trajectory is
+    the run's. Without the correlations (runs recorded before them: diagonal covariances) it is
+    not: KISS-ICP's cross terms moved this short drive by 0.18 m."""
+    from a2do_slam.types import Motion
+    from bench.backend_replay import recorded_motions, replay
+
+    stamps_ns, motions = recorded_motions(default_run, ["learned", "icp"])
+    assert len(stamps_ns) == FRAMES and all(len(step) == 2 for step in motions[1:])
+    replayed = replay(open_sequence(drive), stamps_ns, motions, False, [])
+    fused = read_trajectory(default_run / "trajectory.tum.txt")
+    np.testing.assert_array_equal(replayed.stamps_ns, fused.stamps_ns)
+    np.testing.assert_allclose(replayed.positions_xyz, fused.positions_xyz, atol=1e-6)
+    diagonal = [[Motion(m.T_prev_curr, np.diag(np.diag(m.covariance)), m.source, m.stamp_ns) for m in step] for step in motions]
+    without_correlations = replay(open_sequence(drive), stamps_ns, diagonal, False, [])
+    assert np.linalg.norm(without_correlations.positions_xyz - fused.positions_xyz, axis=1).max() > 0.05
+    # Another setting gives another trajectory: the replay runs the settings it is given.
+    loose = replay(open_sequence(drive), stamps_ns, motions, False, ["smoother.use_imu=false"])
+    assert np.abs(loose.positions_xyz - replayed.positions_xyz).max() > 1e-4
+
+
 def test_euroc_runs_without_a_lidar(euroc_micro, untrained_checkpoint, tmp_path):
     """EuRoC has a camera and an IMU: the default mode runs without KISS-ICP (a warning)."""
     gt = f"dataset.gt_file={euroc_micro / 'evo_trajectories' / 'V101_gt.txt'}"
