@@ -263,3 +263,31 @@ def test_tilt_from_the_first_samples_is_refined_by_the_drive(moving_case):
     assert np.median(held) > 2.0
     assert np.median(refined) < 0.5
     assert refined.max() < 1.0
+
+
+def test_relinearised_rotations_reach_the_graphs_optimum():
+    # An odometry whose errors are white and whose covariance is exact (bench.backend_convergence):
+    # the IMU should make it better. With every rotation relinearised past 0.3 mrad (and the
+    # wildfire threshold at 1e-3) iSAM2 ends within a factor of 2 of the error Levenberg-Marquardt
+    # reaches on the same graph (1.0-1.6 on four 20 s drives; 1.6 on this one) and beats the
+    # odometry alone (APE 0.18 against 0.38 m here). The default thresholds (0.1 rad, wildfire
+    # 0.1) leave the estimate far from that optimum (1.7e4 times its error here, from stale
+    # velocities; APE 0.23 m); the README ("How near the optimum", Backend) says what the
+    # default runs owe to that and why the default stays.
+    from bench.backend_convergence import consistent_odometry, graph_and_estimate, optimum
+
+    case = make_case(20.0, seed=0, initial_speed_m_s=8.0)
+    motions = consistent_odometry(case, np.random.default_rng(100))
+    odometry_only = Smoother(case.calibration, SmootherConfig(use_imu=False), initial_T_world_body=case.gt.poses_T_world_body[0])
+    run_smoother(case, odometry_only, lambda k: [motions[k]])
+    odometry_ape_m = metrics.ape_translation(case.gt, odometry_only.trajectory()).rmse
+    errors = {}
+    for name, config in {"default": SmootherConfig(), "relinearised": SmootherConfig(relinearize_threshold_rot_rad=3e-4, wildfire_threshold=1e-3)}.items():
+        smoother = Smoother(case.calibration, config, initial_T_world_body=case.gt.poses_T_world_body[0])
+        run_smoother(case, smoother, lambda k: [motions[k]])
+        graph, estimate = graph_and_estimate(smoother)
+        errors[name] = (graph.error(estimate), optimum(graph, estimate, smoother.stamps_ns)[0])
+        if name == "relinearised":
+            assert metrics.ape_translation(case.gt, smoother.trajectory()).rmse < 0.8 * odometry_ape_m
+    assert errors["relinearised"][0] < 2.0 * errors["relinearised"][1]
+    assert errors["default"][0] > 100.0 * errors["default"][1]
