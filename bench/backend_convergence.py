@@ -25,11 +25,12 @@ import numpy as np
 import yaml
 from gtsam.symbol_shorthand import X
 
-from a2do_slam import geometry, metrics
+from a2do_slam import geometry
 from a2do_slam.config import SmootherConfig
 from a2do_slam.trajectory import Trajectory
 from a2do_slam.types import Motion
 from backend.smoother import Smoother
+from bench.backend_replay import ape_se3_m
 from tests.sim_backend import make_case, run_smoother
 
 ODOMETRY_SIGMA = np.array([3e-4, 3e-4, 3e-4, 8e-3, 1.5e-3, 3.3e-4])  # rotation (rad), then translation (m)
@@ -60,11 +61,6 @@ def optimum(graph, start: gtsam.Values, stamps_ns) -> tuple[float, Trajectory]:
     values = gtsam.LevenbergMarquardtOptimizer(graph, start, params).optimize()
     poses = np.array([values.atPose3(X(k)).matrix() for k in range(len(stamps_ns))])
     return float(graph.error(values)), Trajectory(poses, np.asarray(stamps_ns, dtype=np.int64))
-
-
-def ape_se3_m(traj_ref, traj_est) -> float:
-    aligned, _ = metrics.align_trajectory(traj_ref, traj_est, "se3")
-    return float(metrics.ape_translation(traj_ref, aligned).rmse)
 
 
 def parse_variant(text: str) -> tuple[str, dict]:

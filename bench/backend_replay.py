@@ -1,7 +1,7 @@
 """The backend again on a finished run's odometry, under other smoother settings. Prints JSON.
 
-A default run (`a2do-slam run`) leaves each source's trajectory (trajectory_<source>.tum.txt)
-and each keyframe's per-DoF sigmas (diagnostics.jsonl). This feeds the drive's IMU and those
+A run (`a2do-slam run`) leaves each source's trajectory (trajectory_<source>.tum.txt) and each
+keyframe's sigmas and correlations per source (diagnostics.jsonl). This feeds the drive's IMU and those
 motions, keyframe by keyframe, to a fresh smoother (with its cross-check) for each variant and
 scores the trajectory as the run's metrics do (APE RMSE after an SE(3) alignment). A 600-frame
 drive takes a second or two instead of the run's minutes, so backend settings can be compared on
@@ -16,7 +16,8 @@ which leave out KISS-ICP's cross terms (the "default" variant's APE says how clo
 Each RUN=DRIVE pair is a run folder and the drive it ran on; a variant is NAME:key=value[,key=value]
 (the keys of `a2do-slam run --set`: the smoother and crosscheck sections, and
 run.learned_factor_inflation, which scales the recorded learned covariances by the checkpoint's
-factor inflation).
+factor inflation). The smoother uses the IMU unless a variant says smoother.use_imu=false: for a
+run in a mode without it, say so, and give --sources as that mode had them.
 """
 
 from __future__ import annotations
@@ -27,16 +28,15 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from a2do_slam import geometry, metrics
 import torch
 import yaml
 
+from a2do_slam import geometry, metrics
 from a2do_slam.config import Config, load_config
 from a2do_slam.datasets import open_sequence
+from a2do_slam.pipeline import checkpoint_path, covariance_from
 from a2do_slam.trajectory_io import read_trajectory
 from a2do_slam.types import Motion
-from a2do_slam.pipeline import checkpoint_path, covariance_from
 from backend.smoother import Smoother
 
 
@@ -46,6 +46,9 @@ def recorded_motions(run_dir: Path, sources: list[str]) -> tuple[list[int], list
     correlations were recorded: diagonal covariances)."""
     rows = [json.loads(line) for line in (run_dir / "diagnostics.jsonl").read_text().splitlines() if line.strip()]
     poses = {s: read_trajectory(run_dir / f"trajectory_{s}.tum.txt").poses_T_world_body for s in sources}
+    for s, p in poses.items():
+        if len(p) != len(rows):
+            raise SystemExit(f"{run_dir}: trajectory_{s}.tum.txt has {len(p)} poses, diagnostics.jsonl {len(rows)} keyframes")
     stamps_ns, motions = [], []
     for k, row in enumerate(rows):
         stamps_ns.append(int(row["stamp_ns"]))
