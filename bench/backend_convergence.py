@@ -9,9 +9,10 @@ enough), the APE RMSE (SE(3)-aligned) of both, the APE of the odometry alone, an
 An odometry this consistent should not get worse with the IMU added.
 
     .venv/bin/python -m bench.backend_convergence [--seeds 4] [--seconds 60] \\
-        [--variant "rot3e-4:relinearize_threshold_rot_rad=0.0003"]
+        [--variant "rot3e-4:smoother.relinearize_threshold_rot_rad=0.0003"]
 
-A variant is NAME:key=value[,key=value] over the smoother section's keys.
+A variant is NAME:key=value[,key=value] in `a2do-slam run --set`'s keys (its smoother section is
+used), as in bench.backend_replay.
 """
 
 from __future__ import annotations
@@ -22,15 +23,14 @@ import time
 
 import gtsam
 import numpy as np
-import yaml
 from gtsam.symbol_shorthand import X
 
 from a2do_slam import geometry
-from a2do_slam.config import SmootherConfig
+from a2do_slam.config import SmootherConfig, load_config
 from a2do_slam.trajectory import Trajectory
 from a2do_slam.types import Motion
 from backend.smoother import Smoother
-from bench.backend_replay import ape_se3_m
+from bench.backend_replay import ape_se3_m, parse_variant
 from tests.sim_backend import make_case, run_smoother
 
 ODOMETRY_SIGMA = np.array([3e-4, 3e-4, 3e-4, 8e-3, 1.5e-3, 3.3e-4])  # rotation (rad), then translation (m)
@@ -63,21 +63,13 @@ def optimum(graph, start: gtsam.Values, stamps_ns) -> tuple[float, Trajectory]:
     return float(graph.error(values)), Trajectory(poses, np.asarray(stamps_ns, dtype=np.int64))
 
 
-def parse_variant(text: str) -> tuple[str, dict]:
-    name, _, settings = text.partition(":")
-    if not name or not settings:
-        raise SystemExit(f"--variant {text!r}: expected NAME:key=value[,key=value]")
-    pairs = [s.split("=", 1) for s in settings.split(",") if s]
-    return name, {key: yaml.safe_load(value) for key, value in pairs}
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, default=4)
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--variant", action="append", default=[])
     args = parser.parse_args()
-    variants = {"default": {}} | dict(parse_variant(v) for v in args.variant)
+    variants = {"default": []} | dict(parse_variant(v) for v in args.variant)
     out = {"bench": "backend_convergence", "odometry_sigma": ODOMETRY_SIGMA.tolist(), "variants": variants, "drives": []}
     for seed in range(args.seeds):
         case = make_case(args.seconds, seed=seed, initial_speed_m_s=8.0)
@@ -85,9 +77,9 @@ def main() -> None:
         odometry_only = Smoother(case.calibration, SmootherConfig(use_imu=False), initial_T_world_body=case.gt.poses_T_world_body[0])
         run_smoother(case, odometry_only, lambda k: [motions[k]])
         row = {"seed": seed, "path_m": float(case.gt.path_length_m), "odometry_only_ape_m": ape_se3_m(case.gt, odometry_only.trajectory())}
-        for name, settings in variants.items():
+        for name, overrides in variants.items():
             t0 = time.perf_counter()
-            smoother = Smoother(case.calibration, SmootherConfig(**settings), initial_T_world_body=case.gt.poses_T_world_body[0])
+            smoother = Smoother(case.calibration, load_config(None, overrides).smoother, initial_T_world_body=case.gt.poses_T_world_body[0])
             run_smoother(case, smoother, lambda k: [motions[k]])
             seconds = time.perf_counter() - t0
             graph, estimate = graph_and_estimate(smoother)

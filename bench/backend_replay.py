@@ -106,7 +106,7 @@ def main() -> None:
     args = parser.parse_args()
     sources = [s for s in args.sources.split(",") if s]
     variants = {"default": []} | dict(parse_variant(v) for v in args.variant)
-    out = {"bench": "backend_replay", "sources": sources, "variants": {n: o for n, o in variants.items()}, "runs": {}}
+    out = {"bench": "backend_replay", "sources": sources, "variants": variants, "runs": {}}
     for pair in args.pairs:
         run_text, _, drive_text = pair.partition("=")
         if not drive_text:
