@@ -169,6 +169,9 @@ class TrainingConfig(Section):
     rejection_after_warmup: dict[Literal["lidar", "visual", "imu"], Annotated[float, Field(ge=0.0, le=1.0)]] = {}
     # Weight of the translation head's own error on the steps that take a prior (frontend.losses).
     own_translation_weight: float = 0.0
+    # Fine-tune only the parameters whose names start with one of these (e.g. [temporal]: the
+    # temporal filter alone, everything else frozen as it was in the init model); empty: all.
+    trainable: list[str] = []
     tau_start: float = 1.0
     tau_end: float = 0.2
     usage_lidar: float = 0.002

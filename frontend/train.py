@@ -156,6 +156,32 @@ def with_rejections(present: torch.Tensor, probability: dict[str, float]) -> tor
     return present
 
 
+def freeze_all_but(model: A2do, prefixes: list[str]) -> None:
+    """Only the model's parameters whose names start with one of `prefixes` stay trainable (all
+    of them when `prefixes` is empty); a prefix that names no parameter is an error."""
+    if not prefixes:
+        return
+    names = [n for n, _ in model.named_parameters()]
+    unmatched = [p for p in prefixes if not any(n.startswith(p) for n in names)]
+    if unmatched:
+        modules = sorted({n.split(".")[0] for n in names})
+        raise ConfigError(f"training.trainable: {unmatched} name no parameter of this model; its modules: {', '.join(modules)}")
+    trainable = 0
+    for n, p in model.named_parameters():
+        p.requires_grad_(n.startswith(tuple(prefixes)))
+        trainable += p.numel() if p.requires_grad else 0
+    log.info("fine-tuning %d of %d parameters (%s)", trainable, sum(p.numel() for p in model.parameters()), ", ".join(prefixes))
+
+
+def hold_frozen_statistics(model: A2do) -> None:
+    """Frozen parts in eval mode, so their batch norms keep the init model's running statistics
+    (train mode would update them, changing what the frozen encoder computes)."""
+    for m in model.modules():
+        params = list(m.parameters())
+        if m is not model and params and not any(p.requires_grad for p in params):
+            m.eval()
+
+
 def init_weights(model: A2do, init_model: A2do) -> None:
     """Fine-tuning: start from another model's weights. A model with the translation prior may
     start from one without it: its prior projection and correction head start at zero, so it
@@ -213,7 +239,8 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
     model = A2do(mcfg).to(device)
     loss_fn = A2doLoss(LossWeights(cfg.usage_lidar, cfg.usage_visual, cfg.usage_imu, cfg.nll_weight, cfg.own_translation_weight)).to(device)
     module = TrainModule(model, loss_fn)
-    opt = torch.optim.Adam(module.parameters(), lr=cfg.lr)
+    freeze_all_but(model, cfg.trainable)
+    opt = torch.optim.Adam([p for p in module.parameters() if p.requires_grad], lr=cfg.lr)
     start_epoch, history = 0, []
     if resume and ckpt_path.is_file():
         blob = torch.load(ckpt_path, map_location=device, weights_only=False)
@@ -235,6 +262,7 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
         frac = 0.0 if cfg.epochs - cfg.warmup_epochs <= 1 else max(0, epoch - cfg.warmup_epochs) / (cfg.epochs - cfg.warmup_epochs - 1)
         model.config.gumbel_tau = cfg.tau_start * (cfg.tau_end / cfg.tau_start) ** frac
         module.train()
+        hold_frozen_statistics(model)
         sums, steps = {}, 0
         bar = None
         if progress and rank == 0:

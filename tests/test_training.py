@@ -14,6 +14,7 @@ import yaml
 
 from a2do_slam.config import TrainingConfig
 from a2do_slam.datasets import open_sequence
+from a2do_slam.errors import ConfigError
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
 from frontend.checkpoint import export_checkpoint, load_checkpoint, set_calibration
@@ -69,6 +70,17 @@ def test_fine_tuning_starts_from_the_checkpoint(drives, tmp_path):
     for (name, a), (_, b) in zip(start.state_dict().items(), tuned.state_dict().items()):
         if a.dtype.is_floating_point and "running" not in name:
             assert torch.equal(a, b), name
+
+
+def test_fine_tuning_only_the_temporal_filter_leaves_every_other_weight_and_statistic_as_it_was(drives, tmp_path):
+    first = train(tiny_config(drives, tmp_path / "one", epochs=1, warmup_epochs=1), progress=False)
+    start, _ = load_checkpoint(first)
+    cfg = tiny_config(drives, tmp_path / "two", epochs=1, warmup_epochs=0, trainable=["temporal"])
+    tuned, _ = load_checkpoint(train(cfg, init=first, progress=False))
+    changed = {name.split(".")[0] for (name, a), (_, b) in zip(start.state_dict().items(), tuned.state_dict().items()) if not torch.equal(a, b)}
+    assert changed == {"temporal"}  # the batch norms' running statistics too are the init model's
+    with pytest.raises(ConfigError, match="temporl"):
+        train(tiny_config(drives, tmp_path / "three", epochs=1, warmup_epochs=0, trainable=["temporl"]), init=first, progress=False)
 
 
 def test_a_variant_fine_tuned_from_the_lvio_uses_only_its_own_modalities(drives, tmp_path):
