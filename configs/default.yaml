@@ -71,6 +71,10 @@ training:
   epochs: 10
   warmup_epochs: 2
   warmup_rejection_probability: 0.5
+  visual_prior_failures: 0.0
+  rejection_after_warmup: {}
+  own_translation_weight: 0.0
+  trainable: []
   tau_start: 1.0
   tau_end: 0.2
   usage_lidar: 0.002

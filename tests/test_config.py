@@ -1,4 +1,5 @@
 import pytest
+import yaml
 
 from a2do_slam.config import Config, dump_config, load_config
 from a2do_slam.errors import ConfigError
@@ -45,4 +46,10 @@ def test_bad_value_and_bad_yaml(tmp_path):
 def test_shipped_default_yaml_is_the_defaults():
     from pathlib import Path
 
-    assert load_config(Path(__file__).resolve().parents[1] / "configs" / "default.yaml") == Config()
+    path = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
+    assert load_config(path) == Config()
+    # and it lists every key, as the README says
+    listed = yaml.safe_load(path.read_text())
+    for section, values in Config().model_dump(mode="json").items():
+        if isinstance(values, dict):
+            assert sorted(listed[section]) == sorted(values), section
