@@ -67,7 +67,9 @@ variants: $(STAMP)
 # degraded ones (dense fog, a blocked cover; rendered unless this simulator rendered them already)
 # from the scan's extent too;
 # then the two translations weighed by their sigmas (fuse_priors) and the covariance scale
-# refitted. Stored in float16.
+# refitted; then its temporal filter alone fine-tuned with the camera's usage penalty raised (it
+# learns to drop the camera where the road prior adds nothing) and the scale refitted again.
+# Stored in float16.
 FUSED = frontend/models/a2do_compact_lvio_fused.pt
 fused: $(STAMP)
 	$(VENV)/bin/a2do-slam simulate --suite training-dense-fog --frames 150 --seed 2000 --camera-scale 0.5 --out data/sim/training-dense-fog
@@ -76,6 +78,9 @@ fused: $(STAMP)
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior.yaml --fit-prior-sigma --prior visual
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior_degraded.yaml --fit-prior-sigma --prior lidar --sigma-features extent
 	$(VENV)/bin/a2do-slam export $(FUSED) $(FUSED) --set fuse_priors=true
+	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior.yaml --refit-scale
+	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_fused_filter.yaml --init $(FUSED)
+	$(VENV)/bin/a2do-slam export runs/train/compact_lvio_fused_filter/best.pt $(FUSED) --half
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior.yaml --refit-scale
 
 clean:

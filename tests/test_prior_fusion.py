@@ -150,6 +150,28 @@ def test_the_shipped_fused_lvio_lies_between_its_two_priors_and_is_the_lidars_wi
         assert m.diagnostics["lidar_weight"] == [1.0, 1.0, 1.0]
 
 
+@pytest.fixture(scope="module")
+def rainy_night(tmp_path_factory):
+    root = tmp_path_factory.mktemp("fusion_night")
+    return open_sequence(simulate(SCENARIOS["Town02_static_rainy_night"], 16, 8, root / "night", workers=2, camera_scale=0.5))
+
+
+def _camera_keep_rate(path, seq) -> float:
+    cal = seq.calibration
+    odometry = A2doOdometry.from_checkpoint(path, lidar=cal.lidar, camera=cal.camera, T_body_cam=cal.T_body_cam, T_body_imu=cal.T_body_imu)
+    motions = [m for m in (odometry.step(frame) for frame in seq.frames) if m is not None]
+    return float(np.mean([m.diagnostics["keep"]["visual"] for m in motions]))
+
+
+def test_the_shipped_fused_lvios_filter_drops_the_camera_at_night_in_the_rain_and_keeps_it_by_day(clear_day, rainy_night):
+    """Its temporal filter, trained with the camera's usage penalty, keeps the camera where the
+    road prior counts (by day) and drops it where it adds nothing (at night in the rain, where
+    the road solve fails)."""
+    path = SHIPPED_MODEL.parent / "a2do_compact_lvio_fused.pt"
+    assert _camera_keep_rate(path, clear_day) == 1.0
+    assert _camera_keep_rate(path, rainy_night) < 0.5
+
+
 def test_a_fused_lvio_on_a_sequence_without_camera_geometry_warns_and_takes_the_lidar_alone(clear_day, caplog):
     import dataclasses
 
