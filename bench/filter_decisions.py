@@ -1,0 +1,73 @@
+"""What a model's temporal filter decides on the drives it was trained on, per condition. Over the
+config's training drives (the first N of each condition), in the training's windows (11 frames,
+the decoder's state fresh at each window's start), at inference's argmax: the share of steps
+each modality is kept and the median and smallest margin of its keep logit over its drop logit
+(a margin near zero is a decision the Gumbel noise of training still flips). Prints JSON.
+
+    .venv/bin/python -m bench.filter_decisions --model frontend/models/a2do_compact_lvio_fused.pt \\
+        [--model runs/train/compact_lvio_fused_filter/best.pt] [--config configs/train_compact_lvio_fused_filter.yaml] [--per-condition 2]
+
+The frames and priors come from the config's cache (a model needs its priors cached or computes them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import torch
+from torch.utils.data import DataLoader
+
+from a2do_slam.config import load_config
+from frontend.checkpoint import load_checkpoint
+from frontend.data import WindowDataset
+from frontend.model import MODALITIES
+from frontend.train import _prepared
+
+CONDITIONS = ("static_clear_noon", "dynamic_clear_noon", "static_foggy_noon", "dynamic_foggy_noon", "static_rainy_night", "dynamic_rainy_night")
+
+
+def decisions(model, sequences: list[str], cache_dir: str, window: int) -> dict:
+    """Keep share (argmax) and margins per modality over the windows of `sequences`."""
+    logits = []
+    hook = model.temporal.register_forward_hook(lambda module, inputs, output: logits.append(output.detach()))
+    try:
+        loader = DataLoader(WindowDataset(_prepared(sequences, model.config, cache_dir), window, window), batch_size=8)
+        with torch.no_grad():
+            for b in loader:
+                model(b["vertex"], b["normal"], b["rgb"], b["imu"], b["present"], None, b["rot_prior"], b.get("lidar_prior"), b.get("visual_prior"))
+    finally:
+        hook.remove()
+    margin = torch.cat([x.reshape(-1, len(MODALITIES), 2) for x in logits]).diff(dim=-1)[..., 0]  # (steps, M) keep minus drop
+    return {
+        "steps": int(margin.shape[0]),
+        "keep_rate": {m: round(float((margin[:, k] > 0).float().mean()), 4) for k, m in enumerate(MODALITIES)},
+        "margin_median": {m: round(float(margin[:, k].median()), 3) for k, m in enumerate(MODALITIES)},
+        "margin_min": {m: round(float(margin[:, k].min()), 3) for k, m in enumerate(MODALITIES)},
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", action="append", required=True, help="a model file or training checkpoint, repeatable")
+    parser.add_argument("--config", default="configs/train_compact_lvio_fused_filter.yaml", help="the training config whose drives and cache to use")
+    parser.add_argument("--per-condition", type=int, default=2, help="drives of each condition (the first in the config's order)")
+    args = parser.parse_args()
+    cfg = load_config(Path(args.config)).training
+    by_condition = defaultdict(list)
+    for path in cfg.train_sequences:
+        condition = next((c for c in CONDITIONS if Path(path).name.endswith(c)), None)
+        if condition is not None and len(by_condition[condition]) < args.per_condition:
+            by_condition[condition].append(path)
+    out = {"bench": "filter_decisions", "config": args.config, "drives": dict(by_condition), "models": {}}
+    for path in args.model:
+        model, _ = load_checkpoint(path, "cpu")
+        model.float().eval()
+        out["models"][path] = {c: decisions(model, drives, cfg.cache_dir, cfg.window) for c, drives in by_condition.items()}
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
