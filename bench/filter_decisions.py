@@ -21,12 +21,13 @@ import torch
 from torch.utils.data import DataLoader
 
 from a2do_slam.config import load_config
+from a2do_slam.simulation.scenarios import WEATHERS
 from frontend.checkpoint import load_checkpoint
 from frontend.data import WindowDataset
 from frontend.model import MODALITIES
 from frontend.train import _prepared
 
-CONDITIONS = ("static_clear_noon", "dynamic_clear_noon", "static_foggy_noon", "dynamic_foggy_noon", "static_rainy_night", "dynamic_rainy_night")
+CONDITIONS = tuple(f"{traffic}_{weather}" for weather in WEATHERS for traffic in ("static", "dynamic"))  # the six, clear noon first
 
 
 def decisions(model, sequences: list[str], cache_dir: str, window: int) -> dict:
