@@ -1,4 +1,5 @@
-"""What a model's temporal filter decides on the drives it was trained on, per condition. Over the
+"""What a model's temporal filter decides on the drives it was trained on, per condition (the six
+of the simulator's WEATHERS first, then any other the config's drives have, e.g. dense fog). Over the
 config's training drives (the first N of each condition), in the training's windows (11 frames,
 the decoder's state fresh at each window's start), at inference's argmax: the share of steps
 each modality is kept and the median and smallest margin of its keep logit over its drop logit
@@ -14,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from collections import defaultdict
 from pathlib import Path
 
 import torch
@@ -28,6 +28,11 @@ from frontend.model import MODALITIES
 from frontend.train import _prepared
 
 CONDITIONS = tuple(f"{traffic}_{weather}" for weather in WEATHERS for traffic in ("static", "dynamic"))  # the six, clear noon first
+
+
+def condition_of(path: str) -> str:
+    """A drive's condition from its scenario name (TownNN_condition), e.g. static_dense_fog."""
+    return Path(path).name.split("_", 1)[1]
 
 
 def decisions(model, sequences: list[str], cache_dir: str, window: int) -> dict:
@@ -57,11 +62,12 @@ def main() -> None:
     parser.add_argument("--per-condition", type=int, default=2, help="drives of each condition (the first in the config's order)")
     args = parser.parse_args()
     cfg = load_config(Path(args.config)).training
-    by_condition = defaultdict(list)
+    by_condition = {c: [] for c in CONDITIONS}  # the six first, then any other condition in the config's order
     for path in cfg.train_sequences:
-        condition = next((c for c in CONDITIONS if Path(path).name.endswith(c)), None)
-        if condition is not None and len(by_condition[condition]) < args.per_condition:
-            by_condition[condition].append(path)
+        drives = by_condition.setdefault(condition_of(path), [])
+        if len(drives) < args.per_condition:
+            drives.append(path)
+    by_condition = {c: drives for c, drives in by_condition.items() if drives}
     out = {"bench": "filter_decisions", "config": args.config, "drives": dict(by_condition), "models": {}}
     for path in args.model:
         model, _ = load_checkpoint(path, "cpu")
