@@ -53,3 +53,18 @@ def test_shipped_default_yaml_is_the_defaults():
     for section, values in Config().model_dump(mode="json").items():
         if isinstance(values, dict):
             assert sorted(listed[section]) == sorted(values), section
+
+
+def test_every_shipped_config_loads_and_names_drives_its_suites_render():
+    from pathlib import Path
+
+    from a2do_slam.simulation.scenarios import SUITES
+
+    configs = sorted((Path(__file__).resolve().parents[1] / "configs").glob("*.yaml"))
+    assert len(configs) > 5
+    for path in configs:
+        training = load_config(path).training
+        for drive in map(Path, training.train_sequences + training.val_sequences):
+            # data/sim/<suite>/<scenario>, as `a2do-slam simulate --suite <suite> --out data/sim/<suite>` writes it
+            assert drive.parts[:2] == ("data", "sim"), (path.name, str(drive))
+            assert drive.name in SUITES.get(drive.parent.name, []), (path.name, str(drive))
