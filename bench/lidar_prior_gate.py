@@ -1,0 +1,77 @@
+"""The LiDAR prior's first outlier gate against a car that keeps pace. Prints JSON.
+
+The prior (frontend.lidar_prior) starts each step's alignment at the previous step's
+translation and admits point pairs whose point-to-plane residual lies inside a gate that shrinks
+from `gate_start_m` (1 m) to 0.2 m. A car driving a few metres ahead at the ego car's speed has a
+residual of about one step's length (0.6-1.2 m at 6-12 m/s) under the true motion and lies still
+in the sensor's frame: inside a 1 m gate its rear pulls the solution towards standing still, the
+more where the fixed world's far surfaces are gone (fog). Per drive of a suite and per starting
+gate, the gyro's rotation composed with the prior's translation from the true initial pose (the
+"gyro + LiDAR prior" of bench.frontend_accuracy): t_rel, APE, and the share of steps whose
+translation is off by more than 0.1 m.
+
+    .venv/bin/python -m bench.lidar_prior_gate [--suite heldout] [--data data/sim/heldout] [--gates 1.0,0.5] [--frames N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from a2do_slam import geometry
+from a2do_slam.datasets import open_sequence
+from a2do_slam.simulation.scenarios import SUITES
+from a2do_slam.trajectory import Trajectory
+from bench.frontend_accuracy import compose, scores
+from frontend.imu_prior import sequence_rotation_priors
+from frontend.lidar_prior import LidarPriorConfig, LidarTranslationPrior
+
+
+def score_gate(job: tuple[str, int | None, float]) -> tuple[str, float, dict]:
+    """One drive, one starting gate: the composed trajectory's scores and the step errors."""
+    path, frames, gate = job
+    seq = open_sequence(path)
+    n = min(len(seq), frames or len(seq))
+    poses = seq.ground_truth.interpolate(seq.stamps_ns[:n]).poses_T_world_body
+    true_t = geometry.relative(poses[:-1], poses[1:])[:, :3, 3]  # (n - 1, 3)
+    rot = sequence_rotation_priors(seq)
+    prior = LidarTranslationPrior(seq.calibration.lidar, cfg=replace(LidarPriorConfig(), gate_start_m=gate))
+    motions = []
+    for i, frame in enumerate(seq.frames):
+        if i >= n:
+            break
+        t = prior.step(frame.points, rot[i])[:3]
+        if i > 0:
+            motions.append(geometry.make_pose(geometry.so3_exp(rot[i].astype(np.float64)), t))
+    step_err = np.linalg.norm(np.array([M[:3, 3] for M in motions]) - true_t, axis=1)
+    row = scores(Trajectory(poses, seq.stamps_ns[:n]), compose(poses[0], motions))
+    row["share_steps_off_0.1_m"] = round(float((step_err[1:] > 0.1).mean()), 4)  # the first step starts from zero
+    return Path(path).name, gate, row
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--suite", default="heldout", choices=sorted(SUITES))
+    parser.add_argument("--data", default="data/sim/heldout")
+    parser.add_argument("--gates", default="1.0,0.5", help="starting gates to compare, m")
+    parser.add_argument("--frames", type=int, default=None)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    gates = [float(g) for g in args.gates.split(",")]
+    jobs = [(str(Path(args.data) / name), args.frames, gate) for name in SUITES[args.suite] for gate in gates]
+    with multiprocessing.get_context("fork").Pool(args.workers) as pool:
+        results = pool.map(score_gate, jobs, chunksize=1)
+    out = {"bench": "lidar_prior_gate", "suite": args.suite, "data": args.data, "gates_m": gates, "drives": {}}
+    for name, gate, row in results:
+        out["drives"].setdefault(name, {})[str(gate)] = row
+    out["mean_t_rel_pct"] = {str(g): float(np.mean([d[str(g)]["t_rel_pct"] for d in out["drives"].values()])) for g in gates}
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
