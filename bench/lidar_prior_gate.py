@@ -10,7 +10,8 @@ gate, the gyro's rotation composed with the prior's translation from the true in
 "gyro + LiDAR prior" of bench.frontend_accuracy): t_rel, APE, and the share of steps whose
 translation is off by more than 0.1 m.
 
-    .venv/bin/python -m bench.lidar_prior_gate [--suite heldout] [--data data/sim/heldout] [--gates 1.0,0.5] [--frames N]
+    .venv/bin/python -m bench.lidar_prior_gate [--suite heldout] [--data data/sim/heldout] [--gates 1.0,0.5] [--frames N] \\
+        [--variant "narrow:gate_start_m=0.5,gate_end_m=0.1"]
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -32,15 +33,15 @@ from frontend.imu_prior import sequence_rotation_priors
 from frontend.lidar_prior import LidarPriorConfig, LidarTranslationPrior
 
 
-def score_gate(job: tuple[str, int | None, float]) -> tuple[str, float, dict]:
-    """One drive, one starting gate: the composed trajectory's scores and the step errors."""
-    path, frames, gate = job
+def score_prior(job: tuple[str, int | None, str, LidarPriorConfig]) -> tuple[str, str, dict]:
+    """One drive, one prior setting: the composed trajectory's scores and the step errors."""
+    path, frames, label, cfg = job
     seq = open_sequence(path)
     n = min(len(seq), frames or len(seq))
     poses = seq.ground_truth.interpolate(seq.stamps_ns[:n]).poses_T_world_body
     true_t = geometry.relative(poses[:-1], poses[1:])[:, :3, 3]  # (n - 1, 3)
     rot = sequence_rotation_priors(seq)
-    prior = LidarTranslationPrior(seq.calibration.lidar, cfg=replace(LidarPriorConfig(), gate_start_m=gate))
+    prior = LidarTranslationPrior(seq.calibration.lidar, cfg=cfg)
     motions = []
     for i, frame in enumerate(seq.frames):
         if i >= n:
@@ -51,7 +52,21 @@ def score_gate(job: tuple[str, int | None, float]) -> tuple[str, float, dict]:
     step_err = np.linalg.norm(np.array([M[:3, 3] for M in motions]) - true_t, axis=1)
     row = scores(Trajectory(poses, seq.stamps_ns[:n]), compose(poses[0], motions))
     row["share_steps_off_0.1_m"] = round(float((step_err[1:] > 0.1).mean()), 4)  # the first step starts from zero
-    return Path(path).name, gate, row
+    return Path(path).name, label, row
+
+
+def parse_variant(text: str) -> tuple[str, LidarPriorConfig]:
+    """NAME:key=value[,key=value] over LidarPriorConfig's fields (each of its default's type)."""
+    name, _, settings = text.partition(":")
+    if not name or not settings:
+        raise SystemExit(f"--variant {text!r}: expected NAME:key=value[,key=value]")
+    changes = {}
+    for item in settings.split(","):
+        key, _, value = item.partition("=")
+        if key not in LidarPriorConfig.__dataclass_fields__:
+            raise SystemExit(f"--variant {text!r}: LidarPriorConfig has no field {key!r}")
+        changes[key] = type(getattr(LidarPriorConfig(), key))(value)
+    return name, replace(LidarPriorConfig(), **changes)
 
 
 def main() -> None:
@@ -59,17 +74,21 @@ def main() -> None:
     parser.add_argument("--suite", default="heldout", choices=sorted(SUITES))
     parser.add_argument("--data", default="data/sim/heldout")
     parser.add_argument("--gates", default="1.0,0.5", help="starting gates to compare, m")
+    parser.add_argument("--variant", action="append", default=[], help="NAME:key=value[,key=value] of LidarPriorConfig, repeatable")
     parser.add_argument("--frames", type=int, default=None)
     parser.add_argument("--workers", type=int, default=2)
     args = parser.parse_args()
-    gates = [float(g) for g in args.gates.split(",")]
-    jobs = [(str(Path(args.data) / name), args.frames, gate) for name in SUITES[args.suite] for gate in gates]
+    settings = {str(float(g)): replace(LidarPriorConfig(), gate_start_m=float(g)) for g in args.gates.split(",") if g}
+    settings |= dict(parse_variant(v) for v in args.variant)
+    jobs = [(str(Path(args.data) / name), args.frames, label, cfg) for name in SUITES[args.suite] for label, cfg in settings.items()]
     with multiprocessing.get_context("fork").Pool(args.workers) as pool:
-        results = pool.map(score_gate, jobs, chunksize=1)
-    out = {"bench": "lidar_prior_gate", "suite": args.suite, "data": args.data, "gates_m": gates, "drives": {}}
-    for name, gate, row in results:
-        out["drives"].setdefault(name, {})[str(gate)] = row
-    out["mean_t_rel_pct"] = {str(g): float(np.mean([d[str(g)]["t_rel_pct"] for d in out["drives"].values()])) for g in gates}
+        results = pool.map(score_prior, jobs, chunksize=1)
+    out = {"bench": "lidar_prior_gate", "suite": args.suite, "data": args.data, "settings": {k: asdict(c) for k, c in settings.items()}, "drives": {}}
+    for name, label, row in results:
+        out["drives"].setdefault(name, {})[label] = row
+    # Over the drives long enough for a t_rel (100 m segments).
+    t_rels = {label: [d[label]["t_rel_pct"] for d in out["drives"].values() if d[label]["t_rel_pct"] is not None] for label in settings}
+    out["mean_t_rel_pct"] = {label: float(np.mean(v)) if v else None for label, v in t_rels.items()}
     print(json.dumps(out, indent=2))
 
 

@@ -2,18 +2,17 @@
 
 The simulator's rain (drop-outs, returns from drops near the sensor, range noise, attenuation)
 leaves out what a wet road adds in traffic: the plume of spray the tyres throw up behind each car,
-the ego car's own included, which a LiDAR sees as a cloud of returns a few metres long (Linnhoff
-et al., "Simulating road spray effects in automotive lidar sensor models", IEEE Sensors Journal
-2022; Walz et al., "Benchmarking the robustness of LiDAR-camera fusion under spray", 2021). This
+the ego car's own included, which a LiDAR sees as a cloud of returns a few metres long (Walz et
+al., "A Benchmark for Spray from Nearby Cutting Vehicles", ITSC 2021, arXiv 2108.10800). This
 bench adds it to the LiDAR only, without changing the simulator: a box of droplets 8 m long,
 2.4 m wide and 1.6 m high behind every car, whose first droplet along a ray returns at an
 exponential free path of 1 / density metres (a ray that leaves the box first goes on to what
 it would have hit). On the held-out town's static and dynamic drive in constant heavy rain by
-day (rain 1.0), with the gyro's rotation taken as the true one, it scores the prior's
-translation of each step against the truth, per plume density; density 0 is the simulator's
-rain alone.
+day (rain 1.0 unless --rain says otherwise), with the true rotation given to the prior, it
+scores the prior's translation of each step against the truth, per plume density (0: the
+simulator's rain alone), with the prior's median inlier share.
 
-    .venv/bin/python -m bench.lidar_spray [--frames 120] [--densities 0,0.5,2] [--gate-start 1.0]
+    .venv/bin/python -m bench.lidar_spray [--frames 120] [--densities 0,0.5,2] [--rain 1.0] [--gate-start 1.0]
 """
 
 from __future__ import annotations
@@ -30,7 +29,7 @@ from a2do_slam.simulation.raycast import Hits
 from a2do_slam.simulation.scenarios import HELD_OUT_TOWN, TOWNS, Scenario
 from a2do_slam.simulation.town import MATERIAL_IDS
 from a2do_slam.simulation.writer import World, build_world, frame_rng
-from frontend.lidar_prior import LidarPriorConfig, LidarTranslationPrior
+from frontend.lidar_prior import INLIER_SHARE, LidarPriorConfig, LidarTranslationPrior
 
 PLUME_SIZE_M = np.array([8.0, 2.4, 1.6])  # length behind the car, width, height over the road
 CAR_HALF_LENGTH_M = 2.2  # the simulator's cars are 4.4 m long
@@ -85,7 +84,7 @@ def prior_errors(world: World, frames: int, seed: int, density_per_m: float, gat
     on the steps off by more than 0.1 m the forward error and how far the nearest other car was."""
     prior = LidarTranslationPrior(world.lidar.model, world.lidar.columns, replace(LidarPriorConfig(), gate_start_m=gate_start_m))
     T_world_lidar = world.T_world_lidar(world.stamps_ns[:frames])
-    errors, near_counts, nearest_car_m = [], [], []
+    errors, near_counts, nearest_car_m, inlier_shares = [], [], [], []
     for i in range(frames):
         stamp = int(world.stamps_ns[i])
         cast = world.cast_at(stamp)
@@ -97,9 +96,10 @@ def prior_errors(world: World, frames: int, seed: int, density_per_m: float, gat
         cars = car_poses_xy_yaw(world, stamp)
         nearest_car_m.append(min((float(np.linalg.norm(xy - cars[0][0])) for xy, _ in cars[1:]), default=None))  # None: no other car
         T_prev_curr = geometry.relative(T_world_lidar[i - 1], T_world_lidar[i]) if i > 0 else np.eye(4)
-        t_est = prior.step(points, geometry.so3_log(T_prev_curr[:3, :3]))[:3]
+        step = prior.step(points, geometry.so3_log(T_prev_curr[:3, :3]))
         if i > 1:  # the first step starts the damping from zero
-            errors.append(t_est - T_prev_curr[:3, 3])
+            errors.append(step[:3] - T_prev_curr[:3, 3])
+            inlier_shares.append(float(step[INLIER_SHARE]))
     err = np.array(errors)  # (steps, 3) forward, left, up
     norm = np.linalg.norm(err, axis=1)
     off = norm > 0.1
@@ -109,6 +109,7 @@ def prior_errors(world: World, frames: int, seed: int, density_per_m: float, gat
         "median_norm_m": round(float(np.median(norm)), 4),
         "share_over_0.1_m": round(float(off.mean()), 3),
         "returns_within_10_m": int(np.median(near_counts)),
+        "inlier_share_median": round(float(np.median(inlier_shares)), 4),  # of the scan's surface points
         "forward_error_over_0.1_m": [round(float(e), 3) for e in err[off, 0]],
         "nearest_car_m_over_0.1_m": [None if d is None else round(d, 1) for d, o in zip(nearest_car_m[2:], off) if o],
     }
@@ -119,14 +120,15 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=120)
     parser.add_argument("--seed", type=int, default=905)
     parser.add_argument("--densities", default="0,0.5,2", help="plume densities, 1/m (0: the simulator's rain alone)")
+    parser.add_argument("--rain", type=float, default=1.0, help="the rain's severity, held over both drives")
     parser.add_argument("--gate-start", type=float, default=LidarPriorConfig().gate_start_m, help="the prior's first outlier gate, m")
     args = parser.parse_args()
     densities = [float(x) for x in args.densities.split(",")]
     style, town_seed = TOWNS[HELD_OUT_TOWN]
-    out = {"bench": "lidar_spray", "frames": args.frames, "seed": args.seed, "rain": 1.0, "gate_start_m": args.gate_start, "plume_size_m": PLUME_SIZE_M.tolist(), "drives": {}}
+    out = {"bench": "lidar_spray", "frames": args.frames, "seed": args.seed, "rain": args.rain, "gate_start_m": args.gate_start, "plume_size_m": PLUME_SIZE_M.tolist(), "drives": {}}
     for dynamic in (False, True):
-        name = f"{HELD_OUT_TOWN}_{'dynamic' if dynamic else 'static'}_heavy_rain"
-        scenario = Scenario(name, HELD_OUT_TOWN, style, town_seed, dynamic, "rain", constant=Conditions(rain=1.0))
+        name = f"{HELD_OUT_TOWN}_{'dynamic' if dynamic else 'static'}_rain"
+        scenario = Scenario(name, HELD_OUT_TOWN, style, town_seed, dynamic, "rain", constant=Conditions(rain=args.rain))
         world = build_world(scenario, args.frames, args.seed)
         out["drives"][name] = {str(density): prior_errors(world, args.frames, args.seed, density, args.gate_start) for density in densities}
     print(json.dumps(out, indent=2))
