@@ -7,11 +7,13 @@ residual of about one step's length (0.6-1.2 m at 6-12 m/s) under the true motio
 in the sensor's frame: inside a 1 m gate its rear pulls the solution towards standing still, the
 more where the fixed world's far surfaces are gone (fog). Per drive of a suite and per starting
 gate, the gyro's rotation composed with the prior's translation from the true initial pose (the
-"gyro + LiDAR prior" of bench.frontend_accuracy): t_rel, APE, and the share of steps whose
-translation is off by more than 0.1 m.
+"gyro + LiDAR prior" of bench.frontend_accuracy): t_rel, APE, the share of steps whose
+translation is off by more than 0.1 m, the steps' forward RMS error, median error and summed
+forward error over the path (the bias), and the median inlier share. `--variant` compares other
+settings of the prior, e.g. the neighbour rule (`one:neighbours=one`).
 
     .venv/bin/python -m bench.lidar_prior_gate [--suite heldout] [--data data/sim/heldout] [--gates 1.0,0.5] [--frames N] \\
-        [--variant "narrow:gate_start_m=0.5,gate_end_m=0.1"]
+        [--variant "one:neighbours=one"]
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from a2do_slam.simulation.scenarios import SUITES
 from a2do_slam.trajectory import Trajectory
 from bench.frontend_accuracy import compose, scores
 from frontend.imu_prior import sequence_rotation_priors
-from frontend.lidar_prior import LidarPriorConfig, LidarTranslationPrior
+from frontend.lidar_prior import INLIER_SHARE, LidarPriorConfig, LidarTranslationPrior
 
 
 def score_prior(job: tuple[str, int | None, str, LidarPriorConfig]) -> tuple[str, str, dict]:
@@ -42,16 +44,22 @@ def score_prior(job: tuple[str, int | None, str, LidarPriorConfig]) -> tuple[str
     true_t = geometry.relative(poses[:-1], poses[1:])[:, :3, 3]  # (n - 1, 3)
     rot = sequence_rotation_priors(seq)
     prior = LidarTranslationPrior(seq.calibration.lidar, cfg=cfg)
-    motions = []
+    motions, inlier_shares = [], []
     for i, frame in enumerate(seq.frames):
         if i >= n:
             break
-        t = prior.step(frame.points, rot[i])[:3]
+        step = prior.step(frame.points, rot[i])
         if i > 0:
-            motions.append(geometry.make_pose(geometry.so3_exp(rot[i].astype(np.float64)), t))
-    step_err = np.linalg.norm(np.array([M[:3, 3] for M in motions]) - true_t, axis=1)
+            motions.append(geometry.make_pose(geometry.so3_exp(rot[i].astype(np.float64)), step[:3]))
+            inlier_shares.append(float(step[INLIER_SHARE]))
+    err = (np.array([M[:3, 3] for M in motions]) - true_t)[1:]  # (n - 2, 3); the first step starts from zero
+    norm = np.linalg.norm(err, axis=1)
     row = scores(Trajectory(poses, seq.stamps_ns[:n]), compose(poses[0], motions))
-    row["share_steps_off_0.1_m"] = round(float((step_err[1:] > 0.1).mean()), 4)  # the first step starts from zero
+    row["share_steps_off_0.1_m"] = round(float((norm > 0.1).mean()), 4)
+    row["forward_rms_mm"] = round(1000 * float(np.sqrt((err[:, 0] ** 2).mean())), 2)
+    row["median_step_error_mm"] = round(1000 * float(np.median(norm)), 2)
+    row["forward_bias_pct"] = round(100 * float(err[:, 0].sum() / np.linalg.norm(true_t[1:], axis=1).sum()), 3)  # summed error over path
+    row["inlier_share_median"] = round(float(np.median(inlier_shares[1:])), 4)
     return Path(path).name, label, row
 
 

@@ -12,7 +12,7 @@ day (rain 1.0 unless --rain says otherwise), with the true rotation given to the
 scores the prior's translation of each step against the truth, per plume density (0: the
 simulator's rain alone), with the prior's median inlier share.
 
-    .venv/bin/python -m bench.lidar_spray [--frames 120] [--densities 0,0.5,2] [--rain 1.0] [--gate-start 1.0]
+    .venv/bin/python -m bench.lidar_spray [--frames 120] [--densities 0,0.5,2] [--rain 1.0] [--gate-start 1.0] [--neighbours all|one]
 """
 
 from __future__ import annotations
@@ -79,10 +79,10 @@ def with_spray(cast, cars: list[tuple[np.ndarray, float]], density_per_m: float,
     return spray_cast
 
 
-def prior_errors(world: World, frames: int, seed: int, density_per_m: float, gate_start_m: float) -> dict:
+def prior_errors(world: World, frames: int, seed: int, density_per_m: float, prior_cfg: LidarPriorConfig) -> dict:
     """The LiDAR prior's step errors (truth from the sensor's poses), the scans' near returns, and
     on the steps off by more than 0.1 m the forward error and how far the nearest other car was."""
-    prior = LidarTranslationPrior(world.lidar.model, world.lidar.columns, replace(LidarPriorConfig(), gate_start_m=gate_start_m))
+    prior = LidarTranslationPrior(world.lidar.model, world.lidar.columns, prior_cfg)
     T_world_lidar = world.T_world_lidar(world.stamps_ns[:frames])
     errors, near_counts, nearest_car_m, inlier_shares = [], [], [], []
     for i in range(frames):
@@ -122,15 +122,17 @@ def main() -> None:
     parser.add_argument("--densities", default="0,0.5,2", help="plume densities, 1/m (0: the simulator's rain alone)")
     parser.add_argument("--rain", type=float, default=1.0, help="the rain's severity, held over both drives")
     parser.add_argument("--gate-start", type=float, default=LidarPriorConfig().gate_start_m, help="the prior's first outlier gate, m")
+    parser.add_argument("--neighbours", default=LidarPriorConfig().neighbours, choices=("all", "one"), help="the prior's neighbour rule")
     args = parser.parse_args()
     densities = [float(x) for x in args.densities.split(",")]
+    prior_cfg = replace(LidarPriorConfig(), gate_start_m=args.gate_start, neighbours=args.neighbours)
     style, town_seed = TOWNS[HELD_OUT_TOWN]
-    out = {"bench": "lidar_spray", "frames": args.frames, "seed": args.seed, "rain": args.rain, "gate_start_m": args.gate_start, "plume_size_m": PLUME_SIZE_M.tolist(), "drives": {}}
+    out = {"bench": "lidar_spray", "frames": args.frames, "seed": args.seed, "rain": args.rain, "gate_start_m": args.gate_start, "neighbours": args.neighbours, "plume_size_m": PLUME_SIZE_M.tolist(), "drives": {}}
     for dynamic in (False, True):
         name = f"{HELD_OUT_TOWN}_{'dynamic' if dynamic else 'static'}_rain"
         scenario = Scenario(name, HELD_OUT_TOWN, style, town_seed, dynamic, "rain", constant=Conditions(rain=args.rain))
         world = build_world(scenario, args.frames, args.seed)
-        out["drives"][name] = {str(density): prior_errors(world, args.frames, args.seed, density, args.gate_start) for density in densities}
+        out["drives"][name] = {str(density): prior_errors(world, args.frames, args.seed, density, prior_cfg) for density in densities}
     print(json.dumps(out, indent=2))
 
 

@@ -48,6 +48,16 @@ class LidarPriorConfig:
     damping: float = 1.0  # added to the information along each axis (unit-normal points)
     smooth_rel: float = 0.03  # range agreement with the scan-line neighbours, relative ...
     smooth_abs_m: float = 0.05  # ... plus absolute
+    # Which neighbours a previous point needs to count: "all", it and the 3x3 block around it on
+    # surfaces, its normal from both sides; "one", it and one horizontal and one vertical
+    # neighbour on surfaces, its normal from those (one-sided where the other is none). Rain that
+    # drops a quarter of the returns leaves "all" 0.7 % of the surface points (README, "The
+    # LiDAR in heavy rain with traffic").
+    neighbours: str = "all"
+
+    def __post_init__(self):
+        if self.neighbours not in ("all", "one"):
+            raise ValueError(f"LidarPriorConfig.neighbours is 'all' or 'one', not {self.neighbours!r}")
 
 
 def surface_mask(vertex: torch.Tensor, cfg: LidarPriorConfig) -> torch.Tensor:
@@ -93,9 +103,14 @@ def translation_prior(
     n_all = normal_prev.float().flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) their normals
     p = vertex_curr.float().flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) current points
     smooth_prev = surface_mask(vertex_prev, cfg)  # (B, H, W)
-    # A previous point counts where it and the four neighbours its normal came from lie on surfaces.
-    around = smooth_prev & torch.roll(smooth_prev, 1, 2) & torch.roll(smooth_prev, -1, 2)
-    around = around & F.pad(around[:, 1:], (0, 0, 0, 1)) & F.pad(around[:, :-1], (0, 0, 1, 0))
+    # A previous point counts where it and the neighbours its normal came from lie on surfaces.
+    if cfg.neighbours == "one":
+        horizontal = torch.roll(smooth_prev, 1, 2) | torch.roll(smooth_prev, -1, 2)
+        vertical = F.pad(smooth_prev[:, 1:], (0, 0, 0, 1)) | F.pad(smooth_prev[:, :-1], (0, 0, 1, 0))
+        around = smooth_prev & horizontal & vertical
+    else:
+        around = smooth_prev & torch.roll(smooth_prev, 1, 2) & torch.roll(smooth_prev, -1, 2)
+        around = around & F.pad(around[:, 1:], (0, 0, 0, 1)) & F.pad(around[:, :-1], (0, 0, 1, 0))
     has_prev = around.flatten(1) & (n_all.abs().sum(-1) > 0.5)  # (B, HW)
     table = torch.cat([a_all, n_all, has_prev[..., None].float()], dim=-1)  # (B, HW, 7) what a pixel gives
     has_curr = surface_mask(vertex_curr, cfg).flatten(1)  # (B, HW)
@@ -163,15 +178,20 @@ def prior_projection(lidar: LidarModel | None, columns: int = 1024) -> Projectio
     return ProjectionConfig(height=lidar.beams, width=columns, fov_up_deg=lidar.fov_up_deg + half, fov_down_deg=lidar.fov_down_deg - half, max_range_m=lidar.max_range_m)
 
 
-def scan_images(points: np.ndarray | None, proj: ProjectionConfig) -> tuple[torch.Tensor, torch.Tensor] | None:
-    """(vertex, normal) (3, H, W) float32 tensors in metres of a scan, None without points."""
+def scan_images(points: np.ndarray | None, proj: ProjectionConfig, cfg: LidarPriorConfig = LidarPriorConfig()) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """(vertex, normal) (3, H, W) float32 tensors in metres of a scan, None without points; the
+    normals as `cfg.neighbours` asks (from every return around, or from the surfaces around)."""
     if points is None or len(points) == 0:
         return None
     vertex, mask = spherical_projection(points, proj)
     if not mask.any():
         return None
-    normal = normals_from_vertex(vertex, mask)
-    return torch.from_numpy(vertex.transpose(2, 0, 1).copy()), torch.from_numpy(normal.transpose(2, 0, 1).copy())
+    vertex_chw = torch.from_numpy(vertex.transpose(2, 0, 1).copy())
+    if cfg.neighbours == "one":
+        normal = normals_from_vertex(vertex, mask & surface_mask(vertex_chw[None], cfg)[0].numpy(), one_sided=True)
+    else:
+        normal = normals_from_vertex(vertex, mask)
+    return vertex_chw, torch.from_numpy(normal.transpose(2, 0, 1).copy())
 
 
 class LidarTranslationPrior:
@@ -189,7 +209,7 @@ class LidarTranslationPrior:
         self._prev, self._t_prev = None, torch.zeros(1, 3)
 
     def step(self, points: np.ndarray | None, rotvec_prev_curr: np.ndarray) -> np.ndarray:
-        current = scan_images(points, self.proj)
+        current = scan_images(points, self.proj, self.cfg)
         prev, self._prev = self._prev, current
         if prev is None or current is None:
             self._t_prev = torch.zeros(1, 3)

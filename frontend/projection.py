@@ -53,9 +53,11 @@ def spherical_projection(points: np.ndarray, cfg: ProjectionConfig) -> tuple[np.
     return vertex, mask
 
 
-def normals_from_vertex(vertex: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def normals_from_vertex(vertex: np.ndarray, mask: np.ndarray, one_sided: bool = False) -> np.ndarray:
     """Normal image (H, W, 3): cross product of the horizontal and vertical neighbour
-    differences, oriented towards the sensor; zero where a neighbour is missing."""
+    differences, oriented towards the sensor; zero where a neighbour is missing (with
+    `one_sided`, where both horizontal or both vertical ones are: a missing one is replaced by
+    the pixel itself)."""
     right = np.roll(vertex, -1, axis=1)
     left = np.roll(vertex, 1, axis=1)
     down = np.pad(vertex[1:], ((0, 1), (0, 0), (0, 0)))
@@ -63,6 +65,11 @@ def normals_from_vertex(vertex: np.ndarray, mask: np.ndarray) -> np.ndarray:
     m_right, m_left = np.roll(mask, -1, axis=1), np.roll(mask, 1, axis=1)
     m_down = np.pad(mask[1:], ((0, 1), (0, 0)))
     m_up = np.pad(mask[:-1], ((1, 0), (0, 0)))
+    if one_sided:
+        right, left = np.where(m_right[..., None], right, vertex), np.where(m_left[..., None], left, vertex)
+        down, up = np.where(m_down[..., None], down, vertex), np.where(m_up[..., None], up, vertex)
+        m_right = m_left = m_right | m_left
+        m_down = m_up = m_down | m_up
     n = np.cross(right - left, down - up)
     norm = np.linalg.norm(n, axis=-1, keepdims=True)
     valid = mask & m_right & m_left & m_down & m_up & (norm[..., 0] > 1e-9)

@@ -14,7 +14,7 @@ from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
 from frontend.data import true_relative_motions
 from frontend.imu_prior import sequence_rotation_priors
-from frontend.lidar_prior import INLIER_SHARE, LidarPriorConfig, QUALITY_NAMES, prior_projection, sequence_lidar_priors, surface_mask, translation_prior
+from frontend.lidar_prior import INLIER_SHARE, LidarPriorConfig, LidarTranslationPrior, QUALITY_NAMES, prior_projection, sequence_lidar_priors, surface_mask, translation_prior
 from frontend.model import A2do, A2doConfig
 from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
 from tests.conftest import TINY
@@ -220,3 +220,45 @@ def test_without_the_translation_correction_the_translation_is_the_priors_where_
     torch.testing.assert_close(as_is["pose"][:, :2, 3:], x["lidar_prior"][:, :2, :3])
     torch.testing.assert_close(as_is["pose"][:, 2], corrected["pose"][:, 2])
     torch.testing.assert_close(as_is["logvar"], corrected["logvar"])
+
+
+def test_one_sided_normals_fill_the_pixels_next_to_a_missing_return():
+    """A tilted plane with a hole: the strict normals are zero around it, the one-sided ones are
+    the plane's normal there (and the same as the strict ones elsewhere)."""
+    H, W = 8, 16
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    vertex = np.stack([np.full_like(u, 10.0) + 0.2 * u, u - W / 2, 2.0 - v * 0.5], axis=-1).astype(np.float32)  # a plane
+    mask = np.ones((H, W), bool)
+    mask[4, 8] = False
+    vertex[4, 8] = 0.0
+    strict = normals_from_vertex(vertex, mask)
+    one_sided = normals_from_vertex(vertex, mask, one_sided=True)
+    plane = np.cross([0.2, 1.0, 0.0], [0.0, 0.0, -0.5])
+    plane = plane / np.linalg.norm(plane)
+    for r, c in [(4, 7), (4, 9), (3, 8), (5, 8)]:  # the hole's four neighbours
+        assert not strict[r, c].any()
+        assert abs(abs(float(one_sided[r, c] @ plane)) - 1.0) < 1e-5
+    inner = np.zeros((H, W), bool)
+    inner[1:-1, 1:-1] = True
+    same = inner & np.abs(strict).sum(-1).astype(bool)
+    assert np.allclose(one_sided[same], strict[same], atol=1e-6)
+    assert not one_sided[4, 8].any()  # no return, no normal
+
+
+def test_in_heavy_rain_the_one_neighbour_rule_keeps_the_points_the_strict_one_loses(tmp_path):
+    """Rain 1.0 drops a quarter of the returns: the strict rule (a 3x3 block of surfaces) keeps
+    under 2 % of the surface points as pairs and its steps are off by centimetres; with one
+    neighbour each way many times more count and the steps are more accurate."""
+    with pytest.raises(ValueError, match="neighbours"):
+        LidarPriorConfig(neighbours="some")
+    seq = open_sequence(simulate(SCENARIOS["Town05_static_rain_s3"], 12, 5, tmp_path / "rain", workers=2, camera=False))
+    rot = sequence_rotation_priors(seq)
+    truth = true_relative_motions(seq)[1:, 3:]  # the first step starts from zero
+    result = {}
+    for rule in ("all", "one"):
+        prior = LidarTranslationPrior(seq.calibration.lidar, cfg=LidarPriorConfig(neighbours=rule))
+        steps = np.stack([prior.step(frame.points, rot[i]) for i, frame in enumerate(seq.frames)])[2:]
+        result[rule] = (float(np.median(steps[:, INLIER_SHARE])), float(np.median(np.linalg.norm(steps[:, :3] - truth, axis=1))))
+    (share_all, error_all), (share_one, error_one) = result["all"], result["one"]
+    assert share_all < 0.02 and share_one > 5 * share_all, result
+    assert error_one < 0.6 * error_all, result
