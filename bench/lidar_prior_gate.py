@@ -1,4 +1,5 @@
-"""The LiDAR prior's first outlier gate against a car that keeps pace. Prints JSON.
+"""The LiDAR prior on the drives of a suite under other settings (its first outlier gate, its
+neighbour rule). Prints JSON.
 
 The prior (frontend.lidar_prior) starts each step's alignment at the previous step's
 translation and admits point pairs whose point-to-plane residual lies inside a gate that shrinks

@@ -88,12 +88,12 @@ def prior_errors(world: World, frames: int, seed: int, density_per_m: float, pri
     for i in range(frames):
         stamp = int(world.stamps_ns[i])
         cast = world.cast_at(stamp)
+        cars = car_poses_xy_yaw(world, stamp)
         if density_per_m > 0:
-            cast = with_spray(cast, car_poses_xy_yaw(world, stamp), density_per_m, np.random.default_rng([seed, 7, i]))
+            cast = with_spray(cast, cars, density_per_m, np.random.default_rng([seed, 7, i]))
         conditions = world.scenario.timeline(world.duration_s).at(stamp * 1e-9)
         points, _ = world.lidar.scan(cast, world.T_world_lidar(stamp + world.lidar.column_offsets_ns()), conditions, frame_rng(seed, i))
         near_counts.append(int((np.linalg.norm(points[:, :3], axis=1) < 10.0).sum()))
-        cars = car_poses_xy_yaw(world, stamp)
         nearest_car_m.append(min((float(np.linalg.norm(xy - cars[0][0])) for xy, _ in cars[1:]), default=None))  # None: no other car
         T_prev_curr = geometry.relative(T_world_lidar[i - 1], T_world_lidar[i]) if i > 0 else np.eye(4)
         step = prior.step(points, geometry.so3_log(T_prev_curr[:3, :3]))
