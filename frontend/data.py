@@ -58,15 +58,18 @@ def prepare_sequence(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Pat
     rot_prior = sequence_rotation_priors(seq)
     data["rot_prior"] = torch.from_numpy(rot_prior)
     if cfg.uses_translation_prior:
-        data["lidar_prior"] = lidar_priors(seq, source, cache_dir, rot_prior)
+        data["lidar_prior"] = lidar_priors(seq, source, cache_dir, rot_prior, cfg.lidar_prior_config)
     if cfg.uses_visual_prior:
         data["visual_prior"] = visual_priors(seq, source, cache_dir, rot_prior, cfg.visual_prior_config)
     return data
 
 
-def lidar_priors(seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None = None) -> torch.Tensor:
+def lidar_priors(
+    seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None = None, settings: LidarPriorConfig = LidarPriorConfig(),
+) -> torch.Tensor:
     """(N, PRIOR_WIDTH) the sequence's LiDAR priors (frontend.lidar_prior), cached apart from the frames."""
-    return _sequence_priors(seq, source, cache_dir, rot_prior, "lidar_prior", "prior", LidarPriorConfig(), sequence_lidar_priors, QUALITY_NAMES)
+    compute = lambda s, r: sequence_lidar_priors(s, r, cfg=settings)  # noqa: E731
+    return _sequence_priors(seq, source, cache_dir, rot_prior, "lidar_prior", "prior", settings, compute, QUALITY_NAMES)
 
 
 def visual_priors(

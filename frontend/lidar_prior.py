@@ -220,10 +220,10 @@ class LidarTranslationPrior:
         return torch.cat([t[0], quality[0]]).numpy()
 
 
-def sequence_lidar_priors(seq: Sequence, rot_priors: np.ndarray, columns: int = 1024) -> np.ndarray:
+def sequence_lidar_priors(seq: Sequence, rot_priors: np.ndarray, columns: int = 1024, cfg: LidarPriorConfig = LidarPriorConfig()) -> np.ndarray:
     """(N, PRIOR_WIDTH) float32: row i is the prior of the motion from frame i - 1 to frame i (zeros for
     frame 0 and where a scan is missing), given the gyro rotations of the same steps."""
-    prior = LidarTranslationPrior(seq.calibration.lidar, columns)
+    prior = LidarTranslationPrior(seq.calibration.lidar, columns, cfg)
     return np.stack([prior.step(frame.points, rot_priors[i]) for i, frame in enumerate(seq.frames)])
 
 

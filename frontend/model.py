@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from frontend.lidar_prior import INLIER_SHARE, PRIOR_FEATURES, PRIOR_WIDTH, prior_features
+from frontend.lidar_prior import INLIER_SHARE, PRIOR_FEATURES, PRIOR_WIDTH, LidarPriorConfig, prior_features
 from frontend.prior_sigma import SIGMA_FEATURE_SETS, VISUAL_SIGMA_FEATURES, sigma_features, visual_sigma_features
 from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VisualPriorConfig, visual_prior_features
 
@@ -102,6 +102,11 @@ class A2doConfig:
     # training and inference alike; checkpoints saved before it existed computed their priors
     # without one (0.0), which is what they load with.
     visual_prior_min_corner_eigenvalue: float = 3e-4
+    # Which neighbours a previous scan's point needs to count in the LiDAR prior
+    # (frontend.lidar_prior.LidarPriorConfig.neighbours), for training and inference alike: "all"
+    # (the 3x3 block on surfaces, what checkpoints saved before the choice existed computed their
+    # priors with) or "one" (one horizontal and one vertical surface neighbour).
+    lidar_prior_neighbours: str = "all"
     # Streaming inference only: up to this many consecutive steps whose road solve failed (with
     # drop_failed_visual_prior) after a step whose camera the filter kept take that step's
     # translation again (a constant-velocity bridge over a lost step, as visual odometry does),
@@ -149,6 +154,8 @@ class A2doConfig:
         floor = self.visual_prior_min_corner_eigenvalue
         if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not floor >= 0.0:
             raise ValueError(f"visual_prior_min_corner_eigenvalue must be a number >= 0 (e.g. 0.0003), got {floor!r}")
+        if self.lidar_prior_neighbours not in ("all", "one"):
+            raise ValueError(f"lidar_prior_neighbours is 'all' or 'one', got {self.lidar_prior_neighbours!r}")
 
     @classmethod
     def paper(cls, **overrides) -> "A2doConfig":
@@ -176,6 +183,10 @@ class A2doConfig:
     @property
     def uses_visual_prior(self) -> bool:
         return self.visual_prior and self.uses["visual"]
+
+    @property
+    def lidar_prior_config(self) -> LidarPriorConfig:
+        return LidarPriorConfig(neighbours=self.lidar_prior_neighbours)
 
     @property
     def visual_prior_config(self) -> VisualPriorConfig:

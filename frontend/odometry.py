@@ -67,7 +67,7 @@ class A2doOdometry:
         self.context_steps = max(1, int(context_steps))
         self.T_body_imu = None if T_body_imu is None else np.asarray(T_body_imu, np.float64)
         # The LiDAR's translation prior (for models that correct it), from the sensor's own geometry.
-        self.lidar_prior = LidarTranslationPrior(lidar) if c.uses_translation_prior else None
+        self.lidar_prior = LidarTranslationPrior(lidar, cfg=c.lidar_prior_config) if c.uses_translation_prior else None
         self.visual_prior = self._visual_prior(camera, T_body_cam)
         # Sensors treated as missing in every frame (to measure what each one is worth).
         self._blank = {DROPPABLE[m]: None for m in drop_modalities}
@@ -90,7 +90,7 @@ class A2doOdometry:
         """Take a sequence's extrinsics and sensor models (and start afresh)."""
         self.T_body_imu = None if calibration.T_body_imu is None else np.asarray(calibration.T_body_imu, np.float64)
         if self.lidar_prior is not None:
-            self.lidar_prior = LidarTranslationPrior(calibration.lidar)
+            self.lidar_prior = LidarTranslationPrior(calibration.lidar, cfg=self.model.config.lidar_prior_config)
         self.visual_prior = self._visual_prior(calibration.camera, calibration.T_body_cam)
         if self.visual_prior is None and self.model.config.fuse_priors:
             log.warning("no camera intrinsics or T_body_cam in the calibration: the LiDAR's translation is taken alone, without the camera's to fuse it with")

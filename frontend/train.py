@@ -68,7 +68,7 @@ def _training_priors(cfg: TrainingConfig, mcfg: A2doConfig, kind: str = "lidar")
     (cached priors are reused)."""
     if not cfg.train_sequences:
         raise ConfigError("training.train_sequences is empty: no steps to fit the prior's sigma on")
-    of_sequence = {"lidar": lidar_priors, "visual": lambda *a: visual_priors(*a, settings=mcfg.visual_prior_config)}[kind]
+    of_sequence = {"lidar": lambda *a: lidar_priors(*a, settings=mcfg.lidar_prior_config), "visual": lambda *a: visual_priors(*a, settings=mcfg.visual_prior_config)}[kind]
     priors, true_t = [], []
     for p in cfg.train_sequences:
         seq = open_sequence(p, DatasetConfig())

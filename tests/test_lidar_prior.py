@@ -4,6 +4,8 @@ top, dropped with the LiDAR, added to a checkpoint without it)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -12,10 +14,12 @@ from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
-from frontend.data import true_relative_motions
+from frontend.checkpoint import save_checkpoint
+from frontend.data import prepare_sequence, true_relative_motions
 from frontend.imu_prior import sequence_rotation_priors
 from frontend.lidar_prior import INLIER_SHARE, LidarPriorConfig, LidarTranslationPrior, QUALITY_NAMES, prior_projection, sequence_lidar_priors, surface_mask, translation_prior
 from frontend.model import A2do, A2doConfig
+from frontend.odometry import A2doOdometry
 from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
 from tests.conftest import TINY
 
@@ -245,13 +249,18 @@ def test_one_sided_normals_fill_the_pixels_next_to_a_missing_return():
     assert not one_sided[4, 8].any()  # no return, no normal
 
 
-def test_in_heavy_rain_the_one_neighbour_rule_keeps_the_points_the_strict_one_loses(tmp_path):
+@pytest.fixture(scope="module")
+def heavy_rain(tmp_path_factory):
+    return open_sequence(simulate(SCENARIOS["Town05_static_rain_s3"], 12, 5, tmp_path_factory.mktemp("rain") / "drive", workers=2, camera=False))
+
+
+def test_in_heavy_rain_the_one_neighbour_rule_keeps_the_points_the_strict_one_loses(heavy_rain):
     """Rain 1.0 drops a quarter of the returns: the strict rule (a 3x3 block of surfaces) keeps
     under 2 % of the surface points as pairs and its steps are off by centimetres; with one
     neighbour each way many times more count and the steps are more accurate."""
     with pytest.raises(ValueError, match="neighbours"):
         LidarPriorConfig(neighbours="some")
-    seq = open_sequence(simulate(SCENARIOS["Town05_static_rain_s3"], 12, 5, tmp_path / "rain", workers=2, camera=False))
+    seq = heavy_rain
     rot = sequence_rotation_priors(seq)
     truth = true_relative_motions(seq)[1:, 3:]  # the first step starts from zero
     result = {}
@@ -262,3 +271,32 @@ def test_in_heavy_rain_the_one_neighbour_rule_keeps_the_points_the_strict_one_lo
     (share_all, error_all), (share_one, error_one) = result["all"], result["one"]
     assert share_all < 0.02 and share_one > 5 * share_all, result
     assert error_one < 0.6 * error_all, result
+
+
+def test_the_neighbour_rule_is_the_models_in_training_and_inference_and_older_models_load_the_strict_one(heavy_rain, tmp_path):
+    """The rule is a model setting: training's cached priors and streaming inference both take the
+    model's, and a checkpoint saved before the setting existed loads the strict rule its priors
+    were computed with."""
+    one = A2doConfig.compact(**TINY, variant="lio", translation_prior=True, lidar_prior_neighbours="one")
+    strict = dataclasses.replace(one, lidar_prior_neighbours="all")
+    rot = sequence_rotation_priors(heavy_rain)
+    shares = {}
+    for cfg in (one, strict):
+        data = prepare_sequence(heavy_rain, "rain", cfg, tmp_path / "cache")
+        expected = sequence_lidar_priors(heavy_rain, rot, cfg=LidarPriorConfig(neighbours=cfg.lidar_prior_neighbours))
+        assert torch.allclose(data["lidar_prior"], torch.from_numpy(expected))
+        shares[cfg.lidar_prior_neighbours] = float(data["lidar_prior"][2:, INLIER_SHARE].median())
+    assert shares["one"] > 5 * shares["all"], shares
+    assert len(list((tmp_path / "cache").glob("*-prior-*.pt"))) == 2  # cached apart
+    path = tmp_path / "lio.pt"
+    save_checkpoint(path, A2do(one))
+    odometry = A2doOdometry.from_checkpoint(path, lidar=heavy_rain.calibration.lidar)
+    assert odometry.lidar_prior.cfg.neighbours == "one"
+    odometry.use_calibration(heavy_rain.calibration)
+    assert odometry.lidar_prior.cfg.neighbours == "one"
+    blob = torch.load(path, weights_only=False)
+    del blob["config"]["lidar_prior_neighbours"]
+    torch.save(blob, path)
+    assert A2doOdometry.from_checkpoint(path).lidar_prior.cfg.neighbours == "all"
+    with pytest.raises(ValueError, match="lidar_prior_neighbours"):
+        dataclasses.replace(one, lidar_prior_neighbours="some")
