@@ -54,10 +54,17 @@ class LidarPriorConfig:
     # drops a quarter of the returns leaves "all" 0.7 % of the surface points (README, "The
     # LiDAR in heavy rain with traffic").
     neighbours: str = "all"
+    # Returns nearer than this are left out of both scans. Near the car the scan holds fog
+    # backscatter and the cars that keep pace (still in the sensor's frame), and the near road;
+    # on the held-out drives they bias the summed step length by -0.4 to +0.4 % (README, "The
+    # LiDAR prior's near returns"). 0: every return.
+    min_range_m: float = 0.0
 
     def __post_init__(self):
         if self.neighbours not in ("all", "one"):
             raise ValueError(f"LidarPriorConfig.neighbours is 'all' or 'one', not {self.neighbours!r}")
+        if isinstance(self.min_range_m, bool) or not isinstance(self.min_range_m, (int, float)) or not self.min_range_m >= 0.0:
+            raise ValueError(f"LidarPriorConfig.min_range_m is a range in m >= 0, not {self.min_range_m!r}")
 
 
 def surface_mask(vertex: torch.Tensor, cfg: LidarPriorConfig) -> torch.Tensor:
@@ -179,8 +186,11 @@ def prior_projection(lidar: LidarModel | None, columns: int = 1024) -> Projectio
 
 
 def scan_images(points: np.ndarray | None, proj: ProjectionConfig, cfg: LidarPriorConfig = LidarPriorConfig()) -> tuple[torch.Tensor, torch.Tensor] | None:
-    """(vertex, normal) (3, H, W) float32 tensors in metres of a scan, None without points; the
-    normals as `cfg.neighbours` asks (from every return around, or from the surfaces around)."""
+    """(vertex, normal) (3, H, W) float32 tensors in metres of a scan's returns beyond
+    `cfg.min_range_m`, None without any; the normals as `cfg.neighbours` asks (from every return
+    around, or from the surfaces around)."""
+    if points is not None and cfg.min_range_m > 0:
+        points = points[np.einsum("ij,ij->i", points[:, :3], points[:, :3]) >= cfg.min_range_m**2]
     if points is None or len(points) == 0:
         return None
     vertex, mask = spherical_projection(points, proj)

@@ -107,6 +107,9 @@ class A2doConfig:
     # (the 3x3 block on surfaces, what checkpoints saved before the choice existed computed their
     # priors with) or "one" (one horizontal and one vertical surface neighbour).
     lidar_prior_neighbours: str = "all"
+    # ... and the nearest return it takes (LidarPriorConfig.min_range_m; 0.0, every return, is
+    # what checkpoints saved before the setting existed computed their priors with).
+    lidar_prior_min_range_m: float = 0.0
     # Streaming inference only: up to this many consecutive steps whose road solve failed (with
     # drop_failed_visual_prior) after a step whose camera the filter kept take that step's
     # translation again (a constant-velocity bridge over a lost step, as visual odometry does),
@@ -156,6 +159,9 @@ class A2doConfig:
             raise ValueError(f"visual_prior_min_corner_eigenvalue must be a number >= 0 (e.g. 0.0003), got {floor!r}")
         if self.lidar_prior_neighbours not in ("all", "one"):
             raise ValueError(f"lidar_prior_neighbours is 'all' or 'one', got {self.lidar_prior_neighbours!r}")
+        near = self.lidar_prior_min_range_m
+        if isinstance(near, bool) or not isinstance(near, (int, float)) or not near >= 0.0:
+            raise ValueError(f"lidar_prior_min_range_m must be a range in m >= 0 (e.g. 8.0), got {near!r}")
 
     @classmethod
     def paper(cls, **overrides) -> "A2doConfig":
@@ -186,7 +192,7 @@ class A2doConfig:
 
     @property
     def lidar_prior_config(self) -> LidarPriorConfig:
-        return LidarPriorConfig(neighbours=self.lidar_prior_neighbours)
+        return LidarPriorConfig(neighbours=self.lidar_prior_neighbours, min_range_m=self.lidar_prior_min_range_m)
 
     @property
     def visual_prior_config(self) -> VisualPriorConfig:

@@ -17,7 +17,7 @@ from a2do_slam.simulation.writer import simulate
 from frontend.checkpoint import save_checkpoint
 from frontend.data import prepare_sequence, true_relative_motions
 from frontend.imu_prior import sequence_rotation_priors
-from frontend.lidar_prior import INLIER_SHARE, LidarPriorConfig, LidarTranslationPrior, QUALITY_NAMES, prior_projection, sequence_lidar_priors, surface_mask, translation_prior
+from frontend.lidar_prior import INLIER_SHARE, LidarPriorConfig, LidarTranslationPrior, QUALITY_NAMES, prior_projection, scan_images, sequence_lidar_priors, surface_mask, translation_prior
 from frontend.model import A2do, A2doConfig
 from frontend.odometry import A2doOdometry
 from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
@@ -277,13 +277,13 @@ def test_the_neighbour_rule_is_the_models_in_training_and_inference_and_older_mo
     """The rule is a model setting: training's cached priors and streaming inference both take the
     model's, and a checkpoint saved before the setting existed loads the strict rule its priors
     were computed with."""
-    one = A2doConfig.compact(**TINY, variant="lio", translation_prior=True, lidar_prior_neighbours="one")
-    strict = dataclasses.replace(one, lidar_prior_neighbours="all")
+    one = A2doConfig.compact(**TINY, variant="lio", translation_prior=True, lidar_prior_neighbours="one", lidar_prior_min_range_m=6.0)
+    strict = dataclasses.replace(one, lidar_prior_neighbours="all", lidar_prior_min_range_m=0.0)
     rot = sequence_rotation_priors(heavy_rain)
     shares = {}
     for cfg in (one, strict):
         data = prepare_sequence(heavy_rain, "rain", cfg, tmp_path / "cache")
-        expected = sequence_lidar_priors(heavy_rain, rot, cfg=LidarPriorConfig(neighbours=cfg.lidar_prior_neighbours))
+        expected = sequence_lidar_priors(heavy_rain, rot, cfg=LidarPriorConfig(neighbours=cfg.lidar_prior_neighbours, min_range_m=cfg.lidar_prior_min_range_m))
         assert torch.allclose(data["lidar_prior"], torch.from_numpy(expected))
         shares[cfg.lidar_prior_neighbours] = float(data["lidar_prior"][2:, INLIER_SHARE].median())
     assert shares["one"] > 5 * shares["all"], shares
@@ -291,12 +291,31 @@ def test_the_neighbour_rule_is_the_models_in_training_and_inference_and_older_mo
     path = tmp_path / "lio.pt"
     save_checkpoint(path, A2do(one))
     odometry = A2doOdometry.from_checkpoint(path, lidar=heavy_rain.calibration.lidar)
-    assert odometry.lidar_prior.cfg.neighbours == "one"
+    assert odometry.lidar_prior.cfg == LidarPriorConfig(neighbours="one", min_range_m=6.0)
     odometry.use_calibration(heavy_rain.calibration)
-    assert odometry.lidar_prior.cfg.neighbours == "one"
+    assert odometry.lidar_prior.cfg == LidarPriorConfig(neighbours="one", min_range_m=6.0)
     blob = torch.load(path, weights_only=False)
-    del blob["config"]["lidar_prior_neighbours"]
+    del blob["config"]["lidar_prior_neighbours"], blob["config"]["lidar_prior_min_range_m"]
     torch.save(blob, path)
-    assert A2doOdometry.from_checkpoint(path).lidar_prior.cfg.neighbours == "all"
+    assert A2doOdometry.from_checkpoint(path).lidar_prior.cfg == LidarPriorConfig()
     with pytest.raises(ValueError, match="lidar_prior_neighbours"):
         dataclasses.replace(one, lidar_prior_neighbours="some")
+    with pytest.raises(ValueError, match="lidar_prior_min_range_m"):
+        dataclasses.replace(one, lidar_prior_min_range_m="8")  # a YAML string, not a number
+
+
+def test_returns_nearer_than_the_min_range_are_left_out_of_the_priors_scans(heavy_rain):
+    """Both scans of a step lose their returns inside min_range_m (the image keeps the rest as they
+    were), and a negative range is an error."""
+    proj = prior_projection(heavy_rain.calibration.lidar)
+    points = heavy_rain[3].points
+    ranges_m = np.linalg.norm(points[:, :3], axis=1)
+    assert (ranges_m < 8.0).mean() > 0.1  # the near road and the rain's clutter
+    every, beyond = (scan_images(points, proj, LidarPriorConfig(min_range_m=r))[0] for r in (0.0, 8.0))
+    r_every, r_beyond = every.norm(dim=0), beyond.norm(dim=0)
+    assert r_beyond[r_beyond > 0].min() >= 8.0 - 1e-4
+    far = r_every >= 8.0
+    assert torch.equal(beyond[:, far], every[:, far])
+    assert not beyond[:, (r_every > 0) & ~far].any()
+    with pytest.raises(ValueError, match="min_range_m"):
+        LidarPriorConfig(min_range_m=-1.0)
