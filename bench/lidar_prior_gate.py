@@ -10,8 +10,9 @@ more where the fixed world's far surfaces are gone (fog). Per drive of a suite a
 gate, the gyro's rotation composed with the prior's translation from the true initial pose (the
 "gyro + LiDAR prior" of bench.frontend_accuracy): t_rel, APE, the share of steps whose
 translation is off by more than 0.1 m, the steps' forward RMS error, median error and summed
-forward error over the path (the bias), and the median inlier share. `--variant` compares other
-settings of the prior, e.g. the neighbour rule (`one:neighbours=one`).
+forward error over the path (the bias), and the median inlier share; the means of t_rel and APE
+over the drives. `--variant` compares other settings of the prior, e.g. the neighbour rule
+(`one:neighbours=one`) or the nearest return it takes (`near8:neighbours=one,min_range_m=8`).
 
     .venv/bin/python -m bench.lidar_prior_gate [--suite heldout] [--data data/sim/heldout] [--gates 1.0,0.5] [--frames N] \\
         [--variant "one:neighbours=one"]
@@ -26,6 +27,7 @@ from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
+import torch
 
 from a2do_slam import geometry
 from a2do_slam.datasets import open_sequence
@@ -37,7 +39,10 @@ from frontend.lidar_prior import INLIER_SHARE, LidarPriorConfig, LidarTranslatio
 
 
 def score_prior(job: tuple[str, int | None, str, LidarPriorConfig]) -> tuple[str, str, dict]:
-    """One drive, one prior setting: the composed trajectory's scores and the step errors."""
+    """One drive, one prior setting: the composed trajectory's scores and the step errors (one
+    torch thread in each worker: the workers share the cores, and forked workers that each keep
+    the parent's thread pool ran about 15 times slower here)."""
+    torch.set_num_threads(1)
     path, frames, label, cfg = job
     seq = open_sequence(path)
     n = min(len(seq), frames or len(seq))
@@ -98,6 +103,7 @@ def main() -> None:
     # Over the drives long enough for a t_rel (100 m segments).
     t_rels = {label: [d[label]["t_rel_pct"] for d in out["drives"].values() if d[label]["t_rel_pct"] is not None] for label in settings}
     out["mean_t_rel_pct"] = {label: float(np.mean(v)) if v else None for label, v in t_rels.items()}
+    out["mean_ape_rmse_m"] = {label: round(float(np.mean([d[label]["ape_rmse_m"] for d in out["drives"].values()])), 4) for label in settings}
     print(json.dumps(out, indent=2))
 
 
