@@ -25,6 +25,11 @@ demo: $(STAMP)
 # prior's own errors, frontend.prior_sigma).
 PRIORS_AS_THEY_ARE = --set rotation_correction=false --set translation_correction=false
 PRIOR_SIGMA = --refit-scale --fit-prior-sigma
+# The shipped LVIO and LIO take the LiDAR prior's one-neighbour rule and leave out the returns
+# nearer than 8 m (trained with the strict rule and every return; "The LiDAR prior's near
+# returns" in the README); the fused LVIO, made from the LVIO, keeps the strict rule it shipped with.
+NEAR_RETURNS = --set lidar_prior_neighbours=one --set lidar_prior_min_range_m=8.0
+STRICT_RULE = --set lidar_prior_neighbours=all --set lidar_prior_min_range_m=0.0
 
 # The shipped model: render the training and validation drives, train the compact LVIO (stage 1),
 # fine-tune it with the LiDAR translation prior (stage 2), export and calibrate it.
@@ -33,7 +38,7 @@ model: $(STAMP)
 	$(VENV)/bin/a2do-slam simulate --suite validation --frames 100 --seed 500 --camera-scale 0.5 --out data/sim/validation
 	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio.yaml
 	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_prior.yaml --init runs/train/compact_lvio/best.pt
-	$(VENV)/bin/a2do-slam export runs/train/compact_lvio_prior/best.pt frontend/models/a2do_compact_lvio.pt $(PRIORS_AS_THEY_ARE)
+	$(VENV)/bin/a2do-slam export runs/train/compact_lvio_prior/best.pt frontend/models/a2do_compact_lvio.pt $(PRIORS_AS_THEY_ARE) $(NEAR_RETURNS)
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt --config configs/train_compact_lvio_prior.yaml $(PRIOR_SIGMA)
 
 # The VIO, LIO and ablation models (Table I and III): each fine-tuned for 3 epochs on the same
@@ -47,8 +52,9 @@ INIT = frontend/models/a2do_compact_lvio.pt
 ABLATION_SCHEDULE = --set training.epochs=3 --set training.warmup_epochs=0
 variants: $(STAMP)
 	for v in vio lio; do \
+	  near=; [ $$v = lio ] && near="$(NEAR_RETURNS)"; \
 	  $(VENV)/bin/a2do-slam train --config configs/train_compact_$$v.yaml --init $(INIT) && \
-	  $(VENV)/bin/a2do-slam export runs/train/compact_$$v/best.pt frontend/models/a2do_compact_$$v.pt $(PRIORS_AS_THEY_ARE) --half && \
+	  $(VENV)/bin/a2do-slam export runs/train/compact_$$v/best.pt frontend/models/a2do_compact_$$v.pt $(PRIORS_AS_THEY_ARE) $$near --half && \
 	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_$$v.pt --config configs/train_compact_$$v.yaml $(PRIOR_SIGMA) || exit 1; \
 	done
 	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_vio.pt frontend/models/a2do_compact_vio.pt \
@@ -74,7 +80,7 @@ FUSED = frontend/models/a2do_compact_lvio_fused.pt
 fused: $(STAMP)
 	$(VENV)/bin/a2do-slam simulate --suite training-dense-fog --frames 150 --seed 2000 --camera-scale 0.5 --out data/sim/training-dense-fog
 	$(VENV)/bin/a2do-slam simulate --suite training-blockage --frames 150 --seed 3000 --camera-scale 0.5 --out data/sim/training-blockage
-	$(VENV)/bin/a2do-slam export $(INIT) $(FUSED) --half --set visual_prior=true --set visual_prior_min_corner_eigenvalue=0.0003
+	$(VENV)/bin/a2do-slam export $(INIT) $(FUSED) --half --set visual_prior=true --set visual_prior_min_corner_eigenvalue=0.0003 $(STRICT_RULE)
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior.yaml --fit-prior-sigma --prior visual
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior_degraded.yaml --fit-prior-sigma --prior lidar --sigma-features extent
 	$(VENV)/bin/a2do-slam export $(FUSED) $(FUSED) --set fuse_priors=true

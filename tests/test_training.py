@@ -146,8 +146,12 @@ def test_the_shipped_model_is_small_and_loaded_by_default():
     # and the translation where the LiDAR is dropped.
     assert c.rotation_prior and c.rotation_correction is False
     assert c.uses_translation_prior and c.translation_correction is False
-    assert extra["export_overrides"] == {"rotation_correction": False, "translation_correction": False}
+    # The LiDAR prior's one-neighbour rule beyond 8 m, given at export (trained with the strict rule).
+    assert extra["export_overrides"] == {
+        "rotation_correction": False, "translation_correction": False, "lidar_prior_neighbours": "one", "lidar_prior_min_range_m": 8.0,
+    }
     assert odometry.lidar_prior is not None
+    assert (odometry.lidar_prior.cfg.neighbours, odometry.lidar_prior.cfg.min_range_m) == ("one", 8.0)
     np.testing.assert_array_equal(odometry.covariance_scale, blob["covariance_scale"])
     assert odometry.covariance_scale.min() > 0
     assert odometry.context_steps == blob["extra"]["training_config"]["window"] - 1
