@@ -160,7 +160,9 @@ def test_the_shipped_model_is_small_and_loaded_by_default():
 def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_budget():
     """Every model in the package rebuilds the variant and ablation its file name says (`fused`:
     the full LVIO that fuses its two priors), was exported from its best validation epoch without
-    optimizer state, and all of them together stay under 20 MB."""
+    optimizer state, and all of them together stay under 20 MB. The LVIO and LIO take the LiDAR
+    prior's one-neighbour rule beyond 8 m, the fused LVIO and the ablations the strict rule and
+    every return (`make model`, `make variants`, `make fused`)."""
     from frontend.checkpoint import SHIPPED_MODEL
 
     models = sorted(SHIPPED_MODEL.parent.glob("a2do_compact_*.pt"))
@@ -176,6 +178,9 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
         assert "optimizer" not in blob["extra"] and np.min(blob["covariance_scale"]) > 0, path.name
         val = [h["val_global_t"] for h in blob["extra"]["history"]]
         assert val[-1] == min(val), path.name
+        near_returns_left_out = path.stem in ("a2do_compact_lvio", "a2do_compact_lio")
+        expected = ("one", 8.0) if near_returns_left_out else ("all", 0.0)
+        assert (c.lidar_prior_neighbours, c.lidar_prior_min_range_m) == expected, path.name
 
 
 def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_it(drives, tmp_path):
