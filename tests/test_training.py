@@ -161,8 +161,8 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
     """Every model in the package rebuilds the variant and ablation its file name says (`fused`:
     the full LVIO that fuses its two priors), was exported from its best validation epoch without
     optimizer state, and all of them together stay under 20 MB. The LVIO and LIO take the LiDAR
-    prior's one-neighbour rule beyond 8 m, the fused LVIO and the ablations the strict rule and
-    every return (`make model`, `make variants`, `make fused`)."""
+    prior's one-neighbour rule beyond 8 m; the VIO, the fused LVIO and the ablations the strict
+    rule and every return (`make model`, `make variants`, `make fused`)."""
     from frontend.checkpoint import SHIPPED_MODEL
 
     models = sorted(SHIPPED_MODEL.parent.glob("a2do_compact_*.pt"))
