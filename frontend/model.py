@@ -157,11 +157,10 @@ class A2doConfig:
         floor = self.visual_prior_min_corner_eigenvalue
         if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not floor >= 0.0:
             raise ValueError(f"visual_prior_min_corner_eigenvalue must be a number >= 0 (e.g. 0.0003), got {floor!r}")
-        if self.lidar_prior_neighbours not in ("all", "one"):
-            raise ValueError(f"lidar_prior_neighbours is 'all' or 'one', got {self.lidar_prior_neighbours!r}")
-        near = self.lidar_prior_min_range_m
-        if isinstance(near, bool) or not isinstance(near, (int, float)) or not near >= 0.0:
-            raise ValueError(f"lidar_prior_min_range_m must be a range in m >= 0 (e.g. 8.0), got {near!r}")
+        try:
+            self.lidar_prior_config  # LidarPriorConfig checks both settings; its message names the model's key
+        except ValueError as err:
+            raise ValueError(str(err).replace("LidarPriorConfig.", "lidar_prior_")) from None
 
     @classmethod
     def paper(cls, **overrides) -> "A2doConfig":
