@@ -69,7 +69,10 @@ def lidar_priors(
 ) -> torch.Tensor:
     """(N, PRIOR_WIDTH) the sequence's LiDAR priors (frontend.lidar_prior), cached apart from the frames."""
     compute = lambda s, r: sequence_lidar_priors(s, r, cfg=settings)  # noqa: E731
-    return _sequence_priors(seq, source, cache_dir, rot_prior, "lidar_prior", "prior", settings, compute, QUALITY_NAMES)
+    key_settings = asdict(settings)
+    if settings.min_range_keep == 0:
+        del key_settings["min_range_keep"]  # a fixed cut keeps the key of caches written before the setting existed
+    return _sequence_priors(seq, source, cache_dir, rot_prior, "lidar_prior", "prior", key_settings, compute, QUALITY_NAMES)
 
 
 def visual_priors(
@@ -77,18 +80,18 @@ def visual_priors(
 ) -> torch.Tensor:
     """(N, 7) the sequence's camera priors (frontend.visual_prior), cached apart from the frames."""
     compute = lambda s, r: sequence_visual_priors(s, r, settings)  # noqa: E731
-    return _sequence_priors(seq, source, cache_dir, rot_prior, "visual_prior", "vprior", settings, compute)
+    return _sequence_priors(seq, source, cache_dir, rot_prior, "visual_prior", "vprior", asdict(settings), compute)
 
 
 def _sequence_priors(
-    seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None, name: str, tag: str, settings, compute, columns: tuple[str, ...] = (),
+    seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None, name: str, tag: str, settings: dict, compute, columns: tuple[str, ...] = (),
 ) -> torch.Tensor:
     """compute(seq, rot_prior) -> (N, F) priors, cached under the sequence's name, `tag` and a key
-    of the solver's settings and the quality columns (`columns`, where they have grown since the
+    of the solver's settings (`settings`, a dict) and the quality columns (`columns`, where they have grown since the
     first cache files); the gyro's rotations are recomputed when not given."""
     if rot_prior is None:
         rot_prior = sequence_rotation_priors(seq)
-    settings = asdict(settings) | ({"columns": list(columns)} if columns else {})
+    settings = settings | ({"columns": list(columns)} if columns else {})
     key = _cache_key(seq, source, None, prior_settings=settings)
     return _cached(cache_dir, f"{seq.name}-{tag}-{key}.pt", lambda: {name: torch.from_numpy(compute(seq, rot_prior))})[name]
 

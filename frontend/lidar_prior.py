@@ -59,12 +59,18 @@ class LidarPriorConfig:
     # on the held-out drives they bias the summed step length by -0.4 to +0.4 % (README, "The
     # LiDAR prior's near returns"). 0: every return.
     min_range_m: float = 0.0
+    # Where fewer returns than this lie beyond min_range_m (dense fog leaves little beyond a few
+    # metres), the cut comes nearer, to the range of the min_range_keep-th farthest return. 0: a
+    # fixed cut.
+    min_range_keep: int = 0
 
     def __post_init__(self):
         if self.neighbours not in ("all", "one"):
             raise ValueError(f"LidarPriorConfig.neighbours is 'all' or 'one', not {self.neighbours!r}")
         if isinstance(self.min_range_m, bool) or not isinstance(self.min_range_m, (int, float)) or not self.min_range_m >= 0.0:
             raise ValueError(f"LidarPriorConfig.min_range_m is a range in m >= 0, not {self.min_range_m!r}")
+        if isinstance(self.min_range_keep, bool) or not isinstance(self.min_range_keep, int) or self.min_range_keep < 0:
+            raise ValueError(f"LidarPriorConfig.min_range_keep is a count of returns >= 0, not {self.min_range_keep!r}")
 
 
 def surface_mask(vertex: torch.Tensor, cfg: LidarPriorConfig) -> torch.Tensor:
@@ -185,12 +191,24 @@ def prior_projection(lidar: LidarModel | None, columns: int = 1024) -> Projectio
     return ProjectionConfig(height=lidar.beams, width=columns, fov_up_deg=lidar.fov_up_deg + half, fov_down_deg=lidar.fov_down_deg - half, max_range_m=lidar.max_range_m)
 
 
+def beyond_min_range(points: np.ndarray, cfg: LidarPriorConfig) -> np.ndarray:
+    """(N,) bool: the returns of a scan (N, >=3) that the prior takes, those beyond the cut."""
+    range_sq = np.einsum("ij,ij->i", points[:, :3], points[:, :3])  # (N,)
+    cut_sq = cfg.min_range_m**2
+    if 0 < cfg.min_range_keep and int((range_sq >= cut_sq).sum()) < cfg.min_range_keep:
+        # The keep-th farthest return's range, or every return where the scan has fewer.
+        k = len(range_sq) - cfg.min_range_keep
+        cut_sq = float(np.partition(range_sq, k)[k]) if k > 0 else 0.0
+    return range_sq >= cut_sq
+
+
 def scan_images(points: np.ndarray | None, proj: ProjectionConfig, cfg: LidarPriorConfig = LidarPriorConfig()) -> tuple[torch.Tensor, torch.Tensor] | None:
     """(vertex, normal) (3, H, W) float32 tensors in metres of a scan's returns beyond
-    `cfg.min_range_m`, None without any; the normals as `cfg.neighbours` asks (from every return
-    around, or from the surfaces around)."""
+    `cfg.min_range_m` (nearer where fewer than `cfg.min_range_keep` lie beyond it), None without
+    any; the normals as `cfg.neighbours` asks (from every return around, or from the surfaces
+    around)."""
     if points is not None and cfg.min_range_m > 0:
-        points = points[np.einsum("ij,ij->i", points[:, :3], points[:, :3]) >= cfg.min_range_m**2]
+        points = points[beyond_min_range(points, cfg)]
     if points is None or len(points) == 0:
         return None
     vertex, mask = spherical_projection(points, proj)

@@ -110,6 +110,9 @@ class A2doConfig:
     # ... and the nearest return it takes (LidarPriorConfig.min_range_m; 0.0, every return, is
     # what checkpoints saved before the setting existed computed their priors with).
     lidar_prior_min_range_m: float = 0.0
+    # ... and how many returns that cut leaves at least (LidarPriorConfig.min_range_keep; 0, a
+    # fixed cut, is what checkpoints saved before the setting existed computed their priors with).
+    lidar_prior_min_range_keep: int = 0
     # Streaming inference only: up to this many consecutive steps whose road solve failed (with
     # drop_failed_visual_prior) after a step whose camera the filter kept take that step's
     # translation again (a constant-velocity bridge over a lost step, as visual odometry does),
@@ -158,7 +161,7 @@ class A2doConfig:
         if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not floor >= 0.0:
             raise ValueError(f"visual_prior_min_corner_eigenvalue must be a number >= 0 (e.g. 0.0003), got {floor!r}")
         try:
-            self.lidar_prior_config  # LidarPriorConfig checks both settings; its message names the model's key
+            self.lidar_prior_config  # LidarPriorConfig checks its settings; its message names the model's key
         except ValueError as err:
             raise ValueError(str(err).replace("LidarPriorConfig.", "lidar_prior_")) from None
 
@@ -191,7 +194,7 @@ class A2doConfig:
 
     @property
     def lidar_prior_config(self) -> LidarPriorConfig:
-        return LidarPriorConfig(neighbours=self.lidar_prior_neighbours, min_range_m=self.lidar_prior_min_range_m)
+        return LidarPriorConfig(neighbours=self.lidar_prior_neighbours, min_range_m=self.lidar_prior_min_range_m, min_range_keep=self.lidar_prior_min_range_keep)
 
     @property
     def visual_prior_config(self) -> VisualPriorConfig:

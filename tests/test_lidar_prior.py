@@ -17,7 +17,7 @@ from a2do_slam.simulation.writer import simulate
 from frontend.checkpoint import save_checkpoint
 from frontend.data import prepare_sequence, true_relative_motions
 from frontend.imu_prior import sequence_rotation_priors
-from frontend.lidar_prior import INLIER_SHARE, LidarPriorConfig, LidarTranslationPrior, QUALITY_NAMES, prior_projection, scan_images, sequence_lidar_priors, surface_mask, translation_prior
+from frontend.lidar_prior import INLIER_SHARE, LidarPriorConfig, LidarTranslationPrior, QUALITY_NAMES, beyond_min_range, prior_projection, scan_images, sequence_lidar_priors, surface_mask, translation_prior
 from frontend.model import A2do, A2doConfig
 from frontend.odometry import A2doOdometry
 from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
@@ -319,3 +319,25 @@ def test_returns_nearer_than_the_min_range_are_left_out_of_the_priors_scans(heav
     assert not beyond[:, (r_every > 0) & ~far].any()
     with pytest.raises(ValueError, match="min_range_m"):
         LidarPriorConfig(min_range_m=-1.0)
+
+
+def test_the_cut_comes_nearer_where_too_few_returns_lie_beyond_it():
+    """min_range_keep: a scan with fewer returns beyond min_range_m than that keeps its farthest
+    min_range_keep instead (every return where it has fewer), one with enough keeps the fixed cut;
+    the model's setting reaches the prior, and a fractional count is an error."""
+    rng = np.random.default_rng(3)
+    near = rng.uniform(2.0, 7.9, size=300)  # fog backscatter and the near road
+    far = rng.uniform(8.1, 12.0, size=40)  # what the fog leaves of the surfaces
+    ranges_m = np.concatenate([near, far])
+    directions = rng.normal(size=(len(ranges_m), 3))
+    points = directions / np.linalg.norm(directions, axis=1, keepdims=True) * ranges_m[:, None]
+    fixed = beyond_min_range(points, LidarPriorConfig(min_range_m=8.0))
+    assert fixed.sum() == 40 and (ranges_m[fixed] > 8.0).all()
+    assert np.array_equal(beyond_min_range(points, LidarPriorConfig(min_range_m=8.0, min_range_keep=40)), fixed)
+    kept = beyond_min_range(points, LidarPriorConfig(min_range_m=8.0, min_range_keep=100))
+    assert kept.sum() == 100 and ranges_m[kept].min() > ranges_m[~kept].max()
+    assert beyond_min_range(points, LidarPriorConfig(min_range_m=8.0, min_range_keep=1000)).all()
+    cfg = A2doConfig.compact(**TINY, variant="lio", translation_prior=True, lidar_prior_min_range_m=8.0, lidar_prior_min_range_keep=100)
+    assert cfg.lidar_prior_config == LidarPriorConfig(min_range_m=8.0, min_range_keep=100)
+    with pytest.raises(ValueError, match="lidar_prior_min_range_keep"):
+        dataclasses.replace(cfg, lidar_prior_min_range_keep=100.5)
