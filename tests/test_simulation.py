@@ -12,7 +12,7 @@ from a2do_slam import geometry
 from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.simulation.conditions import CLEAR_NOON, Conditions
-from a2do_slam.simulation.scenarios import HELD_OUT_TOWN, SCENARIOS, TRAINING_TOWNS
+from a2do_slam.simulation.scenarios import HELD_OUT_TOWN, SCENARIOS, SUITES, TRAINING_TOWNS
 from a2do_slam.simulation.writer import T_CAM0_VELO, build_world, simulate
 from a2do_slam.simulation.drive import default_T_body_imu
 
@@ -184,6 +184,11 @@ def test_presets_hold_out_one_town():
             for weather in ("clear_noon", "foggy_noon", "rainy_night"):
                 assert f"{town}_{dyn}_{weather}" in SCENARIOS
     assert any(name.endswith("long_drive") for name in SCENARIOS)
+    # The training towns in the held-out town's dense fogs, where settings are chosen for them.
+    choice, test = SUITES["training-dense-fog-severity"], SUITES["dense-fog"]
+    assert {SCENARIOS[n].town for n in choice} == set(TRAINING_TOWNS)
+    betas = lambda names: sorted({SCENARIOS[n].constant.fog_beta_per_m for n in names})  # noqa: E731
+    assert betas(choice) == betas(test) and len(betas(test)) == 3
 
 
 def test_a_cast_over_several_scenes_keeps_the_nearest_hit():

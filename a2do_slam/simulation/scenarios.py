@@ -107,9 +107,10 @@ def _build() -> dict[str, Scenario]:
         for i, level in enumerate(levels):
             name = f"{HELD_OUT_TOWN}_static_{kind}_s{i + 1}"
             out[name] = Scenario(name, HELD_OUT_TOWN, style, seed, False, f"{kind}_s{i + 1}", constant=Conditions(**{field_name: level}))
-    for i, beta in enumerate(DENSE_FOG_BETAS):
-        name = f"{HELD_OUT_TOWN}_static_{DENSE_FOG}_s{i + 1}"
-        out[name] = Scenario(name, HELD_OUT_TOWN, style, seed, False, f"{DENSE_FOG}_s{i + 1}", constant=Conditions(fog_beta_per_m=beta))
+    for town, (style, seed) in TOWNS.items():
+        for i, beta in enumerate(DENSE_FOG_BETAS):
+            name = f"{town}_static_{DENSE_FOG}_s{i + 1}"
+            out[name] = Scenario(name, town, style, seed, False, f"{DENSE_FOG}_s{i + 1}", constant=Conditions(fog_beta_per_m=beta))
     out["demo"] = Scenario("demo", HELD_OUT_TOWN, TOWNS[HELD_OUT_TOWN][0], TOWNS[HELD_OUT_TOWN][1], True, "foggy_noon", onset_fraction=0.5)
     return out
 
@@ -121,7 +122,8 @@ SCENARIOS = _build()
 # dense fog in the training towns (the experiment of configs/train_compact_vio_fog.yaml), a
 # blocked LiDAR cover in the training towns (with the dense fog, the fused LVIO's LiDAR sigma fit),
 # a validation set (one training-town drive per condition, rendered with another seed), the
-# held-out town, and the held-out town over severity and in dense fog.
+# held-out town, the held-out town over severity and in dense fog, and the training towns in the
+# same dense fogs (to choose the LiDAR prior's near-return cut away from the held-out town).
 _CONDITIONS = [(d, w) for d in ("static", "dynamic") for w in WEATHERS]
 SUITES = {
     "training": [f"{t}_{d}_{w}" for t in TRAINING_TOWNS for d, w in _CONDITIONS],
@@ -132,6 +134,7 @@ SUITES = {
     "heldout": [f"{HELD_OUT_TOWN}_{d}_{w}" for d, w in _CONDITIONS],
     "robustness": [f"{HELD_OUT_TOWN}_static_clear_noon"] + [f"{HELD_OUT_TOWN}_static_{k}_s{i + 1}" for k, (_, lv) in SEVERITIES.items() for i in range(len(lv))],
     "dense-fog": [f"{HELD_OUT_TOWN}_static_{DENSE_FOG}_s{i + 1}" for i in range(len(DENSE_FOG_BETAS))],
+    "training-dense-fog-severity": [f"{t}_static_{DENSE_FOG}_s{i + 1}" for t in TRAINING_TOWNS for i in range(len(DENSE_FOG_BETAS))],
 }
 
 
