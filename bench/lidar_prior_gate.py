@@ -12,7 +12,8 @@ gate, the gyro's rotation composed with the prior's translation from the true in
 translation is off by more than 0.1 m, the steps' forward RMS error, median error and summed
 forward error over the path (the bias), and the median inlier share; the means of t_rel and APE
 over the drives. `--variant` compares other settings of the prior, e.g. the neighbour rule
-(`one:neighbours=one`) or the nearest return it takes (`near8:neighbours=one,min_range_m=8`).
+(`one:neighbours=one`), the nearest return it takes (`near8:neighbours=one,min_range_m=8`) or
+how many returns that cut leaves at least (`keep15k:neighbours=one,min_range_m=8,min_range_keep=15000`).
 
     .venv/bin/python -m bench.lidar_prior_gate [--suite heldout] [--data data/sim/heldout] [--gates 1.0,0.5] [--frames N] \\
         [--variant "one:neighbours=one"]
