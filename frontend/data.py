@@ -87,8 +87,8 @@ def _sequence_priors(
     seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None, name: str, tag: str, settings: dict, compute, columns: tuple[str, ...] = (),
 ) -> torch.Tensor:
     """compute(seq, rot_prior) -> (N, F) priors, cached under the sequence's name, `tag` and a key
-    of the solver's settings (`settings`, a dict) and the quality columns (`columns`, where they have grown since the
-    first cache files); the gyro's rotations are recomputed when not given."""
+    of the solver's settings (`settings`, a dict) and the quality columns (`columns`, where they
+    have grown since the first cache files); the gyro's rotations are recomputed when not given."""
     if rot_prior is None:
         rot_prior = sequence_rotation_priors(seq)
     settings = settings | ({"columns": list(columns)} if columns else {})
