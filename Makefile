@@ -26,11 +26,11 @@ demo: $(STAMP)
 PRIORS_AS_THEY_ARE = --set rotation_correction=false --set translation_correction=false
 PRIOR_SIGMA = --refit-scale --fit-prior-sigma
 # The shipped LVIO and LIO take the LiDAR prior's one-neighbour rule and leave out the returns
-# nearer than 8 m (trained with the strict rule and every return; "The LiDAR prior's near
-# returns" in the README); the fused LVIO, made from the LVIO, keeps the strict rule it shipped
-# with.
-NEAR_RETURNS = --set lidar_prior_neighbours=one --set lidar_prior_min_range_m=8.0
-STRICT_RULE = --set lidar_prior_neighbours=all --set lidar_prior_min_range_m=0.0
+# nearer than 8 m, or fewer where that would leave fewer than 15000 (trained with the strict rule
+# and every return; "The LiDAR prior's near returns" in the README); the fused LVIO, made from
+# the LVIO, keeps the strict rule it shipped with.
+NEAR_RETURNS = --set lidar_prior_neighbours=one --set lidar_prior_min_range_m=8.0 --set lidar_prior_min_range_keep=15000
+STRICT_RULE = --set lidar_prior_neighbours=all --set lidar_prior_min_range_m=0.0 --set lidar_prior_min_range_keep=0
 
 # The shipped model: render the training and validation drives, train the compact LVIO (stage 1),
 # fine-tune it with the LiDAR translation prior (stage 2), export and calibrate it.

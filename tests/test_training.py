@@ -18,6 +18,7 @@ from a2do_slam.errors import ConfigError
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
 from frontend.checkpoint import export_checkpoint, load_checkpoint, set_calibration
+from frontend.lidar_prior import LidarPriorConfig
 from frontend.train import train
 
 TINY = {"lidar_hw": [16, 64], "rgb_hw": [32, 64], "widths": [8, 16, 16, 32], "feature_dim": 32, "imu_hidden": 32, "decoder_hidden": 64}
@@ -146,12 +147,14 @@ def test_the_shipped_model_is_small_and_loaded_by_default():
     # and the translation where the LiDAR is dropped.
     assert c.rotation_prior and c.rotation_correction is False
     assert c.uses_translation_prior and c.translation_correction is False
-    # The LiDAR prior's one-neighbour rule beyond 8 m, given at export (trained with the strict rule).
+    # The LiDAR prior's one-neighbour rule beyond 8 m (nearer where that leaves fewer than 15000
+    # returns), given at export (trained with the strict rule).
     assert extra["export_overrides"] == {
         "rotation_correction": False, "translation_correction": False, "lidar_prior_neighbours": "one", "lidar_prior_min_range_m": 8.0,
+        "lidar_prior_min_range_keep": 15000,
     }
     assert odometry.lidar_prior is not None
-    assert (odometry.lidar_prior.cfg.neighbours, odometry.lidar_prior.cfg.min_range_m) == ("one", 8.0)
+    assert odometry.lidar_prior.cfg == LidarPriorConfig(neighbours="one", min_range_m=8.0, min_range_keep=15000)
     np.testing.assert_array_equal(odometry.covariance_scale, blob["covariance_scale"])
     assert odometry.covariance_scale.min() > 0
     assert odometry.context_steps == blob["extra"]["training_config"]["window"] - 1
@@ -161,8 +164,9 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
     """Every model in the package rebuilds the variant and ablation its file name says (`fused`:
     the full LVIO that fuses its two priors), was exported from its best validation epoch without
     optimizer state, and all of them together stay under 20 MB. The LVIO and LIO take the LiDAR
-    prior's one-neighbour rule beyond 8 m; the VIO, the fused LVIO and the ablations the strict
-    rule and every return (`make model`, `make variants`, `make fused`)."""
+    prior's one-neighbour rule beyond 8 m (or the 15000 farthest returns); the VIO, the fused LVIO
+    and the ablations the strict rule and every return (`make model`, `make variants`, `make
+    fused`)."""
     from frontend.checkpoint import SHIPPED_MODEL
 
     models = sorted(SHIPPED_MODEL.parent.glob("a2do_compact_*.pt"))
@@ -179,8 +183,8 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
         val = [h["val_global_t"] for h in blob["extra"]["history"]]
         assert val[-1] == min(val), path.name
         near_returns_left_out = path.stem in ("a2do_compact_lvio", "a2do_compact_lio")
-        expected = ("one", 8.0) if near_returns_left_out else ("all", 0.0)
-        assert (c.lidar_prior_neighbours, c.lidar_prior_min_range_m) == expected, path.name
+        expected = ("one", 8.0, 15000) if near_returns_left_out else ("all", 0.0, 0)
+        assert (c.lidar_prior_neighbours, c.lidar_prior_min_range_m, c.lidar_prior_min_range_keep) == expected, path.name
 
 
 def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_it(drives, tmp_path):
