@@ -1,8 +1,9 @@
 """Frontend speed: the streaming step (projection, RGB resize, IMU resampling, network) per
 frame at the compact size and the paper size, on simulated frames (64 x 1024 LiDAR, 1241 x 376
-camera), the compact size with the LiDAR translation prior (the shipped LVIO's: its alignment
-runs in the step too) and the compact VIO with the camera's road prior (the shipped VIO's: corner
-tracking and the ground-plane solve in the step). Prints JSON.
+camera), the compact size with the LiDAR translation prior (its alignment runs in the step too;
+with the strict rule and every return, and with the shipped LVIO's rule and cut) and the
+compact VIO with the camera's road prior (the shipped VIO's: corner tracking and the
+ground-plane solve in the step). Prints JSON.
 
     .venv/bin/python -m bench.frontend_speed [--frames 30] [--device cpu]
 """
@@ -20,6 +21,7 @@ from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam import geometry
 from a2do_slam.simulation.writer import T_CAM0_VELO, build_world
 from a2do_slam.types import Frame
+from frontend.checkpoint import SHIPPED_MODEL, load_checkpoint
 from frontend.model import A2do, A2doConfig
 from frontend.odometry import A2doOdometry
 
@@ -56,8 +58,11 @@ def main() -> None:
     args = parser.parse_args()
     frames, camera = frames_from_sim(args.frames)
     out = {"bench": "frontend_speed", "device": args.device, "torch_threads": torch.get_num_threads()}
+    shipped = load_checkpoint(SHIPPED_MODEL)[0].config
+    shipped_rule = {k: getattr(shipped, k) for k in ("lidar_prior_neighbours", "lidar_prior_min_range_m", "lidar_prior_min_range_keep")}
     configs = (
         ("compact", A2doConfig.compact()), ("compact_with_lidar_prior", A2doConfig.compact(translation_prior=True)),
+        ("compact_with_the_shipped_lidar_prior_rule", A2doConfig.compact(translation_prior=True, **shipped_rule)),
         ("compact_vio_with_camera_prior", A2doConfig.compact(variant="vio", visual_prior=True)), ("paper", A2doConfig.paper()),
     )
     for name, cfg in configs:
