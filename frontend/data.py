@@ -17,7 +17,7 @@ from torch.utils.data import Dataset
 from a2do_slam import geometry
 from a2do_slam.types import Sequence
 from frontend.imu_prior import sequence_rotation_priors
-from frontend.lidar_prior import QUALITY_NAMES, LidarPriorConfig, sequence_lidar_priors
+from frontend.lidar_prior import PROBE_ITERATIONS, PROBE_POINT_STRIDE, QUALITY_NAMES, LidarPriorConfig, sequence_lidar_priors
 from frontend.model import A2doConfig
 from frontend.projection import ProjectionConfig, frame_inputs
 from frontend.visual_prior import VisualPriorConfig, sequence_visual_priors
@@ -67,12 +67,19 @@ def prepare_sequence(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Pat
 def lidar_priors(
     seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None = None, settings: LidarPriorConfig = LidarPriorConfig(),
 ) -> torch.Tensor:
-    """(N, PRIOR_WIDTH) the sequence's LiDAR priors (frontend.lidar_prior), cached apart from the frames."""
-    compute = lambda s, r: sequence_lidar_priors(s, r, cfg=settings)  # noqa: E731
-    key_settings = asdict(settings)
+    """(N, PRIOR_WIDTH) the sequence's LiDAR priors (frontend.lidar_prior), cached apart from the
+    frames; one column fewer (no start_retained_x) where the settings have no probe."""
+    key_settings, columns = asdict(settings), QUALITY_NAMES
     if settings.min_range_keep == 0:
         del key_settings["min_range_keep"]  # a fixed cut keeps the key of caches written before the setting existed
-    return _sequence_priors(seq, source, cache_dir, rot_prior, "lidar_prior", "prior", key_settings, compute, QUALITY_NAMES)
+    if settings.probe_shift_m > 0:
+        key_settings |= {"probe_iterations": PROBE_ITERATIONS, "probe_point_stride": PROBE_POINT_STRIDE}  # how the probe solves
+    else:
+        # Without the probe its column says nothing and is left out: caches written before it still hit.
+        del key_settings["probe_shift_m"]
+        columns = tuple(c for c in QUALITY_NAMES if c != "start_retained_x")
+    compute = lambda s, r: sequence_lidar_priors(s, r, cfg=settings)[:, : 3 + len(columns)]  # noqa: E731
+    return _sequence_priors(seq, source, cache_dir, rot_prior, "lidar_prior", "prior", key_settings, compute, columns)
 
 
 def visual_priors(

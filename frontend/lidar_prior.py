@@ -13,7 +13,11 @@ Besides the translation it returns what the network needs to judge it: the share
 agreed, their residual, and how well each direction was constrained; and two facts of the scan
 that tell a fog from a blocked cover, which both leave fewer surface points: the share of
 azimuth columns with any return (a cover blocks a sector, fog none) and how far the surfaces
-reach (fog takes the far returns first, a cover or rain no range in particular).
+reach (fog takes the far returns first, a cover or rain no range in particular). With
+`probe_shift_m` it also says whether the scan saw the forward motion at all: the same alignment
+started that far ahead, and the share of that shift its solution kept (0 where the scene pins
+the motion, near 1 where it does not and the answer is wherever the solve began; the
+information along x says little here, a road's noisy normals give it some in any fog).
 """
 
 from __future__ import annotations
@@ -31,12 +35,17 @@ from frontend.projection import ProjectionConfig, normals_from_vertex, spherical
 # Quality features that go with a prior (their order in the `quality` tensor). The network's
 # input is the translation and the first six (PRIOR_FEATURES); seen_share and reach_m, added
 # later, are read by the sigma fit only (frontend.prior_sigma), so earlier models are unchanged.
-QUALITY_NAMES = ("inlier_share", "residual_rms_m", "log_info_x", "log_info_y", "log_info_z", "valid_share", "seen_share", "reach_m")
+# start_retained_x, later still, is 0 unless the probe is on; a prior cached without it lacks the column.
+QUALITY_NAMES = ("inlier_share", "residual_rms_m", "log_info_x", "log_info_y", "log_info_z", "valid_share", "seen_share", "reach_m", "start_retained_x")
 PRIOR_FEATURES = 9
 PRIOR_WIDTH = 3 + len(QUALITY_NAMES)  # a prior's length: [t (3), quality]
 REACH_QUANTILE = 0.9  # reach_m: this quantile of the surface points' range
 QUALITY_COLUMN = {name: 3 + i for i, name in enumerate(QUALITY_NAMES)}  # each one's column in a prior (t, quality)
 INLIER_SHARE = QUALITY_COLUMN["inlier_share"]
+# The probe's two solves (LidarPriorConfig.probe_shift_m): this many Gauss-Newton iterations on
+# every PROBE_POINT_STRIDE-th point (a share of the start kept, not a translation).
+PROBE_ITERATIONS = 4
+PROBE_POINT_STRIDE = 4
 
 
 @dataclass(frozen=True)
@@ -63,6 +72,10 @@ class LidarPriorConfig:
     # metres), the cut comes nearer, to the range of the min_range_keep-th farthest return. 0: a
     # fixed cut.
     min_range_keep: int = 0
+    # Where > 0, the alignment is solved twice more, briefly (PROBE_ITERATIONS, PROBE_POINT_STRIDE),
+    # from its start and from this far ahead (along the previous body's x), and start_retained_x
+    # says how much of the shift survived. 0: no probe.
+    probe_shift_m: float = 0.0
 
     def __post_init__(self):
         if self.neighbours not in ("all", "one"):
@@ -71,6 +84,8 @@ class LidarPriorConfig:
             raise ValueError(f"LidarPriorConfig.min_range_m is a range in m >= 0, not {self.min_range_m!r}")
         if isinstance(self.min_range_keep, bool) or not isinstance(self.min_range_keep, int) or self.min_range_keep < 0:
             raise ValueError(f"LidarPriorConfig.min_range_keep is a count of returns >= 0, not {self.min_range_keep!r}")
+        if isinstance(self.probe_shift_m, bool) or not isinstance(self.probe_shift_m, (int, float)) or not self.probe_shift_m >= 0.0:
+            raise ValueError(f"LidarPriorConfig.probe_shift_m is a distance in m >= 0, not {self.probe_shift_m!r}")
 
 
 def surface_mask(vertex: torch.Tensor, cfg: LidarPriorConfig) -> torch.Tensor:
@@ -131,11 +146,10 @@ def translation_prior(
     used = has_curr.any(0)  # pixels no scan of the batch has are left out (all empty ones when B = 1)
     p, has_curr = p[:, used], has_curr[:, used]  # (B, P, 3), (B, P)
     rp = p @ R_prev_curr.float().transpose(1, 2)  # (B, P, 3) rotated into the previous frame
-    t = torch.zeros(B, 3, device=p.device) if t_start is None else t_start.float().clone()
-    t0 = t.clone()
+    t0 = torch.zeros(B, 3, device=p.device) if t_start is None else t_start.float().clone()
     eye = torch.eye(3, device=p.device)
 
-    def associate(t: torch.Tensor, gate: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def associate(t: torch.Tensor, gate: float, rp=rp, has_curr=has_curr) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Weights (B, P) of the pairs inside the gate, their residuals and normals."""
         q = rp + t[:, None]  # (B, P, 3) current points in the previous frame
         idx, inside = _project(q, proj)
@@ -146,18 +160,32 @@ def translation_prior(
         r = (n * d).sum(-1)  # (B, P) point-to-plane residual
         return (ok & (r.abs() < gate)).float(), r, n
 
-    for gate in np.geomspace(cfg.gate_start_m, cfg.gate_end_m, cfg.iterations):
-        w, r, n = associate(t, gate)
-        # Gauss-Newton with a pull towards the start: (sum w n n^T + d I) dt = -(sum w n r + d (t - t0)).
-        Hm = torch.einsum("bp,bpi,bpj->bij", w, n, n) + cfg.damping * eye
-        g = torch.einsum("bp,bpi,bp->bi", w, n, r) + cfg.damping * (t - t0)
-        t = t - torch.linalg.solve(Hm, g[..., None])[..., 0]
+    def solve(t0: torch.Tensor, iterations: int, points: slice = slice(None)) -> torch.Tensor:
+        t = t0.clone()
+        for gate in np.geomspace(cfg.gate_start_m, cfg.gate_end_m, iterations):
+            w, r, n = associate(t, gate, rp[:, points], has_curr[:, points])
+            # Gauss-Newton with a pull towards the start: (sum w n n^T + d I) dt = -(sum w n r + d (t - t0)).
+            Hm = torch.einsum("bp,bpi,bpj->bij", w, n, n) + cfg.damping * eye
+            g = torch.einsum("bp,bpi,bp->bi", w, n, r) + cfg.damping * (t - t0)
+            t = t - torch.linalg.solve(Hm, g[..., None])[..., 0]
+        return t
+
+    t = solve(t0, cfg.iterations)
+    retained_x = torch.zeros(B, device=p.device)
+    if cfg.probe_shift_m > 0:
+        # The same solve started probe_shift_m further forward (fewer iterations, every few
+        # points: a share, not a solution), against one from the same start on the same points.
+        shift = torch.zeros_like(t0)
+        shift[:, 0] = cfg.probe_shift_m
+        points = slice(None, None, PROBE_POINT_STRIDE)
+        shifted, unshifted = solve(t0 + shift, PROBE_ITERATIONS, points), solve(t0, PROBE_ITERATIONS, points)
+        retained_x = (shifted[:, 0] - unshifted[:, 0]) / cfg.probe_shift_m
     # Quality at the solution, with the last gate.
     w, r, n = associate(t, cfg.gate_end_m)
     count = w.sum(-1).clamp(min=1.0)
     valid = has_curr.float().sum(-1).clamp(min=1.0)  # (B,) surface points of the current scan
     info = torch.einsum("bp,bpi,bpi->bi", w, n, n)  # (B, 3) information along x, y, z
-    quality = torch.stack([w.sum(-1) / valid, ((w * r**2).sum(-1) / count).sqrt(), *torch.log1p(info).unbind(-1), valid / (H * W), seen_share, reach_m], dim=-1)
+    quality = torch.stack([w.sum(-1) / valid, ((w * r**2).sum(-1) / count).sqrt(), *torch.log1p(info).unbind(-1), valid / (H * W), seen_share, reach_m, retained_x], dim=-1)
     return t, quality
 
 

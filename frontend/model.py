@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from frontend.lidar_prior import INLIER_SHARE, PRIOR_FEATURES, PRIOR_WIDTH, LidarPriorConfig, prior_features
-from frontend.prior_sigma import SIGMA_FEATURE_SETS, VISUAL_SIGMA_FEATURES, sigma_features, visual_sigma_features
+from frontend.prior_sigma import SIGMA_FEATURE_COLUMNS, SIGMA_FEATURE_SETS, VISUAL_SIGMA_FEATURES, sigma_features, visual_sigma_features
 from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VisualPriorConfig, visual_prior_features
 
 MODALITIES = ("lidar", "visual", "imu")
@@ -113,6 +113,10 @@ class A2doConfig:
     # ... and how many returns that cut leaves at least (LidarPriorConfig.min_range_keep; 0, a
     # fixed cut, is what checkpoints saved before the setting existed computed their priors with).
     lidar_prior_min_range_keep: int = 0
+    # ... and the start shift of its probe of the forward motion's observability
+    # (LidarPriorConfig.probe_shift_m; 0.0, no probe, is what checkpoints saved before the setting
+    # existed load with). The "observability" sigma features read its result.
+    lidar_prior_probe_shift_m: float = 0.0
     # Streaming inference only: up to this many consecutive steps whose road solve failed (with
     # drop_failed_visual_prior) after a step whose camera the filter kept take that step's
     # translation again (a constant-velocity bridge over a lost step, as visual odometry does),
@@ -154,6 +158,8 @@ class A2doConfig:
             )
         if self.prior_sigma_features not in SIGMA_FEATURE_SETS:
             raise ValueError(f"prior_sigma_features must be one of {', '.join(SIGMA_FEATURE_SETS)}, got {self.prior_sigma_features!r}")
+        if self.prior_sigma and self.prior_sigma_features == "observability" and not self.lidar_prior_probe_shift_m:
+            raise ValueError("prior_sigma_features 'observability' reads the LiDAR prior's probe: it needs lidar_prior_probe_shift_m > 0 (e.g. 0.3)")
         gate = self.fuse_priors_gate
         if isinstance(gate, bool) or not isinstance(gate, (int, float)) or not gate > 0.0:
             raise ValueError(f"fuse_priors_gate must be a number > 0 (chi-square, 3 degrees of freedom), got {gate!r}")
@@ -194,7 +200,10 @@ class A2doConfig:
 
     @property
     def lidar_prior_config(self) -> LidarPriorConfig:
-        return LidarPriorConfig(neighbours=self.lidar_prior_neighbours, min_range_m=self.lidar_prior_min_range_m, min_range_keep=self.lidar_prior_min_range_keep)
+        return LidarPriorConfig(
+            neighbours=self.lidar_prior_neighbours, min_range_m=self.lidar_prior_min_range_m, min_range_keep=self.lidar_prior_min_range_keep,
+            probe_shift_m=self.lidar_prior_probe_shift_m,
+        )
 
     @property
     def visual_prior_config(self) -> VisualPriorConfig:
@@ -468,8 +477,10 @@ class A2do(nn.Module):
         if c.uses_translation_prior:
             if lidar_prior is None:
                 raise ValueError(f"this model predicts a correction to the LiDAR translation: lidar_prior (B, {PRIOR_WIDTH}) is required")
-            if c.prior_sigma and c.prior_sigma_features != "alignment" and lidar_prior.shape[-1] < PRIOR_WIDTH:
-                raise ValueError(f"this model's LiDAR sigma reads the scan's extent: lidar_prior (B, {PRIOR_WIDTH}) is required, got {lidar_prior.shape[-1]} columns")
+            needed = SIGMA_FEATURE_COLUMNS[c.prior_sigma_features] if c.prior_sigma else PRIOR_FEATURES
+            if lidar_prior.shape[-1] < needed:
+                what = {"extent": "the scan's extent", "observability": "the scan's extent and the forward probe"}.get(c.prior_sigma_features, "the alignment")
+                raise ValueError(f"this model's LiDAR sigma reads {what}: lidar_prior (B, >= {needed}) is required, got {lidar_prior.shape[-1]} columns")
             lidar_token = feats[:, 0] + self.prior_proj(prior_features(lidar_prior))  # (B, D)
             feats = torch.cat([lidar_token[:, None], feats[:, 1:]], dim=1)
         if c.uses_visual_prior:

@@ -14,14 +14,19 @@ given the features (a linear program; quantiles commute with the monotone log), 
 condition the features tell apart about as many errors fall inside 1 sigma as a Gaussian's
 would. The fit needs only the priors and the true motions, not the network.
 
-Two feature sets for the LiDAR (`SIGMA_FEATURE_SETS`, the model's `prior_sigma_features`):
-"alignment", the first, from the alignment's quality alone; and "extent", which also reads how
+Three feature sets for the LiDAR (`SIGMA_FEATURE_SETS`, the model's `prior_sigma_features`):
+"alignment", the first, from the alignment's quality alone; "extent", which also reads how
 much of the scene the scan covers. Fog and a blocked cover both leave fewer surface points, and
 a fit that sees only their share cannot tell a fog that empties the scan beyond 10 m (the
 forward errors grow tenfold) from a cover over a sector (they do not): "extent" takes the
 surface share per azimuth column that has any return, the share of columns with one (a cover
 takes whole columns) and the range the surfaces reach (fog takes the far returns first). Its fit
-needs drives with both (the dense-fog and blockage training suites).
+needs drives with both (the dense-fog and blockage training suites). "observability" adds to
+those what the alignment's probe found (frontend.lidar_prior, `probe_shift_m`): the share of a
+shifted start the solution kept. In fog that leaves only the road within a few metres the
+forward motion is not seen at all and the translation is wherever the solve began, the previous
+step's: right while the speed holds, off by the whole step where the drive began in such fog
+at speed (from zero).
 
 The camera's road prior gets the same treatment (`visual_sigma_features`: the share of corners
 that agreed and how many, their residual, the share tracked, the speed, a flag for a failed
@@ -35,10 +40,12 @@ import torch
 
 from a2do_slam import sigma_fit
 from a2do_slam.sigma_fit import COVERAGE_1SIGMA
-from frontend.lidar_prior import INLIER_SHARE, QUALITY_COLUMN
+from frontend.lidar_prior import INLIER_SHARE, PRIOR_FEATURES, QUALITY_COLUMN
 from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_QUALITY_COLUMN
 
-SIGMA_FEATURE_SETS = {"alignment": 14, "extent": 18}  # features of each LiDAR set
+SIGMA_FEATURE_SETS = {"alignment": 14, "extent": 18, "observability": 20}  # features of each LiDAR set
+# The prior columns each set reads at least ([t, quality] up to its last quality column).
+SIGMA_FEATURE_COLUMNS = {"alignment": PRIOR_FEATURES, "extent": QUALITY_COLUMN["reach_m"] + 1, "observability": QUALITY_COLUMN["start_retained_x"] + 1}
 SIGMA_FEATURES = SIGMA_FEATURE_SETS["alignment"]
 VISUAL_SIGMA_FEATURES = 11
 MIN_STEPS_PER_PARAMETER = sigma_fit.MIN_STEPS_PER_PARAMETER  # steps with a prior a fit needs, per parameter of an axis
@@ -48,13 +55,16 @@ def sigma_features(prior: torch.Tensor, feature_set: str = "alignment") -> torch
     """(..., SIGMA_FEATURE_SETS[feature_set]) from priors (..., PRIOR_WIDTH) [t, quality]
     ("alignment" reads only the first six quality columns, so a 9-long prior will do): log
     residual, log inlier share, log information along x, y, z (already logarithmic), log valid
-    share ("extent": per column seen), log speed (m/step), for "extent" log seen share and log
-    reach (m), then their squares."""
+    share ("extent", "observability": per column seen), log speed (m/step), for "extent" and
+    "observability" log seen share and log reach (m), for "observability" the share of the
+    probe's shift kept (clamped to 0-1.5), then their squares."""
     if feature_set not in SIGMA_FEATURE_SETS:
         raise ValueError(f"unknown LiDAR sigma feature set {feature_set!r}; known: {', '.join(SIGMA_FEATURE_SETS)}")
     log_floor = lambda x, floor: torch.log(x.clamp(min=floor))  # noqa: E731
     valid_share = prior[..., QUALITY_COLUMN["valid_share"]]
-    if feature_set == "extent":
+    if prior.shape[-1] < SIGMA_FEATURE_COLUMNS[feature_set]:
+        raise ValueError(f"the LiDAR sigma's {feature_set!r} features need {SIGMA_FEATURE_COLUMNS[feature_set]} prior columns, got {prior.shape[-1]}")
+    if feature_set != "alignment":
         valid_share = valid_share / prior[..., QUALITY_COLUMN["seen_share"]].clamp(min=1e-3)
     columns = [
         log_floor(prior[..., QUALITY_COLUMN["residual_rms_m"]], 1e-4),
@@ -65,9 +75,11 @@ def sigma_features(prior: torch.Tensor, feature_set: str = "alignment") -> torch
         log_floor(valid_share, 1e-3),
         torch.log(prior[..., :3].norm(dim=-1) + 0.05),
     ]
-    if feature_set == "extent":
+    if feature_set != "alignment":
         columns += [log_floor(prior[..., QUALITY_COLUMN["seen_share"]], 1e-3), log_floor(prior[..., QUALITY_COLUMN["reach_m"]], 1.0)]
-    x = torch.stack(columns, dim=-1)  # (..., 7 or 9)
+    if feature_set == "observability":
+        columns.append(prior[..., QUALITY_COLUMN["start_retained_x"]].clamp(0.0, 1.5))
+    x = torch.stack(columns, dim=-1)  # (..., 7, 9 or 10)
     return torch.cat([x, x * x], dim=-1)
 
 

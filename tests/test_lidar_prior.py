@@ -14,6 +14,7 @@ from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
+from a2do_slam.types import LidarModel
 from frontend.checkpoint import save_checkpoint
 from frontend.data import prepare_sequence, true_relative_motions
 from frontend.imu_prior import sequence_rotation_priors
@@ -284,7 +285,9 @@ def test_the_neighbour_rule_is_the_models_in_training_and_inference_and_older_mo
     for cfg in (one, strict):
         data = prepare_sequence(heavy_rain, "rain", cfg, tmp_path / "cache")
         expected = sequence_lidar_priors(heavy_rain, rot, cfg=LidarPriorConfig(neighbours=cfg.lidar_prior_neighbours, min_range_m=cfg.lidar_prior_min_range_m))
-        assert torch.allclose(data["lidar_prior"], torch.from_numpy(expected))
+        # Without the probe the cache leaves out its column (the caches written before it still hit).
+        assert data["lidar_prior"].shape[1] == len(QUALITY_NAMES) + 2
+        assert torch.allclose(data["lidar_prior"], torch.from_numpy(expected[:, :-1]))
         shares[cfg.lidar_prior_neighbours] = float(data["lidar_prior"][2:, INLIER_SHARE].median())
     assert shares["one"] > 5 * shares["all"], shares
     assert len(list((tmp_path / "cache").glob("*-prior-*.pt"))) == 2  # cached apart
@@ -341,3 +344,47 @@ def test_the_cut_comes_nearer_where_too_few_returns_lie_beyond_it():
     assert cfg.lidar_prior_config == LidarPriorConfig(min_range_m=8.0, min_range_keep=100)
     with pytest.raises(ValueError, match="lidar_prior_min_range_keep"):
         dataclasses.replace(cfg, lidar_prior_min_range_keep=100.5)
+
+
+def _ray_cast(lidar: LidarModel, x_m: float, wall_x_m: float | None, height_m: float = 1.7, columns: int = 1024) -> np.ndarray:
+    """A scan (N, 3) from x_m along a flat road, one ray per beam and column of the prior's image:
+    the road height_m below and, where given, a wall across it at wall_x_m (walls make the forward
+    motion observable, a road alone does not)."""
+    half = 0.5 * (lidar.fov_up_deg - lidar.fov_down_deg) / (lidar.beams - 1)
+    elevation = np.radians(np.linspace(lidar.fov_up_deg, lidar.fov_down_deg, lidar.beams)) + 0.01 * np.radians(half)
+    azimuth = np.linspace(-np.pi, np.pi, columns, endpoint=False) + np.pi / columns
+    e, a = np.meshgrid(elevation, azimuth, indexing="ij")
+    rays = np.stack([np.cos(e) * np.cos(a), np.cos(e) * np.sin(a), np.sin(e)], axis=-1).reshape(-1, 3)
+    range_m = np.full(len(rays), np.inf)
+    down = rays[:, 2] < -1e-6
+    range_m[down] = height_m / -rays[down, 2]
+    if wall_x_m is not None:
+        ahead = rays[:, 0] > 1e-6
+        range_m[ahead] = np.minimum(range_m[ahead], (wall_x_m - x_m) / rays[ahead, 0])
+    hit = range_m < 40.0
+    return rays[hit] * range_m[hit, None]
+
+
+@pytest.mark.parametrize("wall_x_m, retained_range", [(None, (0.8, 1.2)), (20.0, (-0.1, 0.1))])
+def test_the_probe_says_whether_the_scan_saw_the_forward_motion(wall_x_m, retained_range):
+    """A road alone (what dense fog leaves) does not pin the forward motion: the solve started
+    0.3 m further ends about 0.3 m further, and from a start at rest the step of 0.6 m is missed.
+    A wall across the road pins it: the probe's shift is gone and the step is found. Without the
+    probe the column is 0."""
+    lidar = LidarModel()
+    prior = LidarTranslationPrior(lidar, cfg=LidarPriorConfig(probe_shift_m=0.3))
+    prior.step(_ray_cast(lidar, 0.0, wall_x_m), np.zeros(3))
+    step = prior.step(_ray_cast(lidar, 0.6, wall_x_m), np.zeros(3))
+    retained = step[3 + QUALITY_NAMES.index("start_retained_x")]
+    assert retained_range[0] < retained < retained_range[1], retained
+    if wall_x_m is None:
+        assert abs(step[0]) < 0.1, step[:3]  # the start (at rest), not the motion
+    else:
+        assert abs(step[0] - 0.6) < 0.02, step[:3]
+    plain = LidarTranslationPrior(lidar)
+    plain.step(_ray_cast(lidar, 0.0, wall_x_m), np.zeros(3))
+    without = plain.step(_ray_cast(lidar, 0.6, wall_x_m), np.zeros(3))
+    assert without[3 + QUALITY_NAMES.index("start_retained_x")] == 0.0
+    np.testing.assert_allclose(without[:3], step[:3], atol=1e-6)  # the probe leaves the solution as it was
+    with pytest.raises(ValueError, match="probe_shift_m"):
+        LidarPriorConfig(probe_shift_m=-0.3)

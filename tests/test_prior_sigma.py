@@ -16,8 +16,8 @@ from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VI
 from tests.conftest import TINY
 
 # Typical alignment quality (validation drives): clear noon and a rainy night.
-CLEAR = dict(inlier_share=0.87, residual_rms_m=0.017, log_info_x=7.7, log_info_y=9.4, log_info_z=10.6, valid_share=0.94, seen_share=1.0, reach_m=21.0)
-RAIN = dict(inlier_share=0.09, residual_rms_m=0.022, log_info_x=5.0, log_info_y=6.3, log_info_z=7.9, valid_share=0.58, seen_share=1.0, reach_m=17.0)
+CLEAR = dict(inlier_share=0.87, residual_rms_m=0.017, log_info_x=7.7, log_info_y=9.4, log_info_z=10.6, valid_share=0.94, seen_share=1.0, reach_m=21.0, start_retained_x=0.0)
+RAIN = dict(inlier_share=0.09, residual_rms_m=0.022, log_info_x=5.0, log_info_y=6.3, log_info_z=7.9, valid_share=0.58, seen_share=1.0, reach_m=17.0, start_retained_x=0.0)
 
 
 def _steps(quality: dict, error_scale_m: float, n: int, g: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -75,6 +75,35 @@ def test_the_extent_features_tell_a_fog_from_a_cover_where_the_alignment_cannot(
     assert fog < 0.55 and cover > 0.85, inside
 
 
+# Fog that leaves only the near road: the same scan's quality whether the prior's solve began at
+# the right speed (the step is right, 2 cm) or at rest while the car drove on (off by the step);
+# only the probe tells them apart (frontend.lidar_prior, probe_shift_m).
+DENSE_FOG = dict(CLEAR, inlier_share=0.13, log_info_x=3.1, valid_share=0.09, reach_m=7.0)
+SEEN = dict(DENSE_FOG, start_retained_x=0.02)
+NOT_SEEN = dict(DENSE_FOG, start_retained_x=0.95)
+
+
+def test_the_observability_features_tell_a_step_the_scan_saw_from_one_it_did_not():
+    """Fitted on clear steps and dense-fog steps that differ only in what the probe found:
+    "extent" gives both fogs one sigma (too wide where the scan saw the motion, too narrow where it
+    did not); "observability" gives each about 68 % inside 1 sigma, and a prior without the probe's
+    column is an error for it."""
+    g = np.random.default_rng(4)
+    conditions = ((CLEAR, 0.002), (SEEN, 0.02), (NOT_SEEN, 0.3))
+    fit_steps = [_steps(q, scale, 1500, g) for q, scale in conditions]
+    fresh = [_steps(q, scale, 2000, g) for q, scale in conditions]
+    inside = {}
+    for feature_set in ("extent", "observability"):
+        weight, bias = fit_prior_sigma(torch.cat([p for p, _ in fit_steps]), torch.cat([t for _, t in fit_steps]), feature_set=feature_set)
+        sigma = lambda p: torch.exp(sigma_features(p, feature_set) @ weight.T + bias)  # noqa: E731
+        inside[feature_set] = [((p[:, :3] - t).abs() <= sigma(p)).float().mean().item() for p, t in fresh]
+    assert all(0.64 <= x <= 0.72 for x in inside["observability"]), inside
+    seen, not_seen = inside["extent"][1:]
+    assert seen > 0.85 and not_seen < 0.55, inside
+    with pytest.raises(ValueError, match="observability"):
+        sigma_features(fresh[0][0][:, :-1], "observability")
+
+
 def test_a_feature_that_never_varies_gets_no_weight():
     """Drives without a blocked cover: the seen share is 1 on every step; its weight is 0 rather
     than whatever the solver leaves in a zero column (the sigma stays finite behind a cover)."""
@@ -93,6 +122,8 @@ def test_a_feature_that_never_varies_gets_no_weight():
 def test_an_unknown_feature_set_and_a_short_prior_are_errors():
     with pytest.raises(ValueError, match="prior_sigma_features"):
         A2doConfig.compact(**TINY, translation_prior=True, translation_correction=False, prior_sigma=True, prior_sigma_features="range")
+    with pytest.raises(ValueError, match="lidar_prior_probe_shift_m"):
+        A2doConfig.compact(**TINY, translation_prior=True, translation_correction=False, prior_sigma=True, prior_sigma_features="observability")
     with pytest.raises(ValueError, match="unknown LiDAR sigma feature set"):
         sigma_features(torch.zeros(2, 3 + len(QUALITY_NAMES)), "range")
     cfg = A2doConfig.compact(**TINY, ablation="base", translation_prior=True, translation_correction=False, prior_sigma=True, prior_sigma_features="extent")
