@@ -31,9 +31,16 @@ PRIOR_SIGMA = --refit-scale --fit-prior-sigma
 # the LVIO, keeps the strict rule it shipped with.
 NEAR_RETURNS = --set lidar_prior_neighbours=one --set lidar_prior_min_range_m=8.0 --set lidar_prior_min_range_keep=15000
 STRICT_RULE = --set lidar_prior_neighbours=all --set lidar_prior_min_range_m=0.0 --set lidar_prior_min_range_keep=0
+# The shipped LVIO also probes whether each scan saw the forward motion (the alignment solved
+# again from 0.3 m further ahead) and its LiDAR sigma reads what the probe found, fitted on the
+# training drives with the degraded ones and the dense-fog severity suite as well ("The LiDAR
+# prior's forward probe" in the README).
+PROBE = --set lidar_prior_probe_shift_m=0.3
+PROBE_SIGMA = --config configs/train_compact_lvio_prior_observability.yaml --fit-prior-sigma --sigma-features observability --refit-scale
 
 # The shipped model: render the training and validation drives, train the compact LVIO (stage 1),
-# fine-tune it with the LiDAR translation prior (stage 2), export and calibrate it.
+# fine-tune it with the LiDAR translation prior (stage 2), export and calibrate it; then give it
+# the forward probe and refit its LiDAR sigma on the degraded drives too (rendered here).
 model: $(STAMP)
 	$(VENV)/bin/a2do-slam simulate --suite training --frames 150 --seed 0 --camera-scale 0.5 --out data/sim/training
 	$(VENV)/bin/a2do-slam simulate --suite validation --frames 100 --seed 500 --camera-scale 0.5 --out data/sim/validation
@@ -41,6 +48,11 @@ model: $(STAMP)
 	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_prior.yaml --init runs/train/compact_lvio/best.pt
 	$(VENV)/bin/a2do-slam export runs/train/compact_lvio_prior/best.pt frontend/models/a2do_compact_lvio.pt $(PRIORS_AS_THEY_ARE) $(NEAR_RETURNS)
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt --config configs/train_compact_lvio_prior.yaml $(PRIOR_SIGMA)
+	$(VENV)/bin/a2do-slam simulate --suite training-dense-fog --frames 150 --seed 2000 --camera-scale 0.5 --out data/sim/training-dense-fog
+	$(VENV)/bin/a2do-slam simulate --suite training-blockage --frames 150 --seed 3000 --camera-scale 0.5 --out data/sim/training-blockage
+	$(VENV)/bin/a2do-slam simulate --suite training-dense-fog-severity --frames 100 --seed 4000 --camera-scale 0.5 --out data/sim/training-dense-fog-severity
+	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_lvio.pt frontend/models/a2do_compact_lvio.pt $(PROBE)
+	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt $(PROBE_SIGMA)
 
 # The VIO, LIO and ablation models (Table I and III): each fine-tuned for 3 epochs on the same
 # drives (`make model` first), stored in float16, then calibrated. All start from the shipped LVIO
@@ -76,7 +88,7 @@ variants: $(STAMP)
 # then the two translations weighed by their sigmas (fuse_priors) and the covariance scale
 # refitted; then its temporal filter alone fine-tuned with the camera's usage penalty raised (it
 # learns to drop the camera where the road prior adds nothing) and the scale refitted again.
-# Stored in float16.
+# Stored in float16. It leaves out the LVIO's forward probe (its LiDAR sigma reads the scan's extent).
 FUSED = frontend/models/a2do_compact_lvio_fused.pt
 fused: $(STAMP)
 	$(VENV)/bin/a2do-slam simulate --suite training-dense-fog --frames 150 --seed 2000 --camera-scale 0.5 --out data/sim/training-dense-fog
@@ -84,7 +96,7 @@ fused: $(STAMP)
 	$(VENV)/bin/a2do-slam export $(INIT) $(FUSED) --half --set visual_prior=true --set visual_prior_min_corner_eigenvalue=0.0003 $(STRICT_RULE)
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior.yaml --fit-prior-sigma --prior visual
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior_degraded.yaml --fit-prior-sigma --prior lidar --sigma-features extent
-	$(VENV)/bin/a2do-slam export $(FUSED) $(FUSED) --set fuse_priors=true
+	$(VENV)/bin/a2do-slam export $(FUSED) $(FUSED) --set fuse_priors=true --set lidar_prior_probe_shift_m=0.0
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior.yaml --refit-scale
 	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_fused_filter.yaml --init $(FUSED)
 	$(VENV)/bin/a2do-slam export runs/train/compact_lvio_fused_filter/best.pt $(FUSED) --half

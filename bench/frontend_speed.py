@@ -1,7 +1,8 @@
 """Frontend speed: the streaming step (projection, RGB resize, IMU resampling, network) per
 frame at the compact size and the paper size, on simulated frames (64 x 1024 LiDAR, 1241 x 376
 camera), the compact size with the LiDAR translation prior (its alignment runs in the step too;
-with the strict rule and every return, and with the shipped LVIO's rule and cut) and the
+with the strict rule and every return, and with the shipped LVIO's rule, cut and forward probe,
+which solves the alignment twice more on a quarter of its points) and the
 compact VIO with the camera's road prior (the shipped VIO's: corner tracking and the
 ground-plane solve in the step). Prints JSON.
 
@@ -59,10 +60,11 @@ def main() -> None:
     frames, camera = frames_from_sim(args.frames)
     out = {"bench": "frontend_speed", "device": args.device, "torch_threads": torch.get_num_threads()}
     shipped = load_checkpoint(SHIPPED_MODEL)[0].config
-    shipped_rule = {k: getattr(shipped, k) for k in ("lidar_prior_neighbours", "lidar_prior_min_range_m", "lidar_prior_min_range_keep")}
+    shipped_rule = {k: getattr(shipped, k) for k in ("lidar_prior_neighbours", "lidar_prior_min_range_m", "lidar_prior_min_range_keep", "lidar_prior_probe_shift_m")}
     configs = (
         ("compact", A2doConfig.compact()), ("compact_with_lidar_prior", A2doConfig.compact(translation_prior=True)),
         ("compact_with_the_shipped_lidar_prior_rule", A2doConfig.compact(translation_prior=True, **shipped_rule)),
+        ("compact_with_the_shipped_rule_without_the_probe", A2doConfig.compact(translation_prior=True, **(shipped_rule | {"lidar_prior_probe_shift_m": 0.0}))),
         ("compact_vio_with_camera_prior", A2doConfig.compact(variant="vio", visual_prior=True)), ("paper", A2doConfig.paper()),
     )
     for name, cfg in configs:

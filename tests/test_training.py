@@ -148,13 +148,15 @@ def test_the_shipped_model_is_small_and_loaded_by_default():
     assert c.rotation_prior and c.rotation_correction is False
     assert c.uses_translation_prior and c.translation_correction is False
     # The LiDAR prior's one-neighbour rule beyond 8 m (nearer where that leaves fewer than 15000
-    # returns), given at export (trained with the strict rule).
+    # returns) and its forward probe, given at export (trained with the strict rule), and a LiDAR
+    # sigma that reads what the probe found.
     assert extra["export_overrides"] == {
         "rotation_correction": False, "translation_correction": False, "lidar_prior_neighbours": "one", "lidar_prior_min_range_m": 8.0,
-        "lidar_prior_min_range_keep": 15000,
+        "lidar_prior_min_range_keep": 15000, "lidar_prior_probe_shift_m": 0.3,
     }
+    assert c.prior_sigma and c.prior_sigma_features == "observability"
     assert odometry.lidar_prior is not None
-    assert odometry.lidar_prior.cfg == LidarPriorConfig(neighbours="one", min_range_m=8.0, min_range_keep=15000)
+    assert odometry.lidar_prior.cfg == LidarPriorConfig(neighbours="one", min_range_m=8.0, min_range_keep=15000, probe_shift_m=0.3)
     np.testing.assert_array_equal(odometry.covariance_scale, blob["covariance_scale"])
     assert odometry.covariance_scale.min() > 0
     assert odometry.context_steps == blob["extra"]["training_config"]["window"] - 1
@@ -185,6 +187,9 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
         near_returns_left_out = path.stem in ("a2do_compact_lvio", "a2do_compact_lio")
         expected = ("one", 8.0, 15000) if near_returns_left_out else ("all", 0.0, 0)
         assert (c.lidar_prior_neighbours, c.lidar_prior_min_range_m, c.lidar_prior_min_range_keep) == expected, path.name
+        # Only the shipped LVIO probes the forward motion, and its LiDAR sigma reads what it found.
+        probed = path == SHIPPED_MODEL
+        assert (c.lidar_prior_probe_shift_m, c.prior_sigma_features == "observability") == ((0.3, True) if probed else (0.0, False)), path.name
 
 
 def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_it(drives, tmp_path):
