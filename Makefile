@@ -31,7 +31,7 @@ PRIOR_SIGMA = --refit-scale --fit-prior-sigma
 # the LVIO, keeps the strict rule it shipped with.
 NEAR_RETURNS = --set lidar_prior_neighbours=one --set lidar_prior_min_range_m=8.0 --set lidar_prior_min_range_keep=15000
 STRICT_RULE = --set lidar_prior_neighbours=all --set lidar_prior_min_range_m=0.0 --set lidar_prior_min_range_keep=0
-# The shipped LVIO also probes whether each scan saw the forward motion (the alignment solved
+# The shipped LVIO and LIO also probe whether each scan saw the forward motion (the alignment solved
 # again from 0.3 m further ahead) and its LiDAR sigma reads what the probe found, fitted on the
 # training drives with the degraded ones and the dense-fog severity suite as well ("The LiDAR
 # prior's forward probe" in the README).
@@ -60,7 +60,8 @@ model: $(STAMP)
 # once that prior has a sigma, the VIO takes it where the filter drops the camera but the sigma
 # is below the network's own; a step whose road solve failed counts as one without a camera; its
 # road prior takes no corner fainter than the camera's noise; up to 20 failed solves after a kept
-# camera step take that step's translation again. Calibrated again for the floor.)
+# camera step take that step's translation again. Calibrated again for the floor. The LIO gets
+# the LVIO's forward probe and its sigma.)
 INIT = frontend/models/a2do_compact_lvio.pt
 ABLATION_SCHEDULE = --set training.epochs=3 --set training.warmup_epochs=0
 variants: $(STAMP)
@@ -70,6 +71,8 @@ variants: $(STAMP)
 	  $(VENV)/bin/a2do-slam export runs/train/compact_$$v/best.pt frontend/models/a2do_compact_$$v.pt $(PRIORS_AS_THEY_ARE) $$near --half && \
 	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_$$v.pt --config configs/train_compact_$$v.yaml $(PRIOR_SIGMA) || exit 1; \
 	done
+	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_lio.pt frontend/models/a2do_compact_lio.pt --half $(PROBE)
+	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lio.pt $(PROBE_SIGMA)
 	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_vio.pt frontend/models/a2do_compact_vio.pt \
 	  --set visual_prior_rescue=true --set drop_failed_visual_prior=true --set visual_prior_min_corner_eigenvalue=0.0003 \
 	  --set bridge_failed_visual_prior_steps=20

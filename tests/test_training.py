@@ -187,8 +187,8 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
         near_returns_left_out = path.stem in ("a2do_compact_lvio", "a2do_compact_lio")
         expected = ("one", 8.0, 15000) if near_returns_left_out else ("all", 0.0, 0)
         assert (c.lidar_prior_neighbours, c.lidar_prior_min_range_m, c.lidar_prior_min_range_keep) == expected, path.name
-        # Only the shipped LVIO probes the forward motion, and its LiDAR sigma reads what it found.
-        probed = path == SHIPPED_MODEL
+        # The LVIO and LIO probe the forward motion, and their LiDAR sigma reads what it found.
+        probed = near_returns_left_out
         assert (c.lidar_prior_probe_shift_m, c.prior_sigma_features == "observability") == ((0.3, True) if probed else (0.0, False)), path.name
 
 
