@@ -162,8 +162,9 @@ def translation_prior(
 
     def solve(t0: torch.Tensor, iterations: int, points: slice = slice(None)) -> torch.Tensor:
         t = t0.clone()
+        rp_used, has_used = rp[:, points], has_curr[:, points]  # (B, P', 3), (B, P'): the points this solve aligns
         for gate in np.geomspace(cfg.gate_start_m, cfg.gate_end_m, iterations):
-            w, r, n = associate(t, gate, rp[:, points], has_curr[:, points])
+            w, r, n = associate(t, gate, rp_used, has_used)
             # Gauss-Newton with a pull towards the start: (sum w n n^T + d I) dt = -(sum w n r + d (t - t0)).
             Hm = torch.einsum("bp,bpi,bpj->bij", w, n, n) + cfg.damping * eye
             g = torch.einsum("bp,bpi,bp->bi", w, n, r) + cfg.damping * (t - t0)
