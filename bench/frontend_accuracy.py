@@ -6,7 +6,9 @@ errors by the predicted 1-sigma and 2-sigma bounds (pooled over x, y, z, and at 
 axis, since the pooled share can hide one axis too narrow and another too wide); with --drop,
 the same model with one modality treated as missing (what that modality is worth in each
 condition); for a model that fuses the LiDAR's and the camera's priors, the LiDAR's mean share of
-each axis. Prints JSON.
+each axis; and each model's keep rate of the camera in fog and at night and of the LiDAR in the
+rain against the clear noon drive of the same kind (degradation handling that shows in the
+filter's decisions). Prints JSON.
 
     .venv/bin/python -m bench.frontend_accuracy [--data data/sim/heldout] [--model lvio=PATH ...] [--drop vio=visual]
     .venv/bin/python -m bench.frontend_accuracy --suite robustness --data data/sim/robustness  # keep rates over severity
@@ -134,6 +136,35 @@ def run_models(odometries: dict[str, A2doOdometry], seq, frames: int) -> dict[st
     return rows
 
 
+# Which modality's keep rate a degradation should lower (the camera's in fog and at night, the
+# LiDAR's in the rain), each drive against the clear noon drive of the same kind (static or
+# dynamic) in the same suite.
+DEGRADATION_MODALITY = (("fog", "visual"), ("night", "visual"), ("rain", "lidar"))
+
+
+def keep_rate_against_clear(conditions: dict[str, dict], model: str) -> dict[str, dict] | None:
+    """Per degradation (fog, night, rain: the drives whose name holds it), each drive's keep rate
+    of the modality that degradation should make the model drop, beside that of the clear noon
+    drive of the same kind, and how many of the drives keep it less. None where the suite has no
+    clear noon drive (dense fog) or the model keeps no such modality."""
+    clear = {name.split("_")[1]: row for name, row in conditions.items() if name.endswith("_clear_noon")}
+    if not clear:
+        return None
+    out = {}
+    for degradation, modality in DEGRADATION_MODALITY:
+        drives = []
+        for name, row in conditions.items():
+            reference = clear.get(name.split("_")[1])
+            if degradation not in name or reference is None or model not in row["methods"]:
+                continue
+            keep, keep_clear = row["methods"][model]["keep_rate"][modality], reference["methods"][model]["keep_rate"][modality]
+            drives.append({"drive": name, "keep_rate": keep, "keep_rate_clear_noon": keep_clear})
+        if drives:
+            lower = sum(d["keep_rate"] < d["keep_rate_clear_noon"] for d in drives)
+            out[degradation] = {"modality": modality, "drives": drives, "kept_less_than_clear_noon": lower, "of": len(drives)}
+    return out or None
+
+
 def scores(traj_ref: Trajectory, poses: np.ndarray) -> dict:
     m = evaluate(traj_ref, Trajectory(poses, traj_ref.stamps_ns), "se3")
     return {"t_rel_pct": m["t_rel_pct"], "r_rel_deg_per_100m": m["r_rel_deg_per_100m"], "ape_rmse_m": m["ape_rmse_m"]}
@@ -204,6 +235,9 @@ def main() -> None:
 
         summary[method] = {"mean_t_rel_pct": mean("t_rel_pct"), "mean_r_rel_deg_per_100m": mean("r_rel_deg_per_100m"), "mean_ape_rmse_m": mean("ape_rmse_m")}
     results["summary"] = summary
+    # Degradation handling: the keep rate of the camera in fog and at night, of the LiDAR in the rain.
+    keep_checks = {name: keep_rate_against_clear(results["conditions"], name) for name in odometries}
+    results["keep_rate_against_clear_noon"] = {name: c for name, c in keep_checks.items() if c is not None}
     conds = list(results["conditions"].values())
     if "lvio" in models:
         t = lambda r, m: r["methods"][m]["t_rel_pct"]  # noqa: E731
