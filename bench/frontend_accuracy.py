@@ -142,16 +142,19 @@ def run_models(odometries: dict[str, A2doOdometry], seq, frames: int) -> dict[st
 DEGRADATION_MODALITY = (("fog", "visual"), ("night", "visual"), ("rain", "lidar"))
 
 
-def keep_rate_against_clear(conditions: dict[str, dict], model: str) -> dict[str, dict] | None:
+def keep_rate_against_clear(conditions: dict[str, dict], model: str, uses: dict[str, bool]) -> dict[str, dict] | None:
     """Per degradation (fog, night, rain: the drives whose name holds it), each drive's keep rate
     of the modality that degradation should make the model drop, beside that of the clear noon
-    drive of the same kind, and how many of the drives keep it less. None where the suite has no
-    clear noon drive (dense fog) or the model keeps no such modality."""
+    drive of the same kind, and how many of the drives keep it less. uses: which modalities the
+    model has (a VIO has no LiDAR to drop). None where the suite has no clear noon drive (dense
+    fog) or the model has none of those modalities."""
     clear = {name.split("_")[1]: row for name, row in conditions.items() if name.endswith("_clear_noon")}
     if not clear:
         return None
     out = {}
     for degradation, modality in DEGRADATION_MODALITY:
+        if not uses[modality]:
+            continue
         drives = []
         for name, row in conditions.items():
             reference = clear.get(name.split("_")[1])
@@ -236,7 +239,7 @@ def main() -> None:
         summary[method] = {"mean_t_rel_pct": mean("t_rel_pct"), "mean_r_rel_deg_per_100m": mean("r_rel_deg_per_100m"), "mean_ape_rmse_m": mean("ape_rmse_m")}
     results["summary"] = summary
     # Degradation handling: the keep rate of the camera in fog and at night, of the LiDAR in the rain.
-    keep_checks = {name: keep_rate_against_clear(results["conditions"], name) for name in odometries}
+    keep_checks = {name: keep_rate_against_clear(results["conditions"], name, o.model.config.uses) for name, o in odometries.items()}
     results["keep_rate_against_clear_noon"] = {name: c for name, c in keep_checks.items() if c is not None}
     conds = list(results["conditions"].values())
     if "lvio" in models:

@@ -382,7 +382,8 @@ def test_a_half_precision_export_is_half_the_size_and_gives_the_same_motions(tmp
 
 def test_the_accuracy_bench_compares_each_degraded_drives_keep_rate_with_clear_noon_of_its_kind():
     """bench.frontend_accuracy's degradation check: the camera in fog and at night, the LiDAR in
-    the rain, each drive against the clear noon drive of the same kind; none without a clear drive."""
+    the rain, each drive against the clear noon drive of the same kind; none without a clear drive
+    or for a modality the model does not have."""
     from bench.frontend_accuracy import keep_rate_against_clear
 
     def row(lidar, visual):
@@ -396,11 +397,13 @@ def test_the_accuracy_bench_compares_each_degraded_drives_keep_rate_with_clear_n
         "Town05_dynamic_foggy_noon": row(1.0, 0.5),
         "Town05_dynamic_rainy_night": row(0.9, 0.2),
     }
-    checks = keep_rate_against_clear(conditions, "m")
+    checks = keep_rate_against_clear(conditions, "m", {"lidar": True, "visual": True, "imu": True})
     assert checks["fog"]["modality"] == "visual" and (checks["fog"]["kept_less_than_clear_noon"], checks["fog"]["of"]) == (1, 2)
     assert [d["keep_rate_clear_noon"] for d in checks["fog"]["drives"]] == [1.0, 0.5]  # each against its own kind
     assert (checks["night"]["kept_less_than_clear_noon"], checks["night"]["of"]) == (2, 2)
     assert checks["rain"]["modality"] == "lidar" and [d["drive"] for d in checks["rain"]["drives"]] == ["Town05_static_rainy_night", "Town05_dynamic_rainy_night"]
     assert checks["rain"]["kept_less_than_clear_noon"] == 1
-    assert keep_rate_against_clear({"Town05_static_dense_fog_s1": row(1.0, 0.0)}, "m") is None
-    assert keep_rate_against_clear(conditions, "other") is None
+    assert keep_rate_against_clear({"Town05_static_dense_fog_s1": row(1.0, 0.0)}, "m", {"lidar": True, "visual": True, "imu": True}) is None
+    assert set(keep_rate_against_clear(conditions, "m", {"lidar": False, "visual": True, "imu": True})) == {"fog", "night"}  # no LiDAR to drop
+    assert keep_rate_against_clear(conditions, "m", {"lidar": False, "visual": False, "imu": True}) is None
+    assert keep_rate_against_clear(conditions, "other", {"lidar": True, "visual": True, "imu": True}) is None
