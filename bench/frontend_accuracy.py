@@ -38,7 +38,7 @@ from a2do_slam.config import SmootherConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.metrics import evaluate
 from a2do_slam.simulation.provenance import read_description
-from a2do_slam.simulation.scenarios import SUITES
+from a2do_slam.simulation.scenarios import SCENARIOS, SUITES
 from a2do_slam.trajectory import Trajectory
 from backend.imu import ImuIntegrator, preintegration_params
 from frontend.imu_prior import sequence_rotation_priors
@@ -148,7 +148,8 @@ def keep_rate_against_clear(conditions: dict[str, dict], model: str, uses: dict[
     drive of the same kind, and how many of the drives keep it less. uses: which modalities the
     model has (a VIO has no LiDAR to drop). None where the suite has no clear noon drive (dense
     fog) or the model has none of those modalities."""
-    clear = {name.split("_")[1]: row for name, row in conditions.items() if name.endswith("_clear_noon")}
+    dynamic = lambda name: SCENARIOS[name].dynamic  # noqa: E731 the drive's kind
+    clear = {dynamic(name): row for name, row in conditions.items() if SCENARIOS[name].weather == "clear_noon"}
     if not clear:
         return None
     out = {}
@@ -157,7 +158,7 @@ def keep_rate_against_clear(conditions: dict[str, dict], model: str, uses: dict[
             continue
         drives = []
         for name, row in conditions.items():
-            reference = clear.get(name.split("_")[1])
+            reference = clear.get(dynamic(name))
             if degradation not in name or reference is None or model not in row["methods"]:
                 continue
             keep, keep_clear = row["methods"][model]["keep_rate"][modality], reference["methods"][model]["keep_rate"][modality]
