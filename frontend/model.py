@@ -98,6 +98,11 @@ class A2doConfig:
     # the camera counts as missing, as in a frame without an image, so that a filter that keeps
     # it cannot take the failed solve's zero translation (the shipped VIO has it on).
     drop_failed_visual_prior: bool = False
+    # Streaming inference only: on a step whose LiDAR alignment failed (no inliers: a scan rain or
+    # a cover has emptied of surfaces) the LiDAR counts as missing, as in a frame without a scan,
+    # so that the network does not read the broken scan's features (it was never trained on one;
+    # README, "The LiDAR where rain breaks it").
+    drop_failed_lidar_prior: bool = False
     # The camera prior's floor on corner strength (frontend.visual_prior.VisualPriorConfig), for
     # training and inference alike; checkpoints saved before it existed computed their priors
     # without one (0.0), which is what they load with.
@@ -144,6 +149,8 @@ class A2doConfig:
             raise ValueError("visual_prior_rescue compares the camera prior's sigma with the network's: it needs visual_prior_sigma=true")
         if self.drop_failed_visual_prior and not self.visual_prior:
             raise ValueError("drop_failed_visual_prior drops the camera where its road prior failed: it needs visual_prior=true")
+        if self.drop_failed_lidar_prior and not self.uses_translation_prior:
+            raise ValueError("drop_failed_lidar_prior drops the LiDAR where its alignment failed: it needs a model with the LiDAR and translation_prior=true")
         if self.visual_prior_veto and not self.visual_prior_sigma:
             raise ValueError("visual_prior_veto compares the camera prior's sigma with the network's: it needs visual_prior_sigma=true")
         steps = self.bridge_failed_visual_prior_steps

@@ -13,8 +13,9 @@ own is) and, for the smoother, its factor inflation; with `visual_prior_rescue` 
 filter dropped is taken where its calibrated sigma is below the network's, with
 `visual_prior_veto` a camera the filter kept is dropped where the step decoded without it has the
 smaller calibrated sigma, with `drop_failed_visual_prior` a step whose road solve failed has no
-camera, and with `bridge_failed_visual_prior_steps` such a step after one whose camera the filter
-kept takes that step's translation again. An LVIO that fuses its two priors (`fuse_priors`) says
+camera, and with `bridge_failed_visual_prior_steps` such a step after one whose camera the
+filter kept takes that step's translation again; with `drop_failed_lidar_prior` a step whose
+LiDAR alignment failed has no LiDAR. An LVIO that fuses its two priors (`fuse_priors`) says
 the LiDAR's share of each axis (`lidar_weight`); without camera geometry it takes the LiDAR's alone.
 """
 
@@ -196,6 +197,9 @@ class A2doOdometry:
         lidar_prior = None
         if self.lidar_prior is not None:
             lidar_prior = torch.from_numpy(self.lidar_prior.step(frame.points, rotvec))[None].to(d)  # (1, PRIOR_WIDTH)
+            if c.drop_failed_lidar_prior and not bool(lidar_prior[0, LIDAR_INLIER_SHARE] > 0):
+                present = present.clone()
+                present[0, MODALITIES.index("lidar")] = 0.0  # a failed alignment: no LiDAR this step
         visual_prior, failed_solve = None, False
         if c.uses_visual_prior and self.visual_prior is None:  # an LVIO that fuses, without camera geometry: the LiDAR's alone
             visual_prior = torch.zeros(1, VISUAL_PRIOR_FEATURES, device=d)

@@ -12,6 +12,7 @@ import torch
 
 from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
+from a2do_slam.simulation.conditions import Conditions
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
 from a2do_slam.types import LidarModel
@@ -388,3 +389,43 @@ def test_the_probe_says_whether_the_scan_saw_the_forward_motion(wall_x_m, retain
     np.testing.assert_allclose(without[:3], step[:3], atol=1e-6)  # the probe leaves the solution as it was
     with pytest.raises(ValueError, match="probe_shift_m"):
         LidarPriorConfig(probe_shift_m=-0.3)
+
+
+@pytest.fixture(scope="module")
+def downpour(tmp_path_factory):
+    """Rain far past the simulator's heavy rain (3.5: seven eighths of the returns lost), where the
+    LiDAR alignment finds no inliers."""
+    scenario = dataclasses.replace(SCENARIOS["Town05_static_rain_s3"], name="Town05_static_rain_x3.5", constant=Conditions(rain=3.5))
+    return open_sequence(simulate(scenario, 8, 5, tmp_path_factory.mktemp("downpour") / "drive", workers=2, camera=False))
+
+
+def test_a_failed_lidar_alignment_counts_as_a_missing_lidar_where_asked(heavy_rain, downpour):
+    """drop_failed_lidar_prior: with a filter that keeps the LiDAR on every step, a step whose
+    alignment failed has no LiDAR (not present, not kept, no prior taken), and its motion is the
+    one the same model gives with the LiDAR treated as missing; in heavy rain, where every
+    alignment holds, nothing changes."""
+    with pytest.raises(ValueError, match="translation_prior=true"):
+        A2doConfig.compact(**TINY, variant="vio", drop_failed_lidar_prior=True)
+    torch.manual_seed(3)
+    model = A2do(A2doConfig.compact(**TINY, ablation="base", translation_prior=True, drop_failed_lidar_prior=True)).eval()
+    with torch.no_grad():
+        model.temporal.head[-1].bias[1] = 50.0  # the filter keeps everything
+        torch.nn.init.normal_(model.pose_head.weight, std=0.1)  # a translation of the network's own that reads the features
+    plain = A2do(dataclasses.replace(model.config, drop_failed_lidar_prior=False)).eval()
+    plain.load_state_dict(model.state_dict())
+
+    def motions(m: A2do, seq, **kw):
+        odometry = A2doOdometry(m, context_steps=3, **kw)
+        odometry.use_calibration(seq.calibration)
+        return [odometry.step(frame) for frame in seq.frames][1:]
+
+    failed = sequence_lidar_priors(downpour, sequence_rotation_priors(downpour), cfg=model.config.lidar_prior_config)[1:, INLIER_SHARE] == 0
+    assert failed.all()
+    for g, k, without in zip(motions(model, downpour), motions(plain, downpour), motions(plain, downpour, drop_modalities=("lidar",))):
+        assert not g.diagnostics["present"]["lidar"] and not g.diagnostics["keep"]["lidar"] and not g.diagnostics["prior_taken"]
+        assert k.diagnostics["keep"]["lidar"]  # the plain model reads the broken scan
+        np.testing.assert_allclose(g.T_prev_curr, without.T_prev_curr, atol=1e-6)
+        assert np.abs(g.T_prev_curr[:3, 3] - k.T_prev_curr[:3, 3]).max() > 1e-6
+    for g, p in zip(motions(model, heavy_rain), motions(plain, heavy_rain)):
+        assert g.diagnostics["present"]["lidar"] and g.diagnostics["prior_taken"]
+        np.testing.assert_allclose(g.T_prev_curr, p.T_prev_curr, atol=1e-9)
