@@ -8,11 +8,13 @@ the same model with one modality treated as missing (what that modality is worth
 condition); for a model that fuses the LiDAR's and the camera's priors, the LiDAR's mean share of
 each axis; and each model's keep rate of the camera in fog and at night and of the LiDAR in the
 rain against the clear noon drive of the same kind (degradation handling that shows in the
-filter's decisions). Prints JSON.
+filter's decisions). With --image-noise, every image perturbed by a few grey levels (how much the
+figures of models that read the camera depend on its last bits). Prints JSON.
 
     .venv/bin/python -m bench.frontend_accuracy [--data data/sim/heldout] [--model lvio=PATH ...] [--drop vio=visual]
     .venv/bin/python -m bench.frontend_accuracy --suite robustness --data data/sim/robustness  # keep rates over severity
     .venv/bin/python -m bench.frontend_accuracy --suite dense-fog --data data/sim/dense-fog  # where the road prior gives way
+    .venv/bin/python -m bench.frontend_accuracy --model vio=frontend/models/a2do_compact_vio.pt --image-noise 1  # the images' last bits
 
 Baselines start from the true initial state: constant velocity repeats the first true motion;
 gyro + constant velocity takes each step's rotation from the gyro (the network's prior) and
@@ -27,6 +29,7 @@ direction in the ground-truth frame fitted from the ground truth and the acceler
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -104,8 +107,20 @@ def gyro_constant_velocity(seq, T0: np.ndarray, first_motion: np.ndarray, frames
     return compose(T0, [geometry.make_pose(geometry.so3_exp(p.astype(np.float64)), first_motion[:3, 3]) for p in priors])
 
 
-def run_models(odometries: dict[str, A2doOdometry], seq, frames: int) -> dict[str, dict]:
-    """Every model over the same frames (each frame read once)."""
+def with_image_noise(frame, grey_levels: int, rng: np.random.Generator):
+    """The frame with every pixel of its image moved by a whole number of grey levels drawn
+    uniformly from [-grey_levels, grey_levels] (clipped to 0-255): how much a figure moves with
+    images that differ in their last bits (another machine's render, another codec)."""
+    if not grey_levels or frame.image is None:
+        return frame
+    noisy = frame.image.astype(np.int16) + rng.integers(-grey_levels, grey_levels + 1, size=frame.image.shape)
+    return dataclasses.replace(frame, image=np.clip(noisy, 0, 255).astype(np.uint8))
+
+
+def run_models(odometries: dict[str, A2doOdometry], seq, frames: int, image_noise: int = 0, seed: int = 0) -> dict[str, dict]:
+    """Every model over the same frames (each frame read once; with `image_noise`, its image
+    perturbed once, the same for every model)."""
+    rng = np.random.default_rng(seed)
     rows = {
         name: {"motions": [], "keep": [], "keep_prob": [], "sigma_t": [], "prior_taken": [], "prior_motions": [], "visual_prior_motions": [], "lidar_weight": []}
         for name in odometries
@@ -113,7 +128,7 @@ def run_models(odometries: dict[str, A2doOdometry], seq, frames: int) -> dict[st
     for odometry in odometries.values():
         odometry.use_calibration(seq.calibration)
     for i in range(frames):
-        frame = seq[i]
+        frame = with_image_noise(seq[i], image_noise, rng)
         for name, odometry in odometries.items():
             m = odometry.step(frame)
             if m is None:
@@ -187,14 +202,20 @@ def main() -> None:
         help="name=modality: also run that model with the modality treated as missing (as name-without-modality), repeatable",
     )
     parser.add_argument("--frames", type=int, default=None)
+    parser.add_argument(
+        "--image-noise", type=int, default=0, metavar="GREY_LEVELS",
+        help="move every pixel by up to this many grey levels at random (seeded per drive): how much the figures depend on the images' last bits",
+    )
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
+    if not 0 <= args.image_noise <= 255:
+        parser.error(f"--image-noise takes 0-255 grey levels, got {args.image_noise}")
     models = dict(m.split("=", 1) for m in args.model) or {p.stem.split("_")[-1]: str(p) for p in sorted(MODEL_DIR.glob("a2do_compact_*.pt"))}
     odometries = {name: A2doOdometry.from_checkpoint(path, args.device, per_step=True) for name, path in models.items()}
     for item in args.drop:  # what a modality is worth: the same model without it
         name, modality = item.split("=", 1)
         odometries[f"{name}-without-{modality}"] = A2doOdometry.from_checkpoint(models[name], args.device, per_step=True, drop_modalities=(modality,))
-    results = {"models": models, "conditions": {}}
+    results = {"models": models, "image_noise_grey_levels": args.image_noise, "conditions": {}}
     for name in SUITES[args.suite]:
         seq = open_sequence(Path(args.data) / name)
         frames = min(len(seq), args.frames or len(seq))
@@ -209,7 +230,7 @@ def main() -> None:
         row["methods"]["constant_velocity"] = scores(traj_ref, compose(poses[0], [true_rel[0]] * (frames - 1)))
         row["methods"]["imu_only"] = scores(traj_ref, imu_dead_reckoning(seq, poses))
         row["methods"]["gyro_constant_velocity"] = scores(traj_ref, gyro_constant_velocity(seq, poses[0], true_rel[0], frames))
-        for model_name, out in run_models(odometries, seq, frames).items():
+        for model_name, out in run_models(odometries, seq, frames, args.image_noise, seed=len(results["conditions"])).items():
             if out["prior_motions"] and "gyro_lidar_prior" not in row["methods"]:
                 row["methods"]["gyro_lidar_prior"] = scores(traj_ref, compose(poses[0], out["prior_motions"]))
             if out["visual_prior_motions"] and "gyro_visual_prior" not in row["methods"] and len(out["visual_prior_motions"]) == frames - 1:

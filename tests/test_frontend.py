@@ -407,3 +407,24 @@ def test_the_accuracy_bench_compares_each_degraded_drives_keep_rate_with_clear_n
     assert set(keep_rate_against_clear(conditions, "m", {"lidar": False, "visual": True, "imu": True})) == {"fog", "night"}  # no LiDAR to drop
     assert keep_rate_against_clear(conditions, "m", {"lidar": False, "visual": False, "imu": True}) is None
     assert keep_rate_against_clear(conditions, "other", {"lidar": True, "visual": True, "imu": True}) is None
+
+
+def test_the_accuracy_bench_can_move_every_pixel_by_a_grey_level_or_so():
+    """bench.frontend_accuracy --image-noise: every pixel moved by at most the given grey levels,
+    clipped to 0-255, the same draw for the same seed; nothing changes without it or without an
+    image."""
+    from bench.frontend_accuracy import with_image_noise
+
+    image = np.full((20, 30, 3), 128, np.uint8)
+    image[0, 0] = (0, 255, 7)
+    frame = Frame(index=0, stamp_ns=0, image=image)
+    noisy = with_image_noise(frame, 1, np.random.default_rng(0))
+    delta = noisy.image.astype(int) - image.astype(int)
+    assert noisy.image.dtype == np.uint8 and np.abs(delta).max() == 1 and (delta != 0).mean() > 0.5
+    assert noisy.image[0, 0, 0] in (0, 1) and noisy.image[0, 0, 1] in (254, 255)  # clipped, not wrapped
+    np.testing.assert_array_equal(with_image_noise(frame, 1, np.random.default_rng(0)).image, noisy.image)
+    assert np.abs(with_image_noise(frame, 3, np.random.default_rng(1)).image.astype(int) - 128)[1:].max() == 3
+    assert with_image_noise(frame, 0, np.random.default_rng(0)) is frame
+    blind = Frame(index=0, stamp_ns=0)
+    assert with_image_noise(blind, 1, np.random.default_rng(0)) is blind
+    np.testing.assert_array_equal(frame.image, image)  # the frame read stays as it was
