@@ -37,10 +37,14 @@ STRICT_RULE = --set lidar_prior_neighbours=all --set lidar_prior_min_range_m=0.0
 # prior's forward probe" in the README).
 PROBE = --set lidar_prior_probe_shift_m=0.3
 PROBE_SIGMA = --config configs/train_compact_lvio_prior_observability.yaml --fit-prior-sigma --sigma-features observability --refit-scale
+# ... and count a step whose LiDAR alignment failed (a scan rain or a cover emptied of surfaces)
+# as one without the LiDAR, an inference switch ("The LiDAR where rain breaks it" in the README).
+DROP_FAILED_SCANS = --set drop_failed_lidar_prior=true
 
 # The shipped model: render the training and validation drives, train the compact LVIO (stage 1),
 # fine-tune it with the LiDAR translation prior (stage 2), export and calibrate it; then give it
-# the forward probe and refit its LiDAR sigma on the degraded drives too (rendered here).
+# the forward probe and refit its LiDAR sigma on the degraded drives too (rendered here); a failed
+# LiDAR alignment counts as a missing scan.
 model: $(STAMP)
 	$(VENV)/bin/a2do-slam simulate --suite training --frames 150 --seed 0 --camera-scale 0.5 --out data/sim/training
 	$(VENV)/bin/a2do-slam simulate --suite validation --frames 100 --seed 500 --camera-scale 0.5 --out data/sim/validation
@@ -53,6 +57,7 @@ model: $(STAMP)
 	$(VENV)/bin/a2do-slam simulate --suite training-dense-fog-severity --frames 100 --seed 4000 --camera-scale 0.5 --out data/sim/training-dense-fog-severity
 	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_lvio.pt frontend/models/a2do_compact_lvio.pt $(PROBE)
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt $(PROBE_SIGMA)
+	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_lvio.pt frontend/models/a2do_compact_lvio.pt $(DROP_FAILED_SCANS)
 
 # The VIO, LIO and ablation models (Table I and III): each fine-tuned for 3 epochs on the same
 # drives (`make model` first), stored in float16, then calibrated. All start from the shipped LVIO
@@ -61,7 +66,7 @@ model: $(STAMP)
 # is below the network's own; a step whose road solve failed counts as one without a camera; its
 # road prior takes no corner fainter than the camera's noise; up to 20 failed solves after a kept
 # camera step take that step's translation again. Calibrated again for the floor. The LIO gets
-# the LVIO's forward probe and its sigma.)
+# the LVIO's forward probe and its sigma, and counts a failed LiDAR alignment as a missing scan.)
 INIT = frontend/models/a2do_compact_lvio.pt
 ABLATION_SCHEDULE = --set training.epochs=3 --set training.warmup_epochs=0
 variants: $(STAMP)
@@ -73,6 +78,7 @@ variants: $(STAMP)
 	done
 	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_lio.pt frontend/models/a2do_compact_lio.pt --half $(PROBE)
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lio.pt $(PROBE_SIGMA)
+	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_lio.pt frontend/models/a2do_compact_lio.pt --half $(DROP_FAILED_SCANS)
 	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_vio.pt frontend/models/a2do_compact_vio.pt \
 	  --set visual_prior_rescue=true --set drop_failed_visual_prior=true --set visual_prior_min_corner_eigenvalue=0.0003 \
 	  --set bridge_failed_visual_prior_steps=20

@@ -148,11 +148,11 @@ def test_the_shipped_model_is_small_and_loaded_by_default():
     assert c.rotation_prior and c.rotation_correction is False
     assert c.uses_translation_prior and c.translation_correction is False
     # The LiDAR prior's one-neighbour rule beyond 8 m (nearer where that leaves fewer than 15000
-    # returns) and its forward probe, given at export (trained with the strict rule), and a LiDAR
-    # sigma that reads what the probe found.
+    # returns) and its forward probe, given at export (trained with the strict rule), a LiDAR
+    # sigma that reads what the probe found, and a failed alignment counted as a missing scan.
     assert extra["export_overrides"] == {
         "rotation_correction": False, "translation_correction": False, "lidar_prior_neighbours": "one", "lidar_prior_min_range_m": 8.0,
-        "lidar_prior_min_range_keep": 15000, "lidar_prior_probe_shift_m": 0.3,
+        "lidar_prior_min_range_keep": 15000, "lidar_prior_probe_shift_m": 0.3, "drop_failed_lidar_prior": True,
     }
     assert c.prior_sigma and c.prior_sigma_features == "observability"
     assert odometry.lidar_prior is not None
@@ -168,7 +168,7 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
     optimizer state, and all of them together stay under 20 MB. The LVIO and LIO take the LiDAR
     prior's one-neighbour rule beyond 8 m (or the 15000 farthest returns); the VIO, the fused LVIO
     and the ablations the strict rule and every return (`make model`, `make variants`, `make
-    fused`)."""
+    fused`). The LVIO and LIO count a failed LiDAR alignment as a missing scan."""
     from frontend.checkpoint import SHIPPED_MODEL
 
     models = sorted(SHIPPED_MODEL.parent.glob("a2do_compact_*.pt"))
@@ -190,6 +190,8 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
         # The LVIO and LIO probe the forward motion, and their LiDAR sigma reads what it found.
         probed = near_returns_left_out
         assert (c.lidar_prior_probe_shift_m, c.prior_sigma_features == "observability") == ((0.3, True) if probed else (0.0, False)), path.name
+        # ... and count a step whose LiDAR alignment failed as one without the LiDAR.
+        assert c.drop_failed_lidar_prior == probed, path.name
 
 
 def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_it(drives, tmp_path):
