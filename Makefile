@@ -98,6 +98,7 @@ variants: $(STAMP)
 # refitted; then its temporal filter alone fine-tuned with the camera's usage penalty raised (it
 # learns to drop the camera where the road prior adds nothing) and the scale refitted again.
 # Stored in float16. It leaves out the LVIO's forward probe (its LiDAR sigma reads the scan's extent).
+# A failed LiDAR alignment counts as a missing scan and a failed road solve as a missing camera.
 FUSED = frontend/models/a2do_compact_lvio_fused.pt
 fused: $(STAMP)
 	$(VENV)/bin/a2do-slam simulate --suite training-dense-fog --frames 150 --seed 2000 --camera-scale 0.5 --out data/sim/training-dense-fog
@@ -110,6 +111,7 @@ fused: $(STAMP)
 	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_fused_filter.yaml --init $(FUSED)
 	$(VENV)/bin/a2do-slam export runs/train/compact_lvio_fused_filter/best.pt $(FUSED) --half
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior.yaml --refit-scale
+	$(VENV)/bin/a2do-slam export $(FUSED) $(FUSED) --half $(DROP_FAILED_SCANS) --set drop_failed_visual_prior=true
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -168,7 +168,7 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
     optimizer state, and all of them together stay under 20 MB. The LVIO and LIO take the LiDAR
     prior's one-neighbour rule beyond 8 m (or the 15000 farthest returns); the VIO, the fused LVIO
     and the ablations the strict rule and every return (`make model`, `make variants`, `make
-    fused`). The LVIO and LIO count a failed LiDAR alignment as a missing scan."""
+    fused`). The LVIO, LIO and fused LVIO count a failed LiDAR alignment as a missing scan."""
     from frontend.checkpoint import SHIPPED_MODEL
 
     models = sorted(SHIPPED_MODEL.parent.glob("a2do_compact_*.pt"))
@@ -190,8 +190,10 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
         # The LVIO and LIO probe the forward motion, and their LiDAR sigma reads what it found.
         probed = near_returns_left_out
         assert (c.lidar_prior_probe_shift_m, c.prior_sigma_features == "observability") == ((0.3, True) if probed else (0.0, False)), path.name
-        # ... and count a step whose LiDAR alignment failed as one without the LiDAR.
-        assert c.drop_failed_lidar_prior == probed, path.name
+        # They and the fused LVIO count a step whose LiDAR alignment failed as one without the
+        # LiDAR (the fused LVIO a failed road solve as one without the camera too, as the VIO).
+        assert c.drop_failed_lidar_prior == (probed or fused), path.name
+        assert c.drop_failed_visual_prior == (fused or variant == "vio"), path.name
 
 
 def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_it(drives, tmp_path):
