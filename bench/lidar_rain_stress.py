@@ -23,7 +23,7 @@ import numpy as np
 
 from a2do_slam.datasets import open_sequence
 from a2do_slam.simulation.conditions import Conditions
-from a2do_slam.simulation.provenance import read_description, simulator_digest
+from a2do_slam.simulation.provenance import render_mismatch
 from a2do_slam.simulation.scenarios import HELD_OUT_TOWN, SCENARIOS
 from a2do_slam.simulation.writer import simulate
 from a2do_slam.trajectory import Trajectory
@@ -37,14 +37,12 @@ DEFAULT_MODELS = ("lvio", "lio", "lvio_fused")
 
 def rain_drive(rain: float, frames: int, seed: int, data: Path, camera_scale: float) -> Path:
     """The held-out static drive in constant rain of this severity (rendered once, then reused
-    while the simulator is the same)."""
+    while this simulator rendered it with these settings)."""
     base = SCENARIOS[f"{HELD_OUT_TOWN}_static_rain_s3"]
     name = f"{HELD_OUT_TOWN}_static_rain_x{rain:g}"
     out = data / name
-    if (out / "scenario.json").exists():
-        d = read_description(out)
-        if d.get("simulator_digest") == simulator_digest() and d.get("frames") == frames and d.get("seed") == seed:
-            return out
+    if render_mismatch(out, frames=frames, seed=seed, camera_scale=camera_scale, camera=True) is None:
+        return out
     scenario = dataclasses.replace(base, name=name, weather=f"rain_x{rain:g}", constant=Conditions(rain=rain))
     return simulate(scenario, frames, seed, out, workers=1, camera_scale=camera_scale)
 
