@@ -144,7 +144,7 @@ def simulate(
     frames: int = typer.Option(300, help="Frames at 10 Hz."),
     seed: int = typer.Option(0, help="Random seed: the same seed gives the same bytes."),
     out: Optional[Path] = typer.Option(None, help="Output folder (KITTI odometry layout + imu.csv)."),
-    suite: Optional[str] = typer.Option(None, help="Render a named set of drives into OUT/<scenario>: training, training-night, training-dense-fog, training-blockage, validation, heldout, robustness, dense-fog."),
+    suite: Optional[str] = typer.Option(None, help="Render a named set of drives into OUT/<scenario>: training, training-night, training-dense-fog, training-blockage, training-downpour, validation, validation-downpour, heldout, robustness, dense-fog, training-dense-fog-severity."),
     list_: bool = typer.Option(False, "--list", help="List the scenario presets and exit."),
     preview: Optional[Path] = typer.Option(None, help="Write a contact sheet PNG of every condition instead."),
     workers: int = typer.Option(2, help="Processes rendering frames in parallel (the bytes do not depend on it)."),

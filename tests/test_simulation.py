@@ -189,6 +189,12 @@ def test_presets_hold_out_one_town():
     assert {SCENARIOS[n].town for n in choice} == set(TRAINING_TOWNS)
     betas = lambda names: sorted({SCENARIOS[n].constant.fog_beta_per_m for n in names})  # noqa: E731
     assert betas(choice) == betas(test) and len(betas(test)) == 3
+    # Downpours only in the training towns: heavy rain, then rain that breaks the LiDAR midway.
+    downpours = SUITES["training-downpour"] + SUITES["validation-downpour"]
+    assert {SCENARIOS[n].town for n in SUITES["training-downpour"]} == set(TRAINING_TOWNS)
+    assert HELD_OUT_TOWN not in {SCENARIOS[n].town for n in downpours}
+    timeline = SCENARIOS[downpours[0]].timeline(15.0)
+    assert timeline.at(1.0).rain == 1.0 and timeline.at(8.0).rain == 3.5 and timeline.at(14.0).rain == 1.0
 
 
 def test_a_cast_over_several_scenes_keeps_the_nearest_hit():

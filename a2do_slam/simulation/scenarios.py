@@ -1,10 +1,12 @@
 """Scenario presets mirroring CARLA-Loc: towns x {static, dynamic} x {clear noon, foggy noon,
-rainy night}, one town held out for testing, and long drives with revisits for mapping. Three more
+rainy night}, one town held out for testing, and long drives with revisits for mapping. More
 weathers are there for training only: clear night and dusk (the dark without the rain: a camera
 that can still see the road by its headlights and the last daylight) and dense fog (a fog bank
-thick enough, visibility about 20 m, that the camera loses the road); and a LiDAR behind a
+thick enough, visibility about 20 m, that the camera loses the road); a LiDAR behind a
 partly blocked cover (a sector of 30 degrees, then 90 midway), so that a LiDAR sigma fit sees a
-scan emptied by a cover as well as one emptied by fog."""
+scan emptied by a cover as well as one emptied by fog; and a downpour (heavy rain, then three and
+a half times as much midway, where seven eighths of the returns are lost and the LiDAR's
+alignment fails), so that the temporal filter sees a LiDAR broken by rain."""
 
 from __future__ import annotations
 
@@ -28,6 +30,7 @@ WEATHERS = ("clear_noon", "foggy_noon", "rainy_night")
 EXTRA_WEATHERS = ("clear_night", "dusk")  # not among CARLA-Loc's six conditions: training drives only
 DENSE_FOG = "dense_fog"  # a fog bank for training drives; held constant, the dense-fog suite of the held-out town
 LIDAR_BLOCKAGE = "lidar_blockage"  # a blocked cover for training drives; held constant, the severity suite's
+DOWNPOUR = "downpour"  # rain past the severity suite's heaviest, for training and validation drives only
 MAX_SPEED_M_S = {"downtown": 11.0, "suburb": 13.0, "highway": 20.0}
 
 
@@ -55,6 +58,8 @@ class Scenario:
             base, peak = Conditions(fog_beta_per_m=0.05), Conditions(fog_beta_per_m=0.15)
         elif self.weather == LIDAR_BLOCKAGE:  # 30 degrees of the scan blocked, then 90
             base, peak = Conditions(lidar_blockage=0.25), Conditions(lidar_blockage=0.75)
+        elif self.weather == DOWNPOUR:  # heavy rain, then rain that breaks the LiDAR
+            base, peak = Conditions(rain=1.0), Conditions(rain=3.5)
         elif self.weather in ("clear_night", "dusk"):  # midway, oncoming headlights
             night = 1.0 if self.weather == "clear_night" else 0.6
             base, peak = Conditions(night=night), Conditions(night=night, glare=0.4)
@@ -95,7 +100,7 @@ def _build() -> dict[str, Scenario]:
     out = {}
     for town, (style, seed) in TOWNS.items():
         for dynamic in (False, True):
-            for weather in WEATHERS + EXTRA_WEATHERS + (DENSE_FOG, LIDAR_BLOCKAGE):
+            for weather in WEATHERS + EXTRA_WEATHERS + (DENSE_FOG, LIDAR_BLOCKAGE, DOWNPOUR):
                 name = f"{town}_{'dynamic' if dynamic else 'static'}_{weather}"
                 out[name] = Scenario(name, town, style, seed, dynamic, weather)
     for town in ("Town01", "Town02", "Town05"):
@@ -123,13 +128,16 @@ SCENARIOS = _build()
 # blocked LiDAR cover in the training towns (with the dense fog, the fused LVIO's LiDAR sigma fit),
 # a validation set (one training-town drive per condition, rendered with another seed), the
 # held-out town, the held-out town over severity and in dense fog, and the training towns in the
-# same dense fogs (to choose the LiDAR prior's near-return cut away from the held-out town).
+# same dense fogs (to choose the LiDAR prior's near-return cut away from the held-out town); and
+# downpours in the training towns, with two for validation (configs/train_compact_lvio_filter_downpour.yaml).
 _CONDITIONS = [(d, w) for d in ("static", "dynamic") for w in WEATHERS]
 SUITES = {
     "training": [f"{t}_{d}_{w}" for t in TRAINING_TOWNS for d, w in _CONDITIONS],
     "training-night": [f"{t}_{d}_{w}" for w in EXTRA_WEATHERS for t in TRAINING_TOWNS for d in ("static", "dynamic")],
     "training-dense-fog": [f"{t}_{d}_{DENSE_FOG}" for t in TRAINING_TOWNS for d in ("static", "dynamic")],
     "training-blockage": [f"{t}_{d}_{LIDAR_BLOCKAGE}" for t in TRAINING_TOWNS for d in ("static", "dynamic")],
+    "training-downpour": [f"{t}_{d}_{DOWNPOUR}" for t in TRAINING_TOWNS for d in ("static", "dynamic")],
+    "validation-downpour": [f"Town02_static_{DOWNPOUR}", f"Town07_dynamic_{DOWNPOUR}"],
     "validation": [f"{t}_{d}_{w}" for t, (d, w) in zip(("Town01", "Town02", "Town04", "Town07", "Town03", "Town06"), _CONDITIONS)],
     "heldout": [f"{HELD_OUT_TOWN}_{d}_{w}" for d, w in _CONDITIONS],
     "robustness": [f"{HELD_OUT_TOWN}_static_clear_noon"] + [f"{HELD_OUT_TOWN}_static_{k}_s{i + 1}" for k, (_, lv) in SEVERITIES.items() for i in range(len(lv))],
