@@ -74,6 +74,28 @@ def test_noise_free_imu_reproduces_ground_truth(world):
     assert np.degrees(geometry.rotation_angle_rad(R.T @ gt[n - 1, :3, :3])) < 0.05
 
 
+def test_the_first_sweep_moves_like_the_others(world):
+    """The first scan's early columns fire before t = 0, while the car already rolls: aligned
+    with the next scan it gives the true motion, as later steps do (a sweep that stood still for
+    its first half made the first step 0.1-0.4 m short on every drive; here 0.10 m)."""
+    from frontend.lidar_prior import LidarTranslationPrior
+
+    T_world_body = world.drive.poses(world.stamps_ns[:4]).poses_T_world_body
+    behind = world.drive.poses(world.stamps_ns[:1] - 50_000_000).poses_T_world_body[0]
+    speed_m_s = np.linalg.norm(world.drive.velocities_world(world.stamps_ns[:1])[0])
+    assert speed_m_s > 2.0  # drives start rolling
+    assert np.linalg.norm(T_world_body[0, :3, 3] - behind[:3, 3]) == pytest.approx(0.05 * speed_m_s, rel=0.02)
+    prior = LidarTranslationPrior(world.lidar.model)
+    errors_m = []
+    for i in range(4):
+        (points, _), _, _ = scan(world, i, CLEAR_NOON)
+        T_prev_curr = geometry.relative(T_world_body[max(i - 1, 0)][None], T_world_body[i][None])[0]
+        t = prior.step(points, geometry.so3_log(T_prev_curr[:3, :3]))[:3]
+        if i > 0:
+            errors_m.append(np.linalg.norm(t - T_prev_curr[:3, 3]))
+    assert max(errors_m) < 0.01, errors_m
+
+
 def test_lidar_projects_onto_the_rendered_depth(world):
     (points, times), cast, _ = scan(world, 25, CLEAR_NOON)
     frame = world.render_frame(25, np.random.default_rng(1))

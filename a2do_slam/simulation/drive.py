@@ -40,7 +40,7 @@ class SpeedProfile:
     deltas_m_s: tuple[float, ...]
 
     def evaluate(self, t_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(distance s(t) from t = 0, speed, acceleration) at times t_s >= 0."""
+        """(distance s(t) from t = 0, speed, acceleration) at times t_s (before 0: the starting speed)."""
         t = np.asarray(t_s, dtype=np.float64)
         speed = np.full_like(t, self.v0_m_s)
         accel = np.zeros_like(t)
@@ -100,7 +100,12 @@ class Drive:
 
     def _kinematics(self, t_s: np.ndarray) -> dict[str, np.ndarray]:
         dist, v, a_t = self.speed.evaluate(t_s)
-        u = np.interp(dist, *self._u_of_arc)
+        arc, u_fine = self._u_of_arc
+        u = np.interp(dist, arc, u_fine)
+        # Before t = 0 (the first LiDAR sweep begins half a sweep early) the vehicle comes from
+        # behind at its starting speed: the path runs on backwards instead of standing still.
+        before = dist < 0.0
+        u[before] = dist[before] * (u_fine[1] - u_fine[0]) / (arc[1] - arc[0])
         d1, d2, d3 = self._path(u, 1), self._path(u, 2), self._path(u, 3)
         norm = np.linalg.norm(d1, axis=1)
         tangent = d1 / norm[:, None]
