@@ -271,7 +271,7 @@ def calibrate(
         [], "--prior", help="With --fit-prior-sigma: fit only this prior's sigma (lidar or visual), repeatable; the others keep theirs.",
     ),
     sigma_features: str = typer.Option(
-        None, "--sigma-features", help="With --fit-prior-sigma: what the LiDAR's sigma is read from: alignment, extent or observability (default: the model's).",
+        None, "--sigma-features", help="With --fit-prior-sigma: what the LiDAR's sigma is read from: alignment, extent, observability or observability_age (default: the model's).",
     ),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:

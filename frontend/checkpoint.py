@@ -65,11 +65,15 @@ def set_calibration(path: Path | str, covariance_scale: float | list[float], fac
     _atomic_save(blob, Path(path))
 
 
-def set_prior_sigma(path: Path | str, weight: torch.Tensor, bias: torch.Tensor, kind: str = "lidar", feature_set: str | None = None) -> None:
+def set_prior_sigma(
+    path: Path | str, weight: torch.Tensor, bias: torch.Tensor, kind: str = "lidar", feature_set: str | None = None, feature_range: torch.Tensor | None = None,
+) -> None:
     """Give a model file a prior's sigma (frontend.prior_sigma), the LiDAR's or the camera's by
     `kind`: weight (3, features) and bias (3,) of log sigma per axis, kept in float32 in a float16
     file too (they multiply squared log features of up to about 100). feature_set: the LiDAR
-    sigma's features (SIGMA_FEATURE_SETS) the weight was fitted on, stored in the config."""
+    sigma's features (SIGMA_FEATURE_SETS) the weight was fitted on, and feature_range (2,
+    features / 2) the range they are held inside (frontend.prior_sigma.sigma_feature_range; none:
+    not held), both stored in the config."""
     switch, head, uses, what = {
         "lidar": ("prior_sigma", "prior_sigma_head", "uses_translation_prior", "LiDAR translation prior"),
         "visual": ("visual_prior_sigma", "visual_prior_sigma_head", "uses_visual_prior", "camera translation prior"),
@@ -80,6 +84,10 @@ def set_prior_sigma(path: Path | str, weight: torch.Tensor, bias: torch.Tensor, 
         if kind != "lidar":
             raise ValueError("sigma feature sets are the LiDAR prior's; the camera's sigma has a single set")
         config["prior_sigma_features"] = feature_set
+    if kind == "lidar":
+        config["prior_sigma_feature_range"] = [] if feature_range is None else feature_range.detach().double().cpu().tolist()
+    elif feature_range is not None:
+        raise ValueError("a feature range is the LiDAR sigma's; the camera's sigma has none")
     model_config = A2doConfig.from_dict(config)
     if not getattr(model_config, uses):
         raise ValueError(f"{path}: the model has no {what} to give a sigma")

@@ -17,7 +17,7 @@ from torch.utils.data import Dataset
 from a2do_slam import geometry
 from a2do_slam.types import Sequence
 from frontend.imu_prior import sequence_rotation_priors
-from frontend.lidar_prior import PROBE_ITERATIONS, PROBE_POINT_STRIDE, QUALITY_NAMES, LidarPriorConfig, sequence_lidar_priors
+from frontend.lidar_prior import PRIOR_WIDTH, PROBE_ITERATIONS, PROBE_POINT_STRIDE, QUALITY_COLUMN, QUALITY_NAMES, SOLVE_QUALITY, LidarPriorConfig, sequence_lidar_priors, start_ages
 from frontend.model import A2doConfig
 from frontend.projection import ProjectionConfig, frame_inputs
 from frontend.visual_prior import VisualPriorConfig, sequence_visual_priors
@@ -68,8 +68,10 @@ def lidar_priors(
     seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None = None, settings: LidarPriorConfig = LidarPriorConfig(),
 ) -> torch.Tensor:
     """(N, PRIOR_WIDTH) the sequence's LiDAR priors (frontend.lidar_prior), cached apart from the
-    frames; one column fewer (no start_retained_x) where the settings have no probe."""
-    key_settings, columns = asdict(settings), QUALITY_NAMES
+    frames. The cache holds the solve's columns (without start_retained_x where the settings have
+    no probe, so that caches written before it still hit); start_retained_x is then 0, and the
+    start's age is counted from the others (frontend.lidar_prior.start_ages)."""
+    key_settings, columns = asdict(settings), QUALITY_NAMES[:SOLVE_QUALITY]
     if settings.min_range_keep == 0:
         del key_settings["min_range_keep"]  # a fixed cut keeps the key of caches written before the setting existed
     if settings.probe_shift_m > 0:
@@ -77,9 +79,13 @@ def lidar_priors(
     else:
         # Without the probe its column says nothing and is left out: caches written before it still hit.
         del key_settings["probe_shift_m"]
-        columns = tuple(c for c in QUALITY_NAMES if c != "start_retained_x")
+        columns = tuple(c for c in columns if c != "start_retained_x")
     compute = lambda s, r: sequence_lidar_priors(s, r, cfg=settings)[:, : 3 + len(columns)]  # noqa: E731
-    return _sequence_priors(seq, source, cache_dir, rot_prior, "lidar_prior", "prior", key_settings, compute, columns)
+    cached = _sequence_priors(seq, source, cache_dir, rot_prior, "lidar_prior", "prior", key_settings, compute, columns)
+    priors = torch.zeros(len(cached), PRIOR_WIDTH, dtype=cached.dtype)
+    priors[:, : cached.shape[1]] = cached  # without the probe start_retained_x, the solve's last column, stays 0
+    priors[:, QUALITY_COLUMN["start_age_steps"]] = torch.from_numpy(start_ages(priors.numpy()))
+    return priors
 
 
 def visual_priors(

@@ -36,12 +36,18 @@ from frontend.projection import ProjectionConfig, normals_from_vertex, spherical
 # input is the translation and the first six (PRIOR_FEATURES); seen_share and reach_m, added
 # later, are read by the sigma fit only (frontend.prior_sigma), so earlier models are unchanged.
 # start_retained_x, later still, is 0 unless the probe is on; a prior cached without it lacks the column.
-QUALITY_NAMES = ("inlier_share", "residual_rms_m", "log_info_x", "log_info_y", "log_info_z", "valid_share", "seen_share", "reach_m", "start_retained_x")
+# start_age_steps, last, is the stream's rather than the solve's (start_ages): how many steps back
+# the alignment the solve started from saw the forward motion; caches leave it out.
+QUALITY_NAMES = ("inlier_share", "residual_rms_m", "log_info_x", "log_info_y", "log_info_z", "valid_share", "seen_share", "reach_m", "start_retained_x", "start_age_steps")
+SOLVE_QUALITY = len(QUALITY_NAMES) - 1  # the quality columns translation_prior gives
 PRIOR_FEATURES = 9
 PRIOR_WIDTH = 3 + len(QUALITY_NAMES)  # a prior's length: [t (3), quality]
 REACH_QUANTILE = 0.9  # reach_m: this quantile of the surface points' range
 QUALITY_COLUMN = {name: 3 + i for i, name in enumerate(QUALITY_NAMES)}  # each one's column in a prior (t, quality)
 INLIER_SHARE = QUALITY_COLUMN["inlier_share"]
+# A step saw the forward motion where its alignment matched points and its probe kept less than
+# this share of the shift (without the probe, where it matched points).
+SAW_FORWARD_RETAINED_X = 0.5
 # The probe's two solves (LidarPriorConfig.probe_shift_m): this many Gauss-Newton iterations on
 # every PROBE_POINT_STRIDE-th point (a share of the start kept, not a translation).
 PROBE_ITERATIONS = 4
@@ -118,7 +124,7 @@ def translation_prior(
     vertex_prev: torch.Tensor, normal_prev: torch.Tensor, vertex_curr: torch.Tensor, R_prev_curr: torch.Tensor,
     t_start: torch.Tensor | None = None, proj: ProjectionConfig | None = None, cfg: LidarPriorConfig = LidarPriorConfig(),
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Translation t (B, 3) of T_prev_curr (metres) and quality (B, len(QUALITY_NAMES)).
+    """Translation t (B, 3) of T_prev_curr (metres) and quality (B, SOLVE_QUALITY).
 
     vertex_prev, normal_prev, vertex_curr: (B, 3, H, W) in metres (zeros where empty);
     R_prev_curr: (B, 3, 3) the rotation taken as known; t_start: (B, 3) where to start (zeros).
@@ -254,27 +260,53 @@ def scan_images(points: np.ndarray | None, proj: ProjectionConfig, cfg: LidarPri
 class LidarTranslationPrior:
     """Streaming: `step(points, rotvec_prev_curr) -> (PRIOR_WIDTH,)` float32 [t (3), quality] of the
     motion from the previous scan to this one (zeros when either scan is missing, or for the
-    first). Each solve starts from the previous step's translation."""
+    first, but for the start's age). Each solve starts from the previous step's translation."""
 
     def __init__(self, lidar: LidarModel | None = None, columns: int = 1024, cfg: LidarPriorConfig = LidarPriorConfig()):
         self.proj = prior_projection(lidar, columns)
         self.cfg = cfg
         self._prev: tuple[torch.Tensor, torch.Tensor] | None = None
         self._t_prev = torch.zeros(1, 3)
+        self._start_age = 0.0
 
     def reset(self) -> None:
-        self._prev, self._t_prev = None, torch.zeros(1, 3)
+        self._prev, self._t_prev, self._start_age = None, torch.zeros(1, 3), 0.0
 
     def step(self, points: np.ndarray | None, rotvec_prev_curr: np.ndarray) -> np.ndarray:
         current = scan_images(points, self.proj, self.cfg)
         prev, self._prev = self._prev, current
+        row = np.zeros(PRIOR_WIDTH, np.float32)
         if prev is None or current is None:
             self._t_prev = torch.zeros(1, 3)
-            return np.zeros(PRIOR_WIDTH, np.float32)
-        R = torch.from_numpy(geometry.so3_exp(np.asarray(rotvec_prev_curr, np.float64)))[None].float()
-        t, quality = translation_prior(prev[0][None], prev[1][None], current[0][None], R, self._t_prev, self.proj, self.cfg)
-        self._t_prev = t
-        return torch.cat([t[0], quality[0]]).numpy()
+        else:
+            R = torch.from_numpy(geometry.so3_exp(np.asarray(rotvec_prev_curr, np.float64)))[None].float()
+            t, quality = translation_prior(prev[0][None], prev[1][None], current[0][None], R, self._t_prev, self.proj, self.cfg)
+            self._t_prev = t
+            row[: 3 + SOLVE_QUALITY] = torch.cat([t[0], quality[0]]).numpy()
+        row[QUALITY_COLUMN["start_age_steps"]] = self._start_age
+        self._start_age = next_start_age(self._start_age, row)
+        return row
+
+
+def saw_forward_motion(prior: np.ndarray) -> bool:
+    """Whether the alignment of a prior (PRIOR_WIDTH,) matched points and pinned the forward motion."""
+    return bool(prior[INLIER_SHARE] > 0 and prior[QUALITY_COLUMN["start_retained_x"]] < SAW_FORWARD_RETAINED_X)
+
+
+def next_start_age(age: float, prior: np.ndarray) -> float:
+    """The start age of the step after a prior (PRIOR_WIDTH,) whose start was `age` steps old: 0
+    where this one saw the forward motion (the next solve starts from it), else one step older."""
+    return 0.0 if saw_forward_motion(prior) else age + 1.0
+
+
+def start_ages(priors: np.ndarray) -> np.ndarray:
+    """(N,) the start ages of a sequence's priors (N, PRIOR_WIDTH) as the stream counts them (the
+    age column itself is not read): 0 for the first row, then one more per step since a step saw
+    the forward motion (a missing scan or the sequence's start did not)."""
+    ages = np.zeros(len(priors), np.float32)
+    for i in range(1, len(priors)):
+        ages[i] = next_start_age(float(ages[i - 1]), priors[i - 1])
+    return ages
 
 
 def sequence_lidar_priors(seq: Sequence, rot_priors: np.ndarray, columns: int = 1024, cfg: LidarPriorConfig = LidarPriorConfig()) -> np.ndarray:

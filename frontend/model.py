@@ -76,6 +76,10 @@ class A2doConfig:
     # alignment's quality; "extent", also how much of the scene the scan covers (tells dense fog
     # from a blocked cover).
     prior_sigma_features: str = "alignment"
+    # The lowest and highest value of each of those features (before squaring) on the steps the
+    # sigma was fitted on, to hold them inside ((low, ...), (high, ...); frontend.prior_sigma
+    # .RANGE_HELD_SETS store it with the fit); empty: not held.
+    prior_sigma_feature_range: tuple = ()
     # Take the camera's translation from the road it sees (frontend.visual_prior) where the
     # temporal filter keeps the camera (and no LiDAR prior is taken); the prior and its quality
     # enter the camera's feature, so the filter can learn when the road is too faint to trust.
@@ -165,8 +169,12 @@ class A2doConfig:
             )
         if self.prior_sigma_features not in SIGMA_FEATURE_SETS:
             raise ValueError(f"prior_sigma_features must be one of {', '.join(SIGMA_FEATURE_SETS)}, got {self.prior_sigma_features!r}")
-        if self.prior_sigma and self.prior_sigma_features == "observability" and not self.lidar_prior_probe_shift_m:
-            raise ValueError("prior_sigma_features 'observability' reads the LiDAR prior's probe: it needs lidar_prior_probe_shift_m > 0 (e.g. 0.3)")
+        if self.prior_sigma and self.prior_sigma_features in ("observability", "observability_age") and not self.lidar_prior_probe_shift_m:
+            raise ValueError(f"prior_sigma_features {self.prior_sigma_features!r} reads the LiDAR prior's probe: it needs lidar_prior_probe_shift_m > 0 (e.g. 0.3)")
+        if self.prior_sigma_feature_range:
+            width = SIGMA_FEATURE_SETS[self.prior_sigma_features] // 2
+            if len(self.prior_sigma_feature_range) != 2 or any(len(side) != width for side in self.prior_sigma_feature_range):
+                raise ValueError(f"prior_sigma_feature_range is (low, high) with {width} values each for the {self.prior_sigma_features!r} features")
         gate = self.fuse_priors_gate
         if isinstance(gate, bool) or not isinstance(gate, (int, float)) or not gate > 0.0:
             raise ValueError(f"fuse_priors_gate must be a number > 0 (chi-square, 3 degrees of freedom), got {gate!r}")
@@ -235,6 +243,8 @@ class A2doConfig:
         for k in ("lidar_hw", "rgb_hw", "widths", "lidar_blocks", "rgb_blocks", "token_grid", "head_grid"):
             if k in d:
                 d[k] = tuple(d[k])
+        if "prior_sigma_feature_range" in d:
+            d["prior_sigma_feature_range"] = tuple(tuple(float(x) for x in side) for side in d["prior_sigma_feature_range"])
         return cls(**d)
 
 
@@ -421,6 +431,8 @@ class A2do(nn.Module):
                 nn.init.zeros_(layer.bias)
             if c.prior_sigma:
                 self.prior_sigma_head = nn.Linear(SIGMA_FEATURE_SETS[c.prior_sigma_features], 3)  # log sigma per axis
+                held = torch.tensor(c.prior_sigma_feature_range) if c.prior_sigma_feature_range else torch.zeros(0)
+                self.register_buffer("prior_sigma_feature_range", held, persistent=False)  # (2, features / 2) or empty
         if c.uses_visual_prior:
             self.visual_prior_proj = nn.Linear(VISUAL_PRIOR_FEATURES, D)  # starts at zero, as prior_proj
             nn.init.zeros_(self.visual_prior_proj.weight)
@@ -486,7 +498,7 @@ class A2do(nn.Module):
                 raise ValueError(f"this model predicts a correction to the LiDAR translation: lidar_prior (B, {PRIOR_WIDTH}) is required")
             needed = SIGMA_FEATURE_COLUMNS[c.prior_sigma_features] if c.prior_sigma else PRIOR_FEATURES
             if lidar_prior.shape[-1] < needed:
-                what = {"extent": "the scan's extent", "observability": "the scan's extent and the forward probe"}.get(c.prior_sigma_features, "the alignment")
+                what = {"extent": "the scan's extent", "observability": "the scan's extent and the forward probe", "observability_age": "the scan's extent, the forward probe and the start's age"}.get(c.prior_sigma_features, "the alignment")
                 raise ValueError(f"this model's LiDAR sigma reads {what}: lidar_prior (B, >= {needed}) is required, got {lidar_prior.shape[-1]} columns")
             lidar_token = feats[:, 0] + self.prior_proj(prior_features(lidar_prior))  # (B, D)
             feats = torch.cat([lidar_token[:, None], feats[:, 1:]], dim=1)
@@ -544,7 +556,8 @@ class A2do(nn.Module):
             prior_taken = torch.maximum(prior_taken, kept[:, 0])
             if c.prior_sigma:  # the prior's sigma where it is taken
                 # (B, 3); the alignment's sigma along z on a flat road can be a tenth of a millimetre
-                prior_logvar = (2.0 * self.prior_sigma_head(sigma_features(lidar_prior, c.prior_sigma_features))).clamp(-24.0, 6.0)
+                held = self.prior_sigma_feature_range if self.prior_sigma_feature_range.numel() else None
+                prior_logvar = (2.0 * self.prior_sigma_head(sigma_features(lidar_prior, c.prior_sigma_features, held))).clamp(-24.0, 6.0)
                 logvar = torch.cat([logvar[:, :3], kept * prior_logvar + (1.0 - kept) * logvar[:, 3:]], dim=1)
             if c.fuse_priors:
                 # Both priors where both are there: each axis weighted by the other's variance,

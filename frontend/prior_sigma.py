@@ -26,7 +26,12 @@ those what the alignment's probe found (frontend.lidar_prior, `probe_shift_m`): 
 shifted start the solution kept. In fog that leaves only the road within a few metres the
 forward motion is not seen at all and the translation is wherever the solve began, the previous
 step's: right while the speed holds, off by the whole step where the drive began in such fog
-at speed (from zero).
+at speed (from zero). "observability_age" adds how old the solve's start is (the stream's
+`start_age_steps`: steps since an alignment last saw the forward motion), alone and where the
+probe found the start kept: a start carried over many blind steps is as wrong as the speed has
+changed since. Its features are held inside the range the fit saw (`feature_range`, stored with
+the fit): alignments that match a handful of points have residuals and inlier shares far below
+any fitted step, where the quadratic gave a forward sigma of micrometres for metre errors.
 
 The camera's road prior gets the same treatment (`visual_sigma_features`: the share of corners
 that agreed and how many, their residual, the share tracked, the speed, a flag for a failed
@@ -43,21 +48,29 @@ from a2do_slam.sigma_fit import COVERAGE_1SIGMA
 from frontend.lidar_prior import INLIER_SHARE, PRIOR_FEATURES, QUALITY_COLUMN
 from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_QUALITY_COLUMN
 
-SIGMA_FEATURE_SETS = {"alignment": 14, "extent": 18, "observability": 20}  # features of each LiDAR set
+SIGMA_FEATURE_SETS = {"alignment": 14, "extent": 18, "observability": 20, "observability_age": 24}  # features of each LiDAR set
 # The prior columns each set reads at least ([t, quality] up to its last quality column).
-SIGMA_FEATURE_COLUMNS = {"alignment": PRIOR_FEATURES, "extent": QUALITY_COLUMN["reach_m"] + 1, "observability": QUALITY_COLUMN["start_retained_x"] + 1}
+SIGMA_FEATURE_COLUMNS = {
+    "alignment": PRIOR_FEATURES,
+    "extent": QUALITY_COLUMN["reach_m"] + 1,
+    "observability": QUALITY_COLUMN["start_retained_x"] + 1,
+    "observability_age": QUALITY_COLUMN["start_age_steps"] + 1,
+}
+RANGE_HELD_SETS = ("observability_age",)  # the sets whose features are held inside the fit's range
 SIGMA_FEATURES = SIGMA_FEATURE_SETS["alignment"]
 VISUAL_SIGMA_FEATURES = 11
 MIN_STEPS_PER_PARAMETER = sigma_fit.MIN_STEPS_PER_PARAMETER  # steps with a prior a fit needs, per parameter of an axis
 
 
-def sigma_features(prior: torch.Tensor, feature_set: str = "alignment") -> torch.Tensor:
+def sigma_features(prior: torch.Tensor, feature_set: str = "alignment", feature_range: torch.Tensor | None = None) -> torch.Tensor:
     """(..., SIGMA_FEATURE_SETS[feature_set]) from priors (..., PRIOR_WIDTH) [t, quality]
     ("alignment" reads only the first six quality columns, so a 9-long prior will do): log
     residual, log inlier share, log information along x, y, z (already logarithmic), log valid
-    share ("extent", "observability": per column seen), log speed (m/step), for "extent" and
-    "observability" log seen share and log reach (m), for "observability" the share of the
-    probe's shift kept (clamped to 0-1.5), then their squares."""
+    share ("extent" and after: per column seen), log speed (m/step), for "extent" and after log
+    seen share and log reach (m), for "observability" and after the share of the probe's shift
+    kept (clamped to 0-1.5), for "observability_age" log(1 + start age) and that times the kept
+    share (clamped to 0-1); then their squares. feature_range (2, F / 2): the lowest and highest
+    value of each of those (before squaring) to hold them inside (sigma_feature_range)."""
     if feature_set not in SIGMA_FEATURE_SETS:
         raise ValueError(f"unknown LiDAR sigma feature set {feature_set!r}; known: {', '.join(SIGMA_FEATURE_SETS)}")
     log_floor = lambda x, floor: torch.log(x.clamp(min=floor))  # noqa: E731
@@ -77,10 +90,22 @@ def sigma_features(prior: torch.Tensor, feature_set: str = "alignment") -> torch
     ]
     if feature_set != "alignment":
         columns += [log_floor(prior[..., QUALITY_COLUMN["seen_share"]], 1e-3), log_floor(prior[..., QUALITY_COLUMN["reach_m"]], 1.0)]
-    if feature_set == "observability":
+    if feature_set in ("observability", "observability_age"):
         columns.append(prior[..., QUALITY_COLUMN["start_retained_x"]].clamp(0.0, 1.5))
-    x = torch.stack(columns, dim=-1)  # (..., 7, 9 or 10)
+    if feature_set == "observability_age":
+        log_age = torch.log1p(prior[..., QUALITY_COLUMN["start_age_steps"]].clamp(min=0.0))
+        columns += [log_age, log_age * prior[..., QUALITY_COLUMN["start_retained_x"]].clamp(0.0, 1.0)]
+    x = torch.stack(columns, dim=-1)  # (..., 7, 9, 10 or 12)
+    if feature_range is not None:
+        x = torch.maximum(torch.minimum(x, feature_range[1].to(x)), feature_range[0].to(x))
     return torch.cat([x, x * x], dim=-1)
+
+
+def sigma_feature_range(priors: torch.Tensor, feature_set: str) -> torch.Tensor:
+    """(2, SIGMA_FEATURE_SETS[feature_set] / 2): the lowest and highest of each feature (before
+    squaring) over the priors (N, PRIOR_WIDTH) a fit uses (those whose alignment matched points)."""
+    x = sigma_features(priors[lidar_steps_used(priors)].double(), feature_set)[:, : SIGMA_FEATURE_SETS[feature_set] // 2]
+    return torch.stack([x.min(0).values, x.max(0).values]).float()
 
 
 def visual_sigma_features(prior: torch.Tensor) -> torch.Tensor:

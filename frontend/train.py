@@ -28,7 +28,7 @@ from frontend.checkpoint import load_checkpoint
 from frontend.data import WindowDataset, lidar_priors, prepare_sequence, true_relative_motions, visual_priors
 from frontend.losses import A2doLoss, LossWeights
 from frontend.model import MODALITIES, A2do, A2doConfig
-from frontend.prior_sigma import COVERAGE_1SIGMA, SIGMA_FEATURE_SETS, fit_prior_sigma, fit_visual_prior_sigma
+from frontend.prior_sigma import COVERAGE_1SIGMA, RANGE_HELD_SETS, SIGMA_FEATURE_SETS, fit_prior_sigma, fit_visual_prior_sigma, sigma_feature_range
 from frontend.visual_prior import with_failures
 
 log = logging.getLogger(__name__)
@@ -357,7 +357,8 @@ def calibrate(
             priors, true_t = _training_priors(cfg, model.config, kind)
             if kind == "lidar":
                 weight, bias = fit_prior_sigma(priors, true_t, feature_set=feature_set)
-                set_prior_sigma(model_path, weight, bias, kind, feature_set)
+                held = sigma_feature_range(priors, feature_set) if feature_set in RANGE_HELD_SETS else None
+                set_prior_sigma(model_path, weight, bias, kind, feature_set, held)
             else:
                 weight, bias = fit_visual_prior_sigma(priors, true_t)
                 set_prior_sigma(model_path, weight, bias, kind)

@@ -286,9 +286,12 @@ def test_the_neighbour_rule_is_the_models_in_training_and_inference_and_older_mo
     for cfg in (one, strict):
         data = prepare_sequence(heavy_rain, "rain", cfg, tmp_path / "cache")
         expected = sequence_lidar_priors(heavy_rain, rot, cfg=LidarPriorConfig(neighbours=cfg.lidar_prior_neighbours, min_range_m=cfg.lidar_prior_min_range_m))
-        # Without the probe the cache leaves out its column (the caches written before it still hit).
-        assert data["lidar_prior"].shape[1] == len(QUALITY_NAMES) + 2
-        assert torch.allclose(data["lidar_prior"], torch.from_numpy(expected[:, :-1]))
+        # Without the probe the cache leaves out its column (the caches written before it still
+        # hit); the priors read from it are the stream's, that column 0 and the start's age counted.
+        assert data["lidar_prior"].shape[1] == 3 + len(QUALITY_NAMES)
+        assert torch.allclose(data["lidar_prior"], torch.from_numpy(expected))
+        cached = torch.load(next((tmp_path / "cache").glob("*-prior-*.pt")), weights_only=False)["lidar_prior"]
+        assert cached.shape[1] == 3 + len(QUALITY_NAMES) - 2
         shares[cfg.lidar_prior_neighbours] = float(data["lidar_prior"][2:, INLIER_SHARE].median())
     assert shares["one"] > 5 * shares["all"], shares
     assert len(list((tmp_path / "cache").glob("*-prior-*.pt"))) == 2  # cached apart
@@ -429,3 +432,17 @@ def test_a_failed_lidar_alignment_counts_as_a_missing_lidar_where_asked(heavy_ra
     for g, p in zip(motions(model, heavy_rain), motions(plain, heavy_rain)):
         assert g.diagnostics["present"]["lidar"] and g.diagnostics["prior_taken"]
         np.testing.assert_allclose(g.T_prev_curr, p.T_prev_curr, atol=1e-9)
+
+
+def test_the_start_age_counts_the_steps_since_an_alignment_saw_the_forward_motion():
+    """A solve starts from the previous step's translation: fresh after a step that saw the
+    forward motion (matched points, the probe kept little of its shift), one step older after one
+    that did not (the probe kept the shift, nothing matched, or there was no scan)."""
+    from frontend.lidar_prior import PRIOR_WIDTH, QUALITY_COLUMN, start_ages
+
+    rows = np.zeros((7, PRIOR_WIDTH), np.float32)
+    seen, blind = {INLIER_SHARE: 0.5}, {INLIER_SHARE: 0.5, QUALITY_COLUMN["start_retained_x"]: 0.9}
+    for i, kind in enumerate([{}, seen, blind, blind, {}, seen, blind]):  # the first: no motion yet
+        for column, value in kind.items():
+            rows[i, column] = value
+    np.testing.assert_array_equal(start_ages(rows), [0, 1, 0, 1, 2, 3, 0])

@@ -16,8 +16,8 @@ from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VI
 from tests.conftest import TINY
 
 # Typical alignment quality (validation drives): clear noon and a rainy night.
-CLEAR = dict(inlier_share=0.87, residual_rms_m=0.017, log_info_x=7.7, log_info_y=9.4, log_info_z=10.6, valid_share=0.94, seen_share=1.0, reach_m=21.0, start_retained_x=0.0)
-RAIN = dict(inlier_share=0.09, residual_rms_m=0.022, log_info_x=5.0, log_info_y=6.3, log_info_z=7.9, valid_share=0.58, seen_share=1.0, reach_m=17.0, start_retained_x=0.0)
+CLEAR = dict(inlier_share=0.87, residual_rms_m=0.017, log_info_x=7.7, log_info_y=9.4, log_info_z=10.6, valid_share=0.94, seen_share=1.0, reach_m=21.0, start_retained_x=0.0, start_age_steps=0.0)
+RAIN = dict(inlier_share=0.09, residual_rms_m=0.022, log_info_x=5.0, log_info_y=6.3, log_info_z=7.9, valid_share=0.58, seen_share=1.0, reach_m=17.0, start_retained_x=0.0, start_age_steps=0.0)
 
 
 def _steps(quality: dict, error_scale_m: float, n: int, g: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
@@ -101,7 +101,56 @@ def test_the_observability_features_tell_a_step_the_scan_saw_from_one_it_did_not
     seen, not_seen = inside["extent"][1:]
     assert seen > 0.85 and not_seen < 0.55, inside
     with pytest.raises(ValueError, match="observability"):
-        sigma_features(fresh[0][0][:, :-1], "observability")
+        sigma_features(fresh[0][0][:, :-2], "observability")  # without the probe's column (and the age)
+
+
+# Blind steps (the probe kept its shift), started from a translation one step old or carried over
+# thirty blind steps (the speed has changed since).
+BLIND_FRESH_START = dict(NOT_SEEN, start_age_steps=1.0)
+BLIND_STALE_START = dict(NOT_SEEN, start_age_steps=30.0)
+
+
+def test_the_start_age_tells_a_fresh_start_from_a_stale_one_and_the_fits_range_holds_the_features(tmp_path):
+    """Fitted on clear steps and blind ones whose start is fresh (errors of a few cm) or stale
+    (tenfold): "observability" gives both blind kinds one sigma, "observability_age" each about
+    68 % inside 1 sigma. Held inside the fit's range (stored with the fit in the model file), a
+    step far outside it (an alignment that matched a handful of points: 0.3 mm residual, 0.2 %
+    inliers) has the features of the range's edge instead of the quadratic's extrapolation."""
+    from frontend.checkpoint import load_checkpoint, save_checkpoint, set_prior_sigma
+    from frontend.prior_sigma import sigma_feature_range
+
+    g = np.random.default_rng(5)
+    conditions = ((CLEAR, 0.002), (BLIND_FRESH_START, 0.03), (BLIND_STALE_START, 0.3))
+    fit_steps = [_steps(q, scale, 1500, g) for q, scale in conditions]
+    fresh = [_steps(q, scale, 2000, g) for q, scale in conditions]
+    priors, true_t = torch.cat([p for p, _ in fit_steps]), torch.cat([t for _, t in fit_steps])
+    inside, fits = {}, {}
+    for feature_set in ("observability", "observability_age"):
+        weight, bias = fits[feature_set] = fit_prior_sigma(priors, true_t, feature_set=feature_set)
+        sigma = lambda p: torch.exp(sigma_features(p, feature_set) @ weight.T + bias)  # noqa: E731
+        inside[feature_set] = [((p[:, :3] - t).abs() <= sigma(p)).float().mean().item() for p, t in fresh]
+    assert all(0.64 <= x <= 0.72 for x in inside["observability_age"]), inside
+    fresh_start, stale_start = inside["observability"][1:]
+    assert fresh_start > 0.85 and stale_start < 0.55, inside
+
+    held = sigma_feature_range(priors, "observability_age")
+    assert held.shape == (2, SIGMA_FEATURE_SETS["observability_age"] // 2) and torch.all(held[0] <= held[1])
+    few = fresh[1][0][:4].clone()
+    few[:, 3 + QUALITY_NAMES.index("residual_rms_m")], few[:, INLIER_SHARE] = 3e-4, 0.002
+    free, kept_in = sigma_features(few, "observability_age")[:, :12], sigma_features(few, "observability_age", held)[:, :12]
+    assert torch.all(free[:, :2] < held[0, :2] - 1.0)  # far below the fit's residual and inlier share
+    torch.testing.assert_close(kept_in[:, :2], held[0, :2].expand(4, 2))
+    assert torch.all((kept_in >= held[0]) & (kept_in <= held[1]))
+
+    cfg = A2doConfig.compact(**TINY, ablation="base", variant="lio", translation_prior=True, translation_correction=False, prior_sigma=True, lidar_prior_probe_shift_m=0.3)
+    path = tmp_path / "lio.pt"
+    save_checkpoint(path, A2do(cfg))
+    set_prior_sigma(path, *fits["observability_age"], "lidar", "observability_age", held)
+    model, _ = load_checkpoint(path)
+    assert model.config.prior_sigma_features == "observability_age"
+    torch.testing.assert_close(model.prior_sigma_feature_range, held)
+    set_prior_sigma(path, *fits["observability"], "lidar", "observability")  # another fit: no range of its own
+    assert load_checkpoint(path)[0].config.prior_sigma_feature_range == ()
 
 
 def test_a_feature_that_never_varies_gets_no_weight():
