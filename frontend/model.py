@@ -26,7 +26,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from frontend.lidar_prior import INLIER_SHARE, PRIOR_FEATURES, PRIOR_WIDTH, LidarPriorConfig, prior_features
-from frontend.prior_sigma import SIGMA_FEATURE_COLUMNS, SIGMA_FEATURE_SETS, VISUAL_SIGMA_FEATURES, sigma_features, visual_sigma_features
+from frontend.prior_sigma import PROBE_SETS, SIGMA_FEATURE_COLUMNS, SIGMA_FEATURE_SETS, VISUAL_SIGMA_FEATURES, sigma_features, visual_sigma_features
 from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VisualPriorConfig, visual_prior_features
 
 MODALITIES = ("lidar", "visual", "imu")
@@ -169,7 +169,7 @@ class A2doConfig:
             )
         if self.prior_sigma_features not in SIGMA_FEATURE_SETS:
             raise ValueError(f"prior_sigma_features must be one of {', '.join(SIGMA_FEATURE_SETS)}, got {self.prior_sigma_features!r}")
-        if self.prior_sigma and self.prior_sigma_features in ("observability", "observability_age") and not self.lidar_prior_probe_shift_m:
+        if self.prior_sigma and self.prior_sigma_features in PROBE_SETS and not self.lidar_prior_probe_shift_m:
             raise ValueError(f"prior_sigma_features {self.prior_sigma_features!r} reads the LiDAR prior's probe: it needs lidar_prior_probe_shift_m > 0 (e.g. 0.3)")
         if self.prior_sigma_feature_range:
             width = SIGMA_FEATURE_SETS[self.prior_sigma_features] // 2

@@ -57,6 +57,7 @@ SIGMA_FEATURE_COLUMNS = {
     "observability_age": QUALITY_COLUMN["start_age_steps"] + 1,
 }
 RANGE_HELD_SETS = ("observability_age",)  # the sets whose features are held inside the fit's range
+PROBE_SETS = ("observability", "observability_age")  # the sets that read the forward probe
 SIGMA_FEATURES = SIGMA_FEATURE_SETS["alignment"]
 VISUAL_SIGMA_FEATURES = 11
 MIN_STEPS_PER_PARAMETER = sigma_fit.MIN_STEPS_PER_PARAMETER  # steps with a prior a fit needs, per parameter of an axis
@@ -90,7 +91,7 @@ def sigma_features(prior: torch.Tensor, feature_set: str = "alignment", feature_
     ]
     if feature_set != "alignment":
         columns += [log_floor(prior[..., QUALITY_COLUMN["seen_share"]], 1e-3), log_floor(prior[..., QUALITY_COLUMN["reach_m"]], 1.0)]
-    if feature_set in ("observability", "observability_age"):
+    if feature_set in PROBE_SETS:
         columns.append(prior[..., QUALITY_COLUMN["start_retained_x"]].clamp(0.0, 1.5))
     if feature_set == "observability_age":
         log_age = torch.log1p(prior[..., QUALITY_COLUMN["start_age_steps"]].clamp(min=0.0))

@@ -19,7 +19,10 @@ from a2do_slam.types import LidarModel
 from frontend.checkpoint import save_checkpoint
 from frontend.data import prepare_sequence, true_relative_motions
 from frontend.imu_prior import sequence_rotation_priors
-from frontend.lidar_prior import INLIER_SHARE, LidarPriorConfig, LidarTranslationPrior, QUALITY_NAMES, beyond_min_range, prior_projection, scan_images, sequence_lidar_priors, surface_mask, translation_prior
+from frontend.lidar_prior import (
+    INLIER_SHARE, PRIOR_WIDTH, QUALITY_COLUMN, QUALITY_NAMES, LidarPriorConfig, LidarTranslationPrior, beyond_min_range, prior_projection, scan_images,
+    sequence_lidar_priors, start_ages, surface_mask, translation_prior,
+)
 from frontend.model import A2do, A2doConfig
 from frontend.odometry import A2doOdometry
 from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
@@ -438,8 +441,6 @@ def test_the_start_age_counts_the_steps_since_an_alignment_saw_the_forward_motio
     """A solve starts from the previous step's translation: fresh after a step that saw the
     forward motion (matched points, the probe kept little of its shift), one step older after one
     that did not (the probe kept the shift, nothing matched, or there was no scan)."""
-    from frontend.lidar_prior import PRIOR_WIDTH, QUALITY_COLUMN, start_ages
-
     rows = np.zeros((7, PRIOR_WIDTH), np.float32)
     seen, blind = {INLIER_SHARE: 0.5}, {INLIER_SHARE: 0.5, QUALITY_COLUMN["start_retained_x"]: 0.9}
     for i, kind in enumerate([{}, seen, blind, blind, {}, seen, blind]):  # the first: no motion yet

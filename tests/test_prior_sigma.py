@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 import torch
 
+from frontend.checkpoint import load_checkpoint, save_checkpoint, set_prior_sigma
 from frontend.lidar_prior import INLIER_SHARE, QUALITY_NAMES
 from frontend.model import A2do, A2doConfig
 from frontend.prior_sigma import (
-    COVERAGE_1SIGMA, SIGMA_FEATURE_SETS, SIGMA_FEATURES, VISUAL_SIGMA_FEATURES, fit_prior_sigma, fit_visual_prior_sigma, sigma_features, visual_sigma_features,
+    COVERAGE_1SIGMA, SIGMA_FEATURE_SETS, SIGMA_FEATURES, VISUAL_SIGMA_FEATURES, fit_prior_sigma, fit_visual_prior_sigma, sigma_feature_range, sigma_features,
+    visual_sigma_features,
 )
 from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VISUAL_QUALITY_COLUMN
 from tests.conftest import TINY
@@ -116,9 +118,6 @@ def test_the_start_age_tells_a_fresh_start_from_a_stale_one_and_the_fits_range_h
     68 % inside 1 sigma. Held inside the fit's range (stored with the fit in the model file), a
     step far outside it (an alignment that matched a handful of points: 0.3 mm residual, 0.2 %
     inliers) has the features of the range's edge instead of the quadratic's extrapolation."""
-    from frontend.checkpoint import load_checkpoint, save_checkpoint, set_prior_sigma
-    from frontend.prior_sigma import sigma_feature_range
-
     g = np.random.default_rng(5)
     conditions = ((CLEAR, 0.002), (BLIND_FRESH_START, 0.03), (BLIND_STALE_START, 0.3))
     fit_steps = [_steps(q, scale, 1500, g) for q, scale in conditions]

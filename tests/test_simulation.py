@@ -15,6 +15,7 @@ from a2do_slam.simulation.conditions import CLEAR_NOON, Conditions
 from a2do_slam.simulation.scenarios import HELD_OUT_TOWN, SCENARIOS, SUITES, TRAINING_TOWNS
 from a2do_slam.simulation.writer import T_CAM0_VELO, build_world, simulate
 from a2do_slam.simulation.drive import default_T_body_imu
+from frontend.lidar_prior import LidarTranslationPrior
 
 
 @pytest.fixture(scope="module")
@@ -78,8 +79,6 @@ def test_the_first_sweep_moves_like_the_others(world):
     """The first scan's early columns fire before t = 0, while the car already rolls: aligned
     with the next scan it gives the true motion, as later steps do (a sweep that stood still for
     its first half made the first step 0.1-0.4 m short on every drive; here 0.10 m)."""
-    from frontend.lidar_prior import LidarTranslationPrior
-
     T_world_body = world.drive.poses(world.stamps_ns[:4]).poses_T_world_body
     behind = world.drive.poses(world.stamps_ns[:1] - 50_000_000).poses_T_world_body[0]
     speed_m_s = np.linalg.norm(world.drive.velocities_world(world.stamps_ns[:1])[0])
