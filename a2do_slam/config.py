@@ -180,6 +180,12 @@ class TrainingConfig(Section):
     nll_weight: float = 0.1
     # How validation fits the covariance scale per DoF (frontend.train.fit_covariance_scale).
     covariance_fit: Literal["coverage", "mean"] = "coverage"
+    # best.pt is the latest epoch whose validation error is no worse than the lowest epoch's so
+    # far: 0, no worse at all (ties go to the later epoch); n > 0, its mean excess over the same
+    # validation windows at most n standard errors of that paired difference, for a schedule whose
+    # later, annealed epochs should win where validation cannot tell the epochs apart
+    # (frontend.train.paired_excess).
+    best_within_standard_errors: float = Field(default=0.0, ge=0.0)
     max_steps_per_epoch: int | None = None
     seed: int = 0
     num_workers: int = 0

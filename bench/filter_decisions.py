@@ -3,10 +3,12 @@ of the simulator's WEATHERS first, then any other the config's drives have, e.g.
 config's training drives (the first N of each condition), in the training's windows (11 frames,
 the decoder's state fresh at each window's start), at inference's argmax: the share of steps
 each modality is kept and the median and smallest margin of its keep logit over its drop logit
-(a margin near zero is a decision the Gumbel noise of training still flips). Prints JSON.
+(a margin near zero is a decision the Gumbel noise of training still flips). With --worth, also
+what the decisions are worth: the window-composed translation's error as the filter decides, with
+every modality kept and with each one dropped. Prints JSON.
 
     .venv/bin/python -m bench.filter_decisions --model frontend/models/a2do_compact_lvio_fused.pt \\
-        [--model runs/train/compact_lvio_fused_filter/best.pt] [--config configs/train_compact_lvio_fused_filter.yaml] [--per-condition 2]
+        [--model runs/train/compact_lvio_fused_filter/best.pt] [--config configs/train_compact_lvio_fused_filter.yaml] [--per-condition 2] [--worth]
 
 The frames and priors come from the config's cache (a model needs its priors cached or computes them).
 """
@@ -24,6 +26,7 @@ from a2do_slam.config import load_config
 from a2do_slam.simulation.scenarios import WEATHERS
 from frontend.checkpoint import load_checkpoint
 from frontend.data import WindowDataset
+from frontend.losses import window_global_t
 from frontend.model import MODALITIES
 from frontend.train import _prepared
 
@@ -55,11 +58,34 @@ def decisions(model, sequences: list[str], cache_dir: str, window: int) -> dict:
     }
 
 
+def worth(model, sequences: list[str], cache_dir: str, window: int) -> dict:
+    """What each modality's decision is worth over the windows of `sequences`: the mean squared
+    error of the window-composed translation (as training's global_t, m^2) as the filter decides,
+    with every modality kept, and with one dropped (the others kept)."""
+    loader = DataLoader(WindowDataset(_prepared(sequences, model.config, cache_dir), window, window), batch_size=8)
+    forced = {"filter": None, "all_kept": -1, **{f"{m}_dropped": k for k, m in enumerate(MODALITIES)}}
+    sums, windows = dict.fromkeys(forced, 0.0), 0
+    with torch.no_grad():
+        for b in loader:
+            B, T = b["present"].shape[:2]
+            for name, k in forced.items():
+                keep = None
+                if k is not None:
+                    keep = torch.ones(B, T, len(MODALITIES))  # (B, T, M)
+                    if k >= 0:
+                        keep[..., k] = 0.0
+                out = model(b["vertex"], b["normal"], b["rgb"], b["imu"], b["present"], keep, b["rot_prior"], b.get("lidar_prior"), b.get("visual_prior"))
+                sums[name] += float(window_global_t(out["pose"], b["motion"]).sum())
+            windows += B
+    return {name: round(v / max(windows, 1), 7) for name, v in sums.items()}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", action="append", required=True, help="a model file or training checkpoint, repeatable")
     parser.add_argument("--config", default="configs/train_compact_lvio_fused_filter.yaml", help="the training config whose drives and cache to use")
     parser.add_argument("--per-condition", type=int, default=2, help="drives of each condition (the first in the config's order)")
+    parser.add_argument("--worth", action="store_true", help="also the translation error with each modality forced kept or dropped")
     args = parser.parse_args()
     cfg = load_config(Path(args.config)).training
     by_condition = {c: [] for c in CONDITIONS}  # the six first, then any other condition in the config's order
@@ -73,6 +99,9 @@ def main() -> None:
         model, _ = load_checkpoint(path, "cpu")
         model.float().eval()
         out["models"][path] = {c: decisions(model, drives, cfg.cache_dir, cfg.window) for c, drives in by_condition.items()}
+        if args.worth:
+            for c, drives in by_condition.items():
+                out["models"][path][c]["global_t_m2"] = worth(model, drives, cfg.cache_dir, cfg.window)
     print(json.dumps(out, indent=2))
 
 

@@ -66,6 +66,11 @@ training:
   # fused LVIO's: 0.0082499 m^2 for 0.005-0.15, 0.0082609 at 0.2, 0.0093114 at 0.25 and 0.3 (the
   # camera dropped on every step); README, "The fused LVIO's camera filter".
   usage_visual: 0.15
+  # The validation drives hardly tell the filter's epochs apart (the camera's road prior matters
+  # in one of them, dynamic fog): take the latest epoch, at the end of the temperature's decay,
+  # unless its validation error is worse than the lowest epoch's by more than two standard errors
+  # of the paired difference over the validation windows (README, "The fused LVIO's camera filter").
+  best_within_standard_errors: 2.0
   # The fused LVIO's own settings (frontend/models/a2do_compact_lvio_fused.pt), so the filter is
   # trained on the step inference takes.
   model_overrides:

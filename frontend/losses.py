@@ -60,6 +60,14 @@ class LossWeights:
     own_translation: float = 0.0
 
 
+def window_global_t(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """(B,) each window's global_t: the mean over its steps of the squared error of the translation
+    composed from the window's start, for relative motions pred and target (B, T, 6)."""
+    _, t_pred = accumulate(pred)
+    _, t_true = accumulate(target)
+    return ((t_pred - t_true) ** 2).sum(-1).mean(-1)
+
+
 class A2doLoss(nn.Module):
     def __init__(self, weights: LossWeights | None = None):
         super().__init__()

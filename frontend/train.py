@@ -26,7 +26,7 @@ from a2do_slam.datasets import open_sequence
 from a2do_slam.errors import ConfigError
 from frontend.checkpoint import load_checkpoint
 from frontend.data import WindowDataset, lidar_priors, prepare_sequence, true_relative_motions, visual_priors
-from frontend.losses import A2doLoss, LossWeights
+from frontend.losses import A2doLoss, LossWeights, window_global_t
 from frontend.model import MODALITIES, A2do, A2doConfig
 from frontend.prior_sigma import COVERAGE_1SIGMA, RANGE_HELD_SETS, SIGMA_FEATURE_SETS, fit_prior_sigma, fit_visual_prior_sigma, sigma_feature_range
 from frontend.visual_prior import with_failures
@@ -113,7 +113,7 @@ def validate(
     A given `scale` (6 values, or one for all) and `own_scale` (3; by default scale's
     translation part) are used instead of fitted ones."""
     module.eval()
-    errs, variances, taken = [], [], []
+    errs, variances, taken, window_errors = [], [], [], []
     sums, windows = {"val_local_t": 0.0, "val_global_t": 0.0, "val_global_r": 0.0}, 0
     with torch.no_grad():
         for batch in loader:
@@ -123,6 +123,7 @@ def validate(
             for k in sums:
                 sums[k] += float(losses[k.removeprefix("val_")]) * n
             windows += n
+            window_errors.append(window_global_t(out["pose"], batch["motion"]).cpu())  # (B,)
             errs.append((out["pose"] - batch["motion"]).cpu())  # (B, T, 6)
             variances.append(torch.exp(out["logvar"]).cpu())  # (B, T, 6)
             taken.append(out["prior_taken"].cpu() > 0.5)  # (B, T)
@@ -144,7 +145,18 @@ def validate(
         "coverage_1sigma": float((e <= s).float().mean()), "coverage_2sigma": float((e <= 2 * s).float().mean()),
         "coverage_1sigma_axis": [float(x) for x in (e <= s).float().mean(dim=0)],
         "factor_inflation": [float(x) for x in inflation], "prior_taken_share": float(prior.float().mean()), **metrics,
+        "val_window_global_t": torch.cat(window_errors).tolist(),
     }
+
+
+def paired_excess(window_errors: list[float], lowest_window_errors: list[float]) -> tuple[float, float]:
+    """An epoch's validation error (the window-composed translation's, per validation window)
+    against the lowest epoch's on the same windows: the mean excess and its standard error."""
+    if len(window_errors) != len(lowest_window_errors) or not window_errors:
+        raise ValueError(f"paired validation errors need the same windows: {len(window_errors)} against {len(lowest_window_errors)}")
+    excess = torch.tensor(window_errors, dtype=torch.float64) - torch.tensor(lowest_window_errors, dtype=torch.float64)
+    standard_error = float(excess.std() / len(excess) ** 0.5) if len(excess) > 1 else 0.0
+    return float(excess.mean()), standard_error
 
 
 def with_rejections(present: torch.Tensor, probability: dict[str, float]) -> torch.Tensor:
@@ -227,8 +239,9 @@ def fit_covariance_scale(ratios: torch.Tensor, fit: str) -> torch.Tensor:
 
 def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, progress: bool = True) -> Path:
     """Run the schedule; returns the path of the best checkpoint (written by rank 0): `best.pt`,
-    the epoch with the lowest validation error of the window-composed translation. `last.pt` is
-    the latest epoch, the one `resume` continues from."""
+    the latest epoch whose validation error of the window-composed translation is no worse than
+    the lowest so far (the lowest itself by default; cfg.best_within_standard_errors, paired_excess).
+    `last.pt` is the latest epoch, the one `resume` continues from."""
     rank, world = _distributed()
     torch.manual_seed(cfg.seed + rank)
     device = torch.device(cfg.device)
@@ -242,12 +255,15 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
     freeze_all_but(model, cfg.trainable)
     opt = torch.optim.Adam([p for p in module.parameters() if p.requires_grad], lr=cfg.lr)
     start_epoch, history = 0, []
+    lowest_val, lowest_window_errors = float("inf"), None  # the lowest validation epoch so far, per window
     if resume and ckpt_path.is_file():
         blob = torch.load(ckpt_path, map_location=device, weights_only=False)
         model.load_state_dict(blob["state_dict"])
         loss_fn.load_state_dict(blob["extra"]["loss_state"])
         opt.load_state_dict(blob["extra"]["optimizer"])
         start_epoch, history = blob["extra"]["epoch"] + 1, blob["extra"]["history"]
+        lowest_val = min(h["val_global_t"] for h in history)
+        lowest_window_errors = blob["extra"].get("lowest_val_window_global_t")  # None in a checkpoint that predates them
     elif init is not None:
         init_weights(model, load_checkpoint(init, device)[0])
     train_set = WindowDataset(_prepared(cfg.train_sequences, mcfg, cfg.cache_dir), cfg.window, cfg.stride)
@@ -301,25 +317,35 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
             "epoch": epoch, "warmup": warmup, "tau": model.config.gumbel_tau, **{k: v / max(steps, 1) for k, v in sums.items()},
             "covariance_scale": scale, "own_translation_scale": own_scale, **validation,
         }
+        window_errors = record.pop("val_window_global_t")
+        # The selected epoch: the latest no worse than the lowest so far (by default its own
+        # error at most the lowest's; with best_within_standard_errors, within that paired margin).
+        if lowest_window_errors is None:  # the first epoch, or a resumed run without the lowest's windows
+            selected = record["val_global_t"] <= lowest_val
+        else:
+            record["val_excess_over_lowest"], record["val_excess_standard_error"] = paired_excess(window_errors, lowest_window_errors)
+            selected = record["val_excess_over_lowest"] <= cfg.best_within_standard_errors * record["val_excess_standard_error"]
+        if record["val_global_t"] < lowest_val:
+            lowest_val, lowest_window_errors = record["val_global_t"], window_errors
         history.append(record)
         if rank == 0:
             log.info("epoch %d: %s", epoch, json.dumps(record))
-            _save(ckpt_path, model, loss_fn, opt, epoch, history, cfg)
-            if record["val_global_t"] <= min(h.get("val_global_t", float("inf")) for h in history):
-                _save(best_path, model, loss_fn, opt, epoch, history, cfg)
-                log.info("epoch %d is the best so far (validation global_t %.4g m^2): %s", epoch, record["val_global_t"], best_path)
+            _save(ckpt_path, model, loss_fn, opt, epoch, history, cfg, lowest_window_errors)
+            if selected:
+                _save(best_path, model, loss_fn, opt, epoch, history, cfg, lowest_window_errors)
+                log.info("epoch %d is the best so far (validation global_t %.4g m^2, the lowest %.4g): %s", epoch, record["val_global_t"], lowest_val, best_path)
     if world > 1:
         dist.barrier()
     return best_path if best_path.is_file() else ckpt_path
 
 
-def _save(path: Path, model, loss_fn, opt, epoch, history, cfg) -> None:
+def _save(path: Path, model, loss_fn, opt, epoch, history, cfg, lowest_window_errors: list[float]) -> None:
     from frontend.checkpoint import save_checkpoint
 
     last = history[-1]
     save_checkpoint(path, model, last["covariance_scale"], factor_inflation=last["factor_inflation"], own_translation_scale=last["own_translation_scale"], extra={
         "epoch": epoch, "history": history, "optimizer": opt.state_dict(), "loss_state": loss_fn.state_dict(),
-        "training_config": cfg.model_dump(mode="json"),
+        "training_config": cfg.model_dump(mode="json"), "lowest_val_window_global_t": lowest_window_errors,
     })
     (path.parent / "history.json").write_text(json.dumps(history, indent=1) + "\n")
 

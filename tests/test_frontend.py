@@ -10,7 +10,7 @@ import torch
 from a2do_slam import geometry
 from a2do_slam.types import Frame, ImuSamples
 from frontend.checkpoint import load_checkpoint, save_checkpoint
-from frontend.losses import A2doLoss, LossWeights, accumulate, so3_exp, so3_log
+from frontend.losses import A2doLoss, LossWeights, accumulate, so3_exp, so3_log, window_global_t
 from frontend.imu_prior import gyro_rotation_prior
 from frontend.model import A2do, A2doConfig, gumbel_decision
 from frontend.odometry import A2doOdometry
@@ -59,6 +59,18 @@ def test_gradients_reach_every_parameter():
     loss_fn(out, target)["total"].backward()
     missing = [n for n, p in list(model.named_parameters()) + list(loss_fn.named_parameters()) if p.grad is None or not torch.isfinite(p.grad).all()]
     assert not missing
+
+
+def test_each_windows_global_error_averages_to_the_losss_global_t():
+    """window_global_t (what validation pairs epochs on) is the loss's global_t window by window:
+    a window whose motions are the truth has none, and their mean is the loss's."""
+    cfg = A2doConfig.compact(**TINY)
+    out = A2do(cfg).eval()(**batch(cfg))
+    target = torch.randn(2, 3, 6) * 0.1
+    per_window = window_global_t(out["pose"], target)
+    assert per_window.shape == (2,) and per_window.min() > 0
+    assert torch.isclose(per_window.mean(), A2doLoss()(out, target)["global_t"])
+    assert window_global_t(target, target).abs().max() == 0
 
 
 def test_gumbel_decisions_are_hard_straight_through_and_deterministic_in_eval():

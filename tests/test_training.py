@@ -19,7 +19,8 @@ from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
 from frontend.checkpoint import export_checkpoint, load_checkpoint, set_calibration
 from frontend.lidar_prior import LidarPriorConfig
-from frontend.train import train
+from frontend.model import A2do
+from frontend.train import model_config, paired_excess, train
 
 TINY = {"lidar_hw": [16, 64], "rgb_hw": [32, 64], "widths": [8, 16, 16, 32], "feature_dim": 32, "imu_hidden": 32, "decoder_hidden": 64}
 
@@ -61,6 +62,39 @@ def test_tiny_run_trains_checkpoints_and_resumes(drives, tmp_path):
     _, blob2 = load_checkpoint(tmp_path / "run" / "last.pt")
     assert [h["epoch"] for h in blob2["extra"]["history"]] == [0, 1, 2, 3, 4]
     assert blob2["extra"]["history"][:3] == history
+
+
+def test_an_epoch_is_set_against_the_lowest_on_the_same_windows():
+    lowest = [1.0, 2.0, 3.0, 4.0]
+    assert paired_excess(lowest, lowest) == (0.0, 0.0)
+    # Worse on one window, better on another: a mean excess of 0.05 with a standard error of 0.087.
+    excess, standard_error = paired_excess([1.3, 1.9, 3.0, 4.0], lowest)
+    assert excess == pytest.approx(0.05) and standard_error == pytest.approx(0.0866, abs=1e-4)
+    # Worse on every window by about as much: the same mean excess, a twelfth of the standard error.
+    excess, standard_error = paired_excess([1.05, 2.04, 3.06, 4.05], lowest)
+    assert excess == pytest.approx(0.05) and standard_error == pytest.approx(0.0041, abs=1e-4)
+    with pytest.raises(ValueError, match="same windows"):
+        paired_excess([1.0, 2.0], lowest)
+
+
+def test_a_margin_in_standard_errors_selects_the_latest_epoch_validation_cannot_tell_apart(drives, tmp_path):
+    """With best_within_standard_errors the checkpoint is the latest epoch within that paired
+    margin of the lowest (here one so wide that every epoch is), and a resumed run goes on
+    judging against the lowest epoch's windows."""
+    cfg = tiny_config(drives, tmp_path, epochs=2, best_within_standard_errors=1e9)
+    best = train(cfg, progress=False)
+    _, blob = load_checkpoint(best)
+    assert blob["extra"]["epoch"] == 1
+    _, last = load_checkpoint(tmp_path / "run" / "last.pt")
+    history = last["extra"]["history"]
+    val = [h["val_global_t"] for h in history]
+    lowest = last["extra"]["lowest_val_window_global_t"]
+    assert len(lowest) > 1 and np.isclose(np.mean(lowest), min(val), rtol=1e-5)
+    # The second epoch's excess over the first, recorded with its standard error.
+    assert np.isclose(history[1]["val_excess_over_lowest"], val[1] - val[0], rtol=1e-4, atol=1e-9)
+    assert history[1]["val_excess_standard_error"] >= 0.0 and "val_excess_over_lowest" not in history[0]
+    train(tiny_config(drives, tmp_path, epochs=3, best_within_standard_errors=1e9), resume=True, progress=False)
+    assert load_checkpoint(tmp_path / "run" / "best.pt")[1]["extra"]["epoch"] == 2
 
 
 def test_fine_tuning_starts_from_the_checkpoint(drives, tmp_path):
@@ -110,6 +144,19 @@ def test_with_the_translation_prior_training_caches_the_priors_and_starts_far_be
     assert len(list((tmp_path / "prior" / "cache").glob("*-prior-*.pt"))) == 2  # a training and a validation drive
     assert not list((tmp_path / "plain" / "cache").glob("*-prior-*.pt"))
     assert err["prior"] < 0.2 * err["plain"], err
+
+
+def test_the_filter_bench_prices_each_modality_by_forcing_it_kept_or_dropped(drives, tmp_path):
+    """bench.filter_decisions --worth: with the LiDAR's translation prior, an untrained tiny model's
+    translation is the prior's where the LiDAR is kept and its untrained head's where it is
+    dropped, so dropping the LiDAR costs it far more than dropping the camera."""
+    from bench.filter_decisions import worth
+
+    cfg = tiny_config(drives, tmp_path, model_overrides={**TINY, "translation_prior": True, "translation_correction": False})
+    model = A2do(model_config(cfg)).eval()
+    errors = worth(model, drives[:1], cfg.cache_dir, cfg.window)
+    assert set(errors) == {"filter", "all_kept", "lidar_dropped", "visual_dropped", "imu_dropped"}
+    assert errors["lidar_dropped"] > 5 * errors["all_kept"] and errors["lidar_dropped"] > 5 * errors["visual_dropped"], errors
 
 
 def test_two_processes_with_gloo(drives, tmp_path):
@@ -249,8 +296,7 @@ def test_calibrate_fits_the_prior_sigma_on_the_training_drives(drives, tmp_path,
     import frontend.prior_sigma as prior_sigma
     from a2do_slam.errors import ConfigError
     from frontend.checkpoint import save_checkpoint
-    from frontend.model import A2do
-    from frontend.train import _training_priors, calibrate, model_config
+    from frontend.train import _training_priors, calibrate
 
     monkeypatch.setattr(prior_sigma, "MIN_STEPS_PER_PARAMETER", 1)  # a 24-frame drive has 23 steps
     cfg = tiny_config(drives, tmp_path, model_overrides={**TINY, "translation_prior": True, "translation_correction": False})
@@ -284,8 +330,7 @@ def test_calibrate_fits_the_lidar_sigma_on_the_scans_extent_when_asked(drives, t
     import frontend.prior_sigma as prior_sigma
     from a2do_slam.errors import ConfigError
     from frontend.checkpoint import export_checkpoint, save_checkpoint, set_prior_sigma
-    from frontend.model import A2do
-    from frontend.train import _training_priors, calibrate, model_config
+    from frontend.train import _training_priors, calibrate
 
     monkeypatch.setattr(prior_sigma, "MIN_STEPS_PER_PARAMETER", 1)  # a 24-frame drive has 23 steps
     cfg = tiny_config(drives, tmp_path, model_overrides={**TINY, "translation_prior": True, "translation_correction": False})
