@@ -82,6 +82,7 @@ training:
   usage_imu: 0.001
   nll_weight: 0.1
   covariance_fit: coverage
+  best_within_standard_errors: 0.0
   max_steps_per_epoch: null
   seed: 0
   num_workers: 0
