@@ -69,7 +69,7 @@ training:
   # The validation drives hardly tell the filter's epochs apart (the camera's road prior matters
   # in one of them, dynamic fog): take the latest epoch, at the end of the temperature's decay,
   # unless its validation error is worse than the lowest epoch's by more than two standard errors
-  # of the paired difference over the validation windows (README, "The fused LVIO's camera filter").
+  # of the paired difference over the validation windows (README, "The filter's epoch").
   best_within_standard_errors: 2.0
   # The fused LVIO's own settings (frontend/models/a2do_compact_lvio_fused.pt), so the filter is
   # trained on the step inference takes.
