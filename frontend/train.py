@@ -333,7 +333,7 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
             _save(ckpt_path, model, loss_fn, opt, epoch, history, cfg, lowest_window_errors)
             if selected:
                 _save(best_path, model, loss_fn, opt, epoch, history, cfg, lowest_window_errors)
-                log.info("epoch %d is the best so far (validation global_t %.4g m^2, the lowest %.4g): %s", epoch, record["val_global_t"], lowest_val, best_path)
+                log.info("epoch %d taken as the best so far (validation global_t %.4g m^2, the lowest %.4g): %s", epoch, record["val_global_t"], lowest_val, best_path)
     if world > 1:
         dist.barrier()
     return best_path if best_path.is_file() else ckpt_path
