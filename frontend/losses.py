@@ -58,6 +58,29 @@ class LossWeights:
     # loss then does not see): keeps the head's estimate, and so the filter's choice between it
     # and the prior, meaningful on the steps that keep a prior.
     own_translation: float = 0.0
+    # The decisions' gradient taken at the midpoint between keeping and dropping (decision_term).
+    decision_midpoint: bool = False
+
+
+def decision_term(keep: torch.Tensor, translation_gap2: torch.Tensor, translation_weight: torch.Tensor) -> torch.Tensor:
+    """A term of value zero whose gradient turns the straight-through gradient of each keep
+    decision, as far as it chooses the step's translation, into the exact change of the pose
+    loss's translation errors between keeping and dropping.
+
+    Straight through, a decision that picks between translations a (kept) and b (dropped) gets
+    the loss's slope at the one it took: keeping a prior that is already right gets no gradient
+    at all, however much worse b would be, and the usage penalty alone pulls. For a squared
+    error with Hessian H the slope at the midpoint (a + b) / 2 gives the loss's difference
+    exactly, and it is the slope at the decision taken plus (1/2 - keep) |a - b|^2 H. Per step t
+    of T (0-based), of B windows, H = 2 w (1 + T - t) / (B T): local_t counts the step once,
+    global_t in each of the T - t composed translations from t on; w is the weight the loss
+    gives both (exp(-s1)). keep (B, T, M) carries the straight-through gradient;
+    translation_gap2 (B, T, M) is |a - b|^2 (the model's, in training)."""
+    B, T, _ = keep.shape
+    steps_on = T - torch.arange(T, device=keep.device, dtype=keep.dtype)  # (T,) composed translations each step enters
+    hessian = 2.0 * translation_weight.detach() * (1.0 + steps_on) / (B * T)  # (T,)
+    slope_change = (0.5 - keep.detach()) * translation_gap2.detach() * hessian[None, :, None]  # (B, T, M)
+    return ((keep - keep.detach()) * slope_change).sum()
 
 
 def window_global_t(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -94,6 +117,8 @@ class A2doLoss(nn.Module):
         taken = out["prior_taken"].detach()  # (B, T)
         own_t = (((out["own_translation"] - target[..., 3:]) ** 2).sum(-1) * taken).sum() / taken.sum().clamp(min=1.0)
         total = pose + usage + w.nll * nll + w.own_translation * own_t * torch.exp(-self.s1)
+        if w.decision_midpoint and "translation_gap2" in out:
+            total = total + decision_term(out["keep"], out["translation_gap2"], torch.exp(-self.s1))
         return {
             "total": total, "pose": pose, "local_t": local_t, "local_r": local_r, "global_t": global_t, "global_r": global_r, "usage": usage, "nll": nll,
             "own_t": own_t,

@@ -477,6 +477,65 @@ class A2do(nn.Module):
         )  # (B, M, D)
         return feats
 
+    def _take_priors(self, pose, logvar, keep, h, lidar_prior, visual_prior) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
+        """The step's translation and its log variance where the decisions `keep` (B, M) take a
+        prior's in place of the head's own (pose, logvar (B, 6) as the heads gave them); also
+        prior_taken (B,) and the extra outputs."""
+        c = self.config
+        prior_taken = pose.new_zeros(pose.shape[0])  # 1 where the translation is a prior's, not the head's own
+        extra = {}  # the camera prior's log variance (B, 3), where it has one: streaming inference's rescue reads it
+        if c.uses_visual_prior:
+            # Where the filter keeps the camera, the road's translation as it is, whatever its
+            # quality: telling a failed prior from a good one is the filter's to learn.
+            taken = keep[:, 1:2]
+            pose = torch.cat([pose[:, :3], taken * visual_prior[:, :3] + (1.0 - taken) * pose[:, 3:]], dim=1)
+            if c.visual_prior_sigma:  # the prior's sigma where it is taken
+                visual_logvar = (2.0 * self.visual_prior_sigma_head(visual_sigma_features(visual_prior))).clamp(-24.0, 6.0)
+                logvar = torch.cat([logvar[:, :3], taken * visual_logvar + (1.0 - taken) * logvar[:, 3:]], dim=1)
+                extra["visual_prior_logvar"] = visual_logvar
+            prior_taken = torch.maximum(prior_taken, taken[:, 0])
+        if c.uses_translation_prior:
+            # Where the LiDAR is kept (and was there in both frames) and the alignment found
+            # matching points: the prior plus a correction; elsewhere the translation head's own.
+            kept = keep[:, :1] * (lidar_prior[:, INLIER_SHARE : INLIER_SHARE + 1] > 0).to(keep.dtype)
+            corrected = lidar_prior[:, :3] + self.prior_correction_head(h) if c.translation_correction else lidar_prior[:, :3]
+            pose = torch.cat([pose[:, :3], kept * corrected + (1.0 - kept) * pose[:, 3:]], dim=1)
+            prior_taken = torch.maximum(prior_taken, kept[:, 0])
+            if c.prior_sigma:  # the prior's sigma where it is taken
+                # (B, 3); the alignment's sigma along z on a flat road can be a tenth of a millimetre
+                held = self.prior_sigma_feature_range if self.prior_sigma_feature_range.numel() else None
+                prior_logvar = (2.0 * self.prior_sigma_head(sigma_features(lidar_prior, c.prior_sigma_features, held))).clamp(-24.0, 6.0)
+                logvar = torch.cat([logvar[:, :3], kept * prior_logvar + (1.0 - kept) * logvar[:, 3:]], dim=1)
+            if c.fuse_priors:
+                # Both priors where both are there: each axis weighted by the other's variance,
+                # unless they disagree beyond the gate; then the surer one alone.
+                both = kept * taken * (visual_prior[:, VISUAL_INLIER_SHARE : VISUAL_INLIER_SHARE + 1] > 0).to(keep.dtype)  # (B, 1)
+                var_lidar, var_camera = prior_logvar.exp(), visual_logvar.exp()  # (B, 3) each
+                consistent = ((corrected - visual_prior[:, :3]) ** 2 / (var_lidar + var_camera)).sum(dim=1, keepdim=True) <= c.fuse_priors_gate  # (B, 1)
+                lidar_surer = (var_lidar.sum(dim=1, keepdim=True) <= var_camera.sum(dim=1, keepdim=True)).to(keep.dtype)  # (B, 1)
+                lidar_weight = torch.where(consistent, torch.sigmoid(visual_logvar - prior_logvar), lidar_surer.expand(-1, 3))  # (B, 3) var_cam / (var_lidar + var_cam)
+                fused = lidar_weight * corrected + (1.0 - lidar_weight) * visual_prior[:, :3]
+                combined_logvar = prior_logvar + visual_logvar - torch.logaddexp(prior_logvar, visual_logvar)
+                fused_logvar = torch.where(consistent, combined_logvar, lidar_surer * prior_logvar + (1.0 - lidar_surer) * visual_logvar)
+                pose = torch.cat([pose[:, :3], both * fused + (1.0 - both) * pose[:, 3:]], dim=1)
+                logvar = torch.cat([logvar[:, :3], both * fused_logvar + (1.0 - both) * logvar[:, 3:]], dim=1)
+                extra["lidar_weight"] = both * lidar_weight + (1.0 - both) * kept  # 1 where the LiDAR's alone, 0 where not taken
+        return pose, logvar, prior_taken, extra
+
+    def _translation_gaps(self, pose, logvar, keep, available, h, lidar_prior, visual_prior, translation) -> torch.Tensor:
+        """(B, M) squared distance between the step's translation (B, 3) and the one it would have
+        with one modality's decision turned round, the rest as decided: what choosing between a
+        prior's translation and another costs or gains (zero for a modality no prior depends on).
+        The loss's midpoint decision gradient reads it (LossWeights.decision_midpoint)."""
+        gaps = torch.zeros_like(keep)
+        with torch.no_grad():
+            for m in range(len(MODALITIES) - 1):  # the IMU's decision chooses no translation
+                turned = keep.detach().clone()
+                turned[:, m] = available[:, m] - turned[:, m]  # a missing modality stays dropped
+                other = self._take_priors(pose.detach(), logvar.detach(), turned, h.detach(), lidar_prior, visual_prior)[0][:, 3:]
+                gaps[:, m] = ((other - translation.detach()) ** 2).sum(-1)
+        return gaps
+
     def step(
         self, feats: torch.Tensor, present: torch.Tensor, state=None, forced_keep: torch.Tensor | None = None, rot_prior: torch.Tensor | None = None,
         lidar_prior: torch.Tensor | None = None, visual_prior: torch.Tensor | None = None,
@@ -534,45 +593,10 @@ class A2do(nn.Module):
         if c.rotation_prior:
             rotation = rot_prior + pose[:, :3] if c.rotation_correction else rot_prior
             pose = torch.cat([rotation, pose[:, 3:]], dim=1)
-        own_translation = pose[:, 3:]  # (B, 3) the head's own, before any prior replaces it
-        prior_taken = pose.new_zeros(B)  # 1 where the translation is a prior's, not the head's own
-        extra = {}  # the camera prior's log variance (B, 3), where it has one: streaming inference's rescue reads it
-        if c.uses_visual_prior:
-            # Where the filter keeps the camera, the road's translation as it is, whatever its
-            # quality: telling a failed prior from a good one is the filter's to learn.
-            taken = keep[:, 1:2]
-            pose = torch.cat([pose[:, :3], taken * visual_prior[:, :3] + (1.0 - taken) * pose[:, 3:]], dim=1)
-            if c.visual_prior_sigma:  # the prior's sigma where it is taken
-                visual_logvar = (2.0 * self.visual_prior_sigma_head(visual_sigma_features(visual_prior))).clamp(-24.0, 6.0)
-                logvar = torch.cat([logvar[:, :3], taken * visual_logvar + (1.0 - taken) * logvar[:, 3:]], dim=1)
-                extra["visual_prior_logvar"] = visual_logvar
-            prior_taken = torch.maximum(prior_taken, taken[:, 0])
-        if c.uses_translation_prior:
-            # Where the LiDAR is kept (and was there in both frames) and the alignment found
-            # matching points: the prior plus a correction; elsewhere the translation head's own.
-            kept = keep[:, :1] * (lidar_prior[:, INLIER_SHARE : INLIER_SHARE + 1] > 0).to(keep.dtype)
-            corrected = lidar_prior[:, :3] + self.prior_correction_head(h) if c.translation_correction else lidar_prior[:, :3]
-            pose = torch.cat([pose[:, :3], kept * corrected + (1.0 - kept) * pose[:, 3:]], dim=1)
-            prior_taken = torch.maximum(prior_taken, kept[:, 0])
-            if c.prior_sigma:  # the prior's sigma where it is taken
-                # (B, 3); the alignment's sigma along z on a flat road can be a tenth of a millimetre
-                held = self.prior_sigma_feature_range if self.prior_sigma_feature_range.numel() else None
-                prior_logvar = (2.0 * self.prior_sigma_head(sigma_features(lidar_prior, c.prior_sigma_features, held))).clamp(-24.0, 6.0)
-                logvar = torch.cat([logvar[:, :3], kept * prior_logvar + (1.0 - kept) * logvar[:, 3:]], dim=1)
-            if c.fuse_priors:
-                # Both priors where both are there: each axis weighted by the other's variance,
-                # unless they disagree beyond the gate; then the surer one alone.
-                both = kept * taken * (visual_prior[:, VISUAL_INLIER_SHARE : VISUAL_INLIER_SHARE + 1] > 0).to(keep.dtype)  # (B, 1)
-                var_lidar, var_camera = prior_logvar.exp(), visual_logvar.exp()  # (B, 3) each
-                consistent = ((corrected - visual_prior[:, :3]) ** 2 / (var_lidar + var_camera)).sum(dim=1, keepdim=True) <= c.fuse_priors_gate  # (B, 1)
-                lidar_surer = (var_lidar.sum(dim=1, keepdim=True) <= var_camera.sum(dim=1, keepdim=True)).to(keep.dtype)  # (B, 1)
-                lidar_weight = torch.where(consistent, torch.sigmoid(visual_logvar - prior_logvar), lidar_surer.expand(-1, 3))  # (B, 3) var_cam / (var_lidar + var_cam)
-                fused = lidar_weight * corrected + (1.0 - lidar_weight) * visual_prior[:, :3]
-                combined_logvar = prior_logvar + visual_logvar - torch.logaddexp(prior_logvar, visual_logvar)
-                fused_logvar = torch.where(consistent, combined_logvar, lidar_surer * prior_logvar + (1.0 - lidar_surer) * visual_logvar)
-                pose = torch.cat([pose[:, :3], both * fused + (1.0 - both) * pose[:, 3:]], dim=1)
-                logvar = torch.cat([logvar[:, :3], both * fused_logvar + (1.0 - both) * logvar[:, 3:]], dim=1)
-                extra["lidar_weight"] = both * lidar_weight + (1.0 - both) * kept  # 1 where the LiDAR's alone, 0 where not taken
+        own_pose, own_logvar = pose, logvar  # the heads' (B, 6), before any prior replaces the translation
+        pose, logvar, prior_taken, extra = self._take_priors(pose, logvar, keep, h, lidar_prior, visual_prior)
+        if self.training:
+            extra["translation_gap2"] = self._translation_gaps(own_pose, own_logvar, keep, available, h, lidar_prior, visual_prior, pose[:, 3:])
         return {
             "pose": pose,
             "logvar": logvar,
@@ -580,7 +604,7 @@ class A2do(nn.Module):
             "keep_prob": prob * available,
             "spatial_keep_ratio": keep_ratio,
             "prior_taken": prior_taken,
-            "own_translation": own_translation,
+            "own_translation": own_pose[:, 3:],
             **extra,
             "state": state,
         }
@@ -590,7 +614,8 @@ class A2do(nn.Module):
         present (B, T, M), rot_prior (B, T, 3) or None, lidar_prior (B, T, PRIOR_WIDTH) or None,
         visual_prior (B, T, 7) or None. Returns
         poses (B, T, 6), logvars (B, T, 6), keeps (B, T, M), prior_taken (B, T) (1 where the translation is a prior's),
-        own_translation (B, T, 3) (the translation head's, also where a prior's replaced it)."""
+        own_translation (B, T, 3) (the translation head's, also where a prior's replaced it); in
+        training also translation_gap2 (B, T, M) (see _translation_gaps)."""
         B, T = vertex.shape[:2]
         flat = lambda x: x.reshape(B * T, *x.shape[2:])  # noqa: E731
         feats = self.encode(flat(vertex), flat(normal), flat(rgb), flat(imu)).reshape(B, T, len(MODALITIES), -1)
@@ -611,4 +636,5 @@ class A2do(nn.Module):
             "spatial_keep_ratio": torch.stack([o["spatial_keep_ratio"] for o in outs], 1),
             "prior_taken": torch.stack([o["prior_taken"] for o in outs], 1),
             "own_translation": torch.stack([o["own_translation"] for o in outs], 1),
+            **({"translation_gap2": torch.stack([o["translation_gap2"] for o in outs], 1)} if self.training else {}),
         }

@@ -185,3 +185,31 @@ def test_a_fused_lvio_on_a_sequence_without_camera_geometry_warns_and_takes_the_
     for m in motions:
         np.testing.assert_allclose(m.T_prev_curr[:3, 3], m.diagnostics["lidar_prior"]["t_m"], atol=1e-6)
         assert m.diagnostics["lidar_weight"] == [1.0, 1.0, 1.0] and "visual_prior" not in m.diagnostics
+
+
+def test_in_training_each_decision_reports_how_far_turning_it_round_moves_the_translation():
+    """translation_gap2: the squared distance to the translation with the LiDAR's or the
+    camera's decision turned round (the IMU's chooses none); nothing of it at inference."""
+    model = _fusing_model(lidar_sigma_m=0.01, camera_sigma_m=0.02).train()
+    D = model.config.feature_dim
+    lidar_prior = torch.zeros(1, PRIOR_FEATURES)
+    lidar_prior[0, :3] = torch.tensor([1.0, 0.0, 0.0])
+    lidar_prior[0, INLIER_SHARE] = 0.8
+    visual_prior = torch.zeros(1, VISUAL_PRIOR_FEATURES)
+    visual_prior[0, :3] = torch.tensor([1.01, 0.0, 0.0])
+    visual_prior[0, VISUAL_INLIER_SHARE] = 0.7
+    feats = torch.randn(1, 3, D)
+
+    def step(keep):
+        return model.step(feats, torch.ones(1, 3), None, torch.tensor([keep]), torch.zeros(1, 3), lidar_prior, visual_prior)
+
+    both, lidar_alone, camera_alone = step([1.0, 1.0, 1.0]), step([1.0, 0.0, 1.0]), step([0.0, 1.0, 1.0])
+    torch.testing.assert_close(both["pose"][0, 3:], torch.tensor([1.002, 0.0, 0.0]))  # weighed 0.8 / 0.2
+    gap2 = lambda a, b: float(((a["pose"][0, 3:] - b["pose"][0, 3:]).detach() ** 2).sum())  # noqa: E731
+    expected = torch.tensor([gap2(both, camera_alone), gap2(both, lidar_alone), 0.0])
+    torch.testing.assert_close(both["translation_gap2"][0], expected)
+    torch.testing.assert_close(lidar_alone["translation_gap2"][0, 1], expected[1])  # turned round from the other side
+    absent = model.step(feats, torch.tensor([[1.0, 0.0, 1.0]]), None, torch.tensor([[1.0, 1.0, 1.0]]), torch.zeros(1, 3), lidar_prior, visual_prior)
+    assert float(absent["translation_gap2"][0, 1]) == 0.0  # a missing camera cannot be kept
+    with torch.no_grad():
+        assert "translation_gap2" not in model.eval().step(feats, torch.ones(1, 3), None, torch.ones(1, 3), torch.zeros(1, 3), lidar_prior, visual_prior)
