@@ -177,7 +177,18 @@ class TrainingConfig(Section):
     usage_lidar: float = 0.002
     usage_visual: float = 0.002
     usage_imu: float = 0.001
+    # How a keep decision's gradient reads the translation it chooses: "straight_through", the
+    # Gumbel-softmax's slope at the choice taken (a prior kept where it is right gets none);
+    # "midpoint", the exact change of the squared translation errors between keeping and
+    # dropping (frontend.losses.decision_term).
+    decision_gradient: Literal["straight_through", "midpoint"] = "straight_through"
     nll_weight: float = 0.1
+    # Where the loss's learnable log variances (s1 translation, s2 rotation; frontend.losses)
+    # start: "fixed", at 0 and -3; "equilibrium", where they minimise the loss for the starting
+    # model's errors on the training windows (the log of their mean), so a fine-tune weighs its
+    # translation errors from the first step as the loss will once s1 has settled, not by a
+    # weight 1 that Adam takes thousands of steps to raise (frontend.train.equilibrium_log_variances).
+    homoscedastic_start: Literal["fixed", "equilibrium"] = "fixed"
     # How validation fits the covariance scale per DoF (frontend.train.fit_covariance_scale).
     covariance_fit: Literal["coverage", "mean"] = "coverage"
     # best.pt is the latest epoch whose validation error is no worse than the lowest epoch's so

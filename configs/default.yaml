@@ -80,7 +80,9 @@ training:
   usage_lidar: 0.002
   usage_visual: 0.002
   usage_imu: 0.001
+  decision_gradient: straight_through
   nll_weight: 0.1
+  homoscedastic_start: fixed
   covariance_fit: coverage
   best_within_standard_errors: 0.0
   max_steps_per_epoch: null

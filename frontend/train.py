@@ -149,6 +149,29 @@ def validate(
     }
 
 
+def equilibrium_log_variances(module: TrainModule, loader, device) -> tuple[float, float]:
+    """s1 and s2 that minimise the pose loss L exp(-s) + s for the model's errors as they are:
+    s = log of the mean over the loader's windows of local_t + global_t (s1) and of
+    local_r + global_r (s2), the decisions the filter's own (argmax)."""
+    module.eval()
+    sums, windows = torch.zeros(2, dtype=torch.float64), 0
+    with torch.no_grad():
+        for batch in loader:
+            batch = _to(batch, device)
+            _, losses = module(batch)
+            n = batch["motion"].shape[0]
+            sums += n * torch.tensor([float(losses["local_t"] + losses["global_t"]), float(losses["local_r"] + losses["global_r"])], dtype=torch.float64)
+            windows += n
+    if dist.is_initialized():  # every rank's share of the windows, so all ranks start alike
+        totals = torch.cat([sums, torch.tensor([float(windows)], dtype=torch.float64)])
+        dist.all_reduce(totals)
+        sums, windows = totals[:2], int(totals[2])
+    if windows == 0:
+        raise ConfigError("training.homoscedastic_start is equilibrium, but the training sequences give no window")
+    s1, s2 = (sums / windows).clamp(min=1e-12).log().tolist()
+    return s1, s2
+
+
 def paired_excess(window_errors: list[float], lowest_window_errors: list[float]) -> tuple[float, float]:
     """An epoch's validation error (the window-composed translation's, per validation window)
     against the lowest epoch's on the same windows: the mean excess and its standard error."""
@@ -250,7 +273,9 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
     best_path = out_dir / "best.pt"
     mcfg = model_config(cfg)
     model = A2do(mcfg).to(device)
-    loss_fn = A2doLoss(LossWeights(cfg.usage_lidar, cfg.usage_visual, cfg.usage_imu, cfg.nll_weight, cfg.own_translation_weight)).to(device)
+    loss_fn = A2doLoss(LossWeights(
+        cfg.usage_lidar, cfg.usage_visual, cfg.usage_imu, cfg.nll_weight, cfg.own_translation_weight, decision_midpoint=cfg.decision_gradient == "midpoint",
+    )).to(device)
     module = TrainModule(model, loss_fn)
     freeze_all_but(model, cfg.trainable)
     opt = torch.optim.Adam([p for p in module.parameters() if p.requires_grad], lr=cfg.lr)
@@ -270,6 +295,12 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
     sampler = DistributedSampler(train_set, world, rank, shuffle=True, seed=cfg.seed) if world > 1 else None
     loader = DataLoader(train_set, batch_size=cfg.batch_size, shuffle=sampler is None, sampler=sampler, num_workers=cfg.num_workers, drop_last=False)
     val_loader = _validation_loader(cfg, mcfg)
+    if cfg.homoscedastic_start == "equilibrium" and start_epoch == 0:
+        s1, s2 = equilibrium_log_variances(module, loader, device)
+        with torch.no_grad():
+            loss_fn.s1.fill_(s1)
+            loss_fn.s2.fill_(s2)
+        log.info("the loss's log variances start at their equilibrium for the starting model: s1 %.3f, s2 %.3f", s1, s2)
     ddp = nn.parallel.DistributedDataParallel(module, find_unused_parameters=True) if world > 1 else module
     for epoch in range(start_epoch, cfg.epochs):
         if sampler is not None:

@@ -18,6 +18,7 @@ from a2do_slam.errors import ConfigError
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
 from frontend.checkpoint import export_checkpoint, load_checkpoint, set_calibration
+from frontend.data import WindowDataset
 from frontend.lidar_prior import LidarPriorConfig
 from frontend.model import A2do
 from frontend.train import model_config, paired_excess, train
@@ -116,6 +117,33 @@ def test_fine_tuning_only_the_temporal_filter_leaves_every_other_weight_and_stat
     assert changed == {"temporal"}  # the batch norms' running statistics too are the init model's
     with pytest.raises(ConfigError, match="temporl"):
         train(tiny_config(drives, tmp_path / "three", epochs=1, warmup_epochs=0, trainable=["temporl"]), init=first, progress=False)
+
+
+def test_a_fine_tune_can_start_the_losss_log_variances_at_their_equilibrium(drives, tmp_path):
+    """homoscedastic_start: equilibrium: s1 and s2 start at the log of the starting model's mean
+    translation and rotation loss over the training windows (where L exp(-s) + s is lowest),
+    counted window by window whatever the batches; fixed, at 0 and -3."""
+    from frontend.losses import A2doLoss
+    from frontend.train import TrainModule, _prepared
+
+    first = train(tiny_config(drives, tmp_path / "one", epochs=1, warmup_epochs=1), progress=False)
+    start, _ = load_checkpoint(first)
+    s = {}
+    for how in ("equilibrium", "fixed"):
+        # lr 0 and the filter alone trainable (so no batch norm moves): the loss state written is where s1, s2 started
+        cfg = tiny_config(drives, tmp_path / how, epochs=1, warmup_epochs=0, lr=0.0, trainable=["temporal"], homoscedastic_start=how)
+        blob = torch.load(train(cfg, init=first, progress=False), weights_only=False)
+        s[how] = [float(blob["extra"]["loss_state"][k]) for k in ("s1", "s2")]
+    assert s["fixed"] == [0.0, -3.0]
+    module = TrainModule(start.eval(), A2doLoss())
+    dataset = WindowDataset(_prepared(cfg.train_sequences, start.config, cfg.cache_dir), cfg.window, cfg.stride)
+    per_window = []
+    with torch.no_grad():
+        for window in torch.utils.data.DataLoader(dataset, batch_size=1):
+            losses = module(window)[1]
+            per_window.append([float(losses["local_t"] + losses["global_t"]), float(losses["local_r"] + losses["global_r"])])
+    expected = np.log(np.mean(per_window, axis=0))
+    np.testing.assert_allclose(s["equilibrium"], expected, rtol=1e-4)
 
 
 def test_a_variant_fine_tuned_from_the_lvio_uses_only_its_own_modalities(drives, tmp_path):
@@ -248,7 +276,6 @@ def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_
     (sum of their scaled variances) per DoF, at least 1, computed here by hand from the model's
     outputs; calibrate writes it (keeping the scale unless asked) and the streaming odometry
     multiplies its covariance by it, unless asked for the per-step covariance."""
-    from frontend.data import WindowDataset
     from frontend.odometry import A2doOdometry
     from frontend.train import _prepared, calibrate
 
@@ -473,3 +500,46 @@ def test_the_own_translation_loss_counts_the_heads_error_only_where_a_prior_repl
     torch.testing.assert_close(losses["total"] - plain["total"], torch.tensor(0.75))  # exp(-s1) = 1 at the start
     out["prior_taken"].zero_()
     assert float(A2doLoss(LossWeights(own_translation=1.0))(out, target)["own_t"]) == 0.0
+
+
+@pytest.mark.parametrize("kept", [1.0, 0.0])
+@pytest.mark.parametrize("other_steps_error_m", [0.0, 0.1])
+def test_the_midpoint_decision_gradient_is_the_exact_change_of_the_translation_loss(kept, other_steps_error_m):
+    """LossWeights.decision_midpoint: the gradient of the loss with respect to a keep decision
+    that chooses a step's translation between a (kept) and b (dropped) is the pose loss's
+    difference L(kept) - L(dropped), whichever was taken, also with the other steps' errors in
+    the composed translations; straight through it is the slope at the one taken, zero where
+    every translation is right however wrong the other choice."""
+    from frontend.losses import A2doLoss, LossWeights
+
+    B, T, step = 2, 5, 2
+    g = torch.Generator().manual_seed(0)
+    target = torch.cat([0.05 * torch.randn(B, T, 3, generator=g), torch.randn(B, T, 3, generator=g)], dim=-1)
+    pred = target.clone()
+    pred[..., 3:] += other_steps_error_m * torch.randn(B, T, 3, generator=g)
+    a = target[0, step, 3:].clone()  # the kept translation is exactly right
+    b = a + torch.tensor([0.4, -0.3, 0.2])
+
+    def loss(h: torch.Tensor, midpoint: bool) -> torch.Tensor:
+        keep = torch.ones(B, T, 3).index_put((torch.tensor(0), torch.tensor(step), torch.tensor(1)), h)
+        pose = pred.clone()
+        pose[0, step, 3:] = h * a + (1.0 - h) * b
+        gap2 = torch.zeros(B, T, 3)
+        gap2[0, step, 1] = ((a - b) ** 2).sum()
+        out = {"pose": pose, "logvar": torch.zeros(B, T, 6), "keep": keep, "own_translation": pose[..., 3:], "prior_taken": torch.zeros(B, T), "translation_gap2": gap2}
+        fn = A2doLoss(LossWeights(nll=0.0, decision_midpoint=midpoint))
+        with torch.no_grad():
+            fn.s1.fill_(-2.0)  # a translation weight exp(-s1) other than 1
+        return fn(out, target)["total"]
+
+    soft = torch.tensor(0.3, requires_grad=True)
+    h = kept + soft - soft.detach()  # straight through: the value taken, the gradient of `soft`
+    exact = float((loss(torch.tensor(1.0), False) - loss(torch.tensor(0.0), False)).detach())
+    (midpoint_grad,) = torch.autograd.grad(loss(h, True), soft)
+    assert exact < 0  # dropping the right translation costs
+    assert float(midpoint_grad) == pytest.approx(exact, rel=1e-5)
+    (straight_grad,) = torch.autograd.grad(loss(h, False), soft)
+    assert float(loss(h, True).detach()) == pytest.approx(float(loss(h, False).detach()))  # the term adds no value
+    if other_steps_error_m == 0.0:
+        # The blind spot kept; dropped, a quadratic's slope at b is twice its chord.
+        assert float(straight_grad) == pytest.approx(0.0 if kept else 2 * exact, abs=1e-6, rel=1e-5)
