@@ -96,7 +96,8 @@ variants: $(STAMP)
 # from the scan's extent too;
 # then the two translations weighed by their sigmas (fuse_priors) and the covariance scale
 # refitted; then its temporal filter alone fine-tuned with the camera's usage penalty raised (it
-# learns to drop the camera where the road prior adds nothing; its checkpoint the latest epoch
+# learns to drop the camera where the road prior adds nothing, each decision's gradient the exact
+# change of the translation loss between keeping and dropping; its checkpoint the latest epoch
 # whose validation error is within two standard errors of the lowest) and the scale refitted again.
 # Stored in float16. It leaves out the LVIO's forward probe (its LiDAR sigma reads the scan's extent).
 # A failed LiDAR alignment counts as a missing scan and a failed road solve as a missing camera.

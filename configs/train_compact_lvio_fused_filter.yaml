@@ -62,10 +62,19 @@ training:
   tau_start: 0.5
   tau_end: 0.2
   trainable: [temporal]
-  # The largest penalty tried whose validation error (of the window-composed translation) is the
-  # fused LVIO's: 0.0082499 m^2 for 0.005-0.15, 0.0082609 at 0.2, 0.0093114 at 0.25 and 0.3 (the
-  # camera dropped on every step); README, "The fused LVIO's camera filter".
-  usage_visual: 0.15
+  # Each keep decision's gradient is the exact change of the squared translation errors between
+  # keeping and dropping (straight through, keeping a camera whose translation is right gets no
+  # gradient and the usage penalty alone pulls), and the loss's log variances start where they
+  # are lowest for the starting model's errors; with these a fused filter trained from the LVIO
+  # `make model` rebuilds keeps the camera by day and in fog as the one from the shipped LVIO
+  # does (README, "What the filter's gradient sees").
+  decision_gradient: midpoint
+  homoscedastic_start: equilibrium
+  # The camera's usage penalty, raised from the paper's 0.002: with 0.05 the camera is dropped at
+  # night and kept on half or more of the steps by day and in fog, from either LVIO (with the
+  # straight-through gradient the shipped fused LVIO took 0.15, the largest whose validation
+  # error was unchanged; README, "The fused LVIO's camera filter").
+  usage_visual: 0.05
   # The validation drives hardly tell the filter's epochs apart (the camera's road prior matters
   # in one of them, dynamic fog): take the latest epoch, at the end of the temperature's decay,
   # unless its validation error is worse than the lowest epoch's by more than two standard errors
