@@ -68,8 +68,8 @@ def decision_term(keep: torch.Tensor, translation_gap2: torch.Tensor, translatio
     loss's translation errors between keeping and dropping.
 
     Straight through, a decision that picks between translations a (kept) and b (dropped) gets
-    the loss's slope at the one it took: keeping a prior that is already right gets no gradient
-    at all, however much worse b would be, and the usage penalty alone pulls. For a squared
+    the loss's slope at the one it took: keeping a translation that is right gets nothing from
+    its own error, however much worse b would be, and the usage penalty alone pulls. For a squared
     error with Hessian H the slope at the midpoint (a + b) / 2 gives the loss's difference
     exactly, and it is the slope at the decision taken plus (1/2 - keep) |a - b|^2 H. Per step t
     of T (0-based), of B windows, H = 2 w (1 + T - t) / (B T): local_t counts the step once,
