@@ -126,15 +126,15 @@ def test_a_fine_tune_can_start_the_losss_log_variances_at_their_equilibrium(driv
     from frontend.losses import A2doLoss
     from frontend.train import TrainModule, _prepared
 
-    first = train(tiny_config(drives, tmp_path / "one", epochs=1, warmup_epochs=1), progress=False)
-    start, _ = load_checkpoint(first)
-    s = {}
+    s, paths = {}, {}
     for how in ("equilibrium", "fixed"):
-        # lr 0 and the filter alone trainable (so no batch norm moves): the loss state written is where s1, s2 started
+        # lr 0 and the filter alone trainable (so no batch norm moves): the model written is the
+        # one it started from, its loss state where s1 and s2 started
         cfg = tiny_config(drives, tmp_path / how, epochs=1, warmup_epochs=0, lr=0.0, trainable=["temporal"], homoscedastic_start=how)
-        blob = torch.load(train(cfg, init=first, progress=False), weights_only=False)
-        s[how] = [float(blob["extra"]["loss_state"][k]) for k in ("s1", "s2")]
+        paths[how] = train(cfg, progress=False)
+        s[how] = [float(torch.load(paths[how], weights_only=False)["extra"]["loss_state"][k]) for k in ("s1", "s2")]
     assert s["fixed"] == [0.0, -3.0]
+    start, _ = load_checkpoint(paths["equilibrium"])
     module = TrainModule(start.eval(), A2doLoss())
     dataset = WindowDataset(_prepared(cfg.train_sequences, start.config, cfg.cache_dir), cfg.window, cfg.stride)
     per_window = []
