@@ -119,7 +119,7 @@ def test_fine_tuning_only_the_temporal_filter_leaves_every_other_weight_and_stat
         train(tiny_config(drives, tmp_path / "three", epochs=1, warmup_epochs=0, trainable=["temporl"]), init=first, progress=False)
 
 
-def test_a_fine_tune_can_start_the_losss_log_variances_at_their_equilibrium(drives, tmp_path):
+def test_training_can_start_the_losss_log_variances_at_their_equilibrium(drives, tmp_path):
     """homoscedastic_start: equilibrium: s1 and s2 start at the log of the starting model's mean
     translation and rotation loss over the training windows (where L exp(-s) + s is lowest),
     counted window by window whatever the batches; fixed, at 0 and -3."""
