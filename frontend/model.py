@@ -452,6 +452,9 @@ class A2do(nn.Module):
         # from an LVIO must not inherit the LVIO's mask (older checkpoints stored it).
         self.register_buffer("use_mask", torch.tensor([float(c.uses[m]) for m in MODALITIES]), persistent=False)
         self.register_load_state_dict_pre_hook(_drop_stored_use_mask)
+        # In training, also report each decision's translation gap (_translation_gaps): set by a
+        # training whose loss reads it (training.decision_gradient: midpoint).
+        self.reports_translation_gaps = False
 
     def encode(self, vertex, normal, rgb, imu) -> torch.Tensor:
         """One step's features (B, M, D): vertex/normal (B, 6, H, W), rgb (B, 6, h, w), imu (B, 2, S, 6)."""
@@ -595,7 +598,7 @@ class A2do(nn.Module):
             pose = torch.cat([rotation, pose[:, 3:]], dim=1)
         own_pose, own_logvar = pose, logvar  # the heads' (B, 6), before any prior replaces the translation
         pose, logvar, prior_taken, extra = self._take_priors(pose, logvar, keep, h, lidar_prior, visual_prior)
-        if self.training:
+        if self.training and self.reports_translation_gaps:
             extra["translation_gap2"] = self._translation_gaps(own_pose, own_logvar, keep, available, h, lidar_prior, visual_prior, pose[:, 3:])
         return {
             "pose": pose,
@@ -615,7 +618,7 @@ class A2do(nn.Module):
         visual_prior (B, T, 7) or None. Returns
         poses (B, T, 6), logvars (B, T, 6), keeps (B, T, M), prior_taken (B, T) (1 where the translation is a prior's),
         own_translation (B, T, 3) (the translation head's, also where a prior's replaced it); in
-        training also translation_gap2 (B, T, M) (see _translation_gaps)."""
+        training, when reports_translation_gaps, also translation_gap2 (B, T, M) (see _translation_gaps)."""
         B, T = vertex.shape[:2]
         flat = lambda x: x.reshape(B * T, *x.shape[2:])  # noqa: E731
         feats = self.encode(flat(vertex), flat(normal), flat(rgb), flat(imu)).reshape(B, T, len(MODALITIES), -1)
@@ -636,5 +639,5 @@ class A2do(nn.Module):
             "spatial_keep_ratio": torch.stack([o["spatial_keep_ratio"] for o in outs], 1),
             "prior_taken": torch.stack([o["prior_taken"] for o in outs], 1),
             "own_translation": torch.stack([o["own_translation"] for o in outs], 1),
-            **({"translation_gap2": torch.stack([o["translation_gap2"] for o in outs], 1)} if self.training else {}),
+            **({"translation_gap2": torch.stack([o["translation_gap2"] for o in outs], 1)} if "translation_gap2" in outs[0] else {}),
         }

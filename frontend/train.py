@@ -273,6 +273,7 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
     best_path = out_dir / "best.pt"
     mcfg = model_config(cfg)
     model = A2do(mcfg).to(device)
+    model.reports_translation_gaps = cfg.decision_gradient == "midpoint"  # only the midpoint gradient reads them
     loss_fn = A2doLoss(LossWeights(
         cfg.usage_lidar, cfg.usage_visual, cfg.usage_imu, cfg.nll_weight, cfg.own_translation_weight, decision_midpoint=cfg.decision_gradient == "midpoint",
     )).to(device)

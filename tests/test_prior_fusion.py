@@ -191,6 +191,7 @@ def test_in_training_each_decision_reports_how_far_turning_it_round_moves_the_tr
     """translation_gap2: the squared distance to the translation with the LiDAR's or the
     camera's decision turned round (the IMU's chooses none); nothing of it at inference."""
     model = _fusing_model(lidar_sigma_m=0.01, camera_sigma_m=0.02).train()
+    model.reports_translation_gaps = True  # as a training with the midpoint gradient sets it
     D = model.config.feature_dim
     lidar_prior = torch.zeros(1, PRIOR_FEATURES)
     lidar_prior[0, :3] = torch.tensor([1.0, 0.0, 0.0])
@@ -211,5 +212,7 @@ def test_in_training_each_decision_reports_how_far_turning_it_round_moves_the_tr
     torch.testing.assert_close(lidar_alone["translation_gap2"][0, 1], expected[1])  # turned round from the other side
     absent = model.step(feats, torch.tensor([[1.0, 0.0, 1.0]]), None, torch.tensor([[1.0, 1.0, 1.0]]), torch.zeros(1, 3), lidar_prior, visual_prior)
     assert float(absent["translation_gap2"][0, 1]) == 0.0  # a missing camera cannot be kept
+    model.reports_translation_gaps = False
+    assert "translation_gap2" not in step([1.0, 1.0, 1.0])  # nor where no loss reads it
     with torch.no_grad():
         assert "translation_gap2" not in model.eval().step(feats, torch.ones(1, 3), None, torch.ones(1, 3), torch.zeros(1, 3), lidar_prior, visual_prior)
