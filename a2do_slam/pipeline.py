@@ -151,6 +151,15 @@ def _gt_poses(sequence: Sequence) -> np.ndarray | None:
     return gt.poses_T_world_body if len(gt) >= len(sequence) else None
 
 
+def _gt_poses_at(sequence: Sequence, stamps_ns: np.ndarray) -> np.ndarray | None:
+    """(N, 4, 4) ground truth of the processed frames, found by their stamps: a frame's index is
+    its number in the recording (a KITTI file name), which need not be its place in the sequence."""
+    gt_poses = _gt_poses(sequence)
+    if gt_poses is None:
+        return None
+    return gt_poses[np.searchsorted(sequence.stamps_ns, stamps_ns)]
+
+
 def _timing_summary(per_frame: list[dict[str, float]], wall_s: float) -> dict:
     out = {"frames": len(per_frame), "wall_s": wall_s, "fps": len(per_frame) / wall_s if wall_s > 0 else None, "stages_ms": {}}
     for stage in STAGES:
@@ -293,9 +302,9 @@ def _finish(system: SlamSystem, sequence: Sequence, config: Config, out_dir: Pat
     trajectories = {"fused": Trajectory(fused.poses_T_world_body, stamps, indices)}
     write_trajectory(out_dir / "trajectory.kitti.txt", trajectories["fused"], "kitti")
     write_trajectory(out_dir / "trajectory.tum.txt", trajectories["fused"], "tum")
-    gt_poses = _gt_poses(sequence)
+    gt_poses = _gt_poses_at(sequence, stamps)
     if gt_poses is not None:
-        write_trajectory(out_dir / "ground_truth.tum.txt", Trajectory(gt_poses[indices], stamps, indices), "tum")
+        write_trajectory(out_dir / "ground_truth.tum.txt", Trajectory(gt_poses, stamps, indices), "tum")
     for source in system.sources:
         trajectories[source.name] = Trajectory(read_trajectory(out_dir / f"trajectory_{source.name}.kitti.txt", "kitti").poses_T_world_body, stamps, indices)
     end_ns = int(stamps[-1]) if len(stamps) else 0
@@ -318,11 +327,12 @@ def _metrics(trajectories: dict[str, Trajectory], sequence: Sequence, config: Co
     gt = sequence.ground_truth
     if gt is None:
         return None
-    gt_poses = _gt_poses(sequence)
+    stamps = np.array(system.stamps_ns, dtype=np.int64)
+    gt_poses = _gt_poses_at(sequence, stamps)
     if gt_poses is None:
         log.warning("%s: ground truth does not cover the frames; no metrics", sequence.name)
         return None
-    traj_ref = Trajectory(gt_poses[system.frame_indices], np.array(system.stamps_ns), np.array(system.frame_indices))
+    traj_ref = Trajectory(gt_poses, stamps, np.array(system.frame_indices))
     e = config.evaluation
     out = {"sequence": sequence.name, "mode": config.run.mode, "frames": len(traj_ref), "sources": {}}
     if sequence.provenance is not None:

@@ -24,6 +24,7 @@ from a2do_slam.recording_reader import read_messages, summarize_recording
 from a2do_slam.simulation.provenance import simulator_digest
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
+from a2do_slam.trajectory import Trajectory
 from a2do_slam.trajectory_io import read_kitti_times, read_trajectory
 
 FRAMES = 30
@@ -137,6 +138,29 @@ def test_every_mode_runs(mode, sources, drive, untrained_checkpoint, tmp_path):
         fused = read_trajectory(tmp_path / mode / "trajectory.kitti.txt", "kitti").poses_T_world_body
         icp = read_trajectory(tmp_path / mode / "trajectory_icp.kitti.txt", "kitti").poses_T_world_body
         np.testing.assert_allclose(fused[:, :3, 3], icp[:, :3, 3], atol=1e-3)
+
+
+def test_frames_numbered_from_later_and_with_a_gap_get_their_own_ground_truth(drive, tmp_path):
+    # A KITTI folder whose files begin at 000003 and lack 000010: frame numbers are not places.
+    part = tmp_path / "part"
+    for name in ("calib.txt", "times.txt", "poses.txt", "imu.csv", "scenario.json"):
+        (part / name).parent.mkdir(exist_ok=True)
+        (part / name).symlink_to(drive / name)
+    kept = [i for i in range(3, FRAMES) if i != 10]
+    for folder, suffix in (("velodyne", ".bin"), ("image_2", ".png")):
+        (part / folder).mkdir()
+        for i in kept:
+            (part / folder / f"{i:06d}{suffix}").symlink_to(drive / folder / f"{i:06d}{suffix}")
+    config = load_config(None, ["run.mode=icp", "run.record_mcap=false", "run.write_map=false"])
+    summary = run(part, config, tmp_path / "run")
+    gt = read_trajectory(tmp_path / "run" / "ground_truth.tum.txt", "tum")
+    truth = open_sequence(drive).ground_truth
+    np.testing.assert_array_equal(gt.stamps_ns, truth.stamps_ns[kept])
+    np.testing.assert_allclose(gt.poses_T_world_body[:, :3, 3], truth.poses_T_world_body[kept, :3, 3], atol=1e-6)
+    estimate = read_trajectory(tmp_path / "run" / "trajectory_icp.tum.txt", "tum")
+    np.testing.assert_array_equal(estimate.stamps_ns, truth.stamps_ns[kept])
+    expected = evaluate(Trajectory(truth.poses_T_world_body[kept], truth.stamps_ns[kept]), estimate)
+    assert summary.metrics["sources"]["icp"]["ape_rmse_m"] == pytest.approx(expected["ape_rmse_m"], rel=1e-6)
 
 
 def test_sigkill_midway_leaves_readable_outputs(drive, untrained_checkpoint, tmp_path):
