@@ -86,11 +86,14 @@ def plot_decisions(out_dir: Path, dataset: Path, methods: list[str]) -> Path | N
     fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True, gridspec_kw={"height_ratios": [1.2, 2, 1.2]})
     description = read_description(Path(dataset))
     if description is not None:
-        per_frame = description["conditions_per_frame"][: len(rows)]
+        # The conditions of each processed frame, by its number in the drive (frames may be skipped).
+        every_frame = description["conditions_per_frame"]
+        shown = [(tt, every_frame[r["index"]]) for tt, r in zip(t, rows) if 0 <= r["index"] < len(every_frame)]
+        t_shown = np.array([tt for tt, _ in shown])
         for key, color, scale, label in (("fog_beta_per_m", "tab:gray", 20.0, "fog beta x20 (1/m)"), ("rain", "tab:blue", 1.0, "rain"), ("night", "black", 1.0, "night"), ("glare", "gold", 1.0, "glare"), ("lens_occlusion", "tab:brown", 1.0, "lens occlusion")):
-            v = np.array([c.get(key, 0.0) for c in per_frame]) * scale
+            v = np.array([c.get(key, 0.0) for _, c in shown]) * scale
             if np.any(v > 0):
-                axes[0].plot(t[: len(v)], v, color=color, label=label)
+                axes[0].plot(t_shown, v, color=color, label=label)
         if axes[0].lines:
             axes[0].legend(loc="upper left", fontsize=7, ncol=3)
         else:

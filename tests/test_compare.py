@@ -168,3 +168,25 @@ def test_the_decisions_plot_shows_the_lidars_share_where_the_model_fuses(tmp_pat
     with_share, without = ([line for line in fig.axes[1].get_lines() if line.get_label().startswith("LiDAR share")] for fig in figures)
     assert len(with_share) == 1 and not without
     assert list(with_share[0].get_ydata()) == pytest.approx([0.9, 0.8, 0.7, 0.6, 0.5])
+
+
+def test_the_decisions_plot_shows_each_frames_own_conditions_when_frames_were_skipped(tmp_path, monkeypatch):
+    """A frame the run skipped has no diagnostics row: the conditions are those of each row's
+    frame number, not of its place among the rows."""
+    import a2do_slam.compare_plots as compare_plots
+
+    figures = []
+    monkeypatch.setattr(compare_plots, "save_figure", lambda fig, path, dpi=100: figures.append(fig) or path)
+    dataset = tmp_path / "drive"
+    dataset.mkdir()
+    fog = [0.0, 0.01, 0.02, 0.03, 0.04]
+    (dataset / "scenario.json").write_text(json.dumps({"conditions_per_frame": [{"fog_beta_per_m": b} for b in fog]}))
+    run_dir = tmp_path / "runs" / "drive" / "fused"
+    run_dir.mkdir(parents=True)
+    learned = {"keep_prob": {"lidar": 1.0, "visual": 1.0, "imu": 1.0}, "keep": {"lidar": True, "visual": True, "imu": True}}
+    rows = [{"index": i, "stamp_ns": i * 100_000_000, "learned": learned, "crosscheck": {"dropped": [], "downweighted": []}} for i in (0, 1, 3, 4)]
+    (run_dir / "diagnostics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    compare_plots.plot_decisions(tmp_path, dataset, ["fused"])
+    (line,) = [line for line in figures[0].axes[0].get_lines() if line.get_label().startswith("fog")]
+    assert list(line.get_xdata()) == pytest.approx([0.0, 0.1, 0.3, 0.4])
+    assert list(line.get_ydata()) == pytest.approx([20 * fog[i] for i in (0, 1, 3, 4)])
