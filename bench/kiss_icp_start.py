@@ -3,7 +3,8 @@
 KISS-ICP (our adapter, the default config) runs over each drive once per --starts frame, from
 that frame to the end, and each estimate is scored against the ground truth of the same frames as
 the comparison scores it (APE after SE(3) alignment, KITTI t_rel / r_rel), with the length of the
-estimated path against the true one (a slide along the road shortens it):
+estimated path against the true one (a slide along the road shortens it) and where it falls short
+(the truth's step lengths less the estimate's, summed per 100 frames):
 
     .venv/bin/python -m bench.kiss_icp_start data/sim/heldout/Town05_static_foggy_noon \\
         --starts 0 1 2 3 4 5 [--workers 2]
@@ -51,6 +52,11 @@ def run_from(path: str, start: int, max_frames: int | None) -> dict:
     traj_ref = Trajectory(truth.poses_T_world_body[np.searchsorted(truth.stamps_ns, stamps_ns)], stamps_ns, frames)
     traj_est = Trajectory(np.asarray(poses_T_world_body), stamps_ns, frames)
     scores = metrics.evaluate(traj_ref, traj_est, align="se3")
+    # Where the length goes: the truth's step lengths less KISS-ICP's, summed per 100 frames.
+    true_steps_m = np.linalg.norm(np.diff(traj_ref.poses_T_world_body[:, :3, 3], axis=0), axis=1)  # (N-1,)
+    est_steps_m = np.linalg.norm(np.diff(traj_est.poses_T_world_body[:, :3, 3], axis=0), axis=1)
+    block = frames[1:] // 100
+    shortfall_m = {f"{b * 100}-{b * 100 + 99}": round(float((true_steps_m - est_steps_m)[block == b].sum()), 2) for b in np.unique(block)}
     return {
         "start": start,
         "frames": int(frames.size),
@@ -58,6 +64,7 @@ def run_from(path: str, start: int, max_frames: int | None) -> dict:
         "t_rel_pct": None if scores["t_rel_pct"] is None else round(scores["t_rel_pct"], 3),
         "r_rel_deg_per_100m": None if scores["r_rel_deg_per_100m"] is None else round(scores["r_rel_deg_per_100m"], 3),
         "path_length_ratio": round(traj_est.path_length_m / traj_ref.path_length_m, 4),
+        "length_shortfall_m_per_100_frames": shortfall_m,
     }
 
 
