@@ -143,8 +143,8 @@ def test_every_mode_runs(mode, sources, drive, untrained_checkpoint, tmp_path):
 def test_frames_numbered_from_later_and_with_a_gap_get_their_own_ground_truth(drive, tmp_path):
     # A KITTI folder whose files begin at 000003 and lack 000010: frame numbers are not places.
     part = tmp_path / "part"
+    part.mkdir()
     for name in ("calib.txt", "times.txt", "poses.txt", "imu.csv", "scenario.json"):
-        (part / name).parent.mkdir(exist_ok=True)
         (part / name).symlink_to(drive / name)
     kept = [i for i in range(3, FRAMES) if i != 10]
     for folder, suffix in (("velodyne", ".bin"), ("image_2", ".png")):
