@@ -302,6 +302,13 @@ def _finish(system: SlamSystem, sequence: Sequence, config: Config, out_dir: Pat
     trajectories = {"fused": Trajectory(fused.poses_T_world_body, stamps, indices)}
     write_trajectory(out_dir / "trajectory.kitti.txt", trajectories["fused"], "kitti")
     write_trajectory(out_dir / "trajectory.tum.txt", trajectories["fused"], "tum")
+    if not np.array_equal(indices, np.arange(len(indices))):
+        # A KITTI file's line number is its frame number to every tool that reads one.
+        log.warning(
+            "the processed frames are not frames 0-%d (first %d, last %d): line i of the KITTI trajectory files is "
+            "the i-th processed frame, not frame i; match them to a reference by the TUM files' stamps",
+            len(indices) - 1, int(indices[0]) if len(indices) else -1, int(indices[-1]) if len(indices) else -1,
+        )
     gt_poses = _gt_poses_at(sequence, stamps)
     if gt_poses is not None:
         write_trajectory(out_dir / "ground_truth.tum.txt", Trajectory(gt_poses, stamps, indices), "tum")

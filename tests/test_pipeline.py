@@ -140,7 +140,7 @@ def test_every_mode_runs(mode, sources, drive, untrained_checkpoint, tmp_path):
         np.testing.assert_allclose(fused[:, :3, 3], icp[:, :3, 3], atol=1e-3)
 
 
-def test_frames_numbered_from_later_and_with_a_gap_get_their_own_ground_truth(drive, tmp_path):
+def test_frames_numbered_from_later_and_with_a_gap_get_their_own_ground_truth(drive, tmp_path, caplog):
     # A KITTI folder whose files begin at 000003 and lack 000010: frame numbers are not places.
     part = tmp_path / "part"
     part.mkdir()
@@ -153,6 +153,9 @@ def test_frames_numbered_from_later_and_with_a_gap_get_their_own_ground_truth(dr
             (part / folder / f"{i:06d}{suffix}").symlink_to(drive / folder / f"{i:06d}{suffix}")
     config = load_config(None, ["run.mode=icp", "run.record_mcap=false", "run.write_map=false"])
     summary = run(part, config, tmp_path / "run")
+    # The KITTI files cannot say which frame a line is: the run says so.
+    assert "line i of the KITTI trajectory files is the i-th processed frame" in caplog.text
+    assert "line i of the KITTI" in (tmp_path / "run" / "run.log").read_text()
     gt = read_trajectory(tmp_path / "run" / "ground_truth.tum.txt", "tum")
     truth = open_sequence(drive).ground_truth
     np.testing.assert_array_equal(gt.stamps_ns, truth.stamps_ns[kept])
