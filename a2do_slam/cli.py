@@ -103,11 +103,17 @@ def evaluate(
     _setup_logging(verbose)
     from a2do_slam.metrics import evaluate as evaluate_metrics
     from a2do_slam.report import format_metrics, write_json
-    from a2do_slam.trajectory_io import read_trajectory
+    from a2do_slam.trajectory_io import detect_format, read_trajectory
 
     try:
         traj_ref = read_trajectory(gt, times_path=gt_times)
         traj_est = read_trajectory(est, times_path=est_times)
+        if detect_format(gt) == detect_format(est) == "kitti" and len(traj_ref) != len(traj_est):
+            logging.getLogger(__name__).warning(
+                "%s has %d poses and %s %d: plain KITTI files are matched line by line (line i is frame i); "
+                "if one skipped frames, evaluate its TUM file or an indexed KITTI file instead",
+                gt, len(traj_ref), est, len(traj_est),
+            )
         if traj_ref.frame_indices is None or traj_est.frame_indices is None:
             # Match by time: a KITTI side without times cannot take part.
             if traj_ref.stamps_ns is None or traj_est.stamps_ns is None:

@@ -49,3 +49,20 @@ def test_help_lists_commands():
     assert result.returncode == 0
     for command in ("info", "evaluate", "dump-config"):
         assert command in result.stdout
+
+
+def test_evaluate_warns_when_plain_kitti_files_differ_in_length(tmp_path):
+    """Plain KITTI lines carry no frame number: an estimate with a frame fewer is matched line by
+    line, which is wrong after a skipped frame, so the command says so (and still evaluates)."""
+    gt = shared_path("kitti_odometry_poses", "poses", "10.txt")
+    lines = gt.read_text().splitlines()
+    ref = tmp_path / "gt.txt"
+    ref.write_text("\n".join(lines[:50]) + "\n")
+    est = tmp_path / "est.txt"
+    est.write_text("\n".join(lines[:20] + lines[21:50]) + "\n")
+    result = run_cli("evaluate", "--gt", ref, "--est", est, "--json")
+    assert result.returncode == 0, result.stderr
+    assert "has 50 poses" in result.stderr and "49: plain KITTI files are matched line by line" in result.stderr
+    assert json.loads(result.stdout)["matched_poses"] == 49
+    same = run_cli("evaluate", "--gt", ref, "--est", ref, "--json")
+    assert same.returncode == 0 and "matched line by line" not in same.stderr
