@@ -344,11 +344,11 @@ def convert(
 def _run_with_progress(data: Path, resolved, out: Path, sequence=None):
     from tqdm import tqdm
 
-    from a2do_slam.pipeline import run as run_pipeline
+    from a2do_slam.pipeline import frame_window, run as run_pipeline
 
     total = None
     if sequence is not None:
-        total = len(sequence) if resolved.dataset.max_frames is None else min(len(sequence), resolved.dataset.max_frames)
+        total = len(frame_window(len(sequence), resolved.dataset))
     with tqdm(total=total, desc=f"run {resolved.run.mode}", unit="frame") as bar:
 
         def progress(n: int, info: dict) -> None:

@@ -29,7 +29,10 @@ class DatasetConfig(Section):
     calib_file: str | None = None
     gt_file: str | None = None
     oxts_dir: str | None = None
-    max_frames: int | None = None
+    # The frames a run processes: max_frames of them (None: all) from first_frame, the place in
+    # the sequence of the first (not its file number).
+    first_frame: int = Field(default=0, ge=0)
+    max_frames: int | None = Field(default=None, ge=1)
     # Per-point LiDAR times: 'azimuth' recovers them from each point's azimuth (a clockwise sweep
     # cut behind the sensor, as the simulator and a Velodyne record); 'auto' does so for simulated
     # drives (a scenario.json beside the scans) and leaves real KITTI scans without times.
@@ -43,6 +46,11 @@ class DatasetConfig(Section):
     gt_topic: str | None = None
     use_record_time: bool = False
     point_time_unit: Literal["auto", "s", "ms", "us", "ns"] = "auto"
+
+    @property
+    def frames_to_open(self) -> int | None:
+        """How many frames from the sequence's start a reader needs (None: all)."""
+        return None if self.max_frames is None else self.first_frame + self.max_frames
 
 
 class EvaluationConfig(Section):

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from a2do_slam import __version__
-from a2do_slam.config import Config, dump_config
+from a2do_slam.config import Config, DatasetConfig, dump_config
 from a2do_slam.datasets.registry import open_sequence
 from a2do_slam.errors import ConfigError, DataError, EvaluationError
 from a2do_slam.metrics import evaluate
@@ -151,6 +151,14 @@ def _gt_poses(sequence: Sequence) -> np.ndarray | None:
     return gt.poses_T_world_body if len(gt) >= len(sequence) else None
 
 
+def frame_window(sequence_frames: int, dataset: DatasetConfig) -> range:
+    """Places in the sequence of the frames a run processes (dataset.first_frame, max_frames)."""
+    if dataset.first_frame >= sequence_frames:
+        raise ConfigError(f"dataset.first_frame: {dataset.first_frame}, but the sequence has {sequence_frames} frames (0-{sequence_frames - 1})")
+    end = sequence_frames if dataset.max_frames is None else min(sequence_frames, dataset.first_frame + dataset.max_frames)
+    return range(dataset.first_frame, end)
+
+
 def _gt_poses_at(sequence: Sequence, stamps_ns: np.ndarray) -> np.ndarray | None:
     """(N, 4, 4) ground truth of the processed frames, found by their stamps: a frame's index is
     its number in the recording (a KITTI file name), which need not be its place in the sequence."""
@@ -193,7 +201,8 @@ def run(
     """Run the configured mode over the sequence at `data` and write RUN_DIR."""
     out_dir = Path(out_dir)
     sequence = sequence or open_sequence(data, config.dataset)
-    n_frames = len(sequence) if config.dataset.max_frames is None else min(len(sequence), config.dataset.max_frames)
+    frames = frame_window(len(sequence), config.dataset)
+    n_frames = len(frames)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(dump_config(config))
     handler = _attach_log(out_dir)
@@ -207,7 +216,7 @@ def run(
         gt_poses = _gt_poses(sequence)
         per_frame, skipped = [], 0
         t_start = time.perf_counter()
-        for i in range(n_frames):
+        for i in frames:
             # Read the frame; a frame that cannot be read is skipped with a warning.
             t0 = time.perf_counter()
             try:

@@ -3,6 +3,7 @@ dataset:
   calib_file: null
   gt_file: null
   oxts_dir: null
+  first_frame: 0
   max_frames: null
   point_times: auto
   bag_preset: none

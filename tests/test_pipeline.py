@@ -16,6 +16,7 @@ import pytest
 
 from a2do_slam.config import load_config
 from a2do_slam.datasets import open_sequence
+from a2do_slam.errors import ConfigError
 from a2do_slam.metrics import evaluate
 from a2do_slam import geometry
 from a2do_slam.pipeline import run
@@ -140,17 +141,22 @@ def test_every_mode_runs(mode, sources, drive, untrained_checkpoint, tmp_path):
         np.testing.assert_allclose(fused[:, :3, 3], icp[:, :3, 3], atol=1e-3)
 
 
+def drive_part(drive: Path, out: Path, kept: list[int]) -> Path:
+    """The drive's folder with only the `kept` frames' files (links)."""
+    out.mkdir()
+    for name in ("calib.txt", "times.txt", "poses.txt", "imu.csv", "scenario.json"):
+        (out / name).symlink_to(drive / name)
+    for folder, suffix in (("velodyne", ".bin"), ("image_2", ".png")):
+        (out / folder).mkdir()
+        for i in kept:
+            (out / folder / f"{i:06d}{suffix}").symlink_to(drive / folder / f"{i:06d}{suffix}")
+    return out
+
+
 def test_frames_numbered_from_later_and_with_a_gap_get_their_own_ground_truth(drive, tmp_path, caplog):
     # A KITTI folder whose files begin at 000003 and lack 000010: frame numbers are not places.
-    part = tmp_path / "part"
-    part.mkdir()
-    for name in ("calib.txt", "times.txt", "poses.txt", "imu.csv", "scenario.json"):
-        (part / name).symlink_to(drive / name)
     kept = [i for i in range(3, FRAMES) if i != 10]
-    for folder, suffix in (("velodyne", ".bin"), ("image_2", ".png")):
-        (part / folder).mkdir()
-        for i in kept:
-            (part / folder / f"{i:06d}{suffix}").symlink_to(drive / folder / f"{i:06d}{suffix}")
+    part = drive_part(drive, tmp_path / "part", kept)
     config = load_config(None, ["run.mode=icp", "run.record_mcap=false", "run.write_map=false"])
     summary = run(part, config, tmp_path / "run")
     # The KITTI files cannot say which frame a line is: the run says so.
@@ -164,6 +170,21 @@ def test_frames_numbered_from_later_and_with_a_gap_get_their_own_ground_truth(dr
     np.testing.assert_array_equal(estimate.stamps_ns, truth.stamps_ns[kept])
     expected = evaluate(Trajectory(truth.poses_T_world_body[kept], truth.stamps_ns[kept]), estimate)
     assert summary.metrics["sources"]["icp"]["ape_rmse_m"] == pytest.approx(expected["ape_rmse_m"], rel=1e-6)
+
+
+def test_first_frame_runs_the_drive_from_there_as_a_folder_that_begins_there(drive, tmp_path):
+    overrides = ["run.mode=icp", "run.record_mcap=false", "run.write_map=false"]
+    window = run(drive, load_config(None, overrides + ["dataset.first_frame=4", "dataset.max_frames=12"]), tmp_path / "window")
+    folder = run(drive_part(drive, tmp_path / "part", list(range(4, 16))), load_config(None, overrides), tmp_path / "folder")
+    assert window.frames == folder.frames == 12
+    estimates = [read_trajectory(tmp_path / name / "trajectory_icp.tum.txt", "tum") for name in ("window", "folder")]
+    np.testing.assert_array_equal(estimates[0].stamps_ns, read_kitti_times(drive / "times.txt")[4:16])
+    np.testing.assert_array_equal(estimates[0].stamps_ns, estimates[1].stamps_ns)
+    np.testing.assert_allclose(estimates[0].poses_T_world_body, estimates[1].poses_T_world_body, atol=1e-9)
+    assert window.metrics["sources"]["icp"]["ape_rmse_m"] == pytest.approx(folder.metrics["sources"]["icp"]["ape_rmse_m"], rel=1e-9)
+    with pytest.raises(ConfigError, match=r"dataset.first_frame: 30, but the sequence has 30 frames"):
+        run(drive, load_config(None, overrides + ["dataset.first_frame=30"]), tmp_path / "beyond")
+    assert not (tmp_path / "beyond").exists()
 
 
 def test_sigkill_midway_leaves_readable_outputs(drive, untrained_checkpoint, tmp_path):

@@ -82,8 +82,7 @@ class EurocSequence(Sequence):
                 raise DataError(index_file, f"line {line_no}: expected 'stamp_ns,filename'")
             stamps.append(int(parts[0]))
             names.append(parts[1])
-        if config.max_frames is not None:
-            stamps, names = stamps[: config.max_frames], names[: config.max_frames]
+        stamps, names = stamps[: config.frames_to_open], names[: config.frames_to_open]
         if not stamps:
             raise DataError(index_file, "no images listed")
         stamps_ns = np.array(stamps, dtype=np.int64)

@@ -92,8 +92,7 @@ class KittiSequence(Sequence):
         if not self.velodyne_files and not self.image_files:
             raise DataError(root, "no velodyne/*.bin and no image_2/*.png")
         frame_ids = sorted(set(self.velodyne_files) | set(self.image_files))
-        if config.max_frames is not None:
-            frame_ids = frame_ids[: config.max_frames]
+        frame_ids = frame_ids[: config.frames_to_open]
         self.frame_ids = np.array(frame_ids, dtype=np.int64)
         # Cheap checks first, so a broken file stops the run before any work is done.
         for i in frame_ids:
