@@ -106,9 +106,10 @@ def evaluate(
     from a2do_slam.trajectory_io import detect_format, read_trajectory
 
     try:
-        traj_ref = read_trajectory(gt, times_path=gt_times)
-        traj_est = read_trajectory(est, times_path=est_times)
-        if detect_format(gt) == detect_format(est) == "kitti" and len(traj_ref) != len(traj_est):
+        gt_format, est_format = detect_format(gt), detect_format(est)
+        traj_ref = read_trajectory(gt, gt_format, times_path=gt_times)
+        traj_est = read_trajectory(est, est_format, times_path=est_times)
+        if gt_format == est_format == "kitti" and len(traj_ref) != len(traj_est):
             logging.getLogger(__name__).warning(
                 "%s has %d poses and %s %d: plain KITTI files are matched line by line (line i is frame i); "
                 "if one skipped frames, evaluate its TUM file or an indexed KITTI file instead",

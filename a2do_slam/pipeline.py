@@ -316,7 +316,7 @@ def _finish(system: SlamSystem, sequence: Sequence, config: Config, out_dir: Pat
         log.warning(
             "the processed frames are not frames 0-%d (first %d, last %d): line i of the KITTI trajectory files is "
             "the i-th processed frame, not frame i; match them to a reference by the TUM files' stamps",
-            len(indices) - 1, int(indices[0]) if len(indices) else -1, int(indices[-1]) if len(indices) else -1,
+            len(indices) - 1, int(indices[0]), int(indices[-1]),
         )
     gt_poses = _gt_poses_at(sequence, stamps)
     if gt_poses is not None:
