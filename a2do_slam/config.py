@@ -6,6 +6,7 @@ ignored setting. The resolved config is what a run saves next to its results.
 
 from __future__ import annotations
 
+import difflib
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -295,11 +296,26 @@ class Config(Section):
     kiss_icp: KissIcpConfig = KissIcpConfig()
 
 
+def _close_keys(loc: tuple) -> list[str]:
+    """The known keys beside an unknown one that are spelled most like it, as full dotted names."""
+    model: type[BaseModel] = Config
+    for part in loc[:-1]:
+        field = model.model_fields.get(str(part))
+        if field is None or not (isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)):
+            return []
+        model = field.annotation
+    prefix = "".join(f"{part}." for part in loc[:-1])
+    names = difflib.get_close_matches(str(loc[-1]), list(model.model_fields), n=3, cutoff=0.6)
+    return [prefix + name for name in names]
+
+
 def _describe_validation_error(err: ValidationError, source: str) -> str:
     first = err.errors()[0]
     where = ".".join(str(p) for p in first["loc"])
     if first["type"] == "extra_forbidden":
-        return f"{source}: unknown config key '{where}'"
+        close = _close_keys(tuple(first["loc"]))
+        hint = f" (did you mean {' or '.join(repr(k) for k in close)}?)" if close else ""
+        return f"{source}: unknown config key '{where}'{hint}"
     return f"{source}: invalid value for '{where}': {first['msg']}"
 
 

@@ -28,8 +28,17 @@ def test_unknown_key_is_named(tmp_path):
     cfg_file.write_text("evaluation:\n  algin: sim3\n")
     with pytest.raises(ConfigError, match=r"typo.yaml: unknown config key 'evaluation.algin'"):
         load_config(cfg_file)
-    with pytest.raises(ConfigError, match=r"unknown config key 'nonsense'"):
+    with pytest.raises(ConfigError, match=r"unknown config key 'nonsense'$"):
         load_config(None, ["nonsense.value=1"])
+
+
+def test_unknown_key_names_the_keys_spelled_like_it():
+    with pytest.raises(ConfigError, match=r"'dataset.calib' \(did you mean 'dataset.calib_file'\?\)$"):
+        load_config(None, ["dataset.calib=calib.txt"])
+    with pytest.raises(ConfigError, match=r"'smoothr' \(did you mean 'smoother'\?\)$"):
+        load_config(None, ["smoothr.window=3"])
+    with pytest.raises(ConfigError, match=r"unknown config key 'run.xyzzy'$"):
+        load_config(None, ["run.xyzzy=1"])
 
 
 def test_bad_value_and_bad_yaml(tmp_path):
