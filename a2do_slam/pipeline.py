@@ -68,10 +68,14 @@ class _TrajectoryFiles:
             tum.close()
 
 
-def checkpoint_path(config: Config) -> Path:
-    from frontend.checkpoint import SHIPPED_MODEL
+def checkpoint_path(config: Config, sequence: Sequence | None = None) -> Path:
+    """run.checkpoint, else the shipped LVIO, or the shipped VIO for a sequence without a LiDAR."""
+    from frontend.checkpoint import SHIPPED_MODEL, SHIPPED_VIO_MODEL
 
     path = Path(config.run.checkpoint) if config.run.checkpoint else SHIPPED_MODEL
+    if not config.run.checkpoint and sequence is not None and not sequence.has_lidar:
+        path = SHIPPED_VIO_MODEL
+        log.info("%s has no LiDAR: the learned odometry is the shipped VIO (%s)", sequence.name, path.name)
     if not path.is_file():
         raise ConfigError(f"run.checkpoint: {path} not found" + (" (the shipped model is missing; `make model` trains it)" if not config.run.checkpoint else ""))
     return path
@@ -84,10 +88,15 @@ def build_sources(sequence: Sequence, config: Config) -> list:
     if "learned" in names:
         from frontend.odometry import A2doOdometry
 
+        path, cal = checkpoint_path(config, sequence), sequence.calibration
         sources.append(A2doOdometry.from_checkpoint(
-            checkpoint_path(config), device=config.run.device, T_body_imu=sequence.calibration.T_body_imu, per_step=not config.run.learned_factor_inflation,
-            lidar=sequence.calibration.lidar, camera=sequence.calibration.camera, T_body_cam=sequence.calibration.T_body_cam,
+            path, device=config.run.device, T_body_imu=cal.T_body_imu, per_step=not config.run.learned_factor_inflation,
+            lidar=cal.lidar, camera=cal.camera, T_body_cam=cal.T_body_cam, camera_height_m=config.dataset.camera_height_m,
         ))
+        c = sources[-1].model.config
+        if c.uses_visual_prior and not c.fuse_priors and (cal.camera is None or cal.T_body_cam is None):
+            missing = "camera intrinsics (a calibration YAML's camera: or a CameraInfo topic)" if cal.camera is None else "T_body_cam"
+            raise ConfigError(f"{path.name} takes the camera's translation from the road, and {sequence.name} has no {missing}")
     if "icp" in names and not sequence.has_lidar:
         if names == ("icp",):
             raise ConfigError(f"mode icp needs a LiDAR; {sequence.name} has none")
@@ -245,6 +254,10 @@ def run(
         timing.update({"mode": config.run.mode, "sources": [s.name for s in system.sources], "model": _model_info(system)})
         write_json(out_dir / "timing.json", timing)
         return RunSummary(out_dir, len(per_frame), skipped, wall_s, metrics, timing)
+    except Exception as err:
+        # run.log says why it ends here (the caller reports the error itself, so only the file gets it).
+        handler.handle(log.makeRecord(log.name, logging.ERROR, __file__, 0, "run stopped: %s: %s", (type(err).__name__, err), None))
+        raise
     finally:
         recorder.close()
         if system is not None:

@@ -13,6 +13,7 @@ dataset:
   gt_topic: null
   use_record_time: false
   point_time_unit: auto
+  camera_height_m: 1.65
 run:
   mode: imu_learned_icp
   checkpoint: null

@@ -12,6 +12,9 @@ from frontend.prior_sigma import SIGMA_FEATURE_SETS, VISUAL_SIGMA_FEATURES
 
 # The shipped model (`make model` trains it): the compact LVIO, loaded when no checkpoint is named.
 SHIPPED_MODEL = Path(__file__).resolve().parent / "models" / "a2do_compact_lvio.pt"
+# The shipped VIO (`make variants`, then its road prior), loaded instead for a sequence without a
+# LiDAR: the LVIO has no translation of its own to fall back on there.
+SHIPPED_VIO_MODEL = SHIPPED_MODEL.with_name("a2do_compact_vio.pt")
 
 
 def save_checkpoint(

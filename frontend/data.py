@@ -19,6 +19,7 @@ from a2do_slam.types import Sequence
 from frontend.imu_prior import sequence_rotation_priors
 from frontend.lidar_prior import PRIOR_WIDTH, PROBE_ITERATIONS, PROBE_POINT_STRIDE, QUALITY_COLUMN, QUALITY_NAMES, SOLVE_QUALITY, LidarPriorConfig, sequence_lidar_priors, start_ages
 from frontend.model import A2doConfig
+from frontend.network_frame import body_is_camera
 from frontend.projection import ProjectionConfig, frame_inputs
 from frontend.visual_prior import VisualPriorConfig, sequence_visual_priors
 
@@ -31,7 +32,10 @@ def _cache_key(seq: Sequence, source: str, cfg: A2doConfig | None, prior_setting
     if prior_settings is not None:  # a prior depends on the sensor data and its solver's settings only
         text = json.dumps({"source": source, "frames": len(seq), "prior": prior_settings, "v": 1, **render}, sort_keys=True)
         return hashlib.sha1(text.encode()).hexdigest()[:16]
-    text = json.dumps({"source": source, "frames": len(seq), "lidar_hw": cfg.lidar_hw, "rgb_hw": cfg.rgb_hw, "imu": cfg.imu_samples, "v": 1, **render}, sort_keys=True)
+    # An IMU whose axes are not the body's is fed turned into them (older caches held it unturned).
+    T_body_imu = seq.calibration.T_body_imu
+    turned = {} if T_body_imu is None or np.array_equal(np.asarray(T_body_imu)[:3, :3], np.eye(3)) else {"imu_axes": "body"}
+    text = json.dumps({"source": source, "frames": len(seq), "lidar_hw": cfg.lidar_hw, "rgb_hw": cfg.rgb_hw, "imu": cfg.imu_samples, "v": 1, **render, **turned}, sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
@@ -54,6 +58,8 @@ def prepare_sequence(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Pat
     since the previous frame (computed fresh: it needs only the IMU stream), and, for models
     with a translation prior, lidar_prior (N, PRIOR_WIDTH) (frontend.lidar_prior; cached apart), and for
     models with the camera's, visual_prior (N, 7) (frontend.visual_prior; cached apart)."""
+    if body_is_camera(seq.calibration.T_body_cam):
+        raise ValueError(f"sequence {seq.name}: its body is its camera; training takes a body with a car's axes (x forward, z up), as a LiDAR's")
     data = _prepare_frames(seq, source, cfg, cache_dir)
     rot_prior = sequence_rotation_priors(seq)
     data["rot_prior"] = torch.from_numpy(rot_prior)
@@ -133,8 +139,11 @@ def _frames(seq: Sequence, cfg: A2doConfig) -> dict[str, torch.Tensor]:
     proj = ProjectionConfig(height=cfg.lidar_hw[0], width=cfg.lidar_hw[1])
     cols = {k: [] for k in ("vertex", "normal", "rgb", "imu", "present")}
     prev_stamp = None
+    # The IMU's axes turned into the body's, as the learned odometry sees them (frontend.network_frame).
+    T_body_imu = seq.calibration.T_body_imu
+    R_body_imu = None if T_body_imu is None else np.asarray(T_body_imu, np.float64)[:3, :3]
     for frame in seq.frames:
-        x = frame_inputs(frame, prev_stamp, proj, cfg.rgb_hw, cfg.imu_samples)
+        x = frame_inputs(frame, prev_stamp, proj, cfg.rgb_hw, cfg.imu_samples, R_body_imu)
         prev_stamp = frame.stamp_ns
         for k in ("vertex", "normal", "rgb"):
             cols[k].append(x[k].half())  # half precision keeps the cache small

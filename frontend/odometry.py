@@ -17,6 +17,9 @@ camera, and with `bridge_failed_visual_prior_steps` such a step after one whose 
 filter kept takes that step's translation again; with `drop_failed_lidar_prior` a step whose
 LiDAR alignment failed has no LiDAR. An LVIO that fuses its two priors (`fuse_priors`) says
 the LiDAR's share of each axis (`lidar_weight`); without camera geometry it takes the LiDAR's alone.
+The network sees the IMU in its own frame, the body's, or where the body has a camera's axes a car's
+frame at the body's origin (frontend.network_frame), the first frame then held until the second's
+IMU samples say where up is; the priors' diagnostics are in that frame, the Motion in the body's.
 """
 
 from __future__ import annotations
@@ -33,9 +36,10 @@ from frontend.imu_prior import gyro_rotation_prior
 from frontend.lidar_prior import INLIER_SHARE as LIDAR_INLIER_SHARE
 from frontend.lidar_prior import QUALITY_NAMES, LidarTranslationPrior
 from frontend.model import MODALITIES, A2do
+from frontend.network_frame import body_is_camera, motion_to_body, R_body_network
 from frontend.projection import ProjectionConfig, frame_inputs
 from frontend.visual_prior import QUALITY_NAMES as VISUAL_QUALITY_NAMES
-from frontend.visual_prior import VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VisualTranslationPrior
+from frontend.visual_prior import DEFAULT_CAMERA_HEIGHT_M, VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VisualTranslationPrior
 
 log = logging.getLogger(__name__)
 
@@ -50,7 +54,7 @@ class A2doOdometry:
         self, model: A2do, covariance_scale: float | list[float] = 1.0, device: str | torch.device = "cpu", projection: ProjectionConfig | None = None,
         context_steps: int = 10, T_body_imu: np.ndarray | None = None, factor_inflation=None, lidar: LidarModel | None = None,
         drop_modalities: tuple[str, ...] = (), camera: CameraIntrinsics | None = None, T_body_cam: np.ndarray | None = None,
-        own_translation_scale=None,
+        own_translation_scale=None, camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M,
     ):
         unknown = set(drop_modalities) - set(DROPPABLE)
         if unknown:
@@ -66,10 +70,10 @@ class A2doOdometry:
         c = model.config
         self.projection = projection or ProjectionConfig(height=c.lidar_hw[0], width=c.lidar_hw[1])
         self.context_steps = max(1, int(context_steps))
-        self.T_body_imu = None if T_body_imu is None else np.asarray(T_body_imu, np.float64)
+        self.camera_height_m = float(camera_height_m)
         # The LiDAR's translation prior (for models that correct it), from the sensor's own geometry.
         self.lidar_prior = LidarTranslationPrior(lidar, cfg=c.lidar_prior_config) if c.uses_translation_prior else None
-        self.visual_prior = self._visual_prior(camera, T_body_cam)
+        self._set_geometry(camera, T_body_cam, T_body_imu)
         # Sensors treated as missing in every frame (to measure what each one is worth).
         self._blank = {DROPPABLE[m]: None for m in drop_modalities}
         self._prev = None
@@ -81,19 +85,39 @@ class A2doOdometry:
         # its length in s) and how many failed road solves it has bridged since.
         self._camera_step: tuple[np.ndarray, np.ndarray, float] | None = None
         self._bridged = 0
+        self._held: Frame | None = None  # a camera body's first frame, until its frame is known
 
-    def _visual_prior(self, camera: CameraIntrinsics | None, T_body_cam: np.ndarray | None) -> VisualTranslationPrior | None:
-        if not self.model.config.uses_visual_prior or camera is None or T_body_cam is None:
-            return None  # a model that needs it says so at its first step
-        return VisualTranslationPrior(camera, T_body_cam, self.model.config.visual_prior_config)
+    def _set_geometry(self, camera: CameraIntrinsics | None, T_body_cam: np.ndarray | None, T_body_imu: np.ndarray | None) -> None:
+        """The sequence's camera and extrinsics; the network's frame the body's, or, where the body
+        is the camera, one found at the first step (frontend.network_frame)."""
+        self.camera = camera
+        self.T_body_cam = None if T_body_cam is None else np.asarray(T_body_cam, np.float64)
+        self.T_body_imu = None if T_body_imu is None else np.asarray(T_body_imu, np.float64)
+        self.camera_body = body_is_camera(self.T_body_cam)
+        self._use_network_frame(None if self.camera_body else np.eye(3))
+
+    def _use_network_frame(self, R_body_net: np.ndarray | None) -> None:
+        """Inputs in the network's frame from here on: the IMU's and the camera's extrinsics into
+        it, the camera prior's geometry (None: not known yet)."""
+        self.R_body_net = R_body_net
+        self.visual_prior = None
+        if R_body_net is None:
+            return
+        T_net_body = np.eye(4)
+        T_net_body[:3, :3] = R_body_net.T
+        self.T_net_imu = T_net_body if self.T_body_imu is None else T_net_body @ self.T_body_imu
+        if self.model.config.uses_visual_prior and self.camera is not None and self.T_body_cam is not None:
+            # A camera body has the camera's height over the road; a LiDAR body the model's own.
+            height_m = self.camera_height_m if self.camera_body else None
+            self.visual_prior = VisualTranslationPrior(self.camera, T_net_body @ self.T_body_cam, self.model.config.visual_prior_config, height_m=height_m)
+        # else a model that needs the camera's geometry says so at its first step
 
     def use_calibration(self, calibration: Calibration) -> None:
         """Take a sequence's extrinsics and sensor models (and start afresh)."""
-        self.T_body_imu = None if calibration.T_body_imu is None else np.asarray(calibration.T_body_imu, np.float64)
         if self.lidar_prior is not None:
             self.lidar_prior = LidarTranslationPrior(calibration.lidar, cfg=self.model.config.lidar_prior_config)
-        self.visual_prior = self._visual_prior(calibration.camera, calibration.T_body_cam)
-        if self.visual_prior is None and self.model.config.fuse_priors:
+        self._set_geometry(calibration.camera, calibration.T_body_cam, calibration.T_body_imu)
+        if self.visual_prior is None and not self.camera_body and self.model.config.fuse_priors:
             log.warning("no camera intrinsics or T_body_cam in the calibration: the LiDAR's translation is taken alone, without the camera's to fuse it with")
         self.reset()
 
@@ -101,13 +125,15 @@ class A2doOdometry:
     def from_checkpoint(
         cls, path, device="cpu", T_body_imu: np.ndarray | None = None, per_step: bool = False, lidar: LidarModel | None = None,
         drop_modalities: tuple[str, ...] = (), camera: CameraIntrinsics | None = None, T_body_cam: np.ndarray | None = None,
+        camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M,
     ) -> "A2doOdometry":
         """The model of a checkpoint; T_body_imu (the sequence's calibration) turns the gyro's
         rotation into the body frame for models that correct it, lidar (the calibration's sensor
         model) sets the LiDAR prior's image, camera and T_body_cam the camera prior's geometry (for
         models that take it). per_step: the per-step covariance, without the
         checkpoint's factor inflation (the default run's; coverage is measured on it).
-        drop_modalities: sensors (lidar, visual) treated as missing in every frame."""
+        drop_modalities: sensors (lidar, visual) treated as missing in every frame. camera_height_m:
+        the camera's height over the road where the body is the camera (the road prior's scale)."""
         from frontend.checkpoint import load_checkpoint
 
         model, blob = load_checkpoint(path, device)
@@ -116,6 +142,7 @@ class A2doOdometry:
         return cls(
             model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1, T_body_imu=T_body_imu, factor_inflation=inflation, lidar=lidar,
             drop_modalities=drop_modalities, camera=camera, T_body_cam=T_body_cam, own_translation_scale=blob.get("own_translation_scale"),
+            camera_height_m=camera_height_m,
         )
 
     @property
@@ -125,7 +152,9 @@ class A2doOdometry:
 
     def reset(self) -> None:
         self._prev, self._prev_stamp_ns, self._context = None, None, []
-        self._camera_step, self._bridged = None, 0
+        self._camera_step, self._bridged, self._held = None, 0, None
+        if self.camera_body:
+            self._use_network_frame(None)  # found again from the next frames' IMU
         if self.lidar_prior is not None:
             self.lidar_prior.reset()
         if self.visual_prior is not None:
@@ -169,14 +198,31 @@ class A2doOdometry:
         logvar[3:] = np.log(var / self.covariance_scale[3:])  # the taken-prior scale applies below
         return True
 
-    @torch.no_grad()
     def step(self, frame: Frame) -> Motion | None:
+        if self.R_body_net is None:
+            # A camera body: its first frame is held until the second's IMU samples say where up is.
+            if self._held is None:
+                self._held, self._prev_stamp_ns = frame, int(frame.stamp_ns)
+                return None
+            held, self._held, self._prev_stamp_ns = self._held, None, None
+            accel = np.concatenate([held.imu.accel_m_s2, frame.imu.accel_m_s2]) if len(held.imu) + len(frame.imu) else None
+            self._use_network_frame(R_body_network(self.T_body_imu, accel))
+            self._step_network(held)
+        motion = self._step_network(frame)
+        if motion is None or not self.camera_body:
+            return motion
+        T_prev_curr, covariance = motion_to_body(motion.T_prev_curr, motion.covariance, self.R_body_net)
+        return dataclasses.replace(motion, T_prev_curr=T_prev_curr, covariance=covariance)
+
+    @torch.no_grad()
+    def _step_network(self, frame: Frame) -> Motion | None:
+        """One frame's motion in the network's frame."""
         c = self.model.config
         if c.uses_visual_prior and self.visual_prior is None and not c.fuse_priors:
             raise ValueError("this model takes the camera's translation from the road: it needs the camera's intrinsics and T_body_cam")
         if self._blank:
             frame = dataclasses.replace(frame, **self._blank)
-        current = frame_inputs(frame, self._prev_stamp_ns, self.projection, c.rgb_hw, c.imu_samples)
+        current = frame_inputs(frame, self._prev_stamp_ns, self.projection, c.rgb_hw, c.imu_samples, self.T_net_imu[:3, :3])
         prev, self._prev = self._prev, current
         step_start_ns, self._prev_stamp_ns = self._prev_stamp_ns, int(frame.stamp_ns)
         if prev is None:
@@ -192,7 +238,7 @@ class A2doOdometry:
         rgb = torch.cat([prev["rgb"], current["rgb"]], 0)[None].to(d)
         imu = torch.stack([prev["imu"], current["imu"]], 0)[None].to(d)
         present = (prev["present"] * current["present"])[None].to(d)
-        rotvec, _ = gyro_rotation_prior(frame.imu, step_start_ns, int(frame.stamp_ns), self.T_body_imu)
+        rotvec, _ = gyro_rotation_prior(frame.imu, step_start_ns, int(frame.stamp_ns), self.T_net_imu)
         rot_prior = torch.as_tensor(rotvec, dtype=torch.float32)[None].to(d)  # (1, 3)
         lidar_prior = None
         if self.lidar_prior is not None:

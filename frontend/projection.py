@@ -110,11 +110,18 @@ def imu_tensor(stamps_ns: np.ndarray, gyro: np.ndarray, accel: np.ndarray, t0_ns
     return torch.from_numpy(np.concatenate([g, a], axis=1).astype(np.float32)), True
 
 
-def frame_inputs(frame, prev_stamp_ns: int | None, lidar: ProjectionConfig, rgb_hw: tuple[int, int], imu_samples: int) -> dict[str, torch.Tensor]:
+def frame_inputs(
+    frame, prev_stamp_ns: int | None, lidar: ProjectionConfig, rgb_hw: tuple[int, int], imu_samples: int, R_net_imu: np.ndarray | None = None,
+) -> dict[str, torch.Tensor]:
     """One frame's network inputs: vertex, normal (3, H, W), rgb (3, h, w), imu (S, 6) over
-    (prev_stamp, stamp] (the 0.1 s before a first frame), and present (3,) for lidar/visual/imu."""
+    (prev_stamp, stamp] (the 0.1 s before a first frame) with its axes turned by R_net_imu (3, 3)
+    into the network's frame (None: as the IMU measured them), and present (3,) for
+    lidar/visual/imu."""
     vertex, normal, has_lidar = lidar_tensor(frame.points, lidar)
     rgb, has_image = rgb_tensor(frame.image, *rgb_hw)
     t0 = prev_stamp_ns if prev_stamp_ns is not None else frame.stamp_ns - 100_000_000
-    imu, has_imu = imu_tensor(frame.imu.stamps_ns, frame.imu.gyro_rad_s, frame.imu.accel_m_s2, t0, frame.stamp_ns, imu_samples)
+    gyro, accel = frame.imu.gyro_rad_s, frame.imu.accel_m_s2
+    if R_net_imu is not None and not np.array_equal(R_net_imu, np.eye(3)):
+        gyro, accel = gyro @ np.asarray(R_net_imu).T, accel @ np.asarray(R_net_imu).T  # (N, 3) each
+    imu, has_imu = imu_tensor(frame.imu.stamps_ns, gyro, accel, t0, frame.stamp_ns, imu_samples)
     return {"vertex": vertex, "normal": normal, "rgb": rgb, "imu": imu, "present": torch.tensor([has_lidar, has_image, has_imu], dtype=torch.float32)}

@@ -33,6 +33,11 @@ VISUAL_QUALITY_COLUMN = {name: 3 + i for i, name in enumerate(QUALITY_NAMES)}
 VISUAL_INLIER_SHARE = VISUAL_QUALITY_COLUMN["inlier_share"]
 
 
+# The camera's height over the road where a dataset's body is its camera: KITTI's cameras' (and
+# the simulator's), 1.65 m; a run sets its own with dataset.camera_height_m.
+DEFAULT_CAMERA_HEIGHT_M = 1.65
+
+
 @dataclass(frozen=True)
 class VisualPriorConfig:
     body_height_m: float = 1.73  # the body frame's height over the road (the LiDAR's, KITTI-style)
@@ -143,14 +148,15 @@ class VisualTranslationPrior:
     quality (4)] (zeros when either image is missing, for the first, or where too few corners
     agreed). The rotation is the body's, as frontend.imu_prior gives it."""
 
-    def __init__(self, camera: CameraIntrinsics, T_body_cam: np.ndarray, cfg: VisualPriorConfig = VisualPriorConfig()):
+    def __init__(self, camera: CameraIntrinsics, T_body_cam: np.ndarray, cfg: VisualPriorConfig = VisualPriorConfig(), height_m: float | None = None):
         self.cfg = cfg
         self.K = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
         self.horizon_row = int(camera.cy) + cfg.horizon_margin_px
         self.T_body_cam = np.asarray(T_body_cam, np.float64)
         self.R_cam_body = self.T_body_cam[:3, :3].T
         self.n_cam = self.R_cam_body @ np.array([0.0, 0.0, -1.0])  # down (the body's -z) in the camera frame
-        self.height_m = cfg.body_height_m + self.T_body_cam[2, 3]  # the camera's over the road
+        # The camera's height over the road: given, or the body's plus the camera's offset above it.
+        self.height_m = float(height_m) if height_m is not None else cfg.body_height_m + self.T_body_cam[2, 3]
         self._prev: np.ndarray | None = None
         self._steps = 0
 

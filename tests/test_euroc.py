@@ -54,3 +54,44 @@ def test_body_is_cam0(v101, euroc_micro):
     assert T_imu_cam[:3, 3] == pytest.approx([-0.0216401454975, -0.064676986768, 0.00981073058949])
     assert v101.calibration.camera.fx == pytest.approx(458.654)
     assert v101[0].image.shape == (480, 752, 3)
+
+
+def test_a_run_without_a_lidar_takes_the_shipped_vio_in_a_cars_frame_and_sees_the_mav_at_rest(euroc_micro, tmp_path):
+    """The 4.7 s of V1_01 are the MAV standing on the floor (it moves 2 mm). Without a LiDAR the run
+    takes the shipped VIO, which runs in a car's frame at the camera levelled by gravity: its
+    trajectory stays within 0.2 m of the truth (0.10 m). The shipped LVIO there, or the VIO in the
+    camera's own axes, ran off at 16 m/s (APE 21.7 and 19.5 m)."""
+    import json
+
+    from a2do_slam.config import load_config
+    from a2do_slam.pipeline import run
+
+    config = load_config(None, [f"dataset.gt_file={euroc_micro / 'evo_trajectories' / 'V101_gt.txt'}", "run.record_mcap=false", "run.write_map=false"])
+    run(euroc_micro, config, tmp_path / "run")
+    timing = json.loads((tmp_path / "run" / "timing.json").read_text())
+    assert timing["model"]["variant"] == "vio"
+    assert "the learned odometry is the shipped VIO" in (tmp_path / "run" / "run.log").read_text()
+    learned = json.loads((tmp_path / "run" / "metrics.json").read_text())["sources"]["learned"]
+    assert learned["ape_rmse_m"] < 0.2
+
+
+def test_training_refuses_a_sequence_whose_body_is_its_camera(v101):
+    from frontend.data import prepare_sequence
+    from frontend.model import A2doConfig
+
+    with pytest.raises(ValueError, match="its body is its camera"):
+        prepare_sequence(v101, "euroc", A2doConfig.compact(variant="vio"), None)
+
+
+def test_a_road_prior_model_on_a_camera_without_intrinsics_is_a_clear_error_before_the_first_frame(euroc_micro, tmp_path):
+    import dataclasses
+
+    from a2do_slam.config import load_config
+    from a2do_slam.errors import ConfigError
+    from a2do_slam.pipeline import run
+
+    seq = open_sequence(euroc_micro, DatasetConfig())
+    seq.calibration = dataclasses.replace(seq.calibration, camera=None)
+    with pytest.raises(ConfigError, match=r"a2do_compact_vio.pt takes the camera's translation from the road, and euroc_v101_micro has no camera intrinsics"):
+        run(euroc_micro, load_config(None, ["run.record_mcap=false"]), tmp_path / "run", sequence=seq)
+    assert "takes the camera's translation" in (tmp_path / "run" / "run.log").read_text()

@@ -1,0 +1,52 @@
+"""The frame the network takes its inputs in and gives its motion in.
+
+The network was trained with the body a car's LiDAR: x forward, y left, z up, the IMU's axes
+the body's. Where a dataset's body is its camera (no LiDAR: EuRoC, a bag of images and an IMU),
+the body's axes are the camera's (x right, y down, z forward), so the network runs in a frame at
+the body's origin that is a car's: z up from gravity in the first IMU samples (the vehicle taken as
+level there, at rest or at a steady speed), x the camera's forward direction across it, y left.
+Without IMU samples the camera is taken as level and looking forward. Its motion and covariance
+are turned back into the body frame. Everywhere else the network's frame is the body.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# A level camera looking forward: the car's axes (forward, left, up) in the camera's (x right,
+# y down, z forward), as the columns of R_cam_vehicle.
+R_CAM_VEHICLE = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+MIN_GRAVITY_M_S2 = 5.0  # a mean specific force below this is no direction of gravity
+
+
+def body_is_camera(T_body_cam: np.ndarray | None) -> bool:
+    """True where the body has the camera's axes (T_body_cam's rotation the identity): the body
+    is the camera, or another camera of the rig (KITTI's cam0 without a Velodyne)."""
+    return T_body_cam is not None and bool(np.allclose(np.asarray(T_body_cam, np.float64)[:3, :3], np.eye(3), atol=1e-6))
+
+
+def R_body_network(T_body_imu: np.ndarray | None, accel_m_s2: np.ndarray | None) -> np.ndarray:
+    """(3, 3) the network frame's axes in a camera body's: from the mean specific force of
+    `accel_m_s2` (N, 3) in the IMU frame where it says where up is, else a level camera's."""
+    up_cam = R_CAM_VEHICLE[:, 2].copy()  # a level camera's up: its -y
+    if accel_m_s2 is not None and len(accel_m_s2):
+        R_cam_imu = np.eye(3) if T_body_imu is None else np.asarray(T_body_imu, np.float64)[:3, :3]
+        mean_cam = R_cam_imu @ np.asarray(accel_m_s2, np.float64).mean(axis=0)  # specific force points up
+        if np.linalg.norm(mean_cam) >= MIN_GRAVITY_M_S2:
+            up_cam = mean_cam / np.linalg.norm(mean_cam)
+    forward_cam = np.array([0.0, 0.0, 1.0]) - up_cam[2] * up_cam  # the optical axis, level
+    if np.linalg.norm(forward_cam) < 1e-3:
+        raise ValueError("the camera looks straight up or down: no forward direction for the learned odometry's frame")
+    forward_cam /= np.linalg.norm(forward_cam)
+    left_cam = np.cross(up_cam, forward_cam)
+    return np.stack([forward_cam, left_cam, up_cam], axis=1)
+
+
+def motion_to_body(T_net_prev_curr: np.ndarray, covariance_net: np.ndarray, R_body_net: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A motion (4x4) and its covariance (6x6, rotation first) from the network's frame into the
+    body's; the two frames share their origin, so both turn by R_body_net alone."""
+    T_body_net = np.eye(4)
+    T_body_net[:3, :3] = R_body_net
+    T_prev_curr = T_body_net @ T_net_prev_curr @ T_body_net.T
+    rotate = np.kron(np.eye(2), R_body_net)  # (6, 6) blockdiag(R, R)
+    return T_prev_curr, rotate @ covariance_net @ rotate.T
