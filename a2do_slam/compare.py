@@ -44,7 +44,7 @@ METHODS = {
         Method("a2do-lvio-fused", "learned", "lvio_fused", "A2DO LVIO weighing its LiDAR and camera priors by their sigmas, alone"),
         Method("kiss-icp", "icp", None, "KISS-ICP alone"),
         Method("imu", "imu", None, "IMU dead reckoning in the smoother"),
-        Method("fused", "imu_learned_icp", "lvio", "IMU + A2DO LVIO + KISS-ICP, cross-checked (the default run)"),
+        Method("fused", "imu_learned_icp", None, "IMU + A2DO LVIO (VIO without a LiDAR) + KISS-ICP, cross-checked (the default run)"),
     )
 }
 METRIC_KEYS = ("ape_rmse_m", "rpe_trans_m", "rpe_rot_deg", "t_rel_pct", "r_rel_deg_per_100m")
@@ -64,6 +64,8 @@ def method_config(base: Config, method: Method, models: dict[str, str]) -> Confi
     overrides = {"mode": method.mode}
     if method.model is not None:
         overrides["checkpoint"] = str(model_path(method.model, models))
+    elif method.mode == "imu_learned_icp" and "lvio" in models:
+        overrides["checkpoint"] = str(model_path("lvio", models))  # else the default run's model
     return base.model_copy(update={"run": base.run.model_copy(update=overrides)})
 
 

@@ -190,3 +190,22 @@ def test_the_decisions_plot_shows_each_frames_own_conditions_when_frames_were_sk
     (line,) = [line for line in figures[0].axes[0].get_lines() if line.get_label().startswith("fog")]
     assert list(line.get_xdata()) == pytest.approx([0.0, 0.1, 0.3, 0.4])
     assert list(line.get_ydata()) == pytest.approx([20 * fog[i] for i in (0, 1, 3, 4)])
+
+
+def test_the_fused_method_is_the_default_runs_model_unless_an_lvio_is_named(tmp_path, euroc_micro):
+    """Without --model the fused method leaves the model to the run (the shipped LVIO, the VIO
+    without a LiDAR); --model lvio=CKPT names the one it runs, as for a2do-lvio."""
+    from a2do_slam.compare import METHODS as ALL, method_config
+    from a2do_slam.config import Config
+    from a2do_slam.datasets import open_sequence
+    from a2do_slam.pipeline import checkpoint_path
+    from frontend.checkpoint import SHIPPED_MODEL, SHIPPED_VIO_MODEL
+
+    fused = method_config(Config(), ALL["fused"], {})
+    assert fused.run.checkpoint is None and fused.run.mode == "imu_learned_icp"
+    assert checkpoint_path(fused, open_sequence(euroc_micro)) == SHIPPED_VIO_MODEL
+    assert checkpoint_path(fused) == SHIPPED_MODEL
+    named = tmp_path / "lvio.pt"
+    named.write_bytes(SHIPPED_MODEL.read_bytes())
+    assert method_config(Config(), ALL["fused"], {"lvio": str(named)}).run.checkpoint == str(named)
+    assert method_config(Config(), ALL["a2do-lvio"], {}).run.checkpoint == str(SHIPPED_MODEL)
