@@ -16,6 +16,7 @@ from a2do_slam.datasets.bag_writer import BagWriter, write_sequence_bag
 from a2do_slam.errors import DataError
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
+from tests.conftest import shared_path
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +48,7 @@ def test_simulated_drive_round_trips(sim_drive, tmp_path, ros1, storage):
     assert_same_frames(source, back)
     np.testing.assert_allclose(back.calibration.T_body_imu, source.calibration.T_body_imu, atol=1e-9)
     np.testing.assert_allclose(back.calibration.T_body_cam, source.calibration.T_body_cam, atol=1e-9)
+    assert back.calibration.camera == source.calibration.camera  # the intrinsics, from /camera_info
     np.testing.assert_allclose(back.ground_truth.poses_T_world_body, source.ground_truth.poses_T_world_body, atol=1e-9)
 
 
@@ -91,6 +93,33 @@ def test_euroc_micro_bag_equals_the_direct_reader(euroc_micro, tmp_path):
     back = open_sequence(tmp_path / "v101", DatasetConfig())
     assert_same_frames(direct, back)
     np.testing.assert_allclose(back.calibration.T_body_imu, direct.calibration.T_body_imu, atol=1e-9)
+    np.testing.assert_array_equal(back.calibration.T_body_cam, np.eye(4))  # no LiDAR: the body is the camera
+    assert back.calibration.camera == direct.calibration.camera
+
+
+def test_a_bag_takes_its_ground_truth_from_a_file_and_runs_as_the_dataset_it_was_made_from(euroc_micro, tmp_path):
+    """dataset.gt_file: the body's poses with stamps, instead of a /ground_truth topic; a camera-only
+    bag (images, camera_info, IMU) runs with the shipped VIO as the EuRoC folder does."""
+    import json
+
+    from a2do_slam.config import load_config
+    from a2do_slam.pipeline import run
+    from a2do_slam.trajectory_io import write_trajectory
+
+    direct = open_sequence(euroc_micro, DatasetConfig(gt_file=str(euroc_micro / "evo_trajectories" / "V101_gt.txt")))
+    write_sequence_bag(open_sequence(euroc_micro, DatasetConfig()), tmp_path / "v101")
+    gt_file = tmp_path / "cam0_gt.tum.txt"
+    write_trajectory(gt_file, direct.ground_truth, fmt="tum")
+    back = open_sequence(tmp_path / "v101", DatasetConfig(gt_file=str(gt_file)))
+    np.testing.assert_allclose(back.ground_truth.poses_T_world_body, direct.ground_truth.poses_T_world_body, atol=1e-6)
+    with pytest.raises(DataError, match="needs stamps"):
+        open_sequence(tmp_path / "v101", DatasetConfig(gt_file=str(shared_path("kitti_odometry_poses", "poses", "07.txt"))))
+    with pytest.raises(DataError, match="not found"):
+        open_sequence(tmp_path / "v101", DatasetConfig(gt_file=str(tmp_path / "missing.txt")))
+    config = load_config(None, [f"dataset.gt_file={gt_file}", "run.record_mcap=false", "run.write_map=false"])
+    run(tmp_path / "v101", config, tmp_path / "run")
+    assert json.loads((tmp_path / "run" / "timing.json").read_text())["model"]["variant"] == "vio"
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["sources"]["learned"]["ape_rmse_m"] < 0.2
 
 
 def _imu_only_bag(path):

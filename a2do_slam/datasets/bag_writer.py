@@ -1,6 +1,7 @@
 """Writing sequences as ROS bags: ROS 2 (mcap or sqlite3 storage) for `a2do-slam convert`, and
 ROS 1 for tests. Topics: /points (PointCloud2 x y z intensity [+ time]), /image (Image rgb8),
-/imu (Imu), /ground_truth (PoseStamped), /tf_static (body -> imu, body -> camera)."""
+/camera_info (CameraInfo, once), /imu (Imu), /ground_truth (PoseStamped), /tf_static (body -> imu,
+body -> camera)."""
 
 from __future__ import annotations
 
@@ -72,6 +73,17 @@ class MessageFactory:
         h, w = rgb.shape[:2]
         return self.T["sensor_msgs/msg/Image"](header=self.header(stamp_ns, frame_id), height=h, width=w, encoding="rgb8", is_bigendian=0, step=w * 3, data=np.ascontiguousarray(rgb).reshape(-1))
 
+    def camera_info(self, stamp_ns, camera, frame_id="camera"):
+        """A pinhole camera without distortion (CameraIntrinsics)."""
+        K = np.array([camera.fx, 0.0, camera.cx, 0.0, camera.fy, camera.cy, 0.0, 0.0, 1.0])
+        P = np.array([camera.fx, 0.0, camera.cx, 0.0, 0.0, camera.fy, camera.cy, 0.0, 0.0, 0.0, 1.0, 0.0])
+        matrices = dict(zip(("D", "K", "R", "P") if self.ros1 else ("d", "k", "r", "p"), (np.zeros(5), K, np.eye(3).reshape(-1), P)))
+        roi = self.T["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+        return self.T["sensor_msgs/msg/CameraInfo"](
+            header=self.header(stamp_ns, frame_id), height=int(camera.height), width=int(camera.width), distortion_model="plumb_bob",
+            binning_x=0, binning_y=0, roi=roi, **matrices,
+        )
+
     def imu(self, stamp_ns, gyro, accel, frame_id="imu"):
         V, Q = self.T["geometry_msgs/msg/Vector3"], self.T["geometry_msgs/msg/Quaternion"]
         return self.T["sensor_msgs/msg/Imu"](
@@ -142,6 +154,8 @@ def write_sequence_bag(seq: Sequence, path: Path, ros1: bool = False, storage: s
             edges.append((body, "camera", seq.calibration.T_body_cam))
         if edges:
             w.write("/tf_static", "tf2_msgs/msg/TFMessage", t0, f.tf_static(t0, edges))
+        if seq.calibration.camera is not None:
+            w.write("/camera_info", "sensor_msgs/msg/CameraInfo", t0, f.camera_info(t0, seq.calibration.camera))
         if seq.imu is not None:
             for s, g, a in zip(seq.imu.stamps_ns, seq.imu.gyro_rad_s, seq.imu.accel_m_s2):
                 w.write("/imu", "sensor_msgs/msg/Imu", int(s), f.imu(int(s), g, a))

@@ -31,6 +31,7 @@ from a2do_slam.datasets.ros_messages import (
 )
 from a2do_slam.errors import DataError
 from a2do_slam.trajectory import Trajectory
+from a2do_slam.trajectory_io import read_trajectory
 from a2do_slam.types import CameraIntrinsics, Calibration, Frame, ImuSamples, LidarModel, Sequence
 
 log = logging.getLogger(__name__)
@@ -309,12 +310,26 @@ class BagSequence(Sequence):
                 log.warning("%s: %d IMU samples skipped (non-finite or out of order)", path, int((~ok).sum()))
             imu = ImuSamples(s[ok], rows[ok, 1:4], rows[ok, 4:7])
         gt = None
-        if gt_rows:
+        if config.gt_file is not None:
+            gt = self._ground_truth_file(Path(config.gt_file), gt_topic)
+        elif gt_rows:
             gt_rows.sort(key=lambda r: r[0])
             gt = Trajectory(np.array([T for _, T in gt_rows]), np.array([t for t, _ in gt_rows], dtype=np.int64))
         calibration = self._calibration(path, config, lidar_topic is not None, images, frame_ids, transforms, camera_info, imu is not None)
         self.source_path = path
         super().__init__(path.stem, calibration, stamps, imu, gt)
+
+    @staticmethod
+    def _ground_truth_file(gt_file: Path, gt_topic: str | None) -> Trajectory:
+        """`dataset.gt_file`: the body's poses with stamps (TUM), taken instead of a topic's."""
+        if not gt_file.is_file():
+            raise DataError(gt_file, "ground-truth file not found")
+        traj = read_trajectory(gt_file)
+        if traj.stamps_ns is None:
+            raise DataError(gt_file, "a bag's ground truth is matched by time: it needs stamps (TUM: t x y z qx qy qz qw)")
+        if gt_topic:
+            log.info("%s: ground truth from the file, not the bag's %s", gt_file, gt_topic)
+        return traj
 
     @staticmethod
     def _match_images(images: list, stamps: np.ndarray) -> list:
