@@ -109,3 +109,34 @@ def test_max_frames(kitti07):
     seq = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt"), max_frames=4))
     assert len(seq) == 4
     assert len(list(seq.frames)) == 4
+
+
+def test_images_alone_run_with_the_vio_and_an_imu_needs_tr_to_be_placed(kitti07, oxts07, kitti_gt_poses, tmp_path):
+    """A KITTI folder of images without its velodyne/: with calib_with_Tr.txt and the OXTS the body
+    is still the Velodyne's frame and the shipped VIO runs there (learned APE 0.06 m over the first
+    10 frames); with a calib.txt without Tr an IMU cannot be placed (a DataError naming the file);
+    without an IMU the body is cam0 and the network runs in a car's frame at it (0.43 m; 2.07 m when
+    it ran in cam0's own axes; the car moves 1.04 m)."""
+    import json
+
+    from a2do_slam.config import load_config
+    from a2do_slam.errors import DataError
+    from a2do_slam.pipeline import run
+
+    images = tmp_path / "07"
+    images.mkdir()
+    (images / "image_2").symlink_to(kitti07 / "image_2")
+    (images / "times.txt").write_text((kitti07 / "times.txt").read_text())
+    (images / "calib.txt").write_text((kitti07 / "calib.txt").read_text())
+    gt = f"dataset.gt_file={kitti_gt_poses / '07.txt'}"
+
+    def learned_ape(name: str, *settings: str) -> float:
+        config = load_config(None, [gt, "run.record_mcap=false", "run.write_map=false", *settings])
+        run(images, config, tmp_path / name)
+        assert json.loads((tmp_path / name / "timing.json").read_text())["model"]["variant"] == "vio"
+        return json.loads((tmp_path / name / "metrics.json").read_text())["sources"]["learned"]["ape_rmse_m"]
+
+    with pytest.raises(DataError, match=r"calib.txt: no 'Tr' line: the IMU's extrinsic is to the Velodyne"):
+        open_sequence(images, DatasetConfig(oxts_dir=str(oxts07)))
+    assert learned_ape("cam0") < 1.0
+    assert learned_ape("velodyne", f"dataset.calib_file={kitti07 / 'calib_with_Tr.txt'}", f"dataset.oxts_dir={oxts07}") < 0.2

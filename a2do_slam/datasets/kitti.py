@@ -158,6 +158,9 @@ class KittiSequence(Sequence):
             T_body_imu = _pose_3x4(calib_file, entries, "T_velo_imu")
         elif config.oxts_dir is not None:
             T_body_imu = oxts.oxts_T_velo_imu(Path(config.oxts_dir))
+        if T_body_imu is not None and T_cam0_velo is None:
+            # The IMU's extrinsic is to the Velodyne; without Tr the body is cam0, unrelated to it.
+            raise DataError(calib_file, "no 'Tr' line: the IMU's extrinsic is to the Velodyne, and without Tr the body (cam0) cannot be placed against it")
         lidar = LidarModel() if self.velodyne_files else None
         return Calibration(T_body_imu=T_body_imu, T_body_cam=T_body_cam, camera=camera, lidar=lidar), T_cam0_velo
 
