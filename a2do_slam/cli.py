@@ -345,11 +345,12 @@ def convert(
 def _run_with_progress(data: Path, resolved, out: Path, sequence=None):
     from tqdm import tqdm
 
-    from a2do_slam.pipeline import frame_window, run as run_pipeline
+    from a2do_slam.pipeline import frame_window, preflight, run as run_pipeline
 
     total = None
     if sequence is not None:
         total = len(frame_window(len(sequence), resolved.dataset))
+        preflight(resolved, sequence)  # a bad model file or device: one line, before the bar
     with tqdm(total=total, desc=f"run {resolved.run.mode}", unit="frame") as bar:
 
         def progress(n: int, info: dict) -> None:

@@ -81,16 +81,27 @@ def checkpoint_path(config: Config, sequence: Sequence | None = None) -> Path:
     return path
 
 
+def preflight(config: Config, sequence: Sequence) -> None:
+    """The settings a run can fail on at once, checked before it writes anything: the model file
+    and the torch device of a learned mode (ConfigError)."""
+    if "learned" in MODE_SOURCES[config.run.mode]:
+        from frontend.checkpoint import torch_device
+
+        checkpoint_path(config, sequence)
+        torch_device(config.run.device)
+
+
 def build_sources(sequence: Sequence, config: Config) -> list:
     """The odometry sources the mode asks for, in step order (learned first)."""
     sources = []
     names = MODE_SOURCES[config.run.mode]
     if "learned" in names:
+        from frontend.checkpoint import torch_device
         from frontend.odometry import A2doOdometry
 
         path, cal = checkpoint_path(config, sequence), sequence.calibration
         sources.append(A2doOdometry.from_checkpoint(
-            path, device=config.run.device, T_body_imu=cal.T_body_imu, per_step=not config.run.learned_factor_inflation,
+            path, device=torch_device(config.run.device), T_body_imu=cal.T_body_imu, per_step=not config.run.learned_factor_inflation,
             lidar=cal.lidar, camera=cal.camera, T_body_cam=cal.T_body_cam, camera_height_m=config.dataset.camera_height_m,
         ))
         c = sources[-1].model.config
@@ -212,6 +223,7 @@ def run(
     sequence = sequence or open_sequence(data, config.dataset)
     frames = frame_window(len(sequence), config.dataset)
     n_frames = len(frames)
+    preflight(config, sequence)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(dump_config(config))
     handler = _attach_log(out_dir)

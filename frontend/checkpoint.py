@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from a2do_slam.errors import ConfigError
 from frontend.model import A2do, A2doConfig
 from frontend.prior_sigma import SIGMA_FEATURE_SETS, VISUAL_SIGMA_FEATURES
 
@@ -101,6 +102,22 @@ def set_prior_sigma(
     blob["state_dict"][f"{head}.weight"] = weight.detach().float().cpu().clone()
     blob["state_dict"][f"{head}.bias"] = bias.detach().float().cpu().clone()
     _atomic_save(blob, Path(path))
+
+
+def torch_device(name: str | torch.device, key: str = "run.device") -> torch.device:
+    """`name` as a torch device; a ConfigError naming the setting `key` where torch cannot read
+    it or this machine has no such device."""
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError):
+        raise ConfigError(f"{key}: {name!r} is not a torch device (cpu, cuda, cuda:1, mps)") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"{key}: {name}, but this torch {torch.__version__} sees no CUDA device (use cpu)")
+    if device.type == "cuda" and device.index is not None and device.index >= torch.cuda.device_count():
+        raise ConfigError(f"{key}: {name}, but torch sees {torch.cuda.device_count()} CUDA device(s)")
+    if device.type == "mps" and not torch.backends.mps.is_available():
+        raise ConfigError(f"{key}: {name}, but this machine has no MPS device (use cpu)")
+    return device
 
 
 def load_checkpoint(path: Path | str, device: str | torch.device = "cpu") -> tuple[A2do, dict]:

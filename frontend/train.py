@@ -24,7 +24,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 from a2do_slam.config import DatasetConfig, TrainingConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.errors import ConfigError
-from frontend.checkpoint import load_checkpoint
+from frontend.checkpoint import load_checkpoint, torch_device
 from frontend.data import WindowDataset, lidar_priors, prepare_sequence, true_relative_motions, visual_priors
 from frontend.losses import A2doLoss, LossWeights, window_global_t
 from frontend.model import MODALITIES, A2do, A2doConfig
@@ -281,7 +281,7 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
     `last.pt` is the latest epoch, the one `resume` continues from."""
     rank, world = _distributed()
     torch.manual_seed(cfg.seed + rank)
-    device = torch.device(cfg.device)
+    device = torch_device(cfg.device, "training.device")
     out_dir = Path(cfg.out_dir)
     ckpt_path = out_dir / "last.pt"
     best_path = out_dir / "best.pt"
@@ -411,7 +411,7 @@ def calibrate(
     the model's own when None)."""
     from frontend.checkpoint import load_checkpoint, set_calibration, set_prior_sigma
 
-    device = torch.device(cfg.device)
+    device = torch_device(cfg.device, "training.device")
     if prior_sigma:
         model, _ = load_checkpoint(model_path, device)
         kinds = [k for k, used in (("lidar", model.config.uses_translation_prior), ("visual", model.config.uses_visual_prior)) if used]

@@ -100,6 +100,25 @@ def test_unknown_config_key(tmp_path):
     assert_one_line_error(run_cli("dump-config", "--config", cfg), "typo.yaml", "unknown config key 'evaluation.algin'")
 
 
+@pytest.mark.parametrize("device, fragment", [("gpu", "'gpu' is not a torch device"), ("cuda:7", "cuda:7, but")])
+def test_a_device_torch_cannot_use_is_one_line_before_anything_is_written(tmp_path, kitti07, device, fragment):
+    import torch
+
+    if device.startswith("cuda") and torch.cuda.device_count() > 7:
+        pytest.skip("this machine has that device")
+    seq = make_sequence(tmp_path, kitti07)
+    result = run_cli("run", seq, "--out", tmp_path / "run", "--set", f"run.device={device}")
+    assert_one_line_error(result, "run.device", fragment)
+    assert not (tmp_path / "run").exists()
+    from a2do_slam.config import load_config
+    from a2do_slam.errors import ConfigError
+    from frontend.train import train
+
+    cfg = load_config(None, [f"training.device={device}", f"training.out_dir={tmp_path / 'train'}"]).training
+    with pytest.raises(ConfigError, match="training.device"):
+        train(cfg)
+
+
 def test_non_existent_path(tmp_path):
     assert_one_line_error(run_cli("info", tmp_path / "nowhere"), "nowhere", "no such file or directory")
     assert_one_line_error(
