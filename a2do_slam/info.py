@@ -9,6 +9,24 @@ from a2do_slam.types import Sequence
 MAX_SAMPLED_FRAMES = 10
 
 
+BODY_DESCRIPTIONS = {
+    "lidar": "the LiDAR",
+    "camera": "the camera (x right, y down, z forward; the learned odometry runs in a car's frame at it)",
+    "calibration": "the one the calibration's extrinsics are given in (no LiDAR scans; KITTI: the Velodyne's, through Tr)",
+}
+
+
+def body_frame(seq: Sequence) -> str:
+    """What the trajectories' body frame is: 'lidar', 'camera' (a frame with a camera's axes) or
+    'calibration' (the frame the calibration's extrinsics are given in)."""
+    from frontend.network_frame import body_is_camera
+
+    cal = seq.calibration
+    if cal.lidar is not None:
+        return "lidar"
+    return "camera" if body_is_camera(cal.T_body_cam) else "calibration"
+
+
 def summarize_sequence(seq: Sequence) -> dict:
     """Frames, sensors, image size, points per scan (sampled), IMU rate, ground truth."""
     n = len(seq)
@@ -33,6 +51,7 @@ def summarize_sequence(seq: Sequence) -> dict:
         "duration_s": duration_s,
         "frame_rate_hz": (n - 1) / duration_s if duration_s > 0 else None,
         "sensors": {"lidar": seq.has_lidar, "camera": seq.has_camera, "imu": imu is not None and len(imu) > 0},
+        "body": body_frame(seq),
         "image_size": image_size,
         "points_per_scan": None
         if not points_per_scan
@@ -57,6 +76,7 @@ def format_summary(summary: dict) -> str:
     lines = [f"{s['name']} ({s['reader']}): {s['frames']} frames over {s['duration_s']:.2f} s"]
     sensors = [k for k, v in s["sensors"].items() if v]
     lines.append(f"  sensors: {', '.join(sensors) if sensors else 'none'}")
+    lines.append(f"  body frame: {BODY_DESCRIPTIONS[s['body']]}")
     if s["points_per_scan"]:
         p = s["points_per_scan"]
         lines.append(f"  lidar: {p['mean']:.0f} points per scan (min {p['min']}, max {p['max']}, {p['sampled_frames']} frames sampled)")

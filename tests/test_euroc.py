@@ -25,6 +25,7 @@ def test_counts_and_rates(v101):
     assert s["imu_samples"] == 29120
     assert s["imu_rate_hz"] == pytest.approx(200.0, abs=0.1)
     assert s["sensors"] == {"lidar": False, "camera": True, "imu": True}
+    assert s["body"] == "camera"
 
 
 def test_imu_between_frames(v101):

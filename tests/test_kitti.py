@@ -28,6 +28,7 @@ def test_info_on_seq07(kitti07):
     assert 115_000 < s["points_per_scan"]["mean"] < 125_000
     assert s["points_per_scan"]["min"] == 122297 and s["points_per_scan"]["max"] == 122662
     assert s["sensors"] == {"lidar": True, "camera": True, "imu": False}
+    assert s["body"] == "lidar"
 
 
 def test_frames_in_order_with_rgb_images(seq07):
@@ -138,5 +139,8 @@ def test_images_alone_run_with_the_vio_and_an_imu_needs_tr_to_be_placed(kitti07,
 
     with pytest.raises(DataError, match=r"calib.txt: no 'Tr' line: the IMU's extrinsic is to the Velodyne"):
         open_sequence(images, DatasetConfig(oxts_dir=str(oxts07)))
+    assert summarize_sequence(open_sequence(images, DatasetConfig()))["body"] == "camera"  # cam0
+    with_tr = DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt"))
+    assert summarize_sequence(open_sequence(images, with_tr))["body"] == "calibration"  # the Velodyne's, without scans
     assert learned_ape("cam0") < 1.0
     assert learned_ape("velodyne", f"dataset.calib_file={kitti07 / 'calib_with_Tr.txt'}", f"dataset.oxts_dir={oxts07}") < 0.2
