@@ -47,3 +47,10 @@ def test_a_motion_and_its_covariance_turn_into_the_body():
     back, cov_back = motion_to_body(T_body, cov_body, R_body_net.T)
     np.testing.assert_allclose(back, T_net, atol=1e-12)
     np.testing.assert_allclose(cov_back, cov_net, atol=1e-15)
+
+
+def test_the_runs_camera_height_default_is_the_odometrys():
+    from a2do_slam.config import Config
+    from frontend.visual_prior import DEFAULT_CAMERA_HEIGHT_M
+
+    assert Config().dataset.camera_height_m == DEFAULT_CAMERA_HEIGHT_M
