@@ -50,6 +50,9 @@ class DatasetConfig(Section):
     # The camera's height over the road where the body is the camera (no LiDAR): the scale of the
     # learned odometry's road prior. KITTI's cameras and the simulator's are 1.65 m up.
     camera_height_m: float = Field(1.65, gt=0.0)
+    # Where the body is the camera: its up from gravity in the first two frames' IMU samples
+    # instead of its own -y (a camera mounted pitched; frontend.network_frame).
+    level_camera_by_gravity: bool = False
 
     @property
     def frames_to_open(self) -> int | None:

@@ -103,6 +103,7 @@ def build_sources(sequence: Sequence, config: Config) -> list:
         sources.append(A2doOdometry.from_checkpoint(
             path, device=torch_device(config.run.device), T_body_imu=cal.T_body_imu, per_step=not config.run.learned_factor_inflation,
             lidar=cal.lidar, camera=cal.camera, T_body_cam=cal.T_body_cam, camera_height_m=config.dataset.camera_height_m,
+            level_camera_by_gravity=config.dataset.level_camera_by_gravity,
         ))
         c = sources[-1].model.config
         if c.uses_visual_prior and not c.fuse_priors and (cal.camera is None or cal.T_body_cam is None):

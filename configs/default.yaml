@@ -14,6 +14,7 @@ dataset:
   use_record_time: false
   point_time_unit: auto
   camera_height_m: 1.65
+  level_camera_by_gravity: false
 run:
   mode: imu_learned_icp
   checkpoint: null

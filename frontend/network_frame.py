@@ -3,10 +3,13 @@
 The network was trained with the body a car's LiDAR: x forward, y left, z up, the IMU's axes
 the body's. Where a dataset's body is its camera (no LiDAR: EuRoC, a bag of images and an IMU),
 the body's axes are the camera's (x right, y down, z forward), so the network runs in a frame at
-the body's origin that is a car's: z up from gravity in the first IMU samples (the vehicle taken as
-level there, at rest or at a steady speed), x the camera's forward direction across it, y left.
-Without IMU samples the camera is taken as level and looking forward. Its motion and covariance
-are turned back into the body frame. Everywhere else the network's frame is the body.
+the body's origin that is a car's: x forward along the optical axis, y left, z up along the
+image's up, the camera taken as level (as cars mount them). Levelled by gravity, z is up from the
+mean specific force of the first IMU samples (the vehicle taken as level there, at rest or at a
+steady speed) and x the optical axis made level; the road prior is sensitive to that tilt (a
+quarter of a degree moves a road point 40 m ahead by a tenth of its depth), so it is for cameras
+mounted pitched (the EuRoC MAV's, 22 degrees). The motion and covariance are turned back into
+the body frame. Everywhere else the network's frame is the body.
 """
 
 from __future__ import annotations

@@ -18,8 +18,9 @@ filter kept takes that step's translation again; with `drop_failed_lidar_prior` 
 LiDAR alignment failed has no LiDAR. An LVIO that fuses its two priors (`fuse_priors`) says
 the LiDAR's share of each axis (`lidar_weight`); without camera geometry it takes the LiDAR's alone.
 The network sees the IMU in its own frame, the body's, or where the body has a camera's axes a car's
-frame at the body's origin (frontend.network_frame), the first frame then held until the second's
-IMU samples say where up is; the priors' diagnostics are in that frame, the Motion in the body's.
+frame at the body's origin (frontend.network_frame): a level camera's, or, levelled by gravity,
+one found when the second frame's IMU samples say where up is (the first frame held till then);
+the priors' diagnostics are in that frame, the Motion in the body's.
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ class A2doOdometry:
         self, model: A2do, covariance_scale: float | list[float] = 1.0, device: str | torch.device = "cpu", projection: ProjectionConfig | None = None,
         context_steps: int = 10, T_body_imu: np.ndarray | None = None, factor_inflation=None, lidar: LidarModel | None = None,
         drop_modalities: tuple[str, ...] = (), camera: CameraIntrinsics | None = None, T_body_cam: np.ndarray | None = None,
-        own_translation_scale=None, camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M,
+        own_translation_scale=None, camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M, level_camera_by_gravity: bool = False,
     ):
         unknown = set(drop_modalities) - set(DROPPABLE)
         if unknown:
@@ -71,6 +72,7 @@ class A2doOdometry:
         self.projection = projection or ProjectionConfig(height=c.lidar_hw[0], width=c.lidar_hw[1])
         self.context_steps = max(1, int(context_steps))
         self.camera_height_m = float(camera_height_m)
+        self.level_camera_by_gravity = bool(level_camera_by_gravity)
         # The LiDAR's translation prior (for models that correct it), from the sensor's own geometry.
         self.lidar_prior = LidarTranslationPrior(lidar, cfg=c.lidar_prior_config) if c.uses_translation_prior else None
         self._set_geometry(camera, T_body_cam, T_body_imu)
@@ -94,7 +96,14 @@ class A2doOdometry:
         self.T_body_cam = None if T_body_cam is None else np.asarray(T_body_cam, np.float64)
         self.T_body_imu = None if T_body_imu is None else np.asarray(T_body_imu, np.float64)
         self.camera_body = body_is_camera(self.T_body_cam)
-        self._use_network_frame(None if self.camera_body else np.eye(3))
+        self._use_network_frame(self._initial_network_frame())
+
+    def _initial_network_frame(self) -> np.ndarray | None:
+        """R_body_net: the body's own axes; a level camera's where the body is the camera; None
+        where that camera is to be levelled by gravity (found at the first step)."""
+        if not self.camera_body:
+            return np.eye(3)
+        return None if self.level_camera_by_gravity else R_body_network(self.T_body_imu, None)
 
     def _use_network_frame(self, R_body_net: np.ndarray | None) -> None:
         """Inputs in the network's frame from here on: the IMU's and the camera's extrinsics into
@@ -125,7 +134,7 @@ class A2doOdometry:
     def from_checkpoint(
         cls, path, device="cpu", T_body_imu: np.ndarray | None = None, per_step: bool = False, lidar: LidarModel | None = None,
         drop_modalities: tuple[str, ...] = (), camera: CameraIntrinsics | None = None, T_body_cam: np.ndarray | None = None,
-        camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M,
+        camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M, level_camera_by_gravity: bool = False,
     ) -> "A2doOdometry":
         """The model of a checkpoint; T_body_imu (the sequence's calibration) turns the gyro's
         rotation into the body frame for models that correct it, lidar (the calibration's sensor
@@ -133,7 +142,9 @@ class A2doOdometry:
         models that take it). per_step: the per-step covariance, without the
         checkpoint's factor inflation (the default run's; coverage is measured on it).
         drop_modalities: sensors (lidar, visual) treated as missing in every frame. camera_height_m:
-        the camera's height over the road where the body is the camera (the road prior's scale)."""
+        the camera's height over the road where the body is the camera (the road prior's scale);
+        level_camera_by_gravity: that camera's up from gravity in the first two frames' IMU
+        samples, not its own -y (a camera mounted pitched or rolled)."""
         from frontend.checkpoint import load_checkpoint
 
         model, blob = load_checkpoint(path, device)
@@ -142,7 +153,7 @@ class A2doOdometry:
         return cls(
             model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1, T_body_imu=T_body_imu, factor_inflation=inflation, lidar=lidar,
             drop_modalities=drop_modalities, camera=camera, T_body_cam=T_body_cam, own_translation_scale=blob.get("own_translation_scale"),
-            camera_height_m=camera_height_m,
+            camera_height_m=camera_height_m, level_camera_by_gravity=level_camera_by_gravity,
         )
 
     @property
@@ -153,7 +164,7 @@ class A2doOdometry:
     def reset(self) -> None:
         self._prev, self._prev_stamp_ns, self._context = None, None, []
         self._camera_step, self._bridged, self._held = None, 0, None
-        if self.camera_body:
+        if self.camera_body and self.level_camera_by_gravity:
             self._use_network_frame(None)  # found again from the next frames' IMU
         if self.lidar_prior is not None:
             self.lidar_prior.reset()
@@ -200,7 +211,7 @@ class A2doOdometry:
 
     def step(self, frame: Frame) -> Motion | None:
         if self.R_body_net is None:
-            # A camera body: its first frame is held until the second's IMU samples say where up is.
+            # A camera body levelled by gravity: its first frame is held until the second's IMU samples say where up is.
             if self._held is None:
                 self._held, self._prev_stamp_ns = frame, int(frame.stamp_ns)
                 return None

@@ -99,7 +99,8 @@ def test_euroc_micro_bag_equals_the_direct_reader(euroc_micro, tmp_path):
 
 def test_a_bag_takes_its_ground_truth_from_a_file_and_runs_as_the_dataset_it_was_made_from(euroc_micro, tmp_path):
     """dataset.gt_file: the body's poses with stamps, instead of a /ground_truth topic; a camera-only
-    bag (images, camera_info, IMU) runs with the shipped VIO as the EuRoC folder does."""
+    bag (images, camera_info, IMU) runs with the shipped VIO as the EuRoC folder does (levelled by
+    gravity: 0.10 m, test_euroc)."""
     import json
 
     from a2do_slam.config import load_config
@@ -116,7 +117,7 @@ def test_a_bag_takes_its_ground_truth_from_a_file_and_runs_as_the_dataset_it_was
         open_sequence(tmp_path / "v101", DatasetConfig(gt_file=str(shared_path("kitti_odometry_poses", "poses", "07.txt"))))
     with pytest.raises(DataError, match="not found"):
         open_sequence(tmp_path / "v101", DatasetConfig(gt_file=str(tmp_path / "missing.txt")))
-    config = load_config(None, [f"dataset.gt_file={gt_file}", "run.record_mcap=false", "run.write_map=false"])
+    config = load_config(None, [f"dataset.gt_file={gt_file}", "dataset.level_camera_by_gravity=true", "run.record_mcap=false", "run.write_map=false"])
     run(tmp_path / "v101", config, tmp_path / "run")
     assert json.loads((tmp_path / "run" / "timing.json").read_text())["model"]["variant"] == "vio"
     assert json.loads((tmp_path / "run" / "metrics.json").read_text())["sources"]["learned"]["ape_rmse_m"] < 0.2

@@ -59,21 +59,24 @@ def test_body_is_cam0(v101, euroc_micro):
 
 def test_a_run_without_a_lidar_takes_the_shipped_vio_in_a_cars_frame_and_sees_the_mav_at_rest(euroc_micro, tmp_path):
     """The 4.7 s of V1_01 are the MAV standing on the floor (it moves 2 mm). Without a LiDAR the run
-    takes the shipped VIO, which runs in a car's frame at the camera levelled by gravity: its
-    trajectory stays within 0.2 m of the truth (0.10 m). The shipped LVIO there, or the VIO in the
+    takes the shipped VIO, which runs in a car's frame at the camera: taken as level, the
+    trajectory stays within 0.5 m of the truth (0.375 m); levelled by gravity (the camera is
+    pitched 22 degrees down), within 0.2 m (0.102 m). The shipped LVIO there, or the VIO in the
     camera's own axes, ran off at 16 m/s (APE 21.7 and 19.5 m)."""
     import json
 
     from a2do_slam.config import load_config
     from a2do_slam.pipeline import run
 
-    config = load_config(None, [f"dataset.gt_file={euroc_micro / 'evo_trajectories' / 'V101_gt.txt'}", "run.record_mcap=false", "run.write_map=false"])
-    run(euroc_micro, config, tmp_path / "run")
-    timing = json.loads((tmp_path / "run" / "timing.json").read_text())
-    assert timing["model"]["variant"] == "vio"
-    assert "the learned odometry is the shipped VIO" in (tmp_path / "run" / "run.log").read_text()
-    learned = json.loads((tmp_path / "run" / "metrics.json").read_text())["sources"]["learned"]
-    assert learned["ape_rmse_m"] < 0.2
+    def learned_ape(name: str, *settings: str) -> float:
+        gt = f"dataset.gt_file={euroc_micro / 'evo_trajectories' / 'V101_gt.txt'}"
+        run(euroc_micro, load_config(None, [gt, "run.record_mcap=false", "run.write_map=false", *settings]), tmp_path / name)
+        assert json.loads((tmp_path / name / "timing.json").read_text())["model"]["variant"] == "vio"
+        assert "the learned odometry is the shipped VIO" in (tmp_path / name / "run.log").read_text()
+        return json.loads((tmp_path / name / "metrics.json").read_text())["sources"]["learned"]["ape_rmse_m"]
+
+    assert learned_ape("level") < 0.5
+    assert learned_ape("levelled", "dataset.level_camera_by_gravity=true") < 0.2
 
 
 def test_training_refuses_a_sequence_whose_body_is_its_camera(v101):

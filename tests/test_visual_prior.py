@@ -473,34 +473,35 @@ def test_failed_road_solves_between_good_ones_are_bridged_by_the_last_camera_ste
 
 def test_where_the_body_is_the_camera_the_shipped_vio_runs_in_a_cars_frame_and_gives_the_same_motion(day_and_night):
     """The drive by day without its LiDAR, once with the LiDAR's frame as the body and once with
-    the camera's (x right, y down, z forward; the IMU's extrinsic into it): the camera body's
-    motions, turned into the LiDAR's frame, are within 3 cm of the truth on every step as the
-    LiDAR body's are (0.6-2.6 cm against 0.7-3.1 cm); run in the camera's own axes, the network
-    read forward as sideways and was 1.0 m off on every 0.7 m step."""
+    the camera's (x right, y down, z forward; the IMU's extrinsic into it). The simulator's camera
+    is mounted level, so the camera body's motions, turned into the LiDAR's frame, are the LiDAR
+    body's (to 1 mm); levelled by gravity instead they are within 3 cm of the truth on every step,
+    as the LiDAR body's are (0.6-2.6 cm against 0.7-3.1 cm). Run in the camera's own axes, the
+    network read forward as sideways and was 1.0 m off on every 0.7 m step."""
     from frontend.checkpoint import SHIPPED_VIO_MODEL
 
     seq = day_and_night["Town02_dynamic_clear_noon"]
     cal = seq.calibration
     T_cam_body = geometry.inverse(cal.T_body_cam)
     lidar_body = A2doOdometry.from_checkpoint(SHIPPED_VIO_MODEL, camera=cal.camera, T_body_cam=cal.T_body_cam, T_body_imu=cal.T_body_imu)
-    camera_body = A2doOdometry.from_checkpoint(SHIPPED_VIO_MODEL, camera=cal.camera, T_body_cam=np.eye(4), T_body_imu=T_cam_body @ cal.T_body_imu)
-    assert camera_body.camera_body and not lidar_body.camera_body
+    camera = dict(camera=cal.camera, T_body_cam=np.eye(4), T_body_imu=T_cam_body @ cal.T_body_imu)
+    level, levelled = (A2doOdometry.from_checkpoint(SHIPPED_VIO_MODEL, level_camera_by_gravity=g, **camera) for g in (False, True))
+    assert level.camera_body and levelled.camera_body and not lidar_body.camera_body
     gt = seq.ground_truth.poses_T_world_body
     steps = 0
     for i, frame in enumerate(seq.frames):
         frame = dataclasses.replace(frame, points=None)
-        m_lidar, m_camera = lidar_body.step(frame), camera_body.step(frame)
+        m_lidar, m_level, m_levelled = lidar_body.step(frame), level.step(frame), levelled.step(frame)
         if i == 0:
-            assert m_lidar is None and m_camera is None
+            assert m_lidar is None and m_level is None and m_levelled is None
             continue
         true = geometry.inverse(gt[i - 1]) @ gt[i]
-        turned = cal.T_body_cam @ m_camera.T_prev_curr @ T_cam_body  # into the LiDAR's frame
-        assert np.linalg.norm(turned[:3, 3] - true[:3, 3]) < 0.03
+        turned, turned_levelled = (cal.T_body_cam @ m.T_prev_curr @ T_cam_body for m in (m_level, m_levelled))  # into the LiDAR's frame
+        np.testing.assert_allclose(turned, m_lidar.T_prev_curr, atol=1e-3)
+        assert np.linalg.norm(turned_levelled[:3, 3] - true[:3, 3]) < 0.03
         assert np.linalg.norm(m_lidar.T_prev_curr[:3, 3] - true[:3, 3]) < 0.04
-        np.testing.assert_allclose(turned[:3, :3], m_lidar.T_prev_curr[:3, :3], atol=1e-5)
-        assert m_camera.diagnostics["prior_taken"]
-        # The covariance turned with it: forward is the camera's z, left its -x.
-        sigma_camera, sigma_lidar = np.sqrt(np.diag(m_camera.covariance)[3:]), np.sqrt(np.diag(m_lidar.covariance)[3:])
-        np.testing.assert_allclose(sigma_camera[[2, 0, 1]], sigma_lidar, rtol=0.3)
+        assert m_level.diagnostics["prior_taken"] and m_levelled.diagnostics["prior_taken"]
+        # The covariance turned with it: forward is the camera's z, left its -x, up its -y.
+        np.testing.assert_allclose(np.diag(m_level.covariance)[[2, 0, 1, 5, 3, 4]], np.diag(m_lidar.covariance), rtol=1e-3)
         steps += 1
     assert steps == len(seq) - 1
