@@ -1,11 +1,12 @@
 """The shipped VIO with the camera as the body against the same drives with the LiDAR's frame as
 the body (frontend.network_frame): each held-out drive without its scans, once as the simulator
 wrote it and once re-expressed in the camera's frame (x right, y down, z forward; the IMU's
-extrinsic into it). Per drive: t_rel / r_rel (KITTI devkit) and APE of both composed
-trajectories in the LiDAR's frame, the largest per-step difference of their translations, and
-the camera keep rate of each. Prints JSON.
+extrinsic into it; taken as level, or with --level-by-gravity levelled by gravity). Per drive:
+t_rel / r_rel (KITTI devkit) and APE of both composed trajectories in the LiDAR's frame, the
+largest per-step difference of their translations, and the camera keep rate of each. Prints
+JSON.
 
-    .venv/bin/python -m bench.camera_body [--data data/sim/heldout] [--frames N]
+    .venv/bin/python -m bench.camera_body [--data data/sim/heldout] [--frames N] [--level-by-gravity]
 """
 
 from __future__ import annotations
@@ -37,12 +38,14 @@ def scores(traj_ref: Trajectory, poses: np.ndarray) -> dict:
     return {"t_rel_pct": m["t_rel_pct"], "r_rel_deg_per_100m": m["r_rel_deg_per_100m"], "ape_rmse_m": m["ape_rmse_m"]}
 
 
-def drive_figures(drive: Path, frames: int | None) -> dict:
+def drive_figures(drive: Path, frames: int | None, level_by_gravity: bool) -> dict:
     seq = open_sequence(drive)
     cal = seq.calibration
     T_cam_body = geometry.inverse(cal.T_body_cam)
     lidar_body = A2doOdometry.from_checkpoint(SHIPPED_VIO_MODEL, camera=cal.camera, T_body_cam=cal.T_body_cam, T_body_imu=cal.T_body_imu)
-    camera_body = A2doOdometry.from_checkpoint(SHIPPED_VIO_MODEL, camera=cal.camera, T_body_cam=np.eye(4), T_body_imu=T_cam_body @ cal.T_body_imu)
+    camera_body = A2doOdometry.from_checkpoint(
+        SHIPPED_VIO_MODEL, camera=cal.camera, T_body_cam=np.eye(4), T_body_imu=T_cam_body @ cal.T_body_imu, level_camera_by_gravity=level_by_gravity,
+    )
     n = len(seq) if frames is None else min(frames, len(seq))
     motions = {"lidar_body": [], "camera_body": []}
     kept = {"lidar_body": [], "camera_body": []}
@@ -68,11 +71,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=Path("data/sim/heldout"))
     parser.add_argument("--frames", type=int, default=None)
+    parser.add_argument("--level-by-gravity", action="store_true", help="the camera body levelled by the first frames' gravity")
     args = parser.parse_args()
     drives = sorted(p for p in args.data.iterdir() if (p / "scenario.json").is_file())
     if not drives:
         raise SystemExit(f"no simulated drives under {args.data} (a2do-slam simulate --suite heldout --frames 600 --out {args.data})")
-    print(json.dumps({d.name: drive_figures(d, args.frames) for d in drives}, indent=2))
+    print(json.dumps({d.name: drive_figures(d, args.frames, args.level_by_gravity) for d in drives}, indent=2))
 
 
 if __name__ == "__main__":
