@@ -106,6 +106,8 @@ def build_sources(sequence: Sequence, config: Config) -> list:
             level_camera_by_gravity=config.dataset.level_camera_by_gravity,
         ))
         c = sources[-1].model.config
+        if c.uses["lidar"] and not sequence.has_lidar:
+            log.warning("%s has no LiDAR, and %s (%s) takes its translation from one: its own without it runs off (the VIO is the model for it)", sequence.name, path.name, c.variant.upper())
         if c.uses_visual_prior and not c.fuse_priors and (cal.camera is None or cal.T_body_cam is None):
             missing = "camera intrinsics (a calibration YAML's camera: or a CameraInfo topic)" if cal.camera is None else "T_body_cam"
             raise ConfigError(f"{path.name} takes the camera's translation from the road, and {sequence.name} has no {missing}")

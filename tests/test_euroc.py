@@ -77,6 +77,17 @@ def test_a_run_without_a_lidar_takes_the_shipped_vio_in_a_cars_frame_and_sees_th
 
     assert learned_ape("level") < 0.5
     assert learned_ape("levelled", "dataset.level_camera_by_gravity=true") < 0.2
+    assert "takes its translation from one" not in (tmp_path / "level" / "run.log").read_text()
+
+
+def test_a_lidar_model_named_for_a_sequence_without_a_lidar_is_warned_of(euroc_micro, tmp_path):
+    from a2do_slam.config import load_config
+    from a2do_slam.pipeline import run
+    from frontend.checkpoint import SHIPPED_MODEL
+
+    config = load_config(None, [f"run.checkpoint={SHIPPED_MODEL}", "run.mode=learned", "dataset.max_frames=3", "run.record_mcap=false", "run.write_map=false"])
+    run(euroc_micro, config, tmp_path / "run")
+    assert "has no LiDAR, and a2do_compact_lvio.pt (LVIO) takes its translation from one" in (tmp_path / "run" / "run.log").read_text()
 
 
 def test_training_refuses_a_sequence_whose_body_is_its_camera(v101):
