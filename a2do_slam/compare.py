@@ -20,7 +20,7 @@ import numpy as np
 
 from a2do_slam import geometry
 from a2do_slam.config import Config, load_config
-from a2do_slam.errors import ConfigError
+from a2do_slam.errors import A2doError, ConfigError
 from a2do_slam.report import write_json
 from a2do_slam.trajectory_io import atomic_write_text, read_trajectory
 
@@ -47,6 +47,7 @@ METHODS = {
         Method("fused", "imu_learned_icp", None, "IMU + A2DO LVIO (VIO without a LiDAR) + KISS-ICP, cross-checked (the default run)"),
     )
 }
+ERROR_FILE = "error.txt"  # in a run folder: why that run did not finish
 METRIC_KEYS = ("ape_rmse_m", "rpe_trans_m", "rpe_rot_deg", "t_rel_pct", "r_rel_deg_per_100m")
 
 
@@ -69,8 +70,9 @@ def method_config(base: Config, method: Method, models: dict[str, str]) -> Confi
     return base.model_copy(update={"run": base.run.model_copy(update=overrides)})
 
 
-def _run_job(data: str, config_yaml: str, out_dir: str) -> tuple[str, str]:
-    """One run in a worker process (one torch thread each, the jobs share the cores)."""
+def _run_job(data: str, config_yaml: str, out_dir: str) -> tuple[str, str, str | None]:
+    """One run in a worker process (one torch thread each, the jobs share the cores): (data,
+    out_dir, why it did not finish or None); the reason is also RUN_DIR/error.txt."""
     import tempfile
 
     import torch
@@ -78,13 +80,20 @@ def _run_job(data: str, config_yaml: str, out_dir: str) -> tuple[str, str]:
     from a2do_slam.pipeline import run
 
     torch.set_num_threads(1)
+    error_file = Path(out_dir) / ERROR_FILE
+    error_file.unlink(missing_ok=True)  # a failure of an earlier report in the same folder
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
         f.write(config_yaml)
     try:
         run(data, load_config(f.name), out_dir)
+    except A2doError as err:
+        # A method this dataset cannot run (KISS-ICP without a LiDAR): its row says so, the others go on.
+        error_file.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(error_file, f"{err}\n")
+        return data, out_dir, str(err)
     finally:
         os.unlink(f.name)
-    return data, out_dir
+    return data, out_dir, None
 
 
 def compare(
@@ -113,19 +122,21 @@ def run_methods(
     out_dir = Path(out_dir)
     configs = {m: method_config(base, METHODS[m], models or {}) for m in methods}
     tasks = [(str(d), dump_config(configs[m]), str(out_dir / "runs" / Path(d).name / m)) for d in datasets for m in methods]
+    def finished(data: str, run_dir: str, error: str | None) -> None:
+        if error is not None:
+            log.warning("%s on %s did not run: %s (its row is n/a)", Path(run_dir).name, Path(data).name, error)
+        if progress:
+            progress(run_dir)
+
     if jobs <= 1:
         for task in tasks:
-            _run_job(*task)
-            if progress:
-                progress(task[2])
+            finished(*_run_job(*task))
     else:
         import multiprocessing
 
         with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
             for fut in as_completed([pool.submit(_run_job, *t) for t in tasks]):
-                _, done = fut.result()
-                if progress:
-                    progress(done)
+                finished(*fut.result())
 
 
 # --- the report ------------------------------------------------------------------------------
@@ -175,6 +186,8 @@ def collect(out_dir: Path, datasets: list[Path], methods: list[str]) -> dict:
             metrics = json.loads((run_dir / "metrics.json").read_text()) if (run_dir / "metrics.json").is_file() else None
             fused = metrics["sources"]["fused"] if metrics else None
             seq["methods"][m] = {k: (fused or {}).get(k) for k in METRIC_KEYS} | {"run_dir": str(run_dir)}
+            if (run_dir / ERROR_FILE).is_file():
+                seq["methods"][m]["error"] = (run_dir / ERROR_FILE).read_text().strip()
             for source in ("learned", "icp"):
                 cov = _coverage(run_dir, source)
                 if cov is not None:
@@ -247,6 +260,9 @@ def write_report(out_dir: Path, datasets: list[Path], methods: list[str], table3
     md += ["Best APE per sequence: " + ", ".join(f"{n}: **{s['best_ape']}**" for n, s in result["sequences"].items()), ""]
     for title, rows in tables.items():
         md += [f"## {title}", "", _markdown(rows), ""]
+    failed = [(name, m, r["error"]) for name, seq in result["sequences"].items() for m, r in seq["methods"].items() if "error" in r]
+    if failed:
+        md += ["## Runs that did not finish", ""] + [f"- `{m}` on {name}: {error}" for name, m, error in failed] + [""]
     md += ["## Confidence calibration", "", "Share of per-axis relative-translation errors inside the predicted sigma (a calibrated Gaussian: 68 % and 95 %).", "", _markdown(calib), ""]
     md += ["## Plots", ""] + [f"![{p.stem}]({p.relative_to(out_dir)})" for p in plots] + [""]
     atomic_write_text(out_dir / "report.md", "\n".join(md))
@@ -256,6 +272,8 @@ def write_report(out_dir: Path, datasets: list[Path], methods: list[str], table3
             "<h1>Comparison</h1>", "<p>" + "; ".join(f"<code>{m}</code>: {METHODS[m].description}" for m in methods) + "</p>"]
     for title, rows in tables.items():
         html += [f"<h2>{title}</h2>", _html_table(rows)]
+    if failed:
+        html += ["<h2>Runs that did not finish</h2>", "<ul>" + "".join(f"<li><code>{m}</code> on {name}: {error}</li>" for name, m, error in failed) + "</ul>"]
     html += ["<h2>Confidence calibration</h2>", _html_table(calib), "<h2>Plots</h2>"]
     for p in plots:
         html.append(f"<h3>{p.stem}</h3><img src='data:image/png;base64,{base64.b64encode(p.read_bytes()).decode()}'>")
@@ -373,7 +391,9 @@ def ablation_table(out_dir: Path, datasets: list[Path], base: Config, ablations:
                 continue
             tasks.append((ablation, d, str(d), dump_config(config), str(out_dir / "ablation" / d.name / ablation)))
     for ablation, d, *task in tasks:
-        _run_job(*task)
+        error = _run_job(*task)[2]
+        if error is not None:
+            raise A2doError(f"the {ablation} ablation on {d.name}: {error}")
         table[ablation][d.name] = _table3_entry(Path(task[2]))
     return table
 

@@ -209,3 +209,26 @@ def test_the_fused_method_is_the_default_runs_model_unless_an_lvio_is_named(tmp_
     named.write_bytes(SHIPPED_MODEL.read_bytes())
     assert method_config(Config(), ALL["fused"], {"lvio": str(named)}).run.checkpoint == str(named)
     assert method_config(Config(), ALL["a2do-lvio"], {}).run.checkpoint == str(SHIPPED_MODEL)
+
+
+def test_a_method_a_dataset_cannot_run_is_reported_and_the_others_go_on(tmp_path, euroc_micro, caplog):
+    """KISS-ICP on the EuRoC snippet (no LiDAR): its row is n/a, the report says why, the VIO's
+    run on the same dataset is there; a later report in the same folder forgets the failure once
+    the run succeeds."""
+    import logging
+
+    gt = f"dataset.gt_file={euroc_micro / 'evo_trajectories' / 'V101_gt.txt'}"
+    base = load_config(None, [gt, "dataset.max_frames=5", "run.record_mcap=false", "run.write_map=false"])
+    with caplog.at_level(logging.WARNING):
+        result = compare([euroc_micro], ["a2do-vio", "kiss-icp"], tmp_path, base, jobs=1)
+    row = result["sequences"]["euroc_v101_micro"]["methods"]
+    assert row["kiss-icp"]["ape_rmse_m"] is None and "mode icp needs a LiDAR" in row["kiss-icp"]["error"]
+    assert row["a2do-vio"]["ape_rmse_m"] is not None and "error" not in row["a2do-vio"]
+    assert "kiss-icp on euroc_v101_micro did not run: mode icp needs a LiDAR" in caplog.text
+    md = (tmp_path / "report.md").read_text()
+    assert "## Runs that did not finish" in md and "- `kiss-icp` on euroc_v101_micro: mode icp needs a LiDAR" in md
+    assert "Runs that did not finish" in (tmp_path / "report.html").read_text()
+    # The same folder, the failing method now the VIO again under that name's run folder: no stale error.
+    (tmp_path / "runs" / "euroc_v101_micro" / "a2do-vio" / "error.txt").write_text("an earlier failure\n")
+    again = compare([euroc_micro], ["a2do-vio"], tmp_path, base, jobs=1)
+    assert "error" not in again["sequences"]["euroc_v101_micro"]["methods"]["a2do-vio"]
