@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from a2do_slam.errors import ConfigError
+
 # A level camera looking forward: the car's axes (forward, left, up) in the camera's (x right,
 # y down, z forward), as the columns of R_cam_vehicle.
 R_CAM_VEHICLE = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
@@ -39,7 +41,7 @@ def R_body_network(T_body_imu: np.ndarray | None, accel_m_s2: np.ndarray | None)
             up_cam = mean_cam / np.linalg.norm(mean_cam)
     forward_cam = np.array([0.0, 0.0, 1.0]) - up_cam[2] * up_cam  # the optical axis, level
     if np.linalg.norm(forward_cam) < 1e-3:
-        raise ValueError("the camera looks straight up or down: no forward direction for the learned odometry's frame")
+        raise ConfigError("dataset.level_camera_by_gravity: gravity says the camera looks straight up or down, so it has no forward direction to level")
     forward_cam /= np.linalg.norm(forward_cam)
     left_cam = np.cross(up_cam, forward_cam)
     return np.stack([forward_cam, left_cam, up_cam], axis=1)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from a2do_slam import geometry
+from a2do_slam.errors import ConfigError
 from frontend.network_frame import R_CAM_VEHICLE, R_body_network, body_is_camera, motion_to_body
 
 
@@ -32,7 +33,7 @@ def test_a_camera_pitched_down_is_levelled_by_gravity():
     np.testing.assert_allclose(R, R_cam_level, atol=0.01)
     # A specific force too small to be gravity (free fall, a broken stream) leaves the camera level.
     np.testing.assert_allclose(R_body_network(np.eye(4), np.zeros((5, 3))), R_CAM_VEHICLE)
-    with pytest.raises(ValueError, match="straight up or down"):
+    with pytest.raises(ConfigError, match="level_camera_by_gravity: gravity says the camera looks straight up or down"):
         R_body_network(np.eye(4), np.tile([0.0, 0.0, 9.81], (5, 1)))
 
 
