@@ -75,24 +75,27 @@ def checkpoint_path(config: Config, sequence: Sequence | None = None) -> Path:
     path = Path(config.run.checkpoint) if config.run.checkpoint else SHIPPED_MODEL
     if not config.run.checkpoint and sequence is not None and not sequence.has_lidar:
         path = SHIPPED_VIO_MODEL
-        log.info("%s has no LiDAR: the learned odometry is the shipped VIO (%s)", sequence.name, path.name)
     if not path.is_file():
         raise ConfigError(f"run.checkpoint: {path} not found" + (" (the shipped model is missing; `make model` trains it)" if not config.run.checkpoint else ""))
     return path
 
 
 def preflight(config: Config, sequence: Sequence) -> None:
-    """The settings a run can fail on at once, checked before it writes anything: the model file
-    and the torch device of a learned mode (ConfigError)."""
-    if "learned" in MODE_SOURCES[config.run.mode]:
+    """The settings a run can fail on at once, checked before it writes anything (ConfigError):
+    the model file and the torch device of a learned mode, a LiDAR for mode icp."""
+    names = MODE_SOURCES[config.run.mode]
+    if "learned" in names:
         from frontend.checkpoint import torch_device
 
         checkpoint_path(config, sequence)
         torch_device(config.run.device)
+    if names == ("icp",) and not sequence.has_lidar:
+        raise ConfigError(f"mode icp needs a LiDAR; {sequence.name} has none")
 
 
 def build_sources(sequence: Sequence, config: Config) -> list:
     """The odometry sources the mode asks for, in step order (learned first)."""
+    preflight(config, sequence)
     sources = []
     names = MODE_SOURCES[config.run.mode]
     if "learned" in names:
@@ -100,6 +103,8 @@ def build_sources(sequence: Sequence, config: Config) -> list:
         from frontend.odometry import A2doOdometry
 
         path, cal = checkpoint_path(config, sequence), sequence.calibration
+        if not config.run.checkpoint and not sequence.has_lidar:
+            log.info("%s has no LiDAR: the learned odometry is the shipped VIO (%s)", sequence.name, path.name)
         sources.append(A2doOdometry.from_checkpoint(
             path, device=torch_device(config.run.device), T_body_imu=cal.T_body_imu, per_step=not config.run.learned_factor_inflation,
             lidar=cal.lidar, camera=cal.camera, T_body_cam=cal.T_body_cam, camera_height_m=config.dataset.camera_height_m,
@@ -112,8 +117,6 @@ def build_sources(sequence: Sequence, config: Config) -> list:
             missing = "camera intrinsics (a calibration YAML's camera: or a CameraInfo topic)" if cal.camera is None else "T_body_cam"
             raise ConfigError(f"{path.name} takes the camera's translation from the road, and {sequence.name} has no {missing}")
     if "icp" in names and not sequence.has_lidar:
-        if names == ("icp",):
-            raise ConfigError(f"mode icp needs a LiDAR; {sequence.name} has none")
         log.warning("%s has no LiDAR: mode %s runs without KISS-ICP", sequence.name, config.run.mode)
     elif "icp" in names:
         from backend.kiss_icp_source import KissIcpOdometry

@@ -225,6 +225,7 @@ def test_a_method_a_dataset_cannot_run_is_reported_and_the_others_go_on(tmp_path
     assert row["kiss-icp"]["ape_rmse_m"] is None and "mode icp needs a LiDAR" in row["kiss-icp"]["error"]
     assert row["a2do-vio"]["ape_rmse_m"] is not None and "error" not in row["a2do-vio"]
     assert "kiss-icp on euroc_v101_micro did not run: mode icp needs a LiDAR" in caplog.text
+    assert [p.name for p in (tmp_path / "runs" / "euroc_v101_micro" / "kiss-icp").iterdir()] == ["error.txt"]  # found before it wrote anything
     md = (tmp_path / "report.md").read_text()
     assert "## Runs that did not finish" in md and "- `kiss-icp` on euroc_v101_micro: mode icp needs a LiDAR" in md
     assert "Runs that did not finish" in (tmp_path / "report.html").read_text()
