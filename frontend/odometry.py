@@ -126,7 +126,7 @@ class A2doOdometry:
         if self.lidar_prior is not None:
             self.lidar_prior = LidarTranslationPrior(calibration.lidar, cfg=self.model.config.lidar_prior_config)
         self._set_geometry(calibration.camera, calibration.T_body_cam, calibration.T_body_imu)
-        if self.visual_prior is None and not self.camera_body and self.model.config.fuse_priors:
+        if self.visual_prior is None and self.R_body_net is not None and self.model.config.fuse_priors:  # (a levelled camera: made at its first step)
             log.warning("no camera intrinsics or T_body_cam in the calibration: the LiDAR's translation is taken alone, without the camera's to fuse it with")
         self.reset()
 
