@@ -20,22 +20,9 @@ import numpy as np
 
 from a2do_slam import geometry
 from a2do_slam.datasets import open_sequence
-from a2do_slam.metrics import evaluate
-from a2do_slam.trajectory import Trajectory
+from bench.frontend_accuracy import compose, scores
 from frontend.checkpoint import SHIPPED_VIO_MODEL
 from frontend.odometry import A2doOdometry
-
-
-def compose(T0: np.ndarray, motions: list[np.ndarray]) -> np.ndarray:
-    poses = [T0]
-    for M in motions:
-        poses.append(poses[-1] @ M)
-    return np.array(poses)
-
-
-def scores(traj_ref: Trajectory, poses: np.ndarray) -> dict:
-    m = evaluate(traj_ref, Trajectory(poses, traj_ref.stamps_ns), "se3")
-    return {"t_rel_pct": m["t_rel_pct"], "r_rel_deg_per_100m": m["r_rel_deg_per_100m"], "ape_rmse_m": m["ape_rmse_m"]}
 
 
 def drive_figures(drive: Path, frames: int | None, level_by_gravity: bool) -> dict:
