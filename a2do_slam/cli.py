@@ -382,6 +382,14 @@ def _print_run(summary) -> None:
     at_rest = summary.timing.get("gyro_bias_at_rest")
     if at_rest:
         typer.echo(f"  gyro bias at rest: {at_rest['bias_deg_s']:.2f} deg/s over the first {at_rest['window_s']:g} s, removed (the fused path moved {at_rest['moved_m']:.3f} m there)")
+        used = summary.timing["imu_noise"]
+        taken = [
+            f"{sensor} {at_rest[key]:.2g} {unit}" for sensor, key, unit in (
+                ("gyro", "gyro_noise_density_rad_s_sqrt_hz", "rad/s/sqrt(Hz)"), ("accelerometer", "accel_noise_density_m_s2_sqrt_hz", "m/s^2/sqrt(Hz)"),
+            ) if used[key] == at_rest[key]
+        ]
+        if taken:
+            typer.echo(f"  IMU white noise from the standstill (more than twice the calibration's): {', '.join(taken)}")
     if summary.metrics:
         for name, m in summary.metrics["sources"].items():
             if "error" in m:

@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from a2do_slam.datasets.gyro_bias import MAX_REFERENCE_SPEED_M_S
+from a2do_slam.datasets.gyro_bias import MAX_REFERENCE_SPEED_M_S, NOISE_TAKEN_RATIO, noise_density
 from a2do_slam.datasets.lidar_fov import ScanElevations, fov_mismatch, scan_elevations
 from a2do_slam.types import LidarModel, Sequence
 
@@ -75,6 +75,7 @@ def summarize_sequence(seq: Sequence) -> dict:
         "imu_rate_hz": imu.rate_hz if imu is not None and len(imu) > 1 else None,
         "imu_samples": len(imu) if imu is not None else 0,
         "imu_first_second": _imu_first_second(imu, int(seq.stamps_ns[0])) if imu is not None and n else None,
+        "imu_noise": dataclasses.asdict(seq.calibration.imu_noise),
         "ground_truth": None
         if gt is None
         else {"poses": len(gt), "path_length_m": gt.path_length_m},
@@ -83,18 +84,34 @@ def summarize_sequence(seq: Sequence) -> dict:
 
 
 def _imu_first_second(imu, start_ns: int) -> dict | None:
-    """The mean gyro rate and specific force over the first second from the first frame: at
-    rest, the rate is the gyro's bias."""
+    """The mean gyro rate and specific force over the first second from the first frame, and the
+    samples' white-noise densities: at rest, the rate is the gyro's bias and the noise the body's."""
     inside = (imu.stamps_ns >= start_ns) & (imu.stamps_ns <= start_ns + 1_000_000_000)
-    if not inside.any():
+    if inside.sum() < 2:
         return None
+    stamps_ns = imu.stamps_ns[inside]
+    dt_s = float(stamps_ns[-1] - stamps_ns[0]) * 1e-9 / (len(stamps_ns) - 1)
     speed = None if imu.reference_velocity_m_s is None else np.linalg.norm(imu.reference_velocity_m_s[inside], axis=1)
     return {
         "samples": int(inside.sum()),
         "mean_rate_deg_s": float(np.degrees(np.linalg.norm(imu.gyro_rad_s[inside].mean(axis=0)))),
         "specific_force_m_s2": float(np.linalg.norm(imu.accel_m_s2[inside].mean(axis=0))),
         "max_reference_speed_m_s": None if speed is None else float(speed.max()),
+        "gyro_noise_density_rad_s_sqrt_hz": noise_density(imu.gyro_rad_s[inside], dt_s),
+        "accel_noise_density_m_s2_sqrt_hz": noise_density(imu.accel_m_s2[inside], dt_s),
     }
+
+
+def _noise_line(first: dict, calibrated: dict) -> str:
+    """The first second's white noise beside the calibration's, with a hint where it is more than the smoother would keep."""
+    parts, louder = [], False
+    for sensor, key, unit in (("gyro", "gyro_noise_density_rad_s_sqrt_hz", "rad/s/sqrt(Hz)"), ("accelerometer", "accel_noise_density_m_s2_sqrt_hz", "m/s^2/sqrt(Hz)")):
+        parts.append(f"{sensor} {first[key]:.2g} {unit} (calibration {calibrated[key]:.2g})")
+        louder |= first[key] > NOISE_TAKEN_RATIO * calibrated[key]
+    line = "  imu white noise over the first second: " + ", ".join(parts)
+    if louder:
+        line += " (if the body stands still then, that is its vibration: with dataset.gyro_bias_at_rest_s the smoother takes it)"
+    return line
 
 
 def format_summary(summary: dict) -> str:
@@ -124,6 +141,8 @@ def format_summary(summary: dict) -> str:
             elif first["mean_rate_deg_s"] > HINT_RATE_DEG_S:
                 line += " (if the body stands still then, that rate is the gyro's bias: dataset.gyro_bias_at_rest_s removes it)"
             lines.append(line)
+            if not moving:
+                lines.append(_noise_line(first, s["imu_noise"]))
     if s["ground_truth"]:
         g = s["ground_truth"]
         lines.append(f"  ground truth: {g['poses']} poses, {g['path_length_m']:.1f} m")

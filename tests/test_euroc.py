@@ -135,6 +135,35 @@ def test_the_gyros_bias_taken_at_rest_keeps_the_mav_in_place(euroc_micro, tmp_pa
         assert sources[name]["rpe_rot"]["mean"] < 0.05, name  # deg per frame (0.22 with the bias)
 
 
+def test_the_rotors_white_noise_at_rest_keeps_the_levelled_fused_run_with_the_network(euroc_micro, tmp_path):
+    """The levelled camera's network leaves its height to nobody but itself (0.011 m APE), yet the
+    fused run climbed and sank 0.4 m (0.137 m APE): the calibration's accelerometer noise, 0.002
+    m/s^2/sqrt(Hz), is the bench's, and at rest the rotors shake it 17 times that. Taken from the
+    standstill (dataset.imu_noise_at_rest), it weighs the IMU by what it reads: 0.011 m fused."""
+    import json
+
+    from a2do_slam.config import load_config
+    from a2do_slam.pipeline import run
+
+    settings = [f"dataset.gt_file={euroc_micro / 'evo_trajectories' / 'V101_gt.txt'}", "run.record_mcap=false", "run.write_map=false",
+                "dataset.gyro_bias_at_rest_s=0.5", "dataset.level_camera_by_gravity=true"]
+    apes = {}
+    for taken in (True, False):
+        out = tmp_path / str(taken)
+        run(euroc_micro, load_config(None, settings + [f"dataset.imu_noise_at_rest={str(taken).lower()}"]), out)
+        timing = json.loads((out / "timing.json").read_text())
+        sources = json.loads((out / "metrics.json").read_text())["sources"]
+        apes[taken] = {name: sources[name]["ape_rmse_m"] for name in ("learned", "fused")}
+        measured = timing["gyro_bias_at_rest"]["accel_noise_density_m_s2_sqrt_hz"]
+        assert 0.02 < measured < 0.05
+        assert timing["imu_noise"]["accel_noise_density_m_s2_sqrt_hz"] == (measured if taken else 0.002)
+        assert timing["imu_noise"]["accel_random_walk_m_s3_sqrt_hz"] == 0.003  # the calibration's either way
+    log = (tmp_path / "True" / "run.log").read_text()
+    assert "accelerometer white noise at rest 0.034 m/s^2/sqrt(Hz), calibration 0.002: the smoother takes the standstill's" in log
+    assert apes[True]["learned"] == apes[False]["learned"] < 0.03  # the network does not see the noise model
+    assert apes[True]["fused"] < 0.03 < 0.1 < apes[False]["fused"]
+
+
 def test_info_says_what_the_gyro_reads_over_the_first_second(euroc_micro):
     from a2do_slam.info import format_summary
 
@@ -142,3 +171,7 @@ def test_info_says_what_the_gyro_reads_over_the_first_second(euroc_micro):
     assert s["imu_first_second"]["samples"] == 201
     assert s["imu_first_second"]["mean_rate_deg_s"] == pytest.approx(4.67, abs=0.01)
     assert "dataset.gyro_bias_at_rest_s removes it" in format_summary(s)
+    # The rotors' vibration, 23 times the calibration's accelerometer noise.
+    assert s["imu_first_second"]["accel_noise_density_m_s2_sqrt_hz"] == pytest.approx(0.046, abs=0.001)
+    assert s["imu_noise"]["accel_noise_density_m_s2_sqrt_hz"] == 0.002
+    assert "accelerometer 0.046 m/s^2/sqrt(Hz) (calibration 0.002) (if the body stands still then, that is its vibration" in format_summary(s)

@@ -49,7 +49,10 @@ def test_scenario_names_its_simulator(drive):
     assert render_mismatch(drive.parent / "nothing") == "not rendered (no scenario.json)"
     seq = open_sequence(drive, DatasetConfig())
     assert seq.provenance["current_simulator"] is True and seq.provenance["seed"] == 11
-    assert f"seed 11, rendered by this simulator (digest {simulator_digest()})" in format_summary(summarize_sequence(seq))
+    summary = format_summary(summarize_sequence(seq))
+    assert f"seed 11, rendered by this simulator (digest {simulator_digest()})" in summary
+    # The simulated IMU's samples over the first second read its calibration's noise (within a factor of two: no hint).
+    assert "imu white noise over the first second: gyro" in summary and "that is its vibration" not in summary
 
 
 def _stale_copy(drive, to, digest):
