@@ -406,6 +406,7 @@ def run(
     out: Path = typer.Option(..., "--out", help="Run folder for trajectories, run.mcap, map.ply, metrics and timing."),
     config: Optional[Path] = typer.Option(None, "--config", help="YAML overrides of the defaults."),
     set_: list[str] = typer.Option([], "--set", help="key=value override, repeatable (e.g. run.mode=icp)."),
+    plots: bool = typer.Option(True, "--plots/--no-plots", help="PNGs in the run folder: the trajectories from above, the error along the path, the keep decisions, the map."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
     """Streaming hybrid SLAM over a dataset in the configured mode.
@@ -430,6 +431,20 @@ def run(
     except A2doError as err:
         _fail(str(err))
     _print_run(summary)
+    if plots:
+        _print_plots(out)
+
+
+def _print_plots(out: Path) -> None:
+    """Write a run folder's plots and name them; a plot that fails is a warning (the run's files stand)."""
+    from a2do_slam.plots import plot_run
+
+    try:
+        written = plot_run(out)
+    except (A2doError, OSError, ValueError) as err:
+        typer.echo(f"warning: plots not written: {err}", err=True)
+        return
+    typer.echo("plots:   " + "  ".join(str(p) for p in written))
 
 
 @app.command()
@@ -532,7 +547,6 @@ def demo(
 
     from a2do_slam.config import Config
     from a2do_slam.datasets import open_sequence
-    from a2do_slam.plots import plot_run
     from a2do_slam.simulation.provenance import render_mismatch
     from a2do_slam.simulation.scenarios import SCENARIOS
     from a2do_slam.simulation.writer import simulate as run_simulation
@@ -549,14 +563,13 @@ def demo(
     try:
         resolved = Config()
         summary = _run_with_progress(drive, resolved, out, open_sequence(drive, resolved.dataset))
-        plots = plot_run(out)
     except A2doError as err:
         _fail(str(err))
     _print_run(summary)
     typer.echo(f"report:  {out / 'metrics.json'}  {out / 'timing.json'}")
     typer.echo(f"MCAP:    {out / 'run.mcap'}  (open it in Foxglove)")
     typer.echo(f"map:     {out / 'map.ply'}")
-    typer.echo("plots:   " + "  ".join(str(p) for p in plots))
+    _print_plots(out)
 
 
 def main() -> None:

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from a2do_slam.metrics import align_trajectory
+from a2do_slam.errors import EvaluationError
+from a2do_slam.metrics import align_trajectory, associate
 from a2do_slam.trajectory import Trajectory
 from a2do_slam.trajectory_io import read_trajectory
 
@@ -53,9 +54,13 @@ def plot_trajectories(run_dir: Path, out_path: Path | None = None, title: str | 
         p = traj_ref.poses_T_world_body[:, :3, 3]
         ax.plot(p[:, 0], p[:, 1], color="black", lw=2.0, label="ground truth")
         ax.plot(p[0, 0], p[0, 1], "ko", ms=6)
+    aligned_all = traj_ref is not None
     for name, traj in trajs.items():
         if traj_ref is not None:
-            traj, _ = align_trajectory(traj_ref, traj, "se3")
+            try:
+                traj, _ = align_trajectory(traj_ref, traj, "se3")
+            except EvaluationError:
+                aligned_all = False  # too few poses matched: drawn as estimated
         color, label = SOURCE_STYLE.get(name, (None, name))
         p = traj.poses_T_world_body[:, :3, 3]
         ax.plot(p[:, 0], p[:, 1], color=color, lw=1.2, label=label)
@@ -64,7 +69,7 @@ def plot_trajectories(run_dir: Path, out_path: Path | None = None, title: str | 
     ax.set_ylabel("y (m)")
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
-    ax.set_title(title or f"{Path(run_dir).name}: top-down, SE(3)-aligned")
+    ax.set_title(title or f"{Path(run_dir).name}: top-down" + (", SE(3)-aligned" if aligned_all else ""))
     return save_figure(fig, Path(out_path or Path(run_dir) / "trajectories.png"))
 
 
@@ -77,11 +82,20 @@ def plot_errors(run_dir: Path, out_path: Path | None = None) -> Path | None:
     p_ref = traj_ref.poses_T_world_body[:, :3, 3]
     distance = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p_ref, axis=0), axis=1))]
     fig, ax = plt.subplots(figsize=(8, 4))
+    drawn = 0
     for name, traj in trajs.items():
-        aligned, _ = align_trajectory(traj_ref, traj, "se3")
-        err = np.linalg.norm(aligned.poses_T_world_body[:, :3, 3] - p_ref, axis=1)
+        try:
+            aligned, _ = align_trajectory(traj_ref, traj, "se3")
+        except EvaluationError:
+            continue  # too few poses matched the ground truth
+        ref_idx, est_idx = associate(traj_ref, aligned)
+        err = np.linalg.norm(aligned.positions_xyz[est_idx] - p_ref[ref_idx], axis=1)
         color, label = SOURCE_STYLE.get(name, (None, name))
-        ax.plot(distance[: len(err)], err, color=color, label=label)
+        ax.plot(distance[ref_idx], err, color=color, label=label)
+        drawn += 1
+    if not drawn:
+        pyplot().close(fig)
+        return None
     ax.set_xlabel("distance travelled (m)")
     ax.set_ylabel("position error (m)")
     ax.grid(alpha=0.3)

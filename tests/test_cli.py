@@ -70,7 +70,8 @@ def test_evaluate_warns_when_plain_kitti_files_differ_in_length(tmp_path):
 
 def test_run_prints_the_gyro_bias_it_removed(tmp_path, euroc_micro):
     result = run_cli("run", euroc_micro, "--out", tmp_path / "run", "--set", "dataset.gyro_bias_at_rest_s=0.5", "--set", "dataset.max_frames=12",
-                     "--set", "run.record_mcap=false", "--set", "run.write_map=false")
+                     "--set", "run.record_mcap=false", "--set", "run.write_map=false", "--no-plots")
     assert result.returncode == 0, result.stderr
     assert "gyro bias at rest: 4.63 deg/s over the first 0.5 s, removed (the fused path moved 0.0" in result.stdout
+    assert "plots:" not in result.stdout and not list((tmp_path / "run").glob("*.png"))
     assert "IMU white noise from the standstill (more than twice the calibration's): gyro 0.0026 rad/s/sqrt(Hz), accelerometer 0.034 m/s^2/sqrt(Hz)" in result.stdout

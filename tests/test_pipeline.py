@@ -243,6 +243,9 @@ def test_cli_run_and_info(drive, untrained_checkpoint, tmp_path):
     done = subprocess.run(cmd + ["run", str(drive), "--out", str(out), "--set", f"run.checkpoint={untrained_checkpoint}", "--set", "dataset.max_frames=8"], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert "results:" in done.stdout
+    pngs = ("trajectories.png", "errors.png", "keep.png", "map_bev.png")
+    assert "plots:   " + "  ".join(str(out / p) for p in pngs) in done.stdout
+    assert all((out / p).stat().st_size > 10_000 for p in pngs)
     info = subprocess.run(cmd + ["info", str(out / "run.mcap")], capture_output=True, text=True)
     assert info.returncode == 0 and "/fused/pose" in info.stdout and "complete" in info.stdout
     of_folder = subprocess.run(cmd + ["info", str(out)], capture_output=True, text=True)  # the run's folder: its recording
