@@ -382,14 +382,12 @@ def _print_run(summary) -> None:
     at_rest = summary.timing.get("gyro_bias_at_rest")
     if at_rest:
         typer.echo(f"  gyro bias at rest: {at_rest['bias_deg_s']:.2f} deg/s over the first {at_rest['window_s']:g} s, removed (the fused path moved {at_rest['moved_m']:.3f} m there)")
-        used = summary.timing["imu_noise"]
-        taken = [
-            f"{sensor} {at_rest[key]:.2g} {unit}" for sensor, key, unit in (
-                ("gyro", "gyro_noise_density_rad_s_sqrt_hz", "rad/s/sqrt(Hz)"), ("accelerometer", "accel_noise_density_m_s2_sqrt_hz", "m/s^2/sqrt(Hz)"),
-            ) if used[key] == at_rest[key]
-        ]
-        if taken:
-            typer.echo(f"  IMU white noise from the standstill (more than twice the calibration's): {', '.join(taken)}")
+    noise = summary.timing.get("imu_noise")
+    if noise and set(noise["taken_from"].values()) != {"calibration"}:
+        from a2do_slam.datasets.imu_noise import SENSORS
+
+        taken = [f"{sensor} {noise['used'][key]:.2g} {unit} ({noise['taken_from'][sensor]})" for sensor, key, unit in SENSORS if noise["taken_from"][sensor] != "calibration"]
+        typer.echo(f"  IMU white noise from its samples (more than twice the calibration's): {', '.join(taken)}")
     if summary.metrics:
         for name, m in summary.metrics["sources"].items():
             if "error" in m:
@@ -417,6 +415,7 @@ def run(
     dataset.first_frame, dataset.max_frames: the frames to run
     dataset.gt_file, dataset.calib_file: ground truth, calibration
     dataset.gyro_bias_at_rest_s: seconds the body stands still at the start
+    dataset.imu_noise: auto, standstill, stream or calibration (the IMU noise the smoother takes)
     dataset.lidar_sensor: hdl64e, pandar_xt32 or vlp16 where the data does not say
     loops.enabled: loop closure on a long drive
     """

@@ -57,9 +57,11 @@ class DatasetConfig(Section):
     # them is its bias, removed from every sample (a real gyro's, where the simulator's is near
     # zero; a2do_slam.datasets.gyro_bias). 0: the gyro as recorded.
     gyro_bias_at_rest_s: float = Field(0.0, ge=0.0)
-    # With gyro_bias_at_rest_s: where the standstill's white noise (gyro or accelerometer) is more
-    # than twice the calibration's (a vibrating body), the smoother takes the standstill's.
-    imu_noise_at_rest: bool = True
+    # The IMU's white noise the smoother takes, gyro and accelerometer each only where it is more
+    # than twice the calibration's (a vibrating body; a2do_slam.datasets.imu_noise): standstill,
+    # the samples' deviation over gyro_bias_at_rest_s; stream, their second differences over the
+    # run (an IMU at 50 Hz or more); auto, the louder of the two; calibration, as it says.
+    imu_noise: Literal["auto", "standstill", "stream", "calibration"] = "auto"
     # The LiDAR by name (types.LIDAR_SENSORS), over what the reader found (a calibration YAML's
     # lidar: block, a bag preset, a simulated drive's scenario.json, else KITTI's HDL-64E).
     lidar_sensor: Literal["auto", "hdl64e", "pandar_xt32", "vlp16"] = "auto"

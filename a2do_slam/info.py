@@ -6,7 +6,8 @@ import dataclasses
 
 import numpy as np
 
-from a2do_slam.datasets.gyro_bias import MAX_REFERENCE_SPEED_M_S, NOISE_TAKEN_RATIO, noise_density
+from a2do_slam.datasets.gyro_bias import MAX_REFERENCE_SPEED_M_S
+from a2do_slam.datasets.imu_noise import MIN_STREAM_RATE_HZ, NOISE_TAKEN_RATIO, SENSORS, deviation_density, stream_noise
 from a2do_slam.datasets.lidar_fov import ScanElevations, fov_mismatch, scan_elevations
 from a2do_slam.types import LidarModel, Sequence
 
@@ -75,7 +76,10 @@ def summarize_sequence(seq: Sequence) -> dict:
         "imu_rate_hz": imu.rate_hz if imu is not None and len(imu) > 1 else None,
         "imu_samples": len(imu) if imu is not None else 0,
         "imu_first_second": _imu_first_second(imu, int(seq.stamps_ns[0])) if imu is not None and n else None,
-        "imu_noise": dataclasses.asdict(seq.calibration.imu_noise),
+        "imu_noise": {
+            "calibration": dataclasses.asdict(seq.calibration.imu_noise),
+            "stream": _stream_noise(imu, seq.stamps_ns) if imu is not None and n else None,
+        },
         "ground_truth": None
         if gt is None
         else {"poses": len(gt), "path_length_m": gt.path_length_m},
@@ -97,20 +101,33 @@ def _imu_first_second(imu, start_ns: int) -> dict | None:
         "mean_rate_deg_s": float(np.degrees(np.linalg.norm(imu.gyro_rad_s[inside].mean(axis=0)))),
         "specific_force_m_s2": float(np.linalg.norm(imu.accel_m_s2[inside].mean(axis=0))),
         "max_reference_speed_m_s": None if speed is None else float(speed.max()),
-        "gyro_noise_density_rad_s_sqrt_hz": noise_density(imu.gyro_rad_s[inside], dt_s),
-        "accel_noise_density_m_s2_sqrt_hz": noise_density(imu.accel_m_s2[inside], dt_s),
+        "gyro_noise_density_rad_s_sqrt_hz": deviation_density(imu.gyro_rad_s[inside], dt_s),
+        "accel_noise_density_m_s2_sqrt_hz": deviation_density(imu.accel_m_s2[inside], dt_s),
     }
 
 
-def _noise_line(first: dict, calibrated: dict) -> str:
-    """The first second's white noise beside the calibration's, with a hint where it is more than the smoother would keep."""
-    parts, louder = [], False
-    for sensor, key, unit in (("gyro", "gyro_noise_density_rad_s_sqrt_hz", "rad/s/sqrt(Hz)"), ("accelerometer", "accel_noise_density_m_s2_sqrt_hz", "m/s^2/sqrt(Hz)")):
-        parts.append(f"{sensor} {first[key]:.2g} {unit} (calibration {calibrated[key]:.2g})")
-        louder |= first[key] > NOISE_TAKEN_RATIO * calibrated[key]
-    line = "  imu white noise over the first second: " + ", ".join(parts)
-    if louder:
-        line += " (if the body stands still then, that is its vibration: with dataset.gyro_bias_at_rest_s the smoother takes it)"
+def _stream_noise(imu, stamps_ns: np.ndarray) -> dict | None:
+    """The samples' second-difference noise over the frames' span (None below MIN_STREAM_RATE_HZ)."""
+    measured = stream_noise(imu, int(stamps_ns[0]), int(stamps_ns[-1]))
+    return None if measured is None else measured.as_dict()
+
+
+def _noise_line(noise: dict, first: dict | None) -> str:
+    """The calibration's white noise beside what the samples show: their second differences over
+    the frames and, where the body may stand still, their deviation over the first second; a hint
+    where either is more than twice the calibration's."""
+    cal = noise["calibration"]
+    pair = lambda d: " / ".join(f"{d[key]:.2g}" for _, key, _ in SENSORS)  # noqa: E731
+    parts = [f"calibration {pair(cal)}"]
+    measures = [("second differences over the frames", noise["stream"]), ("about the mean over the first second", first)]
+    for label, d in measures:
+        if d is not None:
+            parts.append(f"{label} {pair(d)}")
+    if noise["stream"] is None:
+        parts.append(f"second differences not measured (below {MIN_STREAM_RATE_HZ:g} Hz or too few samples)")
+    line = "  imu white noise (gyro rad/s/sqrt(Hz) / accelerometer m/s^2/sqrt(Hz)): " + "; ".join(parts)
+    if any(d is not None and d[key] > NOISE_TAKEN_RATIO * cal[key] for _, d in measures for _, key, _ in SENSORS):
+        line += " (more than twice the calibration's, its vibration: dataset.imu_noise=stream takes the second differences', dataset.gyro_bias_at_rest_s the standstill's)"
     return line
 
 
@@ -132,7 +149,7 @@ def format_summary(summary: dict) -> str:
         lines.append(f"  camera: {s['image_size'][0]}x{s['image_size'][1]} images")
     if s["imu_rate_hz"]:
         lines.append(f"  imu: {s['imu_samples']} samples at {s['imu_rate_hz']:.1f} Hz")
-        first = s.get("imu_first_second")
+        first, moving = s.get("imu_first_second"), False
         if first:
             line = f"  imu over the first second: mean rate {first['mean_rate_deg_s']:.2f} deg/s, specific force {first['specific_force_m_s2']:.2f} m/s^2"
             moving = first["max_reference_speed_m_s"] is not None and first["max_reference_speed_m_s"] > MAX_REFERENCE_SPEED_M_S
@@ -141,8 +158,8 @@ def format_summary(summary: dict) -> str:
             elif first["mean_rate_deg_s"] > HINT_RATE_DEG_S:
                 line += " (if the body stands still then, that rate is the gyro's bias: dataset.gyro_bias_at_rest_s removes it)"
             lines.append(line)
-            if not moving:
-                lines.append(_noise_line(first, s["imu_noise"]))
+        if s.get("imu_noise"):
+            lines.append(_noise_line(s["imu_noise"], None if moving else first))
     if s["ground_truth"]:
         g = s["ground_truth"]
         lines.append(f"  ground truth: {g['poses']} poses, {g['path_length_m']:.1f} m")

@@ -14,14 +14,15 @@ import logging
 import platform
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from a2do_slam import __version__
 from a2do_slam.config import Config, DatasetConfig, dump_config
-from a2do_slam.datasets.gyro_bias import GyroBiasAtRest, estimate_gyro_bias_at_rest, with_imu_noise, without_gyro_bias
+from a2do_slam.datasets.gyro_bias import GyroBiasAtRest, estimate_gyro_bias_at_rest, without_gyro_bias
+from a2do_slam.datasets.imu_noise import SENSORS, ImuNoiseChoice, choose_imu_noise, stream_noise, with_imu_noise
 from a2do_slam.datasets.lidar_fov import ScanElevations, fov_mismatch, scan_elevations
 from a2do_slam.datasets.registry import open_sequence
 from a2do_slam.errors import ConfigError, DataError, EvaluationError
@@ -32,7 +33,7 @@ from a2do_slam.report import write_json
 from a2do_slam.slam import MODE_SOURCES, MODE_USES_IMU, STAGES, SlamSystem
 from a2do_slam.trajectory import Trajectory
 from a2do_slam.trajectory_io import format_kitti_line, format_tum_line, read_trajectory, write_trajectory
-from a2do_slam.types import ImuNoise, LidarModel, Sequence
+from a2do_slam.types import LidarModel, Sequence
 
 log = logging.getLogger(__name__)
 
@@ -232,14 +233,24 @@ def warn_on_lidar_model(sequence: Sequence, frames: range, config: Config) -> Sc
     return elevations
 
 
-def _log_noise_at_rest(at_rest: GyroBiasAtRest, calibrated: ImuNoise, used: ImuNoise) -> None:
-    """Say what white noise the standstill measured against the calibration, and which the smoother takes."""
-    for sensor, unit, measured, cal, taken in (
-        ("gyro", "rad/s/sqrt(Hz)", at_rest.gyro_noise_density_rad_s_sqrt_hz, calibrated.gyro_noise_density_rad_s_sqrt_hz, used.gyro_noise_density_rad_s_sqrt_hz),
-        ("accelerometer", "m/s^2/sqrt(Hz)", at_rest.accel_noise_density_m_s2_sqrt_hz, calibrated.accel_noise_density_m_s2_sqrt_hz, used.accel_noise_density_m_s2_sqrt_hz),
-    ):
-        which = "the standstill's" if taken != cal else "the calibration's"
-        log.info("%s white noise at rest %.2g %s, calibration %.2g: the smoother takes %s", sensor, measured, unit, cal, which)
+def imu_noise_of_run(sequence: Sequence, frames: range, dataset: DatasetConfig, at_rest: GyroBiasAtRest | None) -> ImuNoiseChoice | None:
+    """The IMU noise dataset.imu_noise gives the run's smoother, beside what the standstill and
+    the samples over the run's frames show; None without an IMU."""
+    imu = sequence.imu
+    if imu is None or len(imu) == 0:
+        return None
+    stream = stream_noise(imu, int(sequence.stamps_ns[frames.start]), int(sequence.stamps_ns[frames.stop - 1]))
+    return choose_imu_noise(dataset.imu_noise, sequence.calibration.imu_noise, None if at_rest is None else at_rest.noise, stream)
+
+
+def _log_imu_noise(noise: ImuNoiseChoice) -> None:
+    """Say what white noise the smoother takes, against the calibration's and what the samples showed."""
+    for sensor, key, unit in SENSORS:
+        shown = ", ".join(f"{m.measure} {getattr(m, key):.2g}" for m in (noise.standstill, noise.stream) if m is not None)
+        log.info(
+            "%s white noise: calibration %.2g %s%s; the smoother takes %.2g (the %s's)", sensor, getattr(noise.calibrated, key), unit,
+            f", the samples' {shown}" if shown else "", getattr(noise.used, key), noise.taken_from[sensor],
+        )
 
 
 def _check_at_rest(traj_est: Trajectory, at_rest: GyroBiasAtRest) -> None:
@@ -301,11 +312,11 @@ def run(
     frames = frame_window(len(sequence), config.dataset)
     n_frames = len(frames)
     at_rest = preflight(config, sequence, data)
-    noise_calibrated = sequence.calibration.imu_noise
     if at_rest is not None:
         sequence = without_gyro_bias(sequence, at_rest.bias_gyro_rad_s)
-        if config.dataset.imu_noise_at_rest:
-            sequence = with_imu_noise(sequence, at_rest.imu_noise(noise_calibrated))
+    noise = imu_noise_of_run(sequence, frames, config.dataset, at_rest)
+    if noise is not None:
+        sequence = with_imu_noise(sequence, noise.used)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(dump_config(config))
     handler = _attach_log(out_dir)
@@ -316,7 +327,8 @@ def run(
             "gyro bias at rest over the first %g s (%d samples): %s rad/s (%.2f deg/s), removed from every sample",
             at_rest.window_s, at_rest.samples, np.array2string(at_rest.bias_gyro_rad_s, precision=5), np.degrees(np.linalg.norm(at_rest.bias_gyro_rad_s)),
         )
-        _log_noise_at_rest(at_rest, noise_calibrated, sequence.calibration.imu_noise)
+    if noise is not None:
+        _log_imu_noise(noise)
     recorder = _recorder(config, out_dir, sequence)
     system = None
     try:
@@ -355,7 +367,8 @@ def run(
             write_json(out_dir / "metrics.json", metrics)
         timing = _timing_summary(per_frame, wall_s)
         timing.update({"mode": config.run.mode, "sources": [s.name for s in system.sources], "model": _model_info(system)})
-        timing["imu_noise"] = asdict(sequence.calibration.imu_noise)
+        if noise is not None:
+            timing["imu_noise"] = noise.as_dict()
         if at_rest is not None:
             timing["gyro_bias_at_rest"] = at_rest.as_dict()
         write_json(out_dir / "timing.json", timing)

@@ -16,7 +16,7 @@ dataset:
   camera_height_m: 1.65
   level_camera_by_gravity: false
   gyro_bias_at_rest_s: 0.0
-  imu_noise_at_rest: true
+  imu_noise: auto
   lidar_sensor: auto
 run:
   mode: imu_learned_icp

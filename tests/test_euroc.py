@@ -114,9 +114,9 @@ def test_a_road_prior_model_on_a_camera_without_intrinsics_is_a_clear_error_befo
 
 def test_the_gyros_bias_taken_at_rest_keeps_the_mav_in_place(euroc_micro, tmp_path):
     """V1_01's gyro reads 4.6 deg/s while the MAV stands still; the network takes its rotation from
-    the gyro, so the run turns 21 degrees in 4.7 s and walks off (0.375 m learned, 0.474 m fused,
+    the gyro, so the run turns 21 degrees in 4.7 s and walks off (0.375 m learned, 0.451 m fused,
     the camera taken as level). With the first 0.5 s taken as a standstill the bias is removed from
-    every sample: 0.034 m learned, 0.023 m fused, and turns of hundredths of a degree per frame."""
+    every sample: 0.034 m learned, 0.025 m fused, and turns of hundredths of a degree per frame."""
     import json
 
     from a2do_slam.config import load_config
@@ -135,11 +135,12 @@ def test_the_gyros_bias_taken_at_rest_keeps_the_mav_in_place(euroc_micro, tmp_pa
         assert sources[name]["rpe_rot"]["mean"] < 0.05, name  # deg per frame (0.22 with the bias)
 
 
-def test_the_rotors_white_noise_at_rest_keeps_the_levelled_fused_run_with_the_network(euroc_micro, tmp_path):
-    """The levelled camera's network leaves its height to nobody but itself (0.011 m APE), yet the
-    fused run climbed and sank 0.4 m (0.137 m APE): the calibration's accelerometer noise, 0.002
-    m/s^2/sqrt(Hz), is the bench's, and at rest the rotors shake it 17 times that. Taken from the
-    standstill (dataset.imu_noise_at_rest), it weighs the IMU by what it reads: 0.011 m fused."""
+def test_the_imus_white_noise_from_its_samples_keeps_the_levelled_fused_run_with_the_network(euroc_micro, tmp_path):
+    """The levelled camera's network holds the MAV in place (0.011 m APE), yet the fused run held
+    to the calibration's accelerometer noise, 0.002 m/s^2/sqrt(Hz) (the bench's), sank 0.35 m in
+    4.4 s (0.137 m APE): at rest the rotors shake the samples 17 times that. Taken from the
+    standstill or from the samples' second differences (dataset.imu_noise), the smoother weighs
+    the IMU by what it reads."""
     import json
 
     from a2do_slam.config import load_config
@@ -147,21 +148,25 @@ def test_the_rotors_white_noise_at_rest_keeps_the_levelled_fused_run_with_the_ne
 
     settings = [f"dataset.gt_file={euroc_micro / 'evo_trajectories' / 'V101_gt.txt'}", "run.record_mcap=false", "run.write_map=false",
                 "dataset.gyro_bias_at_rest_s=0.5", "dataset.level_camera_by_gravity=true"]
-    apes = {}
-    for taken in (True, False):
-        out = tmp_path / str(taken)
-        run(euroc_micro, load_config(None, settings + [f"dataset.imu_noise_at_rest={str(taken).lower()}"]), out)
-        timing = json.loads((out / "timing.json").read_text())
+    apes, noises = {}, {}
+    for setting in ("auto", "stream", "calibration"):
+        out = tmp_path / setting
+        run(euroc_micro, load_config(None, settings + [f"dataset.imu_noise={setting}"]), out)
+        noises[setting] = json.loads((out / "timing.json").read_text())["imu_noise"]
         sources = json.loads((out / "metrics.json").read_text())["sources"]
-        apes[taken] = {name: sources[name]["ape_rmse_m"] for name in ("learned", "fused")}
-        measured = timing["gyro_bias_at_rest"]["accel_noise_density_m_s2_sqrt_hz"]
-        assert 0.02 < measured < 0.05
-        assert timing["imu_noise"]["accel_noise_density_m_s2_sqrt_hz"] == (measured if taken else 0.002)
-        assert timing["imu_noise"]["accel_random_walk_m_s3_sqrt_hz"] == 0.003  # the calibration's either way
-    log = (tmp_path / "True" / "run.log").read_text()
-    assert "accelerometer white noise at rest 0.034 m/s^2/sqrt(Hz), calibration 0.002: the smoother takes the standstill's" in log
-    assert apes[True]["learned"] == apes[False]["learned"] < 0.03  # the network does not see the noise model
-    assert apes[True]["fused"] < 0.03 < 0.1 < apes[False]["fused"]
+        apes[setting] = {name: sources[name]["ape_rmse_m"] for name in ("learned", "fused")}
+    auto = noises["auto"]
+    assert 0.02 < auto["standstill"]["accel_noise_density_m_s2_sqrt_hz"] < 0.05 and 0.015 < auto["stream"]["accel_noise_density_m_s2_sqrt_hz"] < 0.035
+    assert auto["taken_from"] == {"gyro": "standstill", "accelerometer": "standstill"}  # the louder of the two
+    assert auto["used"]["accel_noise_density_m_s2_sqrt_hz"] == auto["standstill"]["accel_noise_density_m_s2_sqrt_hz"]
+    assert noises["stream"]["used"]["accel_noise_density_m_s2_sqrt_hz"] == auto["stream"]["accel_noise_density_m_s2_sqrt_hz"]
+    assert noises["calibration"]["used"] == auto["calibration"] and auto["calibration"]["accel_noise_density_m_s2_sqrt_hz"] == 0.002
+    assert auto["used"]["accel_random_walk_m_s3_sqrt_hz"] == 0.003  # the calibration's
+    log = (tmp_path / "auto" / "run.log").read_text()
+    assert "accelerometer white noise: calibration 0.002 m/s^2/sqrt(Hz), the samples' standstill 0.034, stream 0.02" in log
+    assert apes["auto"]["learned"] == apes["calibration"]["learned"] < 0.03  # the network does not see the noise model
+    assert apes["auto"]["fused"] < 0.03 and apes["stream"]["fused"] < 0.03
+    assert apes["calibration"]["fused"] > 0.1
 
 
 def test_info_says_what_the_gyro_reads_over_the_first_second(euroc_micro):
@@ -171,7 +176,8 @@ def test_info_says_what_the_gyro_reads_over_the_first_second(euroc_micro):
     assert s["imu_first_second"]["samples"] == 201
     assert s["imu_first_second"]["mean_rate_deg_s"] == pytest.approx(4.67, abs=0.01)
     assert "dataset.gyro_bias_at_rest_s removes it" in format_summary(s)
-    # The rotors' vibration, 23 times the calibration's accelerometer noise.
+    # The rotors' vibration, 23 times the calibration's accelerometer noise at rest, 12 times over the frames.
     assert s["imu_first_second"]["accel_noise_density_m_s2_sqrt_hz"] == pytest.approx(0.046, abs=0.001)
-    assert s["imu_noise"]["accel_noise_density_m_s2_sqrt_hz"] == 0.002
-    assert "accelerometer 0.046 m/s^2/sqrt(Hz) (calibration 0.002) (if the body stands still then, that is its vibration" in format_summary(s)
+    assert s["imu_noise"]["calibration"]["accel_noise_density_m_s2_sqrt_hz"] == 0.002
+    assert s["imu_noise"]["stream"]["accel_noise_density_m_s2_sqrt_hz"] == pytest.approx(0.024, abs=0.001)
+    assert "calibration 0.00017 / 0.002; second differences over the frames 0.0011 / 0.024; about the mean over the first second 0.0035 / 0.046 (more than twice" in format_summary(s)

@@ -7,7 +7,7 @@ import logging
 import numpy as np
 import pytest
 
-from a2do_slam.datasets.gyro_bias import estimate_gyro_bias_at_rest, noise_density, with_imu_noise, without_gyro_bias
+from a2do_slam.datasets.gyro_bias import estimate_gyro_bias_at_rest, without_gyro_bias
 from a2do_slam.errors import DataError
 from a2do_slam.trajectory import Trajectory
 from a2do_slam.types import Calibration, ImuNoise, ImuSamples, Sequence
@@ -107,38 +107,5 @@ def test_kitti_07_drives_off_at_its_start_as_its_oxts_says(kitti07, oxts07, tmp_
     assert not (tmp_path / "run").exists()
     summary = format_summary(summarize_sequence(open_sequence(kitti07, config.dataset)))
     assert "mean rate 6.29 deg/s" in summary and "reference speed up to 1.5 m/s" in summary
-    assert "gyro_bias_at_rest_s" not in summary and "imu white noise" not in summary  # a moving car's samples are no noise
-
-
-@pytest.mark.parametrize("seed", range(5))
-def test_white_noise_of_a_known_density_reads_within_ten_percent_over_half_a_second(seed):
-    rng = np.random.default_rng(10 + seed)
-    density, dt_s = 0.002, 1.0 / RATE_HZ
-    samples = np.array([0.0, 0.0, 9.81]) + rng.normal(0.0, density / np.sqrt(dt_s), (RATE_HZ // 2, 3))
-    assert noise_density(samples, dt_s) == pytest.approx(density, rel=0.1)
-
-
-def test_the_standstills_noise_is_taken_only_where_it_is_more_than_twice_the_calibrations():
-    # The synthetic standstill: gyro 0.06 rad/s and accelerometer 0.8 m/s^2 per sample at 200 Hz.
-    at_rest = estimate_gyro_bias_at_rest(standing_imu(3.0, np.random.default_rng(6)), 0, 1.0, 9.81, "drive", 0)
-    assert at_rest.gyro_noise_density_rad_s_sqrt_hz == pytest.approx(0.06 / np.sqrt(RATE_HZ), rel=0.1)
-    assert at_rest.accel_noise_density_m_s2_sqrt_hz == pytest.approx(0.8 / np.sqrt(RATE_HZ), rel=0.1)
-    bench = ImuNoise(gyro_noise_density_rad_s_sqrt_hz=1.7e-4, accel_noise_density_m_s2_sqrt_hz=2e-3, gyro_random_walk_rad_s2_sqrt_hz=2e-5, accel_random_walk_m_s3_sqrt_hz=3e-3)
-    taken = at_rest.imu_noise(bench)
-    assert taken.gyro_noise_density_rad_s_sqrt_hz == at_rest.gyro_noise_density_rad_s_sqrt_hz
-    assert taken.accel_noise_density_m_s2_sqrt_hz == at_rest.accel_noise_density_m_s2_sqrt_hz
-    assert (taken.gyro_random_walk_rad_s2_sqrt_hz, taken.accel_random_walk_m_s3_sqrt_hz) == (2e-5, 3e-3)
-    # A calibration within a factor of two of the standstill holds, sensor by sensor.
-    holds = ImuNoise(gyro_noise_density_rad_s_sqrt_hz=0.5 * at_rest.gyro_noise_density_rad_s_sqrt_hz * 1.01, accel_noise_density_m_s2_sqrt_hz=2e-3)
-    kept = at_rest.imu_noise(holds)
-    assert kept.gyro_noise_density_rad_s_sqrt_hz == holds.gyro_noise_density_rad_s_sqrt_hz
-    assert kept.accel_noise_density_m_s2_sqrt_hz == at_rest.accel_noise_density_m_s2_sqrt_hz
-
-
-def test_the_noise_taken_goes_into_a_copy_of_the_sequence():
-    imu = standing_imu(1.0, np.random.default_rng(7))
-    sequence = Sequence("drive", Calibration(), imu.stamps_ns[::20], imu)
-    noisy = with_imu_noise(sequence, ImuNoise(accel_noise_density_m_s2_sqrt_hz=0.05))
-    assert noisy.calibration.imu_noise.accel_noise_density_m_s2_sqrt_hz == 0.05
-    assert sequence.calibration.imu_noise == ImuNoise()
-    assert noisy.imu is sequence.imu and noisy.name == "drive"
+    assert "gyro_bias_at_rest_s" not in summary and "about the mean over the first second" not in summary  # a moving car's samples are no noise
+    assert "calibration 0.001 / 0.01; second differences not measured (below 50 Hz" in summary  # the OXTS at 10 Hz

@@ -63,6 +63,10 @@ def test_default_run_writes_every_output_consistently(default_run, drive):
     timing = json.loads((default_run / "timing.json").read_text())
     assert timing["frames"] == FRAMES and set(timing["stages_ms"]) >= {"read", "learned", "icp", "smoother", "record"}
     assert timing["model"]["size"] == "compact"
+    # The simulated IMU's samples carry its calibration's noise: the smoother keeps the calibration's.
+    noise = timing["imu_noise"]
+    assert noise["taken_from"] == {"gyro": "calibration", "accelerometer": "calibration"} and noise["used"] == noise["calibration"]
+    assert noise["stream"]["accel_noise_density_m_s2_sqrt_hz"] == pytest.approx(noise["calibration"]["accel_noise_density_m_s2_sqrt_hz"], rel=0.15)
     diagnostics = [json.loads(line) for line in (default_run / "diagnostics.jsonl").read_text().splitlines()]
     assert [d["index"] for d in diagnostics] == list(range(FRAMES))
     assert all(set(d["learned"]["keep_prob"]) == {"lidar", "visual", "imu"} for d in diagnostics[1:])

@@ -51,8 +51,9 @@ def test_scenario_names_its_simulator(drive):
     assert seq.provenance["current_simulator"] is True and seq.provenance["seed"] == 11
     summary = format_summary(summarize_sequence(seq))
     assert f"seed 11, rendered by this simulator (digest {simulator_digest()})" in summary
-    # The simulated IMU's samples over the first second read its calibration's noise (within a factor of two: no hint).
-    assert "imu white noise over the first second: gyro" in summary and "that is its vibration" not in summary
+    # The simulated IMU's samples read its calibration's noise (within a factor of two: no hint).
+    assert "imu white noise (gyro rad/s/sqrt(Hz) / accelerometer m/s^2/sqrt(Hz)): calibration 0.001 / 0.01; second differences over the frames" in summary
+    assert "more than twice" not in summary
 
 
 def _stale_copy(drive, to, digest):

@@ -13,23 +13,19 @@ that comes with the IMU (KITTI's OXTS) says the body moves; a gentler accelerati
 cannot tell from a tilted or biased body at rest, so the run warns afterwards where its fused
 path moved in the window (a2do_slam.pipeline).
 
-The same window measures the IMU's white noise: the samples' deviation from their mean. A
-calibration's densities are the sensor's on a bench (EuRoC's accelerometer: 0.002 m/s^2/sqrt(Hz));
-on the body they are its vibration too (EuRoC's at rest: about 0.03, its rotors). Where the
-window's density is more than NOISE_TAKEN_RATIO times the calibration's, the smoother takes the
-window's (`dataset.imu_noise_at_rest`); a calibration that holds is kept.
+The same window measures the IMU's white noise (a2do_slam.datasets.imu_noise).
 """
 
 from __future__ import annotations
 
 import copy
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 
+from a2do_slam.datasets.imu_noise import MeasuredNoise, deviation_density
 from a2do_slam.errors import DataError
-from a2do_slam.types import ImuNoise, ImuSamples, Sequence
+from a2do_slam.types import ImuSamples, Sequence
 
 MIN_SAMPLES = 10
 # At rest the mean specific force is gravity: more than this off is an accelerating body.
@@ -38,10 +34,6 @@ MAX_SPECIFIC_FORCE_OFFSET_M_S2 = 0.5
 MAX_BIAS_RAD_S = np.radians(10.0)
 # Where the IMU stream has a GNSS/INS velocity (KITTI's OXTS): faster than this is moving.
 MAX_REFERENCE_SPEED_M_S = 0.2
-# A standstill's white noise more than this many times the calibration's is the body's, not the
-# bench's: the smoother takes it (white noise of a calibration's density reads within 10 % of it
-# over half a second at 200 Hz).
-NOISE_TAKEN_RATIO = 2.0
 
 
 @dataclass
@@ -50,9 +42,7 @@ class GyroBiasAtRest:
     samples: int
     window_s: float
     accel_m_s2: np.ndarray  # (3,) the mean specific force over the window, in the IMU's axes
-    # White-noise densities over the window: the samples' RMS deviation from their mean over the axes, times sqrt(dt).
-    gyro_noise_density_rad_s_sqrt_hz: float
-    accel_noise_density_m_s2_sqrt_hz: float
+    noise: MeasuredNoise  # the white noise over the window: the samples' deviation from their mean
     moved_m: float | None = None  # how far the run's fused path went in the window (set after the run)
 
     def as_dict(self) -> dict:
@@ -62,27 +52,10 @@ class GyroBiasAtRest:
             "samples": self.samples,
             "window_s": self.window_s,
             "specific_force_m_s2": float(np.linalg.norm(self.accel_m_s2)),
-            "gyro_noise_density_rad_s_sqrt_hz": self.gyro_noise_density_rad_s_sqrt_hz,
-            "accel_noise_density_m_s2_sqrt_hz": self.accel_noise_density_m_s2_sqrt_hz,
+            "gyro_noise_density_rad_s_sqrt_hz": self.noise.gyro_noise_density_rad_s_sqrt_hz,
+            "accel_noise_density_m_s2_sqrt_hz": self.noise.accel_noise_density_m_s2_sqrt_hz,
             "moved_m": self.moved_m,
         }
-
-    def imu_noise(self, calibrated: ImuNoise) -> ImuNoise:
-        """The calibration's noise with each white-noise density the window's where that is more
-        than NOISE_TAKEN_RATIO times it (the random walks stay the calibration's: a window of
-        seconds does not show them)."""
-        gyro, accel = calibrated.gyro_noise_density_rad_s_sqrt_hz, calibrated.accel_noise_density_m_s2_sqrt_hz
-        return dataclasses.replace(
-            calibrated,
-            gyro_noise_density_rad_s_sqrt_hz=self.gyro_noise_density_rad_s_sqrt_hz if self.gyro_noise_density_rad_s_sqrt_hz > NOISE_TAKEN_RATIO * gyro else gyro,
-            accel_noise_density_m_s2_sqrt_hz=self.accel_noise_density_m_s2_sqrt_hz if self.accel_noise_density_m_s2_sqrt_hz > NOISE_TAKEN_RATIO * accel else accel,
-        )
-
-
-def noise_density(samples: np.ndarray, dt_s: float) -> float:
-    """The white-noise density of samples (n, 3) of a signal at rest, taken every dt_s: their
-    variance about the mean, averaged over the axes, is density^2 / dt."""
-    return float(np.sqrt(np.mean(np.var(samples, axis=0)) * dt_s))
 
 
 def estimate_gyro_bias_at_rest(imu: ImuSamples, start_ns: int, window_s: float, gravity_m_s2: float, path, frame: int) -> GyroBiasAtRest:
@@ -114,9 +87,8 @@ def estimate_gyro_bias_at_rest(imu: ImuSamples, start_ns: int, window_s: float, 
         )
     stamps_ns = imu.stamps_ns[inside]
     dt_s = float(stamps_ns[-1] - stamps_ns[0]) * 1e-9 / (n - 1)
-    gyro_density = noise_density(imu.gyro_rad_s[inside], dt_s)
-    accel_density = noise_density(imu.accel_m_s2[inside], dt_s)
-    return GyroBiasAtRest(bias, n, float(window_s), accel, gyro_density, accel_density)
+    noise = MeasuredNoise(deviation_density(imu.gyro_rad_s[inside], dt_s), deviation_density(imu.accel_m_s2[inside], dt_s), n, "standstill")
+    return GyroBiasAtRest(bias, n, float(window_s), accel, noise)
 
 
 def without_gyro_bias(sequence: Sequence, bias_gyro_rad_s: np.ndarray) -> Sequence:
@@ -127,9 +99,3 @@ def without_gyro_bias(sequence: Sequence, bias_gyro_rad_s: np.ndarray) -> Sequen
     corrected.imu = ImuSamples(imu.stamps_ns, imu.gyro_rad_s - np.asarray(bias_gyro_rad_s, np.float64), imu.accel_m_s2, imu.reference_velocity_m_s)
     return corrected
 
-
-def with_imu_noise(sequence: Sequence, imu_noise: ImuNoise) -> Sequence:
-    """A shallow copy of the sequence whose calibration has these IMU noise densities."""
-    noisy = copy.copy(sequence)
-    noisy.calibration = dataclasses.replace(sequence.calibration, imu_noise=imu_noise)
-    return noisy
