@@ -98,6 +98,7 @@ def evaluate(
     rpe_delta_frames: int = typer.Option(1, help="Frame delta of the RPE."),
     rpe_delta_m: float = typer.Option(100.0, help="Distance delta (m) of the distance-based RPE."),
     out: Optional[Path] = typer.Option(None, help="Also write the metrics as JSON to this file."),
+    plot: Optional[Path] = typer.Option(None, "--plot", help="Also draw the estimate beside the reference from above, and its error along the path, into this PNG."),
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
@@ -126,8 +127,14 @@ def evaluate(
         result = evaluate_metrics(traj_ref, traj_est, align, rpe_delta_frames, rpe_delta_m)
         if out is not None:
             write_json(out, result)
+        if plot is not None:
+            from a2do_slam.plots import plot_evaluation
+
+            plot_evaluation(traj_ref, traj_est, plot, align, est_label=est.name)
     except A2doError as err:
         _fail(str(err))
+    except OSError as err:
+        _fail(f"{plot}: cannot write the plot: {err}")
     typer.echo(json.dumps(result, indent=2) if as_json else format_metrics(result))
 
 

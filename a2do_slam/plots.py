@@ -45,30 +45,61 @@ def load_run_trajectories(run_dir: Path) -> tuple[Trajectory | None, dict[str, T
     return traj_ref, out
 
 
-def plot_trajectories(run_dir: Path, out_path: Path | None = None, title: str | None = None) -> Path:
-    """Top-down (x, y) of every source, SE(3)-aligned onto the ground truth when there is one."""
-    plt = pyplot()
-    traj_ref, trajs = load_run_trajectories(run_dir)
-    fig, ax = plt.subplots(figsize=(7, 7))
+def _draw_paths(ax, traj_ref: Trajectory | None, trajs: dict[str, Trajectory], alignment: str = "se3") -> bool:
+    """Top-down (x, y) of every trajectory on ax, aligned onto the reference where there is one;
+    True if every one was aligned (a trajectory with too few poses matched is drawn as estimated)."""
     if traj_ref is not None:
-        p = traj_ref.poses_T_world_body[:, :3, 3]
+        p = traj_ref.positions_xyz
         ax.plot(p[:, 0], p[:, 1], color="black", lw=2.0, label="ground truth")
         ax.plot(p[0, 0], p[0, 1], "ko", ms=6)
     aligned_all = traj_ref is not None
     for name, traj in trajs.items():
         if traj_ref is not None:
             try:
-                traj, _ = align_trajectory(traj_ref, traj, "se3")
+                traj, _ = align_trajectory(traj_ref, traj, alignment)
             except EvaluationError:
                 aligned_all = False  # too few poses matched: drawn as estimated
         color, label = SOURCE_STYLE.get(name, (None, name))
-        p = traj.poses_T_world_body[:, :3, 3]
+        p = traj.positions_xyz
         ax.plot(p[:, 0], p[:, 1], color=color, lw=1.2, label=label)
     ax.set_aspect("equal", adjustable="datalim")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
+    return aligned_all
+
+
+def _draw_errors(ax, traj_ref: Trajectory, trajs: dict[str, Trajectory], alignment: str = "se3") -> int:
+    """Position error of every trajectory (aligned, poses paired with the reference's by stamp
+    or frame) against the reference's distance travelled; how many were drawn."""
+    p_ref = traj_ref.positions_xyz
+    distance = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p_ref, axis=0), axis=1))]
+    drawn = 0
+    for name, traj in trajs.items():
+        try:
+            aligned, _ = align_trajectory(traj_ref, traj, alignment)
+        except EvaluationError:
+            continue  # too few poses matched the reference
+        ref_idx, est_idx = associate(traj_ref, aligned)
+        err = np.linalg.norm(aligned.positions_xyz[est_idx] - p_ref[ref_idx], axis=1)
+        color, label = SOURCE_STYLE.get(name, (None, name))
+        ax.plot(distance[ref_idx], err, color=color, label=label)
+        drawn += 1
+    ax.set_xlabel("distance travelled (m)")
+    ax.set_ylabel("position error (m)")
+    ax.grid(alpha=0.3)
+    if drawn:
+        ax.legend(loc="best")
+    return drawn
+
+
+def plot_trajectories(run_dir: Path, out_path: Path | None = None, title: str | None = None) -> Path:
+    """Top-down (x, y) of every source, SE(3)-aligned onto the ground truth when there is one."""
+    plt = pyplot()
+    traj_ref, trajs = load_run_trajectories(run_dir)
+    fig, ax = plt.subplots(figsize=(7, 7))
+    aligned_all = _draw_paths(ax, traj_ref, trajs)
     ax.set_title(title or f"{Path(run_dir).name}: top-down" + (", SE(3)-aligned" if aligned_all else ""))
     return save_figure(fig, Path(out_path or Path(run_dir) / "trajectories.png"))
 
@@ -79,29 +110,26 @@ def plot_errors(run_dir: Path, out_path: Path | None = None) -> Path | None:
     if traj_ref is None:
         return None
     plt = pyplot()
-    p_ref = traj_ref.poses_T_world_body[:, :3, 3]
-    distance = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p_ref, axis=0), axis=1))]
     fig, ax = plt.subplots(figsize=(8, 4))
-    drawn = 0
-    for name, traj in trajs.items():
-        try:
-            aligned, _ = align_trajectory(traj_ref, traj, "se3")
-        except EvaluationError:
-            continue  # too few poses matched the ground truth
-        ref_idx, est_idx = associate(traj_ref, aligned)
-        err = np.linalg.norm(aligned.positions_xyz[est_idx] - p_ref[ref_idx], axis=1)
-        color, label = SOURCE_STYLE.get(name, (None, name))
-        ax.plot(distance[ref_idx], err, color=color, label=label)
-        drawn += 1
-    if not drawn:
-        pyplot().close(fig)
+    if not _draw_errors(ax, traj_ref, trajs):
+        plt.close(fig)
         return None
-    ax.set_xlabel("distance travelled (m)")
-    ax.set_ylabel("position error (m)")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best")
     ax.set_title("absolute position error along the drive")
     return save_figure(fig, Path(out_path or Path(run_dir) / "errors.png"))
+
+
+def plot_evaluation(traj_ref: Trajectory, traj_est: Trajectory, out_path: Path, alignment: str, est_label: str = "estimate") -> Path:
+    """`a2do-slam evaluate --plot`: the estimate beside the reference from above and its
+    position error along the path, both after the evaluation's alignment."""
+    plt = pyplot()
+    fig, (ax_paths, ax_errors) = plt.subplots(1, 2, figsize=(13, 5.5), gridspec_kw={"width_ratios": [1, 1.3]})
+    trajs = {est_label: traj_est}
+    aligned = _draw_paths(ax_paths, traj_ref, trajs, alignment)
+    names = {"se3": "SE(3)", "sim3": "Sim(3)"}
+    ax_paths.set_title("top-down" + (f", {names[alignment]}-aligned" if aligned and alignment in names else ""))
+    _draw_errors(ax_errors, traj_ref, trajs, alignment)
+    ax_errors.set_title("absolute position error along the path")
+    return save_figure(fig, Path(out_path))
 
 
 def plot_keep(run_dir: Path, out_path: Path | None = None) -> Path | None:

@@ -27,12 +27,15 @@ def test_evaluate_json_keys_and_values(tmp_path):
 def test_evaluate_tum_against_tum(tmp_path):
     gt = shared_path("euroc_v101_micro", "evo_trajectories", "V101_gt.txt")
     est = shared_path("euroc_v101_micro", "evo_trajectories", "V101_openvins.txt")
-    result = run_cli("evaluate", "--gt", gt, "--est", est, "--json")
+    result = run_cli("evaluate", "--gt", gt, "--est", est, "--json", "--plot", tmp_path / "ape.png")
     assert result.returncode == 0, result.stderr
     m = json.loads(result.stdout)
     # OpenVINS starts after the 95 images; its poses at 10 Hz-ish match GT stamps within 10 ms.
     assert m["matched_poses"] > 2000
     assert 0.0 < m["ape_rmse_m"] < 0.5
+    assert (tmp_path / "ape.png").stat().st_size > 20_000
+    unwritable = run_cli("evaluate", "--gt", gt, "--est", est, "--plot", tmp_path / "no" / "such" / "ape.png")
+    assert unwritable.returncode != 0 and "ape.png: cannot write the plot" in unwritable.stderr and "Traceback" not in unwritable.stderr
 
 
 def test_info_json(tmp_path):

@@ -46,3 +46,18 @@ def test_a_run_too_short_to_align_draws_its_path_as_estimated(tmp_path, figures)
     fused = [line for line in figures[0].axes[0].get_lines() if line.get_label() == "fused"][0]
     assert list(fused.get_xdata()) == pytest.approx([5.0, 6.0])
     assert plots.plot_errors(run_dir) is None
+
+
+def test_the_evaluation_plot_draws_the_estimate_after_the_evaluations_alignment(tmp_path, figures):
+    run_dir = tmp_path / "run"
+    _write_run(run_dir, range(10), range(10))
+    traj_ref, trajs = plots.load_run_trajectories(run_dir)
+    plots.plot_evaluation(traj_ref, trajs["fused"], tmp_path / "ape.png", "se3", est_label="trajectory.tum.txt")
+    paths, errors = figures[0].axes
+    assert paths.get_title() == "top-down, SE(3)-aligned"
+    (estimate,) = [line for line in paths.get_lines() if line.get_label() == "trajectory.tum.txt"]
+    assert list(estimate.get_xdata()) == pytest.approx(list(range(10)), abs=1e-6)  # the shift taken out
+    plots.plot_evaluation(traj_ref, trajs["fused"], tmp_path / "ape.png", "none")
+    paths, errors = figures[1].axes
+    assert paths.get_title() == "top-down"
+    assert np.asarray(errors.get_lines()[0].get_ydata()) == pytest.approx(np.full(10, 5.0))  # unaligned: 5 m off throughout
