@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from a2do_slam import geometry
-from a2do_slam.metrics import align_trajectory
-from a2do_slam.plots import pyplot, save_figure
+from a2do_slam.errors import EvaluationError
+from a2do_slam.metrics import align_trajectory, associate
+from a2do_slam.plots import ground_plane, pyplot, save_figure
 from a2do_slam.simulation.provenance import read_description
 from a2do_slam.trajectory_io import read_trajectory
 
@@ -35,17 +36,23 @@ def plot_sequence(out_dir: Path, dataset: Path, methods: list[str]) -> list[Path
     traj_ref, trajs = _load(out_dir, name, methods)
     if traj_ref is None:
         return []
-    aligned = {m: align_trajectory(traj_ref, t, "se3")[0] for m, t in trajs.items()}
-    p_ref = traj_ref.poses_T_world_body[:, :3, 3]
+    aligned = {}
+    for m, t in trajs.items():
+        try:
+            aligned[m] = align_trajectory(traj_ref, t, "se3")[0]
+        except EvaluationError:
+            pass  # too few poses matched the ground truth: the report's tables say so
+    p_ref = traj_ref.positions_xyz
+    i, j = ground_plane(p_ref)
     written = []
     fig, ax = plt.subplots(figsize=(7, 7))
-    ax.plot(p_ref[:, 0], p_ref[:, 1], color="black", lw=2.2, label="ground truth")
-    ax.plot(p_ref[0, 0], p_ref[0, 1], "ko")
+    ax.plot(p_ref[:, i], p_ref[:, j], color="black", lw=2.2, label="ground truth")
+    ax.plot(p_ref[0, i], p_ref[0, j], "ko")
     for m, t in aligned.items():
-        p = t.poses_T_world_body[:, :3, 3]
-        ax.plot(p[:, 0], p[:, 1], color=COLORS.get(m), lw=1.2, label=m)
+        p = t.positions_xyz
+        ax.plot(p[:, i], p[:, j], color=COLORS.get(m), lw=1.2, label=m)
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set(xlabel="x (m)", ylabel="y (m)", title=f"{name}: top-down, SE(3)-aligned")
+    ax.set(xlabel=f"{'xyz'[i]} (m)", ylabel=f"{'xyz'[j]} (m)", title=f"{name}: top-down, SE(3)-aligned")
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
     written.append(save_figure(fig, out_dir / f"trajectories_{name}.png", dpi=100))
@@ -53,12 +60,12 @@ def plot_sequence(out_dir: Path, dataset: Path, methods: list[str]) -> list[Path
     distance = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p_ref, axis=0), axis=1))]
     fig, (ax_t, ax_r) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for m, t in aligned.items():
-        n = min(len(t), len(traj_ref))
-        err_t = np.linalg.norm(t.poses_T_world_body[:n, :3, 3] - p_ref[:n], axis=1)
-        R_err = np.einsum("nji,njk->nik", traj_ref.poses_T_world_body[:n, :3, :3], t.poses_T_world_body[:n, :3, :3])
+        ref_idx, est_idx = associate(traj_ref, t)  # poses paired by frame or stamp
+        err_t = np.linalg.norm(t.positions_xyz[est_idx] - p_ref[ref_idx], axis=1)
+        R_err = np.einsum("nji,njk->nik", traj_ref.poses_T_world_body[ref_idx, :3, :3], t.poses_T_world_body[est_idx, :3, :3])
         err_r = np.degrees(geometry.rotation_angle_rad(R_err))
-        ax_t.plot(distance[:n], err_t, color=COLORS.get(m), label=m)
-        ax_r.plot(distance[:n], err_r, color=COLORS.get(m), label=m)
+        ax_t.plot(distance[ref_idx], err_t, color=COLORS.get(m), label=m)
+        ax_r.plot(distance[ref_idx], err_r, color=COLORS.get(m), label=m)
     ax_t.set(ylabel="translation error (m)", title=f"{name}: error against distance (SE(3)-aligned)")
     ax_r.set(ylabel="rotation error (deg)", xlabel="distance travelled (m)")
     for a in (ax_t, ax_r):

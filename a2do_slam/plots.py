@@ -45,13 +45,23 @@ def load_run_trajectories(run_dir: Path) -> tuple[Trajectory | None, dict[str, T
     return traj_ref, out
 
 
+def ground_plane(positions_xyz: np.ndarray) -> tuple[int, int]:
+    """The two axes a path spreads over most, in order: (x, y) for a z-up world, (x, z) for
+    KITTI's camera frame (y down); the top-down view of a ground vehicle."""
+    spread = np.ptp(positions_xyz, axis=0) if len(positions_xyz) else np.ones(3)
+    i, j = sorted(np.argsort(spread)[1:])
+    return int(i), int(j)
+
+
 def _draw_paths(ax, traj_ref: Trajectory | None, trajs: dict[str, Trajectory], alignment: str = "se3") -> bool:
-    """Top-down (x, y) of every trajectory on ax, aligned onto the reference where there is one;
-    True if every one was aligned (a trajectory with too few poses matched is drawn as estimated)."""
+    """Top-down view of every trajectory on ax (the ground plane of the reference, else of the
+    first), aligned onto the reference where there is one; True if every one was aligned (a
+    trajectory with too few poses matched is drawn as estimated)."""
+    i, j = ground_plane((traj_ref if traj_ref is not None else next(iter(trajs.values()))).positions_xyz)
     if traj_ref is not None:
         p = traj_ref.positions_xyz
-        ax.plot(p[:, 0], p[:, 1], color="black", lw=2.0, label="ground truth")
-        ax.plot(p[0, 0], p[0, 1], "ko", ms=6)
+        ax.plot(p[:, i], p[:, j], color="black", lw=2.0, label="ground truth")
+        ax.plot(p[0, i], p[0, j], "ko", ms=6)
     aligned_all = traj_ref is not None
     for name, traj in trajs.items():
         if traj_ref is not None:
@@ -61,10 +71,10 @@ def _draw_paths(ax, traj_ref: Trajectory | None, trajs: dict[str, Trajectory], a
                 aligned_all = False  # too few poses matched: drawn as estimated
         color, label = SOURCE_STYLE.get(name, (None, name))
         p = traj.positions_xyz
-        ax.plot(p[:, 0], p[:, 1], color=color, lw=1.2, label=label)
+        ax.plot(p[:, i], p[:, j], color=color, lw=1.2, label=label)
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
+    ax.set_xlabel(f"{'xyz'[i]} (m)")
+    ax.set_ylabel(f"{'xyz'[j]} (m)")
     ax.grid(alpha=0.3)
     ax.legend(loc="best")
     return aligned_all

@@ -61,3 +61,11 @@ def test_the_evaluation_plot_draws_the_estimate_after_the_evaluations_alignment(
     paths, errors = figures[1].axes
     assert paths.get_title() == "top-down"
     assert np.asarray(errors.get_lines()[0].get_ydata()) == pytest.approx(np.full(10, 5.0))  # unaligned: 5 m off throughout
+
+
+def test_the_top_down_view_is_the_plane_the_path_spreads_over():
+    rng = np.random.default_rng(0)
+    ground = rng.uniform(-100, 100, (50, 2))
+    height = rng.normal(0.0, 0.5, 50)
+    assert plots.ground_plane(np.c_[ground, height]) == (0, 1)  # z up: x, y
+    assert plots.ground_plane(np.c_[ground[:, 0], height, ground[:, 1]]) == (0, 2)  # KITTI's camera frame (y down): x, z
