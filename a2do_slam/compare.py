@@ -16,14 +16,12 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-
-from a2do_slam import geometry
 from a2do_slam.config import Config, load_config
+from a2do_slam.coverage import coverage
 from a2do_slam.datasets.registry import reader_kind
 from a2do_slam.errors import A2doError, ConfigError
 from a2do_slam.report import write_json
-from a2do_slam.trajectory_io import atomic_write_text, read_trajectory
+from a2do_slam.trajectory_io import atomic_write_text
 
 log = logging.getLogger(__name__)
 
@@ -143,29 +141,6 @@ def run_methods(
 
 
 # --- the report ------------------------------------------------------------------------------
-
-
-def coverage(run_dir: Path, source: str) -> dict | None:
-    """Share of per-axis relative-translation errors of a source inside its predicted 1 and 2 sigma."""
-    gt_path, est_path, diag_path = run_dir / "ground_truth.tum.txt", run_dir / f"trajectory_{source}.tum.txt", run_dir / "diagnostics.jsonl"
-    if not (gt_path.is_file() and est_path.is_file() and diag_path.is_file()):
-        return None
-    gt = read_trajectory(gt_path, "tum").poses_T_world_body
-    est = read_trajectory(est_path, "tum").poses_T_world_body
-    rows = [json.loads(line) for line in diag_path.read_text().splitlines() if line.strip()]
-    errors, sigmas = [], []
-    for k in range(1, min(len(gt), len(est), len(rows))):
-        sigma = rows[k]["sigmas"].get(source)
-        if sigma is None:
-            continue
-        M_true = geometry.relative(gt[k - 1], gt[k])
-        M_est = geometry.relative(est[k - 1], est[k])
-        errors.append(np.abs(geometry.relative(M_true, M_est)[:3, 3]))
-        sigmas.append(np.asarray(sigma[3:]))
-    if not errors:
-        return None
-    e, s = np.array(errors), np.array(sigmas)
-    return {"coverage_1sigma": float(np.mean(e <= s)), "coverage_2sigma": float(np.mean(e <= 2 * s)), "median_sigma_m": float(np.median(s)), "median_error_m": float(np.median(e)), "motions": len(e)}
 
 
 def _conditions(dataset: Path) -> dict | None:

@@ -21,6 +21,7 @@ import numpy as np
 
 from a2do_slam import __version__
 from a2do_slam.config import Config, DatasetConfig, dump_config
+from a2do_slam.coverage import coverage
 from a2do_slam.datasets.gyro_bias import GyroBiasAtRest, estimate_gyro_bias_at_rest, without_gyro_bias
 from a2do_slam.datasets.imu_noise import SENSORS, ImuNoiseChoice, choose_imu_noise, stream_noise, with_imu_noise
 from a2do_slam.datasets.lidar_fov import ScanElevations, fov_mismatch, scan_elevations
@@ -364,6 +365,7 @@ def run(
             _check_at_rest(trajectories["fused"], at_rest)
         metrics = _metrics(trajectories, sequence, config, system)
         if metrics is not None:
+            _add_coverage(metrics, out_dir)
             write_json(out_dir / "metrics.json", metrics)
         timing = _timing_summary(per_frame, wall_s)
         timing.update({"mode": config.run.mode, "sources": [s.name for s in system.sources], "model": _model_info(system)})
@@ -469,6 +471,15 @@ def _finish(system: SlamSystem, sequence: Sequence, config: Config, out_dir: Pat
             writer.close()
             log.info("map: %d points at %.2f m voxels in %d tiles", writer.count, config.run.map_voxel_m, tiles)
     return trajectories
+
+
+def _add_coverage(metrics: dict, out_dir: Path) -> None:
+    """Each odometry source's 1- and 2-sigma coverage of its per-step translation errors (the
+    files just written), beside its accuracy: whether its confidence holds on this sequence."""
+    for name, m in metrics["sources"].items():
+        cov = None if "error" in m else coverage(out_dir, name)
+        if cov is not None:
+            m["coverage"] = cov
 
 
 def _metrics(trajectories: dict[str, Trajectory], sequence: Sequence, config: Config, system: SlamSystem) -> dict | None:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from a2do_slam.compare import coverage
+from a2do_slam.coverage import coverage
 from a2do_slam.config import load_config
 from a2do_slam.datasets import open_sequence
 from a2do_slam.pipeline import run

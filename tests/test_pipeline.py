@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -75,6 +76,13 @@ def test_default_run_writes_every_output_consistently(default_run, drive):
 def test_metrics_equal_evaluate_on_the_written_files(default_run):
     metrics = json.loads((default_run / "metrics.json").read_text())
     assert set(metrics["sources"]) == {"fused", "learned", "icp"}
+    # Each odometry source's confidence beside its accuracy, as the comparison computes it from the files.
+    from a2do_slam.coverage import coverage
+
+    for name in ("learned", "icp"):
+        assert metrics["sources"][name]["coverage"] == coverage(default_run, name)
+        assert metrics["sources"][name]["coverage"]["motions"] == FRAMES - 1
+    assert "coverage" not in metrics["sources"]["fused"]
     # The figures name the render they came from.
     assert metrics["provenance"]["simulator_digest"] == simulator_digest() and metrics["provenance"]["seed"] == 4
     traj_ref = read_trajectory(default_run / "ground_truth.tum.txt", "tum")
@@ -249,6 +257,7 @@ def test_cli_run_and_info(drive, untrained_checkpoint, tmp_path):
     assert "results:" in done.stdout
     pngs = ("trajectories.png", "errors.png", "keep.png", "map_bev.png")
     assert "plots:   " + "  ".join(str(out / p) for p in pngs) in done.stdout
+    assert re.search(r"  learned  APE \d+\.\d{3} m  t_rel .*  steps' errors inside 1 / 2 sigma \d+ / \d+ % \(Gaussian 68 / 95\)", done.stdout)
     assert all((out / p).stat().st_size > 10_000 for p in pngs)
     info = subprocess.run(cmd + ["info", str(out / "run.mcap")], capture_output=True, text=True)
     assert info.returncode == 0 and "/fused/pose" in info.stdout and "complete" in info.stdout
