@@ -395,6 +395,10 @@ def _print_run(summary) -> None:
 
         taken = [f"{sensor} {noise['used'][key]:.2g} {unit} ({noise['taken_from'][sensor]})" for sensor, key, unit in SENSORS if noise["taken_from"][sensor] != "calibration"]
         typer.echo(f"  IMU white noise from its samples (more than twice the calibration's): {', '.join(taken)}")
+    tally = summary.timing.get("crosscheck")
+    if tally:
+        counts = [f"{name} {t['as_given']} as given, {t['downweighted']} down-weighted, {t['dropped']} dropped of {t['motions']}" for name, t in tally.items()]
+        typer.echo(f"  cross-check: {'; '.join(counts)}")
     if summary.metrics:
         for name, m in summary.metrics["sources"].items():
             if "error" in m:

@@ -368,7 +368,7 @@ def run(
             _add_coverage(metrics, out_dir)
             write_json(out_dir / "metrics.json", metrics)
         timing = _timing_summary(per_frame, wall_s)
-        timing.update({"mode": config.run.mode, "sources": [s.name for s in system.sources], "model": _model_info(system)})
+        timing.update({"mode": config.run.mode, "sources": [s.name for s in system.sources], "model": _model_info(system), "crosscheck": system.crosscheck_tally})
         if noise is not None:
             timing["imu_noise"] = noise.as_dict()
         if at_rest is not None:

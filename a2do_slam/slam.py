@@ -85,6 +85,8 @@ class SlamSystem:
         self.frame_indices: list[int] = []
         self.T_world_gt = T_world_gt  # maps ground truth into the estimate's world (first poses aligned)
         self.motions_dropped = 0
+        # Per odometry source: the steps it gave a motion on, and how the cross-check took them.
+        self.crosscheck_tally: dict[str, dict[str, int]] = {}
         self.loop_detector = loop_detector
         self.loops_accepted = 0
         self._poses: list[np.ndarray] = []  # latest estimate per keyframe, for the loop search
@@ -135,6 +137,7 @@ class SlamSystem:
         # Record poses, sensors and the diagnostics of this frame.
         t0 = time.perf_counter()
         crosscheck = result.decision.as_dict()
+        self._tally(result.decision, motions)
         diagnostics = {"/backend/crosscheck": crosscheck, "/backend/timing": {"update_s": result.update_s, **timing}}
         if "learned" in motions and motions["learned"].diagnostics:
             diagnostics["/frontend/keep"] = motions["learned"].diagnostics
@@ -146,6 +149,18 @@ class SlamSystem:
         self.recorder.frame(int(frame.stamp_ns), poses=poses, T_world_body_gt=gt, points=frame.points, image=frame.image, diagnostics=diagnostics)
         timing["record"] = time.perf_counter() - t0
         return StepResult(frame.index, int(frame.stamp_ns), T_fused, poses, motions, crosscheck, timing, result.events, [c.as_dict() for c in loops])
+
+    def _tally(self, decision, motions: dict[str, Motion]) -> None:
+        """Count each source's motion as the cross-check took it: as given, down-weighted, or dropped."""
+        for name in motions:
+            t = self.crosscheck_tally.setdefault(name, {"motions": 0, "as_given": 0, "downweighted": 0, "dropped": 0})
+            t["motions"] += 1
+            if name in decision.dropped:
+                t["dropped"] += 1
+            elif name in decision.downweighted:
+                t["downweighted"] += 1
+            else:
+                t["as_given"] += 1
 
     def _compensated_points(self, frame: Frame, T_fused: np.ndarray) -> np.ndarray | None:
         """The scan at the frame's stamp, each point moved back by the fused motion over its

@@ -70,6 +70,14 @@ def test_default_run_writes_every_output_consistently(default_run, drive):
     assert noise["stream"]["accel_noise_density_m_s2_sqrt_hz"] == pytest.approx(noise["calibration"]["accel_noise_density_m_s2_sqrt_hz"], rel=0.15)
     diagnostics = [json.loads(line) for line in (default_run / "diagnostics.jsonl").read_text().splitlines()]
     assert [d["index"] for d in diagnostics] == list(range(FRAMES))
+    # The cross-check's tally per source is its decisions frame by frame.
+    for name in ("learned", "icp"):
+        tally = timing["crosscheck"][name]
+        given = [d for d in diagnostics if name in d["sources"]]
+        assert tally["motions"] == len(given) == FRAMES - 1
+        assert tally["dropped"] == sum(name in d["crosscheck"]["dropped"] for d in given)
+        assert tally["downweighted"] == sum(name in d["crosscheck"]["downweighted"] for d in given)
+        assert tally["as_given"] + tally["downweighted"] + tally["dropped"] == tally["motions"]
     assert all(set(d["learned"]["keep_prob"]) == {"lidar", "visual", "imu"} for d in diagnostics[1:])
 
 
@@ -257,6 +265,7 @@ def test_cli_run_and_info(drive, untrained_checkpoint, tmp_path):
     assert "results:" in done.stdout
     pngs = ("trajectories.png", "errors.png", "keep.png", "map_bev.png")
     assert "plots:   " + "  ".join(str(out / p) for p in pngs) in done.stdout
+    assert re.search(r"  cross-check: learned \d+ as given, \d+ down-weighted, \d+ dropped of 7; icp ", done.stdout)
     assert re.search(r"  learned  APE \d+\.\d{3} m  t_rel .*  steps' errors inside 1 / 2 sigma \d+ / \d+ % \(Gaussian 68 / 95\)", done.stdout)
     assert all((out / p).stat().st_size > 10_000 for p in pngs)
     info = subprocess.run(cmd + ["info", str(out / "run.mcap")], capture_output=True, text=True)
