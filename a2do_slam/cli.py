@@ -60,8 +60,9 @@ def info(
     """Summarise a dataset (frames, sensors, image size, points per scan, IMU rate, ground truth)
     or a run's recording (run.mcap: topics, message counts, metadata)."""
     _setup_logging(verbose)
-    if path.is_dir() and (path / "run.mcap").is_file() and (path / "config.yaml").is_file():
-        path = path / "run.mcap"  # a run's folder: its recording
+    if path.is_dir() and (path / "config.yaml").is_file() and (path / "run.log").is_file():
+        _info_run_folder(path, as_json)
+        return
     if path.suffix == ".mcap" and path.is_file() and _is_run_recording(path):
         from a2do_slam.recording_reader import format_recording_summary, summarize_recording
 
@@ -80,6 +81,32 @@ def info(
     except A2doError as err:
         _fail(str(err))
     typer.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
+
+
+def _info_run_folder(run_dir: Path, as_json: bool) -> None:
+    """A run's folder: what the run printed at its end (or that it did not finish, and the last
+    line of run.log), then its recording's summary where it wrote one."""
+    from a2do_slam.pipeline import read_run_summary
+    from a2do_slam.recording_reader import format_recording_summary, summarize_recording
+
+    summary = read_run_summary(run_dir)
+    recording = None
+    try:
+        if (run_dir / "run.mcap").is_file():
+            recording = summarize_recording(run_dir / "run.mcap")
+    except A2doError as err:
+        _fail(str(err))
+    if as_json:
+        run = None if summary is None else {"timing": summary.timing, "metrics": summary.metrics}
+        typer.echo(json.dumps({"run": run, "recording": recording}, indent=2))
+        return
+    if summary is None:
+        lines = [line for line in (run_dir / "run.log").read_text().splitlines() if line.strip()]
+        typer.echo(f"{run_dir}: the run did not finish (no timing.json); run.log ends: {lines[-1] if lines else '(empty)'}")
+    else:
+        _print_run(summary)
+    if recording is not None:
+        typer.echo(format_recording_summary(recording))
 
 
 def _is_run_recording(path: Path) -> bool:

@@ -289,6 +289,17 @@ def _timing_summary(per_frame: list[dict[str, float]], wall_s: float) -> dict:
     return out
 
 
+def read_run_summary(out_dir: Path | str) -> RunSummary | None:
+    """The summary of a finished run from its folder (timing.json, metrics.json where there was
+    ground truth); None where the run did not finish (no timing.json)."""
+    out_dir = Path(out_dir)
+    if not (out_dir / "timing.json").is_file():
+        return None
+    timing = json.loads((out_dir / "timing.json").read_text())
+    metrics = json.loads((out_dir / "metrics.json").read_text()) if (out_dir / "metrics.json").is_file() else None
+    return RunSummary(out_dir, timing["frames"], timing.get("skipped_frames", 0), timing["wall_s"], metrics, timing)
+
+
 def _attach_log(out_dir: Path) -> logging.Handler:
     handler = logging.FileHandler(out_dir / "run.log")
     handler.setLevel(logging.INFO)
@@ -368,7 +379,7 @@ def run(
             _add_coverage(metrics, out_dir)
             write_json(out_dir / "metrics.json", metrics)
         timing = _timing_summary(per_frame, wall_s)
-        timing.update({"mode": config.run.mode, "sources": [s.name for s in system.sources], "model": _model_info(system), "crosscheck": system.crosscheck_tally})
+        timing.update({"skipped_frames": skipped, "mode": config.run.mode, "sources": [s.name for s in system.sources], "model": _model_info(system), "crosscheck": system.crosscheck_tally})
         if noise is not None:
             timing["imu_noise"] = noise.as_dict()
         if at_rest is not None:

@@ -233,6 +233,11 @@ def test_sigkill_midway_leaves_readable_outputs(drive, untrained_checkpoint, tmp
     assert all(np.isfinite(m.pose.position.x) for m in decoded)
     assert "mode imu_learned_icp" in (out / "run.log").read_text()
     assert not (out / "metrics.json").exists()
+    # `info` on the folder says the run did not finish, and what its recording holds.
+    info = subprocess.run([sys.executable, "-m", "a2do_slam.cli", "info", str(out)], capture_output=True, text=True)
+    assert info.returncode == 0, info.stderr
+    assert info.stdout.startswith(f"{out}: the run did not finish (no timing.json); run.log ends: ")
+    assert "MCAP recording" in info.stdout and "/fused/pose" in info.stdout
 
 
 @pytest.fixture
@@ -270,8 +275,11 @@ def test_cli_run_and_info(drive, untrained_checkpoint, tmp_path):
     assert all((out / p).stat().st_size > 10_000 for p in pngs)
     info = subprocess.run(cmd + ["info", str(out / "run.mcap")], capture_output=True, text=True)
     assert info.returncode == 0 and "/fused/pose" in info.stdout and "complete" in info.stdout
-    of_folder = subprocess.run(cmd + ["info", str(out)], capture_output=True, text=True)  # the run's folder: its recording
-    assert of_folder.returncode == 0 and of_folder.stdout == info.stdout
+    of_folder = subprocess.run(cmd + ["info", str(out)], capture_output=True, text=True)  # the run's folder: its end, then its recording
+    assert of_folder.returncode == 0 and of_folder.stdout.endswith(info.stdout)
+    assert of_folder.stdout.startswith("8 frames in ") and "  cross-check: learned " in of_folder.stdout
+    as_json = json.loads(subprocess.run(cmd + ["info", str(out), "--json"], capture_output=True, text=True).stdout)
+    assert as_json["run"]["timing"]["frames"] == 8 and as_json["recording"]["complete"]
     bad = subprocess.run(cmd + ["run", str(tmp_path / "nowhere"), "--out", str(tmp_path / "x")], capture_output=True, text=True)
     assert bad.returncode != 0 and "nowhere" in bad.stderr and "Traceback" not in bad.stderr
     bad_mode = subprocess.run(cmd + ["run", str(drive), "--out", str(tmp_path / "y"), "--set", "run.mode=magic"], capture_output=True, text=True)
