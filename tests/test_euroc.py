@@ -114,7 +114,7 @@ def test_a_road_prior_model_on_a_camera_without_intrinsics_is_a_clear_error_befo
 
 def test_the_gyros_bias_taken_at_rest_keeps_the_mav_in_place(euroc_micro, tmp_path):
     """V1_01's gyro reads 4.6 deg/s while the MAV stands still; the network takes its rotation from
-    the gyro, so the run turns 21 degrees in 4.7 s and walks off (0.375 m learned, 0.451 m fused,
+    the gyro, so the run turns 21 degrees in 4.7 s and walks off (0.375 m learned, 0.453 m fused,
     the camera taken as level). With the first 0.5 s taken as a standstill the bias is removed from
     every sample: 0.034 m learned, 0.025 m fused, and turns of hundredths of a degree per frame."""
     import json
@@ -176,8 +176,8 @@ def test_info_says_what_the_gyro_reads_over_the_first_second(euroc_micro):
     assert s["imu_first_second"]["samples"] == 201
     assert s["imu_first_second"]["mean_rate_deg_s"] == pytest.approx(4.67, abs=0.01)
     assert "dataset.gyro_bias_at_rest_s removes it" in format_summary(s)
-    # The rotors' vibration, 23 times the calibration's accelerometer noise at rest, 12 times over the frames.
+    # The rotors' vibration, 23 times the calibration's accelerometer noise at rest, 11 times over the frames.
     assert s["imu_first_second"]["accel_noise_density_m_s2_sqrt_hz"] == pytest.approx(0.046, abs=0.001)
     assert s["imu_noise"]["calibration"]["accel_noise_density_m_s2_sqrt_hz"] == 0.002
-    assert s["imu_noise"]["stream"]["accel_noise_density_m_s2_sqrt_hz"] == pytest.approx(0.024, abs=0.001)
-    assert "calibration 0.00017 / 0.002; second differences over the frames 0.0011 / 0.024; about the mean over the first second 0.0035 / 0.046 (more than twice" in format_summary(s)
+    assert s["imu_noise"]["stream"]["accel_noise_density_m_s2_sqrt_hz"] == pytest.approx(0.023, abs=0.001)
+    assert "calibration 0.00017 / 0.002; second differences over the frames 0.0011 / 0.023; about the mean over the first second 0.0035 / 0.046 (more than twice" in format_summary(s)

@@ -37,6 +37,10 @@ def test_the_second_differences_read_the_noise_of_a_moving_body_where_the_deviat
     assert stream.gyro_noise_density_rad_s_sqrt_hz == pytest.approx(1e-3, rel=0.05)
     assert stream.accel_noise_density_m_s2_sqrt_hz == pytest.approx(1e-2, rel=0.05)
     assert deviation_density(imu.accel_m_s2, 1.0 / RATE_HZ) > 10 * 1e-2  # the swings, not noise
+    # Nor are a few spikes (one sample in five hundred knocked by 50 m/s^2).
+    knocked = ImuSamples(imu.stamps_ns, imu.gyro_rad_s, imu.accel_m_s2.copy())
+    knocked.accel_m_s2[::500, 0] += 50.0
+    assert stream_noise(knocked, 0, int(20e9)).accel_noise_density_m_s2_sqrt_hz == pytest.approx(1e-2, rel=0.1)
     # A gap in the stream (a second lost) is not taken as noise.
     keep = np.ones(len(imu), bool)
     keep[1000:1200] = False

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,14 +60,26 @@ def deviation_density(samples: np.ndarray, dt_s: float) -> float:
     return float(np.sqrt(np.mean(np.var(samples, axis=0)) * dt_s))
 
 
+# The squares above this quantile (per axis) are left out: a few spikes (a glitch, a knock) do
+# not move the estimate; white noise's trimmed mean of squares is TRIMMED_GAUSSIAN_SHARE of its
+# variance, divided out.
+TRIM_QUANTILE = 0.99
+_A = 2.5758293035489  # the standard normal's 99.5th percentile: |x| below it for 99 % of draws
+TRIMMED_GAUSSIAN_SHARE = (TRIM_QUANTILE - 2.0 * _A * math.exp(-0.5 * _A**2) / math.sqrt(2.0 * math.pi)) / TRIM_QUANTILE
+
+
 def second_difference_density(samples: np.ndarray, dt_s: float, valid: np.ndarray | None = None) -> float:
     """The white-noise density of samples (n, 3) taken every dt_s of a signal that changes slowly
-    against dt: a second difference of white noise has 6 times its variance. valid (n - 2,): the
+    against dt: a second difference of white noise has 6 times its variance (taken per axis from
+    the mean of the squares below TRIM_QUANTILE, then averaged over the axes). valid (n - 2,): the
     second differences to use (those of evenly spaced samples)."""
     d2 = samples[2:] - 2.0 * samples[1:-1] + samples[:-2]  # (n - 2, 3)
     if valid is not None:
         d2 = d2[valid]
-    return float(np.sqrt(np.mean(np.mean(d2**2, axis=0)) / 6.0 * dt_s))
+    squares = d2**2
+    below = squares <= np.quantile(squares, TRIM_QUANTILE, axis=0)  # (m, 3)
+    variance = np.sum(squares * below, axis=0) / np.sum(below, axis=0) / TRIMMED_GAUSSIAN_SHARE / 6.0  # (3,) of the samples
+    return float(np.sqrt(np.mean(variance) * dt_s))
 
 
 def stream_noise(imu: ImuSamples, start_ns: int, end_ns: int) -> MeasuredNoise | None:
