@@ -127,7 +127,7 @@ def _noise_line(noise: dict, first: dict | None) -> str:
         parts.append(f"second differences not measured (below {MIN_STREAM_RATE_HZ:g} Hz or too few samples)")
     line = "  imu white noise (gyro rad/s/sqrt(Hz) / accelerometer m/s^2/sqrt(Hz)): " + "; ".join(parts)
     if any(d is not None and d[key] > NOISE_TAKEN_RATIO * cal[key] for _, d in measures for _, key, _ in SENSORS):
-        line += " (more than twice the calibration's, its vibration: dataset.imu_noise=stream takes the second differences', dataset.gyro_bias_at_rest_s the standstill's)"
+        line += " (more than twice the calibration's: the body's vibration; a run's smoother takes the louder measure, the first second's only as a standstill given by dataset.gyro_bias_at_rest_s)"
     return line
 
 

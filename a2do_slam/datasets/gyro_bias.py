@@ -98,4 +98,3 @@ def without_gyro_bias(sequence: Sequence, bias_gyro_rad_s: np.ndarray) -> Sequen
     corrected = copy.copy(sequence)
     corrected.imu = ImuSamples(imu.stamps_ns, imu.gyro_rad_s - np.asarray(bias_gyro_rad_s, np.float64), imu.accel_m_s2, imu.reference_velocity_m_s)
     return corrected
-
