@@ -4,6 +4,7 @@ read back identical; per-point times in every unit; NaN points; clear errors."""
 from __future__ import annotations
 
 import logging
+import re
 import subprocess
 import sys
 
@@ -16,6 +17,7 @@ from a2do_slam.datasets.bag_writer import BagWriter, write_sequence_bag
 from a2do_slam.errors import DataError
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
+from a2do_slam.types import ImuNoise
 from tests.conftest import shared_path
 
 
@@ -169,6 +171,12 @@ def test_convert_cli(euroc_micro, tmp_path):
     r = subprocess.run([sys.executable, "-m", "a2do_slam.cli", "convert", str(euroc_micro), "--out", str(out)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert (out / "metadata.yaml").is_file() and list(out.glob("*.mcap"))
+    # EuRoC's IMU noise (its sensor.yaml) is no ROS message's: the YAML that convert prints brings it back.
+    block = re.search(r"imu: \{.*\}", r.stdout).group(0)
+    euroc_noise = open_sequence(euroc_micro, DatasetConfig()).calibration.imu_noise
+    assert open_sequence(out, DatasetConfig()).calibration.imu_noise == ImuNoise()
+    (tmp_path / "calib.yaml").write_text(block + "\n")
+    assert open_sequence(out, DatasetConfig(calib_file=str(tmp_path / "calib.yaml"))).calibration.imu_noise == euroc_noise
     r = subprocess.run([sys.executable, "-m", "a2do_slam.cli", "info", str(out), "--json"], capture_output=True, text=True)
     assert r.returncode == 0 and '"frames": 95' in r.stdout
     r = subprocess.run([sys.executable, "-m", "a2do_slam.cli", "convert", str(euroc_micro), "--out", str(out)], capture_output=True, text=True)
@@ -261,11 +269,18 @@ def test_a_calibration_yaml_names_the_lidar(tmp_path):
     calib.write_text("lidar: {beams: 32, fov_up_deg: 15.0, fov_down_deg: -16.0, max_range_m: 80}\n")
     seq = open_sequence(path, DatasetConfig(calib_file=str(calib), image_topic="/zed2i/zed_node/left_raw/image_raw_gray/compressed"))
     assert (seq.calibration.lidar.beams, seq.calibration.lidar.max_range_m, seq.calibration.lidar.horizontal_resolution) == (32, 80.0, 2048)
+    calib.write_text("imu: {accelerometer_noise_density: 0.002, gyroscope_random_walk: 2.0e-5}\n")
+    noise = open_sequence(path, DatasetConfig(calib_file=str(calib), image_topic="/zed2i/zed_node/left_raw/image_raw_gray/compressed")).calibration.imu_noise
+    assert noise == ImuNoise(accel_noise_density_m_s2_sqrt_hz=0.002, gyro_random_walk_rad_s2_sqrt_hz=2.0e-5)  # the defaults for the rest
     for text, fragment in (
         ("lidar: {beams: 32}\n", "lidar needs beams, fov_up_deg, fov_down_deg"),
         ("lidar: {beams: 32, fov_up_deg: 15, fov_down_deg: -16, rings: 4}\n", "lidar: unknown keys rings"),
         ("lidar: {beams: 32, fov_up_deg: -16, fov_down_deg: 15}\n", "fov_up_deg above fov_down_deg"),
         ("lidar: {beams: many, fov_up_deg: 15, fov_down_deg: -16}\n", "every value must be a number"),
+        ("imu: {gyroscope_noise_density: 1.0e-4, gyro_bias: 2}\n", "imu: unknown keys gyro_bias"),
+        ("imu: {accelerometer_noise_density: -0.002}\n", "imu: every noise density and random walk must be positive"),
+        ("imu: {accelerometer_noise_density: low}\n", "imu: every value must be a number"),
+        ("imu: 0.002\n", "imu needs one or more of gyroscope_noise_density"),
     ):
         calib.write_text(text)
         with pytest.raises(DataError, match=fragment) as err:
@@ -274,8 +289,6 @@ def test_a_calibration_yaml_names_the_lidar(tmp_path):
 
 
 def test_a_converted_pandar_xt32_drive_reads_back_with_the_yaml_convert_prints(tmp_path):
-    import re
-
     from a2do_slam.types import PANDAR_XT32
     from tests.test_bad_input import run_cli
 

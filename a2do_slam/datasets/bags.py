@@ -34,7 +34,7 @@ from a2do_slam.datasets.ros_messages import (
 from a2do_slam.errors import DataError
 from a2do_slam.trajectory import Trajectory
 from a2do_slam.trajectory_io import read_trajectory
-from a2do_slam.types import PANDAR_XT32, CameraIntrinsics, Calibration, Frame, ImuSamples, LidarModel, Sequence
+from a2do_slam.types import PANDAR_XT32, CameraIntrinsics, Calibration, Frame, ImuNoise, ImuSamples, LidarModel, Sequence
 
 log = logging.getLogger(__name__)
 
@@ -230,8 +230,10 @@ def _tf_tree(transforms: list[tuple[str, str, np.ndarray]]):
 
 
 def read_calibration_yaml(path: Path) -> dict:
-    """T_body_imu / T_body_cam (4x4 nested lists), camera {fx, fy, cx, cy, width, height} and
-    lidar {beams, fov_up_deg, fov_down_deg[, horizontal_resolution, max_range_m, scan_rate_hz]}."""
+    """T_body_imu / T_body_cam (4x4 nested lists), camera {fx, fy, cx, cy, width, height},
+    lidar {beams, fov_up_deg, fov_down_deg[, horizontal_resolution, max_range_m, scan_rate_hz]}
+    and imu {gyroscope_noise_density, accelerometer_noise_density, gyroscope_random_walk,
+    accelerometer_random_walk} (any of them; Kalibr's and EuRoC's names and units)."""
     try:
         data = yaml.safe_load(Path(path).read_text()) or {}
     except (OSError, yaml.YAMLError) as err:
@@ -251,7 +253,34 @@ def read_calibration_yaml(path: Path) -> dict:
             raise DataError(path, f"camera needs fx, fy, cx, cy, width, height (missing {err})") from None
     if "lidar" in data:
         out["lidar"] = _lidar_model(path, data["lidar"])
+    if "imu" in data:
+        out["imu_noise"] = _imu_noise(path, data["imu"])
     return out
+
+
+# A calibration YAML's imu: block, in Kalibr's and EuRoC's names, and the ImuNoise field of each.
+IMU_NOISE_KEYS = {
+    "gyroscope_noise_density": "gyro_noise_density_rad_s_sqrt_hz",
+    "accelerometer_noise_density": "accel_noise_density_m_s2_sqrt_hz",
+    "gyroscope_random_walk": "gyro_random_walk_rad_s2_sqrt_hz",
+    "accelerometer_random_walk": "accel_random_walk_m_s3_sqrt_hz",
+}
+
+
+def _imu_noise(path: Path, entry) -> ImuNoise:
+    """A calibration YAML's imu: block as ImuNoise (the defaults for what it leaves out)."""
+    if not isinstance(entry, dict) or not entry:
+        raise DataError(path, f"imu needs one or more of {', '.join(IMU_NOISE_KEYS)}")
+    unknown = sorted(set(entry) - set(IMU_NOISE_KEYS))
+    if unknown:
+        raise DataError(path, f"imu: unknown keys {', '.join(unknown)} (known: {', '.join(IMU_NOISE_KEYS)})")
+    try:
+        values = {IMU_NOISE_KEYS[k]: float(v) for k, v in entry.items()}
+    except (TypeError, ValueError):
+        raise DataError(path, f"imu: every value must be a number, got {entry}") from None
+    if not all(np.isfinite(v) and v > 0 for v in values.values()):
+        raise DataError(path, f"imu: every noise density and random walk must be positive, got {entry}")
+    return ImuNoise(**values)
 
 
 def _lidar_model(path: Path, entry) -> LidarModel:
@@ -399,7 +428,7 @@ class BagSequence(Sequence):
             camera = None
             log.info("%s: no camera intrinsics (calibration YAML or CameraInfo); image size %dx%d", path, w, h)
         lidar = (cal.get("lidar") or PRESETS.get(config.bag_preset, {}).get("lidar") or LidarModel()) if has_lidar else None
-        return Calibration(T_body_imu=T_body_imu, T_body_cam=T_body_cam, camera=camera, lidar=lidar)
+        return Calibration(T_body_imu=T_body_imu, T_body_cam=T_body_cam, camera=camera, lidar=lidar, imu_noise=cal.get("imu_noise") or ImuNoise())
 
     @property
     def has_camera(self) -> bool:
