@@ -155,7 +155,7 @@ def _conditions(dataset: Path) -> dict | None:
 def collect(out_dir: Path, datasets: list[Path], methods: list[str]) -> dict:
     result = {"methods": {m: METHODS[m].description for m in methods}, "sequences": {}}
     for d in datasets:
-        seq = {"path": str(d), "methods": {}, "calibration": {}}
+        seq = {"path": str(d), "methods": {}, "calibration": {}, "crosscheck": {}}
         cond = _conditions(d)
         if cond is not None:
             seq["condition"] = {k: cond[k] for k in ("scenario", "weather", "dynamic")}
@@ -170,6 +170,9 @@ def collect(out_dir: Path, datasets: list[Path], methods: list[str]) -> dict:
                 cov = coverage(run_dir, source)
                 if cov is not None:
                     seq["calibration"][f"{m}/{source}"] = cov
+            timing = json.loads((run_dir / "timing.json").read_text()) if (run_dir / "timing.json").is_file() else {}
+            for source, tally in timing.get("crosscheck", {}).items():
+                seq["crosscheck"][f"{m}/{source}"] = tally
         ranked = [m for m in methods if seq["methods"][m]["ape_rmse_m"] is not None]
         seq["best_ape"] = min(ranked, key=lambda m: seq["methods"][m]["ape_rmse_m"]) if ranked else None
         result["sequences"][d.name] = seq
@@ -206,6 +209,12 @@ def _html_table(rows: list[list[str]]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
+CROSSCHECK_NOTE = (
+    "How each run's cross-check took each odometry source's motions against the others and the IMU's prediction: "
+    "as given, down-weighted (its covariance inflated) or dropped. No ground truth is needed."
+)
+
+
 def write_report(out_dir: Path, datasets: list[Path], methods: list[str], table3: dict | None = None) -> dict:
     """report.md, report.html, metrics.json and the PNGs of the runs under out_dir/runs; with
     `table3` (ablation_table's result) also the Table III analogue."""
@@ -234,6 +243,10 @@ def write_report(out_dir: Path, datasets: list[Path], methods: list[str], table3
     for name, seq in result["sequences"].items():
         for key, c in seq["calibration"].items():
             calib.append([name, key, f"{100 * c['coverage_1sigma']:.1f} %", f"{100 * c['coverage_2sigma']:.1f} %", f"{c['median_sigma_m']:.4f}", f"{c['median_error_m']:.4f}"])
+    crosscheck = [["sequence", "method/source", "motions", "as given", "down-weighted", "dropped"]]
+    for name, seq in result["sequences"].items():
+        for key, t in seq["crosscheck"].items():
+            crosscheck.append([name, key, str(t["motions"])] + [f"{100 * t[k] / max(t['motions'], 1):.1f} %" for k in ("as_given", "downweighted", "dropped")])
     md = ["# Comparison", "", "Methods: " + "; ".join(f"`{m}`: {METHODS[m].description}" for m in methods), ""]
     md += ["Best APE per sequence: " + ", ".join(f"{n}: **{s['best_ape']}**" for n, s in result["sequences"].items()), ""]
     for title, rows in tables.items():
@@ -242,6 +255,7 @@ def write_report(out_dir: Path, datasets: list[Path], methods: list[str], table3
     if failed:
         md += ["## Runs that did not finish", ""] + [f"- `{m}` on {name}: {error}" for name, m, error in failed] + [""]
     md += ["## Confidence calibration", "", "Share of per-axis relative-translation errors inside the predicted sigma (a calibrated Gaussian: 68 % and 95 %).", "", _markdown(calib), ""]
+    md += ["## Cross-check", "", CROSSCHECK_NOTE, "", _markdown(crosscheck), ""]
     md += ["## Plots", ""] + [f"![{p.stem}]({p.relative_to(out_dir)})" for p in plots] + [""]
     atomic_write_text(out_dir / "report.md", "\n".join(md))
     html = ["<!doctype html><html><head><meta charset='utf-8'><title>a2do-slam comparison</title>",
@@ -252,7 +266,7 @@ def write_report(out_dir: Path, datasets: list[Path], methods: list[str], table3
         html += [f"<h2>{title}</h2>", _html_table(rows)]
     if failed:
         html += ["<h2>Runs that did not finish</h2>", "<ul>" + "".join(f"<li><code>{m}</code> on {name}: {error}</li>" for name, m, error in failed) + "</ul>"]
-    html += ["<h2>Confidence calibration</h2>", _html_table(calib), "<h2>Plots</h2>"]
+    html += ["<h2>Confidence calibration</h2>", _html_table(calib), "<h2>Cross-check</h2>", f"<p>{CROSSCHECK_NOTE}</p>", _html_table(crosscheck), "<h2>Plots</h2>"]
     for p in plots:
         html.append(f"<h3>{p.stem}</h3><img src='data:image/png;base64,{base64.b64encode(p.read_bytes()).decode()}'>")
     html.append("</body></html>")

@@ -55,6 +55,11 @@ def test_report_files_tables_and_plots(report, drives):
     assert set(saved["sequences"]) == {"clear", "rain"}
     assert saved["sequences"]["rain"]["condition"]["weather"] == "rainy_night"
     assert "fused/learned" in saved["sequences"]["clear"]["calibration"]
+    # The cross-check's tally of each run, as the run wrote it.
+    for name in ("clear", "rain"):
+        timing = json.loads((out / "runs" / name / "fused" / "timing.json").read_text())
+        assert {k: v for k, v in saved["sequences"][name]["crosscheck"].items() if k.startswith("fused/")} == {f"fused/{s}": t for s, t in timing["crosscheck"].items()}
+    assert "## Cross-check" in md and "| clear | fused/learned |" in md and "<h2>Cross-check</h2>" in html
     assert saved["sequences"]["clear"]["best_ape"] in METHODS
 
 
