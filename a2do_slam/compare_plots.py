@@ -12,7 +12,7 @@ import numpy as np
 from a2do_slam import geometry
 from a2do_slam.errors import EvaluationError
 from a2do_slam.metrics import align_trajectory, associate
-from a2do_slam.plots import ground_plane, pyplot, save_figure
+from a2do_slam.plots import draw_paths, pyplot, save_figure
 from a2do_slam.simulation.provenance import read_description
 from a2do_slam.trajectory_io import read_trajectory
 
@@ -43,18 +43,10 @@ def plot_sequence(out_dir: Path, dataset: Path, methods: list[str]) -> list[Path
         except EvaluationError:
             pass  # too few poses matched the ground truth: the report's tables say so
     p_ref = traj_ref.positions_xyz
-    i, j = ground_plane(p_ref)
     written = []
     fig, ax = plt.subplots(figsize=(7, 7))
-    ax.plot(p_ref[:, i], p_ref[:, j], color="black", lw=2.2, label="ground truth")
-    ax.plot(p_ref[0, i], p_ref[0, j], "ko")
-    for m, t in aligned.items():
-        p = t.positions_xyz
-        ax.plot(p[:, i], p[:, j], color=COLORS.get(m), lw=1.2, label=m)
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set(xlabel=f"{'xyz'[i]} (m)", ylabel=f"{'xyz'[j]} (m)", title=f"{name}: top-down, SE(3)-aligned")
-    ax.grid(alpha=0.3)
-    ax.legend(loc="best")
+    draw_paths(ax, traj_ref, aligned, "none", styles={m: (COLORS.get(m), m) for m in aligned})  # aligned above
+    ax.set_title(f"{name}: top-down, SE(3)-aligned")
     written.append(save_figure(fig, out_dir / f"trajectories_{name}.png", dpi=100))
 
     distance = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(p_ref, axis=0), axis=1))]

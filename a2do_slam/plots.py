@@ -53,10 +53,12 @@ def ground_plane(positions_xyz: np.ndarray) -> tuple[int, int]:
     return int(i), int(j)
 
 
-def _draw_paths(ax, traj_ref: Trajectory | None, trajs: dict[str, Trajectory], alignment: str = "se3") -> bool:
+def draw_paths(ax, traj_ref: Trajectory | None, trajs: dict[str, Trajectory], alignment: str = "se3", styles: dict | None = None) -> bool:
     """Top-down view of every trajectory on ax (the ground plane of the reference, else of the
     first), aligned onto the reference where there is one; True if every one was aligned (a
-    trajectory with too few poses matched is drawn as estimated)."""
+    trajectory with too few poses matched is drawn as estimated). styles: name -> (colour,
+    label), SOURCE_STYLE's by default."""
+    styles = SOURCE_STYLE if styles is None else styles
     i, j = ground_plane((traj_ref if traj_ref is not None else next(iter(trajs.values()))).positions_xyz)
     if traj_ref is not None:
         p = traj_ref.positions_xyz
@@ -69,7 +71,7 @@ def _draw_paths(ax, traj_ref: Trajectory | None, trajs: dict[str, Trajectory], a
                 traj, _ = align_trajectory(traj_ref, traj, alignment)
             except EvaluationError:
                 aligned_all = False  # too few poses matched: drawn as estimated
-        color, label = SOURCE_STYLE.get(name, (None, name))
+        color, label = styles.get(name, (None, name))
         p = traj.positions_xyz
         ax.plot(p[:, i], p[:, j], color=color, lw=1.2, label=label)
     ax.set_aspect("equal", adjustable="datalim")
@@ -105,11 +107,11 @@ def _draw_errors(ax, traj_ref: Trajectory, trajs: dict[str, Trajectory], alignme
 
 
 def plot_trajectories(run_dir: Path, out_path: Path | None = None, title: str | None = None) -> Path:
-    """Top-down (x, y) of every source, SE(3)-aligned onto the ground truth when there is one."""
+    """Top-down view of every source, SE(3)-aligned onto the ground truth when there is one."""
     plt = pyplot()
     traj_ref, trajs = load_run_trajectories(run_dir)
     fig, ax = plt.subplots(figsize=(7, 7))
-    aligned_all = _draw_paths(ax, traj_ref, trajs)
+    aligned_all = draw_paths(ax, traj_ref, trajs)
     ax.set_title(title or f"{Path(run_dir).name}: top-down" + (", SE(3)-aligned" if aligned_all else ""))
     return save_figure(fig, Path(out_path or Path(run_dir) / "trajectories.png"))
 
@@ -134,7 +136,7 @@ def plot_evaluation(traj_ref: Trajectory, traj_est: Trajectory, out_path: Path, 
     plt = pyplot()
     fig, (ax_paths, ax_errors) = plt.subplots(1, 2, figsize=(13, 5.5), gridspec_kw={"width_ratios": [1, 1.3]})
     trajs = {est_label: traj_est}
-    aligned = _draw_paths(ax_paths, traj_ref, trajs, alignment)
+    aligned = draw_paths(ax_paths, traj_ref, trajs, alignment)
     names = {"se3": "SE(3)", "sim3": "Sim(3)"}
     ax_paths.set_title("top-down" + (f", {names[alignment]}-aligned" if aligned and alignment in names else ""))
     _draw_errors(ax_errors, traj_ref, trajs, alignment)
