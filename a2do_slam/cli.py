@@ -381,13 +381,13 @@ def convert(
     except A2doError as err:
         _fail(str(err))
     typer.echo(f"wrote {len(seq)} frames to {out}")
-    from a2do_slam.datasets.bags import IMU_NOISE_KEYS
+    from a2do_slam.datasets.imu_noise import KALIBR_NOISE_KEYS
     from a2do_slam.types import ImuNoise, LidarModel
 
     noise = seq.calibration.imu_noise
     if seq.imu is not None and len(seq.imu) and noise != ImuNoise():
         # Nor does a ROS message carry an IMU's noise model: a reader of the bag takes the defaults.
-        block = ", ".join(f"{name}: {getattr(noise, field):g}" for name, field in IMU_NOISE_KEYS.items())
+        block = ", ".join(f"{name}: {getattr(noise, field):g}" for name, field in KALIBR_NOISE_KEYS.items())
         typer.echo(f"the bag does not carry the IMU's noise; read it with dataset.calib_file naming a YAML with imu: {{{block}}}")
 
     lidar = seq.calibration.lidar

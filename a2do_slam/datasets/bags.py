@@ -27,6 +27,7 @@ import yaml
 
 from a2do_slam import geometry
 from a2do_slam.config import DatasetConfig
+from a2do_slam.datasets.imu_noise import KALIBR_NOISE_KEYS
 from a2do_slam.datasets.registry import register_reader
 from a2do_slam.datasets.ros_messages import (
     MessageError, decode_image, decode_pointcloud2, pose_to_matrix, stamp_ns, transform_to_matrix,
@@ -258,24 +259,15 @@ def read_calibration_yaml(path: Path) -> dict:
     return out
 
 
-# A calibration YAML's imu: block, in Kalibr's and EuRoC's names, and the ImuNoise field of each.
-IMU_NOISE_KEYS = {
-    "gyroscope_noise_density": "gyro_noise_density_rad_s_sqrt_hz",
-    "accelerometer_noise_density": "accel_noise_density_m_s2_sqrt_hz",
-    "gyroscope_random_walk": "gyro_random_walk_rad_s2_sqrt_hz",
-    "accelerometer_random_walk": "accel_random_walk_m_s3_sqrt_hz",
-}
-
-
 def _imu_noise(path: Path, entry) -> ImuNoise:
     """A calibration YAML's imu: block as ImuNoise (the defaults for what it leaves out)."""
     if not isinstance(entry, dict) or not entry:
-        raise DataError(path, f"imu needs one or more of {', '.join(IMU_NOISE_KEYS)}")
-    unknown = sorted(set(entry) - set(IMU_NOISE_KEYS))
+        raise DataError(path, f"imu needs one or more of {', '.join(KALIBR_NOISE_KEYS)}")
+    unknown = sorted(set(entry) - set(KALIBR_NOISE_KEYS))
     if unknown:
-        raise DataError(path, f"imu: unknown keys {', '.join(unknown)} (known: {', '.join(IMU_NOISE_KEYS)})")
+        raise DataError(path, f"imu: unknown keys {', '.join(unknown)} (known: {', '.join(KALIBR_NOISE_KEYS)})")
     try:
-        values = {IMU_NOISE_KEYS[k]: float(v) for k, v in entry.items()}
+        values = {KALIBR_NOISE_KEYS[k]: float(v) for k, v in entry.items()}
     except (TypeError, ValueError):
         raise DataError(path, f"imu: every value must be a number, got {entry}") from None
     if not all(np.isfinite(v) and v > 0 for v in values.values()):

@@ -18,6 +18,7 @@ import yaml
 from a2do_slam import geometry
 from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets.imu_csv import read_imu_csv
+from a2do_slam.datasets.imu_noise import KALIBR_NOISE_KEYS
 from a2do_slam.datasets.registry import register_reader
 from a2do_slam.errors import DataError
 from a2do_slam.trajectory import Trajectory
@@ -105,12 +106,7 @@ class EurocSequence(Sequence):
             imu_yaml = read_sensor_yaml(imu_dir / "sensor.yaml")
             T_imu_imu = _T_BS(imu_dir / "sensor.yaml", imu_yaml)
             T_imu_cam = geometry.inverse(T_imu_imu) @ T_imu_cam
-            imu_noise = ImuNoise(
-                gyro_noise_density_rad_s_sqrt_hz=float(imu_yaml.get("gyroscope_noise_density", imu_noise.gyro_noise_density_rad_s_sqrt_hz)),
-                accel_noise_density_m_s2_sqrt_hz=float(imu_yaml.get("accelerometer_noise_density", imu_noise.accel_noise_density_m_s2_sqrt_hz)),
-                gyro_random_walk_rad_s2_sqrt_hz=float(imu_yaml.get("gyroscope_random_walk", imu_noise.gyro_random_walk_rad_s2_sqrt_hz)),
-                accel_random_walk_m_s3_sqrt_hz=float(imu_yaml.get("accelerometer_random_walk", imu_noise.accel_random_walk_m_s3_sqrt_hz)),
-            )
+            imu_noise = ImuNoise(**{field: float(imu_yaml[name]) for name, field in KALIBR_NOISE_KEYS.items() if name in imu_yaml})
         if cam_yaml.get("distortion_coefficients"):
             log.info("%s: images are distorted (%s); frames carry them as recorded", cam_yaml_path, cam_yaml.get("distortion_model"))
         calibration = Calibration(

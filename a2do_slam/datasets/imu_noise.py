@@ -35,6 +35,14 @@ NOISE_TAKEN_RATIO = 2.0
 # Slower streams show their body's motion in the second differences.
 MIN_STREAM_RATE_HZ = 50.0
 MIN_STREAM_SAMPLES = 10
+# Kalibr's and EuRoC's names for an IMU's noise (sensor.yaml, a calibration YAML's imu: block),
+# and the ImuNoise field of each.
+KALIBR_NOISE_KEYS = {
+    "gyroscope_noise_density": "gyro_noise_density_rad_s_sqrt_hz",
+    "accelerometer_noise_density": "accel_noise_density_m_s2_sqrt_hz",
+    "gyroscope_random_walk": "gyro_random_walk_rad_s2_sqrt_hz",
+    "accelerometer_random_walk": "accel_random_walk_m_s3_sqrt_hz",
+}
 SENSORS = (
     ("gyro", "gyro_noise_density_rad_s_sqrt_hz", "rad/s/sqrt(Hz)"),
     ("accelerometer", "accel_noise_density_m_s2_sqrt_hz", "m/s^2/sqrt(Hz)"),
