@@ -57,8 +57,9 @@ def info(
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
-    """Summarise a dataset (frames, sensors, image size, points per scan, IMU rate, ground truth)
-    or a run's recording (run.mcap: topics, message counts, metadata)."""
+    """Summarise a dataset (frames, sensors, image size, points per scan, IMU rate and noise,
+    ground truth), a run's folder (what the run printed at its end, then its recording) or a
+    run's recording (run.mcap: topics, message counts, metadata)."""
     _setup_logging(verbose)
     if path.is_dir() and (path / "config.yaml").is_file() and (path / "run.log").is_file():
         _info_run_folder(path, as_json)
@@ -154,14 +155,15 @@ def evaluate(
         result = evaluate_metrics(traj_ref, traj_est, align, rpe_delta_frames, rpe_delta_m)
         if out is not None:
             write_json(out, result)
-        if plot is not None:
-            from a2do_slam.plots import plot_evaluation
-
-            plot_evaluation(traj_ref, traj_est, plot, align, est_label=est.name)
     except A2doError as err:
         _fail(str(err))
-    except OSError as err:
-        _fail(f"{plot}: cannot write the plot: {err}")
+    if plot is not None:
+        from a2do_slam.plots import plot_evaluation
+
+        try:
+            plot_evaluation(traj_ref, traj_est, plot, align, est_label=est.name)
+        except OSError as err:
+            _fail(f"{plot}: cannot write the plot: {err}")
     typer.echo(json.dumps(result, indent=2) if as_json else format_metrics(result))
 
 
