@@ -234,14 +234,14 @@ def warn_on_lidar_model(sequence: Sequence, frames: range, config: Config) -> Sc
     return elevations
 
 
-def imu_noise_of_run(sequence: Sequence, frames: range, dataset: DatasetConfig, at_rest: GyroBiasAtRest | None) -> ImuNoiseChoice | None:
+def imu_noise_of_run(sequence: Sequence, frames: range, config: Config, at_rest: GyroBiasAtRest | None) -> ImuNoiseChoice | None:
     """The IMU noise dataset.imu_noise gives the run's smoother, beside what the standstill and
-    the samples over the run's frames show; None without an IMU."""
+    the samples over the run's frames show; None without an IMU or a mode that uses one."""
     imu = sequence.imu
-    if imu is None or len(imu) == 0:
+    if imu is None or len(imu) == 0 or not (config.smoother.use_imu and MODE_USES_IMU[config.run.mode]):
         return None
     stream = stream_noise(imu, int(sequence.stamps_ns[frames.start]), int(sequence.stamps_ns[frames.stop - 1]))
-    return choose_imu_noise(dataset.imu_noise, sequence.calibration.imu_noise, None if at_rest is None else at_rest.noise, stream)
+    return choose_imu_noise(config.dataset.imu_noise, sequence.calibration.imu_noise, None if at_rest is None else at_rest.noise, stream)
 
 
 def _log_imu_noise(noise: ImuNoiseChoice) -> None:
@@ -326,7 +326,7 @@ def run(
     at_rest = preflight(config, sequence, data)
     if at_rest is not None:
         sequence = without_gyro_bias(sequence, at_rest.bias_gyro_rad_s)
-    noise = imu_noise_of_run(sequence, frames, config.dataset, at_rest)
+    noise = imu_noise_of_run(sequence, frames, config, at_rest)
     if noise is not None:
         sequence = with_imu_noise(sequence, noise.used)
     out_dir.mkdir(parents=True, exist_ok=True)

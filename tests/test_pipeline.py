@@ -197,6 +197,7 @@ def test_first_frame_runs_the_drive_from_there_as_a_folder_that_begins_there(dri
     window = run(drive, load_config(None, overrides + ["dataset.first_frame=4", "dataset.max_frames=12"]), tmp_path / "window")
     folder = run(drive_part(drive, tmp_path / "part", list(range(4, 16))), load_config(None, overrides), tmp_path / "folder")
     assert window.frames == folder.frames == 12
+    assert "imu_noise" not in window.timing  # mode icp: no IMU in the smoother, no noise chosen for it
     estimates = [read_trajectory(tmp_path / name / "trajectory_icp.tum.txt", "tum") for name in ("window", "folder")]
     np.testing.assert_array_equal(estimates[0].stamps_ns, read_kitti_times(drive / "times.txt")[4:16])
     np.testing.assert_array_equal(estimates[0].stamps_ns, estimates[1].stamps_ns)
