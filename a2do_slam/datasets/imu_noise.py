@@ -8,7 +8,7 @@ over every other sensor. Two measures of what the samples carry:
 - over a standstill (`dataset.gyro_bias_at_rest_s`), their deviation from the mean;
 - over any stretch, their second differences, in which a motion sampled at 50 Hz or more hardly
   shows (the simulated car at 100 Hz reads 0.96-1.03 times its calibration while it drives, over
-  59 drives in every condition); at KITTI's 10 Hz the car's own braking and turning would, so
+  113 drives in every condition: bench/imu_noise.py); at KITTI's 10 Hz the car's own braking and turning would, so
   slower streams are not measured.
 
 `dataset.imu_noise` names the measures the smoother may take (by default both, the louder of
