@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 
 from a2do_slam.datasets.gyro_bias import MAX_REFERENCE_SPEED_M_S
-from a2do_slam.datasets.imu_noise import MIN_STREAM_RATE_HZ, NOISE_TAKEN_RATIO, SENSORS, deviation_density, stream_noise
+from a2do_slam.datasets.imu_noise import MIN_STREAM_RATE_HZ, NOISE_TAKEN_RATIO, SENSORS, deviation_noise, stream_noise
 from a2do_slam.datasets.lidar_fov import ScanElevations, fov_mismatch, scan_elevations
 from a2do_slam.types import LidarModel, Sequence
 
@@ -93,16 +93,15 @@ def _imu_first_second(imu, start_ns: int) -> dict | None:
     inside = (imu.stamps_ns >= start_ns) & (imu.stamps_ns <= start_ns + 1_000_000_000)
     if inside.sum() < 2:
         return None
-    stamps_ns = imu.stamps_ns[inside]
-    dt_s = float(stamps_ns[-1] - stamps_ns[0]) * 1e-9 / (len(stamps_ns) - 1)
+    noise = deviation_noise(imu, inside)
     speed = None if imu.reference_velocity_m_s is None else np.linalg.norm(imu.reference_velocity_m_s[inside], axis=1)
     return {
         "samples": int(inside.sum()),
         "mean_rate_deg_s": float(np.degrees(np.linalg.norm(imu.gyro_rad_s[inside].mean(axis=0)))),
         "specific_force_m_s2": float(np.linalg.norm(imu.accel_m_s2[inside].mean(axis=0))),
         "max_reference_speed_m_s": None if speed is None else float(speed.max()),
-        "gyro_noise_density_rad_s_sqrt_hz": deviation_density(imu.gyro_rad_s[inside], dt_s),
-        "accel_noise_density_m_s2_sqrt_hz": deviation_density(imu.accel_m_s2[inside], dt_s),
+        "gyro_noise_density_rad_s_sqrt_hz": noise.gyro_noise_density_rad_s_sqrt_hz,
+        "accel_noise_density_m_s2_sqrt_hz": noise.accel_noise_density_m_s2_sqrt_hz,
     }
 
 

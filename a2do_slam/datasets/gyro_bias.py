@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from a2do_slam.datasets.imu_noise import MeasuredNoise, deviation_density
+from a2do_slam.datasets.imu_noise import MeasuredNoise, deviation_noise
 from a2do_slam.errors import DataError
 from a2do_slam.types import ImuSamples, Sequence
 
@@ -85,10 +85,7 @@ def estimate_gyro_bias_at_rest(imu: ImuSamples, start_ns: int, window_s: float, 
             path, f"the gyro reads {np.degrees(rate):.1f} deg/s on average over the first {window_s:g} s, more than a gyro's bias "
             f"({np.degrees(MAX_BIAS_RAD_S):g} deg/s): the body turns there (dataset.gyro_bias_at_rest_s)", frame,
         )
-    stamps_ns = imu.stamps_ns[inside]
-    dt_s = float(stamps_ns[-1] - stamps_ns[0]) * 1e-9 / (n - 1)
-    noise = MeasuredNoise(deviation_density(imu.gyro_rad_s[inside], dt_s), deviation_density(imu.accel_m_s2[inside], dt_s), n, "standstill")
-    return GyroBiasAtRest(bias, n, float(window_s), accel, noise)
+    return GyroBiasAtRest(bias, n, float(window_s), accel, deviation_noise(imu, inside))
 
 
 def without_gyro_bias(sequence: Sequence, bias_gyro_rad_s: np.ndarray) -> Sequence:

@@ -68,6 +68,14 @@ def deviation_density(samples: np.ndarray, dt_s: float) -> float:
     return float(np.sqrt(np.mean(np.var(samples, axis=0)) * dt_s))
 
 
+def deviation_noise(imu: ImuSamples, inside: np.ndarray) -> MeasuredNoise:
+    """The deviation densities of the samples `inside` (a mask of at least 2), as at rest."""
+    stamps_ns = imu.stamps_ns[inside]
+    dt_s = float(stamps_ns[-1] - stamps_ns[0]) * 1e-9 / (len(stamps_ns) - 1)
+    gyro, accel = (deviation_density(x[inside], dt_s) for x in (imu.gyro_rad_s, imu.accel_m_s2))
+    return MeasuredNoise(gyro, accel, len(stamps_ns), "standstill")
+
+
 # The squares above this quantile (per axis) are left out: a few spikes (a glitch, a knock) do
 # not move the estimate; white noise's trimmed mean of squares is TRIMMED_GAUSSIAN_SHARE of its
 # variance, divided out.
