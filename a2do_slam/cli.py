@@ -424,7 +424,10 @@ def _print_run(summary) -> None:
     typer.echo(f"{summary.frames} frames in {summary.wall_s:.1f} s ({summary.timing['fps']:.1f} frames/s), {summary.skipped_frames} skipped")
     at_rest = summary.timing.get("gyro_bias_at_rest")
     if at_rest:
-        typer.echo(f"  gyro bias at rest: {at_rest['bias_deg_s']:.2f} deg/s over the first {at_rest['window_s']:g} s, removed (the fused path moved {at_rest['moved_m']:.3f} m there)")
+        typer.echo(
+            f"  gyro bias at rest: {at_rest['bias_deg_s']:.2f} deg/s over the first {at_rest['window_s']:.3g} s (a standstill by {at_rest.get('given_by', 'dataset.gyro_bias_at_rest_s')}), "
+            f"removed (the fused path moved {at_rest['moved_m']:.3f} m there)"
+        )
     noise = summary.timing.get("imu_noise")
     if noise and set(noise["taken_from"].values()) != {"calibration"}:
         from a2do_slam.datasets.imu_noise import SENSORS
@@ -463,7 +466,7 @@ def run(
     run.checkpoint, run.device: the model file, the torch device
     dataset.first_frame, dataset.max_frames: the frames to run
     dataset.gt_file, dataset.calib_file: ground truth, calibration
-    dataset.gyro_bias_at_rest_s: seconds the body stands still at the start
+    dataset.gyro_bias_at_rest_s: seconds the body stands still at the start (auto: found by the camera)
     dataset.imu_noise: auto, standstill, stream or calibration (the IMU noise the smoother takes)
     dataset.lidar_sensor: hdl64e, pandar_xt32 or vlp16 where the data does not say
     loops.enabled: loop closure on a long drive

@@ -55,8 +55,10 @@ class DatasetConfig(Section):
     level_camera_by_gravity: bool = False
     # Seconds from the first frame during which the body stands still: the gyro's mean rate over
     # them is its bias, removed from every sample (a real gyro's, where the simulator's is near
-    # zero; a2do_slam.datasets.gyro_bias). 0: the gyro as recorded.
-    gyro_bias_at_rest_s: float = Field(0.0, ge=0.0)
+    # zero; a2do_slam.datasets.gyro_bias). 0: the gyro as recorded. auto: as long as the camera
+    # sees no motion and a reference velocity with the IMU says rest (a2do_slam.datasets.standstill);
+    # none found, the gyro as recorded.
+    gyro_bias_at_rest_s: Annotated[float, Field(ge=0.0)] | Literal["auto"] = "auto"
     # The IMU's white noise the smoother takes, gyro and accelerometer each only where it is more
     # than twice the calibration's (a vibrating body; a2do_slam.datasets.imu_noise): standstill,
     # the samples' deviation over gyro_bias_at_rest_s; stream, their second differences over the

@@ -8,6 +8,7 @@ import numpy as np
 
 from a2do_slam.datasets.gyro_bias import MAX_REFERENCE_SPEED_M_S
 from a2do_slam.datasets.imu_noise import MIN_STREAM_RATE_HZ, NOISE_TAKEN_RATIO, SENSORS, deviation_noise, stream_noise
+from a2do_slam.datasets.standstill import find_standstill
 from a2do_slam.datasets.lidar_fov import ScanElevations, fov_mismatch, scan_elevations
 from a2do_slam.types import LidarModel, Sequence
 
@@ -76,6 +77,7 @@ def summarize_sequence(seq: Sequence) -> dict:
         "imu_rate_hz": imu.rate_hz if imu is not None and len(imu) > 1 else None,
         "imu_samples": len(imu) if imu is not None else 0,
         "imu_first_second": _imu_first_second(imu, int(seq.stamps_ns[0])) if imu is not None and n else None,
+        "standstill": _standstill(seq) if imu is not None and len(imu) and n else None,
         "imu_noise": {
             "calibration": dataclasses.asdict(seq.calibration.imu_noise),
             "stream": _stream_noise(imu, seq.stamps_ns) if imu is not None and n else None,
@@ -85,6 +87,12 @@ def summarize_sequence(seq: Sequence) -> dict:
         else {"poses": len(gt), "path_length_m": gt.path_length_m},
         "provenance": seq.provenance,
     }
+
+
+def _standstill(seq: Sequence) -> dict:
+    """The standstill a run with dataset.gyro_bias_at_rest_s auto takes the gyro's bias over."""
+    search = find_standstill(seq, range(len(seq)))
+    return {"window_s": search.window_s, "found_by": list(search.found_by), "reason": search.reason}
 
 
 def _imu_first_second(imu, start_ns: int) -> dict | None:
@@ -126,7 +134,7 @@ def _noise_line(noise: dict, first: dict | None) -> str:
         parts.append(f"second differences not measured (below {MIN_STREAM_RATE_HZ:g} Hz or too few samples)")
     line = "  imu white noise (gyro rad/s/sqrt(Hz) / accelerometer m/s^2/sqrt(Hz)): " + "; ".join(parts)
     if any(d is not None and d[key] > NOISE_TAKEN_RATIO * cal[key] for _, d in measures for _, key, _ in SENSORS):
-        line += " (more than twice the calibration's: the body's vibration; a run's smoother takes the louder measure, the first second's only as a standstill given by dataset.gyro_bias_at_rest_s)"
+        line += " (more than twice the calibration's: the body's vibration; a run's smoother takes the louder measure, the first second's only over a standstill: dataset.gyro_bias_at_rest_s)"
     return line
 
 
@@ -159,6 +167,13 @@ def format_summary(summary: dict) -> str:
             lines.append(line)
         if s.get("imu_noise"):
             lines.append(_noise_line(s["imu_noise"], None if moving else first))
+        still = s.get("standstill")
+        if still:
+            if still["window_s"] > 0:
+                line = f"{still['window_s']:.2f} s, by the {' and the '.join(still['found_by'])} ({still['reason']}): a run takes the gyro's bias over it"
+            else:
+                line = f"none ({still['reason']})"
+            lines.append(f"  standstill at the start: {line} (dataset.gyro_bias_at_rest_s: auto)")
     if s["ground_truth"]:
         g = s["ground_truth"]
         lines.append(f"  ground truth: {g['poses']} poses, {g['path_length_m']:.1f} m")

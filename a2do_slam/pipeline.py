@@ -9,6 +9,7 @@ fused files are rewritten with the smoothed trajectory.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import platform
@@ -26,6 +27,7 @@ from a2do_slam.datasets.gyro_bias import GyroBiasAtRest, estimate_gyro_bias_at_r
 from a2do_slam.datasets.imu_noise import SENSORS, ImuNoiseChoice, choose_imu_noise, stream_noise, with_imu_noise
 from a2do_slam.datasets.lidar_fov import ScanElevations, fov_mismatch, scan_elevations
 from a2do_slam.datasets.registry import open_sequence
+from a2do_slam.datasets.standstill import find_standstill
 from a2do_slam.errors import ConfigError, DataError, EvaluationError
 from a2do_slam.metrics import evaluate
 from a2do_slam.pointcloud_io import PlyWriter
@@ -88,9 +90,16 @@ def checkpoint_path(config: Config, sequence: Sequence | None = None) -> Path:
 
 def preflight(config: Config, sequence: Sequence, data: Path | str | None = None) -> GyroBiasAtRest | None:
     """The settings a run can fail on at once, checked before it writes anything: the model file
-    and the torch device of a learned mode, a LiDAR for mode icp (ConfigError), a standstill
-    where the gyro's bias is to be taken (DataError naming `data`, else the sequence). Returns
-    that standstill's gyro bias (None where none is asked for)."""
+    and the torch device of a learned mode, a LiDAR for mode icp (ConfigError), the standstill
+    dataset.gyro_bias_at_rest_s gives (DataError naming `data`, else the sequence). Returns that
+    standstill's gyro bias (None where none is given; `auto` is searched by the run, which cannot
+    fail on it)."""
+    check_mode(config, sequence)
+    return gyro_bias_at_rest(sequence, frame_window(len(sequence), config.dataset), config.dataset, config.smoother.gravity_m_s2, data or sequence.name)
+
+
+def check_mode(config: Config, sequence: Sequence) -> None:
+    """The model file and torch device of a learned mode, a LiDAR for mode icp (ConfigError)."""
     names = MODE_SOURCES[config.run.mode]
     if "learned" in names:
         from frontend.checkpoint import torch_device
@@ -99,12 +108,11 @@ def preflight(config: Config, sequence: Sequence, data: Path | str | None = None
         torch_device(config.run.device)
     if names == ("icp",) and not sequence.has_lidar:
         raise ConfigError(f"mode icp needs a LiDAR; {sequence.name} has none")
-    return gyro_bias_at_rest(sequence, frame_window(len(sequence), config.dataset), config.dataset, config.smoother.gravity_m_s2, data or sequence.name)
 
 
 def build_sources(sequence: Sequence, config: Config) -> list:
     """The odometry sources the mode asks for, in step order (learned first)."""
-    preflight(config, sequence)
+    check_mode(config, sequence)
     sources = []
     names = MODE_SOURCES[config.run.mode]
     if "learned" in names:
@@ -198,13 +206,34 @@ def frame_window(sequence_frames: int, dataset: DatasetConfig) -> range:
 
 def gyro_bias_at_rest(sequence: Sequence, frames: range, dataset: DatasetConfig, gravity_m_s2: float, path) -> GyroBiasAtRest | None:
     """The gyro's bias over the standstill dataset.gyro_bias_at_rest_s says the run starts with
-    (from its first frame); None where the setting is 0."""
+    (from its first frame); None where the setting is 0 or auto."""
     window_s = dataset.gyro_bias_at_rest_s
-    if window_s == 0:
+    if window_s == 0 or window_s == "auto":
         return None
     if sequence.imu is None or len(sequence.imu) == 0:
         raise DataError(path, f"no IMU, so no gyro bias to take at rest (dataset.gyro_bias_at_rest_s: {window_s:g})")
     return estimate_gyro_bias_at_rest(sequence.imu, int(sequence.stamps_ns[frames.start]), window_s, gravity_m_s2, path, frames.start)
+
+
+def found_gyro_bias_at_rest(sequence: Sequence, frames: range, config: Config, path) -> GyroBiasAtRest | None:
+    """For dataset.gyro_bias_at_rest_s auto: the gyro's bias over the standstill the sequence
+    starts with, where its other sensors find one (a2do_slam.datasets.standstill) and the IMU
+    agrees; None (and why, in the log) where not, or where the mode's estimate reads no gyro."""
+    imu = sequence.imu
+    reads_gyro = "learned" in MODE_SOURCES[config.run.mode] or (config.smoother.use_imu and MODE_USES_IMU[config.run.mode])
+    if imu is None or len(imu) == 0 or not reads_gyro:
+        return None
+    search = find_standstill(sequence, frames)
+    if not search.found:
+        log.info("no standstill at the start, the gyro as recorded: %s", search.reason)
+        return None
+    log.info("a standstill at the start: %s", search.reason)
+    try:
+        at_rest = estimate_gyro_bias_at_rest(imu, int(sequence.stamps_ns[frames.start]), search.window_s, config.smoother.gravity_m_s2, path, frames.start)
+    except DataError as err:
+        log.warning("the %s saw a standstill, but the IMU does not agree, so the gyro is taken as recorded: %s", " and the ".join(search.found_by), err.problem)
+        return None
+    return dataclasses.replace(at_rest, found_by=search.found_by)
 
 
 def warn_on_lidar_model(sequence: Sequence, frames: range, config: Config) -> ScanElevations | None:
@@ -263,8 +292,8 @@ def _check_at_rest(traj_est: Trajectory, at_rest: GyroBiasAtRest) -> None:
     at_rest.moved_m = float(np.linalg.norm(np.diff(positions_xyz, axis=0), axis=1).sum())
     if at_rest.moved_m > MAX_MOVED_AT_REST_M:
         log.warning(
-            "the fused path moves %.2f m in the first %g s, where dataset.gyro_bias_at_rest_s says the body stands still: "
-            "the %.2f deg/s taken as the gyro's bias holds its turning too", at_rest.moved_m, at_rest.window_s, np.degrees(np.linalg.norm(at_rest.bias_gyro_rad_s)),
+            "the fused path moves %.2f m in the first %g s, where %s says the body stands still: "
+            "the %.2f deg/s taken as the gyro's bias holds its turning too", at_rest.moved_m, at_rest.window_s, at_rest.given_by, np.degrees(np.linalg.norm(at_rest.bias_gyro_rad_s)),
         )
 
 
@@ -324,22 +353,22 @@ def run(
     frames = frame_window(len(sequence), config.dataset)
     n_frames = len(frames)
     at_rest = preflight(config, sequence, data)
-    if at_rest is not None:
-        sequence = without_gyro_bias(sequence, at_rest.bias_gyro_rad_s)
-    noise = imu_noise_of_run(sequence, frames, config, at_rest)
-    if noise is not None:
-        sequence = with_imu_noise(sequence, noise.used)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(dump_config(config))
     handler = _attach_log(out_dir)
     log.info("run %s: %s, %d frames, mode %s", sequence.name, data, n_frames, config.run.mode)
     warn_on_lidar_model(sequence, frames, config)
+    if config.dataset.gyro_bias_at_rest_s == "auto":
+        at_rest = found_gyro_bias_at_rest(sequence, frames, config, data)
     if at_rest is not None:
+        sequence = without_gyro_bias(sequence, at_rest.bias_gyro_rad_s)
         log.info(
-            "gyro bias at rest over the first %g s (%d samples): %s rad/s (%.2f deg/s), removed from every sample",
-            at_rest.window_s, at_rest.samples, np.array2string(at_rest.bias_gyro_rad_s, precision=5), np.degrees(np.linalg.norm(at_rest.bias_gyro_rad_s)),
+            "gyro bias at rest over the first %g s (%d samples; a standstill by %s): %s rad/s (%.2f deg/s), removed from every sample",
+            at_rest.window_s, at_rest.samples, at_rest.given_by, np.array2string(at_rest.bias_gyro_rad_s, precision=5), np.degrees(np.linalg.norm(at_rest.bias_gyro_rad_s)),
         )
+    noise = imu_noise_of_run(sequence, frames, config, at_rest)
     if noise is not None:
+        sequence = with_imu_noise(sequence, noise.used)
         _log_imu_noise(noise)
     recorder = _recorder(config, out_dir, sequence)
     system = None

@@ -15,7 +15,7 @@ dataset:
   point_time_unit: auto
   camera_height_m: 1.65
   level_camera_by_gravity: false
-  gyro_bias_at_rest_s: 0.0
+  gyro_bias_at_rest_s: auto
   imu_noise: auto
   lidar_sensor: auto
 run:

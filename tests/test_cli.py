@@ -75,6 +75,6 @@ def test_run_prints_the_gyro_bias_it_removed(tmp_path, euroc_micro):
     result = run_cli("run", euroc_micro, "--out", tmp_path / "run", "--set", "dataset.gyro_bias_at_rest_s=0.5", "--set", "dataset.max_frames=12",
                      "--set", "run.record_mcap=false", "--set", "run.write_map=false", "--no-plots")
     assert result.returncode == 0, result.stderr
-    assert "gyro bias at rest: 4.63 deg/s over the first 0.5 s, removed (the fused path moved 0.0" in result.stdout
+    assert "gyro bias at rest: 4.63 deg/s over the first 0.5 s (a standstill by dataset.gyro_bias_at_rest_s), removed (the fused path moved 0.0" in result.stdout
     assert "plots:" not in result.stdout and not list((tmp_path / "run").glob("*.png"))
     assert "IMU white noise from its samples (more than twice the calibration's): gyro 0.0026 rad/s/sqrt(Hz) (standstill), accelerometer 0.034 m/s^2/sqrt(Hz) (standstill)" in result.stdout

@@ -62,7 +62,8 @@ def test_a_run_without_a_lidar_takes_the_shipped_vio_in_a_cars_frame_and_sees_th
     takes the shipped VIO, which runs in a car's frame at the camera: taken as level, the
     trajectory stays within 0.5 m of the truth (0.375 m); levelled by gravity (the camera is
     pitched 22 degrees down), within 0.2 m (0.102 m). The shipped LVIO there, or the VIO in the
-    camera's own axes, ran off at 16 m/s (APE 21.7 and 19.5 m)."""
+    camera's own axes, ran off at 16 m/s (APE 21.7 and 19.5 m). The gyro as recorded, its bias
+    (4.6 deg/s) in it: what the run does without a standstill (test_standstill)."""
     import json
 
     from a2do_slam.config import load_config
@@ -70,7 +71,7 @@ def test_a_run_without_a_lidar_takes_the_shipped_vio_in_a_cars_frame_and_sees_th
 
     def learned_ape(name: str, *settings: str) -> float:
         gt = f"dataset.gt_file={euroc_micro / 'evo_trajectories' / 'V101_gt.txt'}"
-        run(euroc_micro, load_config(None, [gt, "run.record_mcap=false", "run.write_map=false", *settings]), tmp_path / name)
+        run(euroc_micro, load_config(None, [gt, "run.record_mcap=false", "run.write_map=false", "dataset.gyro_bias_at_rest_s=0", *settings]), tmp_path / name)
         assert json.loads((tmp_path / name / "timing.json").read_text())["model"]["variant"] == "vio"
         assert "the learned odometry is the shipped VIO" in (tmp_path / name / "run.log").read_text()
         return json.loads((tmp_path / name / "metrics.json").read_text())["sources"]["learned"]["ape_rmse_m"]
@@ -128,7 +129,7 @@ def test_the_gyros_bias_taken_at_rest_keeps_the_mav_in_place(euroc_micro, tmp_pa
     assert at_rest["samples"] == 101
     assert 4.0 < at_rest["bias_deg_s"] < 5.0
     assert at_rest["moved_m"] < 0.1
-    assert "gyro bias at rest over the first 0.5 s (101 samples)" in (tmp_path / "run" / "run.log").read_text()
+    assert "gyro bias at rest over the first 0.5 s (101 samples; a standstill by dataset.gyro_bias_at_rest_s)" in (tmp_path / "run" / "run.log").read_text()
     sources = json.loads((tmp_path / "run" / "metrics.json").read_text())["sources"]
     for name in ("learned", "fused"):
         assert sources[name]["ape_rmse_m"] < 0.06, name

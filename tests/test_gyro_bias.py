@@ -107,5 +107,6 @@ def test_kitti_07_drives_off_at_its_start_as_its_oxts_says(kitti07, oxts07, tmp_
     assert not (tmp_path / "run").exists()
     summary = format_summary(summarize_sequence(open_sequence(kitti07, config.dataset)))
     assert "mean rate 6.29 deg/s" in summary and "reference speed up to 1.5 m/s" in summary
-    assert "gyro_bias_at_rest_s" not in summary and "about the mean over the first second" not in summary  # a moving car's samples are no noise
+    assert "gyro_bias_at_rest_s removes it" not in summary and "about the mean over the first second" not in summary  # a moving car's samples are no noise
+    assert "standstill at the start: none (the camera's view moved 0.37 deg by frame 1" in summary
     assert "calibration 0.001 / 0.01; second differences not measured (below 50 Hz" in summary  # the OXTS at 10 Hz

@@ -4,7 +4,8 @@ The network learned its rotation from simulated gyros whose bias is near zero, s
 gyro's rate as the body's; the smoother's prior lets the bias move by about half a degree per
 second. A real gyro can read several degrees per second at rest (EuRoC's reads 4.6 deg/s), which
 both then take as turning. Where the body stands still for the first seconds of a run
-(`dataset.gyro_bias_at_rest_s`), the mean rate over them is the bias; every sample has it
+(`dataset.gyro_bias_at_rest_s`, or as long as a2do_slam.datasets.standstill finds with `auto`),
+the mean rate over them is the bias; every sample has it
 subtracted before the odometry and the smoother see it, and the smoother's own bias estimate
 follows what is left. A vibrating body (a MAV's rotors) is still at rest on average. A window
 whose mean specific force is not gravity's (a hard acceleration, above about 3 m/s^2 sideways)
@@ -44,6 +45,14 @@ class GyroBiasAtRest:
     accel_m_s2: np.ndarray  # (3,) the mean specific force over the window, in the IMU's axes
     noise: MeasuredNoise  # the white noise over the window: the samples' deviation from their mean
     moved_m: float | None = None  # how far the run's fused path went in the window (set after the run)
+    # The sensors that found the standstill (a2do_slam.datasets.standstill); () where
+    # dataset.gyro_bias_at_rest_s gave its length.
+    found_by: tuple[str, ...] = ()
+
+    @property
+    def given_by(self) -> str:
+        """Who says the body stands still in the window, in words."""
+        return f"the {' and the '.join(self.found_by)}" if self.found_by else "dataset.gyro_bias_at_rest_s"
 
     def as_dict(self) -> dict:
         return {
@@ -55,6 +64,8 @@ class GyroBiasAtRest:
             "gyro_noise_density_rad_s_sqrt_hz": self.noise.gyro_noise_density_rad_s_sqrt_hz,
             "accel_noise_density_m_s2_sqrt_hz": self.noise.accel_noise_density_m_s2_sqrt_hz,
             "moved_m": self.moved_m,
+            "found_by": list(self.found_by),
+            "given_by": self.given_by,
         }
 
 

@@ -1,0 +1,168 @@
+"""The standstill a sequence starts with (a2do_slam.datasets.standstill), found by the camera and a
+GNSS/INS velocity: synthetic image streams whose motion is known, simulated drives (they start
+rolling), EuRoC's MAV (standing on the floor for the whole snippet) and KITTI 07 (in a curve)."""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from a2do_slam.datasets.standstill import MAX_STILL_DISPARITY_DEG, find_standstill
+from a2do_slam.types import Calibration, CameraIntrinsics, Frame, ImuSamples, Sequence
+
+CAMERA = CameraIntrinsics(fx=300.0, fy=300.0, cx=160.0, cy=120.0, width=320, height=240)  # 1 px: 0.19 deg
+RATE_HZ = 10
+
+
+class ImageSequence(Sequence):
+    """Frames that hold only an image, at RATE_HZ from stamp 0."""
+
+    def __init__(self, images: list[np.ndarray], imu: ImuSamples | None = None):
+        stamps_ns = np.arange(len(images), dtype=np.int64) * (1_000_000_000 // RATE_HZ)
+        super().__init__("images", Calibration(camera=CAMERA), stamps_ns, imu)
+        self.images = images
+
+    def _load_frame(self, i: int) -> Frame:
+        return Frame(i, int(self.stamps_ns[i]), image=self.images[i])
+
+
+def texture(seed: int = 0) -> np.ndarray:
+    """A (240, 320, 3) uint8 scene with corners everywhere: blurred noise."""
+    grey = cv2.GaussianBlur(np.random.default_rng(seed).uniform(0, 255, (240, 320)).astype(np.float32), (0, 0), 3.0)
+    grey = cv2.normalize(grey, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    return np.repeat(grey[..., None], 3, axis=2)
+
+
+def with_sensor_noise(image: np.ndarray, rng, sigma: float = 2.0) -> np.ndarray:
+    return np.clip(image + rng.normal(0.0, sigma, image.shape), 0, 255).astype(np.uint8)
+
+
+def still_then_turning(still_frames: int, shift_px_per_frame: int = 1) -> list[np.ndarray]:
+    """The scene held for `still_frames` frames (new sensor noise in each), then panning sideways."""
+    rng, scene = np.random.default_rng(1), texture()
+    images = [with_sensor_noise(scene, rng) for _ in range(still_frames)]
+    images += [with_sensor_noise(np.roll(scene, k * shift_px_per_frame, axis=1), rng) for k in range(1, 6)]
+    return images
+
+
+def test_images_that_do_not_move_are_a_standstill_up_to_the_frame_whose_view_turned_a_quarter_degree():
+    # Still for frames 0-7; frame 8 is 1 px (0.19 deg) round, frame 9 2 px (0.38 deg).
+    search = find_standstill(ImageSequence(still_then_turning(8)), range(13))
+    assert np.degrees(1 / CAMERA.fx) < MAX_STILL_DISPARITY_DEG < np.degrees(2 / CAMERA.fx)
+    assert search.found and search.found_by == ("camera",)
+    assert search.window_s == pytest.approx(0.8)
+    assert "the camera's view moved 0.38 deg by frame 9, 0.90 s in" in search.reason
+
+
+def test_a_stillness_shorter_than_half_a_second_is_no_standstill():
+    search = find_standstill(ImageSequence(still_then_turning(3, shift_px_per_frame=3)), range(8))
+    assert not search.found and search.window_s == 0.0
+    assert search.reason == "the camera's view moved 0.57 deg by frame 3, 0.30 s in: shorter than the 0.5 s a standstill needs"
+
+
+def test_the_search_starts_at_the_runs_first_frame():
+    images = still_then_turning(8)
+    search = find_standstill(ImageSequence(images[5:] + images[:5]), range(3, 8))  # frames 3-7: panning 1 px a frame
+    assert not search.found and "moved 0.38 deg by frame 5, 0.20 s in" in search.reason
+
+
+def test_a_featureless_view_or_a_missing_camera_says_nothing():
+    blank = [np.full((240, 320, 3), 128, np.uint8)] * 8
+    search = find_standstill(ImageSequence(blank), range(8))
+    assert not search.found and search.reason.startswith("0 corners in the first image, too few to tell motion by")
+    no_camera = ImageSequence(still_then_turning(8))
+    no_camera.calibration = Calibration()
+    search = find_standstill(no_camera, range(13))
+    assert not search.found and "no camera intrinsics" in search.reason and "no reference velocity" in search.reason
+
+
+def test_a_reference_velocity_that_moves_ends_the_standstill_the_camera_sees():
+    """A car that creeps off at 0.5 m/s 0.6 s in, too slowly for the camera to see by frame 9: the
+    shorter of the two windows."""
+    images = still_then_turning(10)
+    stamps_ns = np.arange(150, dtype=np.int64) * 10_000_000  # 100 Hz over 1.5 s
+    velocity = np.zeros((150, 3))
+    velocity[60:, 0] = 0.5
+    imu = ImuSamples(stamps_ns, np.zeros((150, 3)), np.tile([0.0, 0.0, 9.81], (150, 1)), velocity)
+    search = find_standstill(ImageSequence(images, imu), range(15))
+    assert search.found_by == ("camera", "reference velocity")
+    assert search.window_s == pytest.approx(0.6)
+    assert "the reference velocity reaches 0.50 m/s 0.60 s in" in search.reason
+
+
+@pytest.mark.parametrize("scenario", ["Town05_static_clear_noon", "Town05_dynamic_rainy_night"])
+def test_simulated_drives_start_rolling_and_have_no_standstill(scenario, tmp_path):
+    from a2do_slam.datasets import open_sequence
+    from a2do_slam.simulation.scenarios import SCENARIOS
+    from a2do_slam.simulation.writer import simulate
+
+    seq = open_sequence(simulate(SCENARIOS[scenario], 6, 3, tmp_path / "drive", workers=1, camera_scale=0.5))
+    search = find_standstill(seq, range(len(seq)))
+    assert not search.found and "by frame 1, 0.10 s in" in search.reason
+
+
+def test_euroc_stands_still_for_the_whole_snippet_as_its_ground_truth_says(euroc_micro):
+    from a2do_slam.config import DatasetConfig
+    from a2do_slam.datasets import open_sequence
+
+    seq = open_sequence(euroc_micro, DatasetConfig(gt_file=str(euroc_micro / "evo_trajectories" / "V101_gt.txt")))
+    search = find_standstill(seq, range(len(seq)))
+    assert search.found_by == ("camera",)
+    assert search.window_s == pytest.approx(4.7, abs=1e-6)
+    gt = seq.ground_truth
+    positions_xyz = gt.poses_T_world_body[gt.stamps_ns <= seq.stamps_ns[-1], :3, 3]
+    assert len(positions_xyz) == len(seq)
+    assert np.linalg.norm(positions_xyz - positions_xyz[0], axis=1).max() < 0.005  # the MAV moves under 5 mm
+
+
+def test_kitti_07_drives_off_as_its_camera_and_its_oxts_say(kitti07, oxts07):
+    from a2do_slam.config import DatasetConfig
+    from a2do_slam.datasets import open_sequence
+
+    seq = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt"), oxts_dir=str(oxts07)))
+    search = find_standstill(seq, range(len(seq)))
+    assert not search.found
+    assert "the camera's view moved 0.37 deg by frame 1, 0.10 s in" in search.reason
+    assert "the reference velocity reaches 0.85 m/s 0.00 s in" in search.reason
+
+
+def test_a_default_run_on_euroc_takes_the_gyros_bias_over_the_standstill_its_camera_saw(euroc_micro, tmp_path):
+    """With dataset.gyro_bias_at_rest_s auto (the default) the bias comes off without being asked
+    for: learned and fused APE 0.011 and 0.017 m, from 0.375 and 0.453 m with the gyro as recorded."""
+    from a2do_slam.config import load_config
+    from a2do_slam.pipeline import run
+
+    gt = f"dataset.gt_file={euroc_micro / 'evo_trajectories' / 'V101_gt.txt'}"
+    run(euroc_micro, load_config(None, [gt, "run.record_mcap=false", "run.write_map=false"]), tmp_path / "run")
+    at_rest = json.loads((tmp_path / "run" / "timing.json").read_text())["gyro_bias_at_rest"]
+    assert at_rest["found_by"] == ["camera"] and at_rest["given_by"] == "the camera"
+    assert at_rest["window_s"] == pytest.approx(4.7, abs=1e-6) and at_rest["samples"] == 941
+    assert 4.0 < at_rest["bias_deg_s"] < 5.0
+    log = (tmp_path / "run" / "run.log").read_text()
+    assert "a standstill at the start: the camera saw no motion in all 4.70 s" in log
+    assert "(941 samples; a standstill by the camera)" in log
+    apes = {k: m["ape_rmse_m"] for k, m in json.loads((tmp_path / "run" / "metrics.json").read_text())["sources"].items()}
+    assert apes["fused"] < 0.03 and apes["learned"] < 0.03
+
+
+def test_a_standstill_the_imu_disagrees_with_is_warned_of_and_the_gyro_taken_as_recorded(euroc_micro, tmp_path, caplog):
+    """The camera sees no motion, but the accelerometer reads 3 m/s^2 more than gravity (a camera
+    riding with its scene, say): no bias is taken."""
+    import copy
+    import logging
+
+    from a2do_slam.config import load_config
+    from a2do_slam.datasets import open_sequence
+    from a2do_slam.pipeline import run
+
+    config = load_config(None, ["run.record_mcap=false", "run.write_map=false", "dataset.max_frames=12", "run.mode=imu"])
+    seq = open_sequence(euroc_micro, config.dataset)
+    seq.imu = copy.copy(seq.imu)
+    seq.imu.accel_m_s2 = seq.imu.accel_m_s2 * (1.0 + 3.0 / 9.81)
+    with caplog.at_level(logging.WARNING):
+        run(euroc_micro, config, tmp_path / "run", sequence=seq)
+    assert "the camera saw a standstill, but the IMU does not agree, so the gyro is taken as recorded: the mean specific force over the first 0.55 s is 12.7" in caplog.text
+    assert "gyro_bias_at_rest" not in json.loads((tmp_path / "run" / "timing.json").read_text())
