@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from a2do_slam.errors import ConfigError
 
@@ -58,7 +58,7 @@ class DatasetConfig(Section):
     # zero; a2do_slam.datasets.gyro_bias). 0: the gyro as recorded. auto: as long as the camera
     # sees no motion and a reference velocity with the IMU says rest (a2do_slam.datasets.standstill);
     # none found, the gyro as recorded.
-    gyro_bias_at_rest_s: Annotated[float, Field(ge=0.0)] | Literal["auto"] = "auto"
+    gyro_bias_at_rest_s: float | Literal["auto"] = "auto"
     # The IMU's white noise the smoother takes, gyro and accelerometer each only where it is more
     # than twice the calibration's (a vibrating body; a2do_slam.datasets.imu_noise): standstill,
     # the samples' deviation over gyro_bias_at_rest_s; stream, their second differences over the
@@ -67,6 +67,15 @@ class DatasetConfig(Section):
     # The LiDAR by name (types.LIDAR_SENSORS), over what the reader found (a calibration YAML's
     # lidar: block, a bag preset, a simulated drive's scenario.json, else KITTI's HDL-64E).
     lidar_sensor: Literal["auto", "hdl64e", "pandar_xt32", "vlp16"] = "auto"
+
+    @field_validator("gyro_bias_at_rest_s", mode="before")
+    @classmethod
+    def _seconds_or_auto(cls, value):
+        if value == "auto":
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
+            raise ValueError(f"seconds >= 0 or auto, not {value!r}")
+        return float(value)
 
     @property
     def frames_to_open(self) -> int | None:

@@ -52,6 +52,14 @@ def test_bad_value_and_bad_yaml(tmp_path):
         load_config(tmp_path / "absent.yaml")
 
 
+def test_the_gyro_bias_window_is_seconds_or_auto():
+    assert load_config().dataset.gyro_bias_at_rest_s == "auto"
+    assert load_config(None, ["dataset.gyro_bias_at_rest_s=2"]).dataset.gyro_bias_at_rest_s == 2.0
+    for bad in ("-1", "soon", "true", ".nan"):
+        with pytest.raises(ConfigError, match=r"invalid value for 'dataset.gyro_bias_at_rest_s': Value error, seconds >= 0 or auto, not "):
+            load_config(None, [f"dataset.gyro_bias_at_rest_s={bad}"])
+
+
 def test_shipped_default_yaml_is_the_defaults():
     from pathlib import Path
 

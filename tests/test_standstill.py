@@ -166,3 +166,17 @@ def test_a_standstill_the_imu_disagrees_with_is_warned_of_and_the_gyro_taken_as_
         run(euroc_micro, config, tmp_path / "run", sequence=seq)
     assert "the camera saw a standstill, but the IMU does not agree, so the gyro is taken as recorded: the mean specific force over the first 0.55 s is 12.7" in caplog.text
     assert "gyro_bias_at_rest" not in json.loads((tmp_path / "run" / "timing.json").read_text())
+
+
+def test_a_frame_that_cannot_be_read_ends_the_search_there():
+    from a2do_slam.errors import DataError
+
+    class Broken(ImageSequence):
+        def _load_frame(self, i: int) -> Frame:
+            if i == 7:
+                raise DataError("images/7.png", "not a PNG", i)
+            return super()._load_frame(i)
+
+    search = find_standstill(Broken(still_then_turning(10)), range(15))
+    assert search.window_s == pytest.approx(0.6)
+    assert search.reason == "frame 7, 0.70 s in, cannot be read (not a PNG)"

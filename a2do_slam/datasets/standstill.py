@@ -20,7 +20,6 @@ gets no window (the scan's own ranges hardly change along a road driven straight
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass
 
 import cv2
@@ -29,8 +28,6 @@ import numpy as np
 from a2do_slam.datasets.gyro_bias import MAX_REFERENCE_SPEED_M_S
 from a2do_slam.errors import DataError
 from a2do_slam.types import Sequence
-
-log = logging.getLogger(__name__)
 
 MAX_STILL_DISPARITY_DEG = 0.25
 MIN_STANDSTILL_S = 0.5
@@ -83,7 +80,10 @@ def camera_still(sequence: Sequence, frames: range, start_ns: int) -> _Still:
     camera = sequence.calibration.camera
     if camera is None:
         return _Still("camera", None, "no camera intrinsics to measure the images' motion by")
-    first = gray_image(sequence, frames.start)
+    try:
+        first = gray_image(sequence, frames.start)
+    except DataError as err:
+        return _Still("camera", None, f"the first frame cannot be read ({err.problem})")
     if first is None:
         return _Still("camera", None, "no image in the first frame")
     corners = cv2.goodFeaturesToTrack(first, MAX_CORNERS, 0.01, 8)
@@ -94,7 +94,11 @@ def camera_still(sequence: Sequence, frames: range, start_ns: int) -> _Still:
         stamp_ns = int(sequence.stamps_ns[i])
         if stamp_ns - start_ns > MAX_SEARCH_S * 1e9:
             break
-        image = gray_image(sequence, i)
+        try:
+            image = gray_image(sequence, i)
+        except DataError as err:
+            why = f"frame {i}, {(stamp_ns - start_ns) * 1e-9:.2f} s in, cannot be read ({err.problem})"
+            break
         if image is None:
             why = f"frame {i}, {(stamp_ns - start_ns) * 1e-9:.2f} s in, has no image"
             break
@@ -132,12 +136,8 @@ def reference_velocity_still(sequence: Sequence, start_ns: int) -> _Still:
 
 
 def gray_image(sequence: Sequence, index: int) -> np.ndarray | None:
-    """Frame `index`'s image in grey (None where it has none or cannot be read)."""
-    try:
-        image = sequence[index].image
-    except DataError as err:
-        log.info("standstill search: frame %d not read (%s)", index, err)
-        return None
+    """Frame `index`'s image in grey (None where it has none; DataError where it cannot be read)."""
+    image = sequence[index].image
     if image is None:
         return None
     return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
