@@ -51,8 +51,9 @@ class DatasetConfig(Section):
     # learned odometry's road prior. KITTI's cameras and the simulator's are 1.65 m up.
     camera_height_m: float = Field(1.65, gt=0.0)
     # Where the body is the camera: its up from gravity in the first two frames' IMU samples
-    # instead of its own -y (a camera mounted pitched; frontend.network_frame).
-    level_camera_by_gravity: bool = False
+    # instead of its own -y (a camera mounted pitched; frontend.network_frame). auto: where
+    # gravity says the camera is tilted more than network_frame.AUTO_LEVEL_TILT_DEG.
+    level_camera_by_gravity: bool | Literal["auto"] = "auto"
     # Seconds from the first frame during which the body stands still: the gyro's mean rate over
     # them is its bias, removed from every sample (a real gyro's, where the simulator's is near
     # zero; a2do_slam.datasets.gyro_bias). 0: the gyro as recorded. auto: as long as the camera

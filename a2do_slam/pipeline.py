@@ -110,8 +110,9 @@ def check_mode(config: Config, sequence: Sequence) -> None:
         raise ConfigError(f"mode icp needs a LiDAR; {sequence.name} has none")
 
 
-def build_sources(sequence: Sequence, config: Config) -> list:
-    """The odometry sources the mode asks for, in step order (learned first)."""
+def build_sources(sequence: Sequence, config: Config, at_rest: GyroBiasAtRest | None = None) -> list:
+    """The odometry sources the mode asks for, in step order (learned first); `at_rest` the
+    standstill the run found (the direction of gravity it gives)."""
     check_mode(config, sequence)
     sources = []
     names = MODE_SOURCES[config.run.mode]
@@ -125,7 +126,7 @@ def build_sources(sequence: Sequence, config: Config) -> list:
         sources.append(A2doOdometry.from_checkpoint(
             path, device=torch_device(config.run.device), T_body_imu=cal.T_body_imu, per_step=not config.run.learned_factor_inflation,
             lidar=cal.lidar, camera=cal.camera, T_body_cam=cal.T_body_cam, camera_height_m=config.dataset.camera_height_m,
-            level_camera_by_gravity=config.dataset.level_camera_by_gravity,
+            level_camera_by_gravity=level_camera(sequence, frame_window(len(sequence), config.dataset), config.dataset, at_rest),
         ))
         c = sources[-1].model.config
         if c.uses["lidar"] and not sequence.has_lidar:
@@ -140,6 +141,36 @@ def build_sources(sequence: Sequence, config: Config) -> list:
 
         sources.append(KissIcpOdometry(config.kiss_icp))
     return sources
+
+
+def level_camera(sequence: Sequence, frames: range, dataset: DatasetConfig, at_rest: GyroBiasAtRest | None) -> bool:
+    """dataset.level_camera_by_gravity, with auto decided: where the body is a camera, level it
+    where gravity says it is tilted more than AUTO_LEVEL_TILT_DEG; gravity from the standstill
+    `at_rest` where there is one, else from the first two frames' IMU samples (as the odometry
+    levels it)."""
+    if dataset.level_camera_by_gravity != "auto":
+        return dataset.level_camera_by_gravity
+    from frontend.network_frame import AUTO_LEVEL_TILT_DEG, body_is_camera, camera_tilt_deg
+
+    cal, imu = sequence.calibration, sequence.imu
+    if not body_is_camera(cal.T_body_cam) or imu is None or len(imu) == 0:
+        return False
+    if at_rest is not None:
+        accel, over = at_rest.accel_m_s2[None], f"the standstill's {at_rest.window_s:g} s"
+    else:
+        # The samples up to the second frame, from 0.1 s before the first.
+        first_ns, second_ns = int(sequence.stamps_ns[frames.start]), int(sequence.stamps_ns[min(frames.start + 1, frames.stop - 1)])
+        inside = (imu.stamps_ns >= first_ns - 100_000_000) & (imu.stamps_ns <= second_ns)
+        accel, over = imu.accel_m_s2[inside], "the first two frames"
+    tilt_deg = camera_tilt_deg(cal.T_body_imu, accel)
+    if tilt_deg is None:
+        return False
+    level = tilt_deg > AUTO_LEVEL_TILT_DEG
+    log.info(
+        "gravity over %s says the camera is tilted %.1f deg from level: the learned odometry %s (dataset.level_camera_by_gravity: auto, above %g deg)",
+        over, tilt_deg, "levels it by gravity" if level else "takes it as level", AUTO_LEVEL_TILT_DEG,
+    )
+    return level
 
 
 def build_system(sequence: Sequence, config: Config, recorder, out_dir: Path | None = None, at_rest: GyroBiasAtRest | None = None) -> SlamSystem:
@@ -166,7 +197,7 @@ def build_system(sequence: Sequence, config: Config, recorder, out_dir: Path | N
         from backend.loop_closure import LoopDetector
 
         loop_detector = LoopDetector(config.loops, store("loops"))
-    return SlamSystem(sequence.calibration, config, build_sources(sequence, config), smoother, keyframe_map, recorder, loop_detector=loop_detector)
+    return SlamSystem(sequence.calibration, config, build_sources(sequence, config, at_rest), smoother, keyframe_map, recorder, loop_detector=loop_detector)
 
 
 def _recorder(config: Config, out_dir: Path, sequence: Sequence):
@@ -473,7 +504,10 @@ def _model_info(system: SlamSystem) -> dict | None:
     for s in system.sources:
         if s.name == "learned":
             c = s.model.config
-            return {"size": c.size, "variant": c.variant, "ablation": c.ablation, "parameters": int(sum(p.numel() for p in s.model.parameters())), "device": str(s.device)}
+            return {
+                "size": c.size, "variant": c.variant, "ablation": c.ablation, "parameters": int(sum(p.numel() for p in s.model.parameters())), "device": str(s.device),
+                "camera_levelled_by_gravity": bool(s.camera_body and s.level_camera_by_gravity),
+            }
     return None
 
 

@@ -14,7 +14,7 @@ dataset:
   use_record_time: false
   point_time_unit: auto
   camera_height_m: 1.65
-  level_camera_by_gravity: false
+  level_camera_by_gravity: auto
   gyro_bias_at_rest_s: auto
   imu_noise: auto
   lidar_sensor: auto

@@ -22,6 +22,11 @@ from a2do_slam.errors import ConfigError
 # y down, z forward), as the columns of R_cam_vehicle.
 R_CAM_VEHICLE = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 MIN_GRAVITY_M_S2 = 5.0  # a mean specific force below this is no direction of gravity
+# dataset.level_camera_by_gravity auto levels a camera whose up is further than this from
+# gravity's. A car's start moving tilts the measured up by its acceleration (0.35 degrees on the
+# simulated drives, about 3 at 0.5 m/s^2), and levelling a level camera by that cost its road
+# prior (docs: "a quarter of a degree moves a road point 40 m ahead by a tenth of its depth").
+AUTO_LEVEL_TILT_DEG = 5.0
 
 
 def body_is_camera(T_body_cam: np.ndarray | None) -> bool:
@@ -45,6 +50,19 @@ def R_body_network(T_body_imu: np.ndarray | None, accel_m_s2: np.ndarray | None)
     forward_cam /= np.linalg.norm(forward_cam)
     left_cam = np.cross(up_cam, forward_cam)
     return np.stack([forward_cam, left_cam, up_cam], axis=1)
+
+
+def camera_tilt_deg(T_body_imu: np.ndarray | None, accel_m_s2: np.ndarray | None) -> float | None:
+    """The angle (deg) between a camera body's own up (its -y) and the up the mean specific force
+    of `accel_m_s2` (N, 3) in the IMU frame says; None where that says no direction."""
+    if accel_m_s2 is None or len(accel_m_s2) == 0:
+        return None
+    R_cam_imu = np.eye(3) if T_body_imu is None else np.asarray(T_body_imu, np.float64)[:3, :3]
+    mean_cam = R_cam_imu @ np.asarray(accel_m_s2, np.float64).mean(axis=0)
+    if np.linalg.norm(mean_cam) < MIN_GRAVITY_M_S2:
+        return None
+    cosine = float(mean_cam @ R_CAM_VEHICLE[:, 2]) / float(np.linalg.norm(mean_cam))
+    return float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
 
 
 def motion_to_body(T_net_prev_curr: np.ndarray, covariance_net: np.ndarray, R_body_net: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -76,7 +76,7 @@ def test_a_run_without_a_lidar_takes_the_shipped_vio_in_a_cars_frame_and_sees_th
         assert "the learned odometry is the shipped VIO" in (tmp_path / name / "run.log").read_text()
         return json.loads((tmp_path / name / "metrics.json").read_text())["sources"]["learned"]["ape_rmse_m"]
 
-    assert learned_ape("level") < 0.5
+    assert learned_ape("level", "dataset.level_camera_by_gravity=false") < 0.5
     assert learned_ape("levelled", "dataset.level_camera_by_gravity=true") < 0.2
     assert "takes its translation from one" not in (tmp_path / "level" / "run.log").read_text()
 

@@ -7,7 +7,7 @@ import pytest
 
 from a2do_slam import geometry
 from a2do_slam.errors import ConfigError
-from frontend.network_frame import R_CAM_VEHICLE, R_body_network, body_is_camera, motion_to_body
+from frontend.network_frame import R_CAM_VEHICLE, R_body_network, body_is_camera, camera_tilt_deg, motion_to_body
 
 
 def test_a_level_camera_without_an_imu_gets_a_cars_axes():
@@ -35,6 +35,15 @@ def test_a_camera_pitched_down_is_levelled_by_gravity():
     np.testing.assert_allclose(R_body_network(np.eye(4), np.zeros((5, 3))), R_CAM_VEHICLE)
     with pytest.raises(ConfigError, match="level_camera_by_gravity: gravity says the camera looks straight up or down"):
         R_body_network(np.eye(4), np.tile([0.0, 0.0, 9.81], (5, 1)))
+
+
+@pytest.mark.parametrize("pitch_deg", [0.0, 3.0, 22.0])
+def test_the_cameras_tilt_is_the_angle_between_its_up_and_gravitys(pitch_deg):
+    R_cam_level = geometry.so3_exp([-np.radians(pitch_deg), 0.0, 0.0]) @ R_CAM_VEHICLE
+    R_cam_imu = geometry.so3_exp([0.0, 0.0, np.pi / 2])
+    accel_imu = np.tile(R_cam_imu.T @ (9.81 * R_cam_level[:, 2]), (4, 1))  # (4, 3)
+    assert camera_tilt_deg(geometry.make_pose(R_cam_imu, [0.0, 0.06, 0.0]), accel_imu) == pytest.approx(pitch_deg, abs=1e-6)
+    assert camera_tilt_deg(np.eye(4), np.zeros((3, 3))) is None and camera_tilt_deg(np.eye(4), None) is None
 
 
 def test_a_motion_and_its_covariance_turn_into_the_body():

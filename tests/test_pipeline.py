@@ -388,3 +388,19 @@ def test_euroc_runs_without_a_lidar(euroc_micro, untrained_checkpoint, tmp_path)
     assert "without KISS-ICP" in (tmp_path / "euroc" / "run.log").read_text()
     with pytest.raises(Exception, match="needs a LiDAR"):
         run(euroc_micro, load_config(None, ["run.mode=icp"]), tmp_path / "euroc_icp")
+
+
+@pytest.mark.parametrize("pitch_deg, setting, levelled", [(2.0, "auto", False), (22.0, "auto", True), (22.0, False, False), (2.0, True, True)])
+def test_a_camera_body_is_levelled_by_gravity_where_it_is_tilted_more_than_5_degrees(pitch_deg, setting, levelled):
+    from a2do_slam.config import DatasetConfig
+    from a2do_slam.pipeline import level_camera
+    from a2do_slam.types import Calibration, ImuSamples, Sequence
+    from frontend.network_frame import R_CAM_VEHICLE
+
+    up_cam = (geometry.so3_exp([-np.radians(pitch_deg), 0.0, 0.0]) @ R_CAM_VEHICLE)[:, 2]  # a camera pitched down, at rest
+    stamps_ns = np.arange(40, dtype=np.int64) * 5_000_000
+    imu = ImuSamples(stamps_ns, np.zeros((40, 3)), np.tile(9.81 * up_cam, (40, 1)))
+    camera_body = Sequence("camera", Calibration(T_body_imu=np.eye(4), T_body_cam=np.eye(4)), stamps_ns[::10], imu)
+    assert level_camera(camera_body, range(4), DatasetConfig(level_camera_by_gravity=setting), None) is levelled
+    lidar_body = Sequence("lidar", Calibration(T_body_imu=np.eye(4), T_body_cam=geometry.make_pose(R_CAM_VEHICLE, [0.3, 0.0, -0.1])), stamps_ns[::10], imu)
+    assert level_camera(lidar_body, range(4), DatasetConfig(), None) is False

@@ -131,7 +131,9 @@ def test_kitti_07_drives_off_as_its_camera_and_its_oxts_say(kitti07, oxts07):
 
 def test_a_default_run_on_euroc_takes_the_gyros_bias_over_the_standstill_its_camera_saw(euroc_micro, tmp_path):
     """With dataset.gyro_bias_at_rest_s auto (the default) the bias comes off without being asked
-    for: learned and fused APE 0.011 and 0.017 m, from 0.375 and 0.453 m with the gyro as recorded."""
+    for, and with dataset.level_camera_by_gravity auto the camera, 22 degrees from level by the
+    standstill's gravity, is levelled: learned and fused APE 0.003 m, from 0.375 and 0.453 m with
+    the gyro as recorded and the camera taken as level (0.011 and 0.017 m with the bias removed)."""
     from a2do_slam.config import load_config
     from a2do_slam.pipeline import run
 
@@ -144,8 +146,10 @@ def test_a_default_run_on_euroc_takes_the_gyros_bias_over_the_standstill_its_cam
     log = (tmp_path / "run" / "run.log").read_text()
     assert "a standstill at the start: the camera saw no motion in all 4.70 s" in log
     assert "(941 samples; a standstill by the camera)" in log
+    assert "gravity over the standstill's 4.7 s says the camera is tilted 21.9 deg from level: the learned odometry levels it by gravity" in log
+    assert json.loads((tmp_path / "run" / "timing.json").read_text())["model"]["camera_levelled_by_gravity"] is True
     apes = {k: m["ape_rmse_m"] for k, m in json.loads((tmp_path / "run" / "metrics.json").read_text())["sources"].items()}
-    assert apes["fused"] < 0.03 and apes["learned"] < 0.03
+    assert apes["fused"] < 0.01 and apes["learned"] < 0.01
 
 
 def test_a_standstill_the_imu_disagrees_with_is_warned_of_and_the_gyro_taken_as_recorded(euroc_micro, tmp_path, caplog):
