@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
-from a2do_slam.datasets.standstill import MAX_STILL_DISPARITY_DEG, find_standstill
+from a2do_slam.datasets.standstill import MAX_STILL_DISPARITY_DEG, MOTION_ONSET_MARGIN_S, find_standstill
 from a2do_slam.types import Calibration, CameraIntrinsics, Frame, ImuSamples, Sequence
 
 CAMERA = CameraIntrinsics(fx=300.0, fy=300.0, cx=160.0, cy=120.0, width=320, height=240)  # 1 px: 0.19 deg
@@ -48,19 +48,19 @@ def still_then_turning(still_frames: int, shift_px_per_frame: int = 1) -> list[n
     return images
 
 
-def test_images_that_do_not_move_are_a_standstill_up_to_the_frame_whose_view_turned_a_quarter_degree():
-    # Still for frames 0-7; frame 8 is 1 px (0.19 deg) round, frame 9 2 px (0.38 deg).
-    search = find_standstill(ImageSequence(still_then_turning(8)), range(13))
+def test_images_that_do_not_move_are_a_standstill_up_to_half_a_second_before_the_view_turned_a_quarter_degree():
+    # Still for frames 0-11; frame 12 is 1 px (0.19 deg) round, frame 13 2 px (0.38 deg).
+    search = find_standstill(ImageSequence(still_then_turning(12)), range(17))
     assert np.degrees(1 / CAMERA.fx) < MAX_STILL_DISPARITY_DEG < np.degrees(2 / CAMERA.fx)
     assert search.found and search.found_by == ("camera",)
-    assert search.window_s == pytest.approx(0.8)
-    assert "the camera's view moved 0.38 deg by frame 9, 0.90 s in" in search.reason
+    assert search.window_s == pytest.approx(1.3 - MOTION_ONSET_MARGIN_S)
+    assert search.reason == "the camera's view moved 0.38 deg by frame 13, 1.30 s in; the window ends 0.5 s before the camera saw motion"
 
 
 def test_a_stillness_shorter_than_half_a_second_is_no_standstill():
     search = find_standstill(ImageSequence(still_then_turning(3, shift_px_per_frame=3)), range(8))
     assert not search.found and search.window_s == 0.0
-    assert search.reason == "the camera's view moved 0.57 deg by frame 3, 0.30 s in: shorter than the 0.5 s a standstill needs"
+    assert search.reason == "the camera's view moved 0.57 deg by frame 3, 0.30 s in: less than the 0.5 s a standstill needs before it"
 
 
 def test_the_search_starts_at_the_runs_first_frame():
@@ -80,17 +80,31 @@ def test_a_featureless_view_or_a_missing_camera_says_nothing():
 
 
 def test_a_reference_velocity_that_moves_ends_the_standstill_the_camera_sees():
-    """A car that creeps off at 0.5 m/s 0.6 s in, too slowly for the camera to see by frame 9: the
-    shorter of the two windows."""
-    images = still_then_turning(10)
-    stamps_ns = np.arange(150, dtype=np.int64) * 10_000_000  # 100 Hz over 1.5 s
-    velocity = np.zeros((150, 3))
-    velocity[60:, 0] = 0.5
-    imu = ImuSamples(stamps_ns, np.zeros((150, 3)), np.tile([0.0, 0.0, 9.81], (150, 1)), velocity)
-    search = find_standstill(ImageSequence(images, imu), range(15))
+    """A car that creeps off at 0.5 m/s 1.2 s in, too slowly for the camera to see before 1.6 s:
+    the window ends half a second before the first of them saw motion."""
+    images = still_then_turning(15)
+    stamps_ns = np.arange(200, dtype=np.int64) * 10_000_000  # 100 Hz over 2 s
+    velocity = np.zeros((200, 3))
+    velocity[120:, 0] = 0.5
+    imu = ImuSamples(stamps_ns, np.zeros((200, 3)), np.tile([0.0, 0.0, 9.81], (200, 1)), velocity)
+    search = find_standstill(ImageSequence(images, imu), range(20))
     assert search.found_by == ("camera", "reference velocity")
-    assert search.window_s == pytest.approx(0.6)
-    assert "the reference velocity reaches 0.50 m/s 0.60 s in" in search.reason
+    assert search.window_s == pytest.approx(0.7)
+    assert "the reference velocity reaches 0.50 m/s 1.20 s in" in search.reason and "the camera's view moved 0.38 deg by frame 16, 1.60 s in" in search.reason
+    assert search.reason.endswith("the window ends 0.5 s before the reference velocity saw motion")
+
+
+def test_the_imus_specific_force_changing_ends_the_standstill_the_camera_sees():
+    """The camera sees nothing move for 2 s; the car's acceleration shows in the accelerometer
+    from 1.5 s (0.4 m/s^2 forward, under sensor noise), so the window is 1 s."""
+    stamps_ns = np.arange(200, dtype=np.int64) * 10_000_000
+    accel = np.tile([0.0, 0.0, 9.81], (200, 1)) + np.random.default_rng(2).normal(0.0, 0.1, (200, 3))
+    accel[150:, 0] += 0.4
+    imu = ImuSamples(stamps_ns, np.zeros((200, 3)), accel)
+    search = find_standstill(ImageSequence(still_then_turning(15)[:15] * 2, imu), range(20))
+    assert search.found_by == ("camera",)
+    assert 0.95 <= search.window_s <= 1.2  # the running mean over 0.25 s crosses 0.25 m/s^2 within it
+    assert "the IMU's specific force changes by 0.2" in search.reason and search.reason.endswith("the window ends 0.5 s before the IMU saw motion")
 
 
 @pytest.mark.parametrize("scenario", ["Town05_static_clear_noon", "Town05_dynamic_rainy_night"])
@@ -144,7 +158,7 @@ def test_a_default_run_on_euroc_takes_the_gyros_bias_over_the_standstill_its_cam
     assert at_rest["window_s"] == pytest.approx(4.7, abs=1e-6) and at_rest["samples"] == 941
     assert 4.0 < at_rest["bias_deg_s"] < 5.0
     log = (tmp_path / "run" / "run.log").read_text()
-    assert "a standstill at the start: the camera saw no motion in all 4.70 s" in log
+    assert "a standstill at the start: the camera saw no motion in 4.70 s; the IMU's specific force stays within 0.25 m/s^2 for 4.70 s" in log
     assert "(941 samples; a standstill by the camera)" in log
     assert "gravity over the standstill's 4.7 s says the camera is tilted 21.9 deg from level: the learned odometry levels it by gravity" in log
     assert json.loads((tmp_path / "run" / "timing.json").read_text())["model"]["camera_levelled_by_gravity"] is True
@@ -184,3 +198,33 @@ def test_a_frame_that_cannot_be_read_ends_the_search_there():
     search = find_standstill(Broken(still_then_turning(10)), range(15))
     assert search.window_s == pytest.approx(0.6)
     assert search.reason == "frame 7, 0.70 s in, cannot be read (not a PNG)"
+
+
+def test_a_simulated_car_parked_with_a_biased_gyro_is_found_at_rest_and_its_bias_taken(tmp_path):
+    """Town05_parked_clear_noon stands for 2 s (and creeps the first centimetres after), its gyro
+    2.29 deg/s off. The default run finds the standstill by the camera, ends it half a second
+    before the accelerometer saw the start, and removes the bias: fused APE 0.007 m against 0.271
+    m with the gyro as recorded on 60 frames (0.007 against 0.388 m for the network alone)."""
+    from a2do_slam.config import load_config
+    from a2do_slam.datasets import open_sequence
+    from a2do_slam.pipeline import run
+    from a2do_slam.simulation.scenarios import SCENARIOS
+    from a2do_slam.simulation.writer import simulate
+
+    scenario = SCENARIOS["Town05_parked_clear_noon"]
+    drive = simulate(scenario, 50, 0, tmp_path / "drive", workers=2, camera_scale=0.5)
+    seq = open_sequence(drive)
+    search = find_standstill(seq, range(len(seq)))
+    assert search.found_by == ("camera",) and 2.0 <= search.window_s <= 3.6
+    positions_xyz = seq.ground_truth.poses_T_world_body[:, :3, 3]
+    inside = seq.stamps_ns - seq.stamps_ns[0] <= search.window_s * 1e9
+    assert np.linalg.norm(positions_xyz[inside] - positions_xyz[0], axis=1).max() < 0.05  # at rest, or creeping the first centimetres
+    apes = {}
+    for setting in ("auto", "0"):
+        out = tmp_path / setting
+        run(drive, load_config(None, ["run.record_mcap=false", "run.write_map=false", f"dataset.gyro_bias_at_rest_s={setting}"]), out)
+        apes[setting] = json.loads((out / "metrics.json").read_text())["sources"]["fused"]["ape_rmse_m"]
+    at_rest = json.loads((tmp_path / "auto" / "timing.json").read_text())["gyro_bias_at_rest"]
+    assert at_rest["found_by"] == ["camera"]
+    assert at_rest["bias_deg_s"] == pytest.approx(np.linalg.norm(scenario.gyro_bias_deg_s), abs=0.05)
+    assert apes["auto"] < 0.03 and apes["0"] > 5 * apes["auto"]

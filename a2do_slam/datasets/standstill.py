@@ -1,21 +1,29 @@
 """Where a sequence starts at rest: the window `dataset.gyro_bias_at_rest_s: auto` takes the
 gyro's bias over (a2do_slam.datasets.gyro_bias).
 
-The IMU alone cannot tell a body at rest from one in a steady turn or a gentle acceleration, so
-the standstill is found by what the other sensors see, as visual-inertial systems find theirs
-before a static start (OpenVINS's disparity check):
+The IMU alone cannot tell a body at rest from one in a steady turn or at a steady speed, so the
+standstill is found by what the other sensors see, as visual-inertial systems find theirs before
+a static start (OpenVINS's disparity check), and the IMU can only end it:
 
 - the camera: corners of the first frame's image tracked (pyramidal Lucas-Kanade) into each
   later one; the body stands still while their median displacement from where they were stays
   under MAX_STILL_DISPARITY_DEG of view angle (pixels over the focal length). A moving car gives
   a third of a degree in its first 0.1 s (KITTI 07 at 1.5 m/s); EuRoC's MAV, its rotors shaking
-  it, stays under 0.21 degrees for all 4.7 s of the snippet's images.
+  it, stays under 0.21 degrees for all 4.7 s of the snippet's images. A turn moves every corner
+  alike, so one the camera misses biases the gyro's estimate by at most that angle over the
+  window; a car moving off straight ahead moves the far corners least, and the median can miss
+  its first metre (the simulated parked car's: 0.23 degrees by 1.1 m).
 - a GNSS/INS velocity that comes with the IMU (KITTI's OXTS): at rest while it stays under
   gyro_bias.MAX_REFERENCE_SPEED_M_S.
+- the IMU: the mean specific force over IMU_WINDOW_S moving further than
+  MAX_SPECIFIC_FORCE_CHANGE_M_S2 from the first IMU_WINDOW_S's is a start (the parked car's
+  at 3.9 s, 10 cm on), which tilts the smoother's start by its acceleration over gravity; EuRoC's
+  vibration moves it 0.17 m/s^2 at most.
 
-Where both are there the window is the shorter of the two; it must last MIN_STANDSTILL_S, and the
-search looks no further than MAX_SEARCH_S. A LiDAR-only sequence without a reference velocity
-gets no window (the scan's own ranges hardly change along a road driven straight).
+The window ends MOTION_ONSET_MARGIN_S before the first of them saw motion (a start is gentle
+before it shows), must last MIN_STANDSTILL_S, and the search looks no further than MAX_SEARCH_S.
+A LiDAR-only sequence without a reference velocity gets no window (the scan's own ranges hardly
+change along a road driven straight).
 """
 
 from __future__ import annotations
@@ -32,6 +40,9 @@ from a2do_slam.types import Sequence
 MAX_STILL_DISPARITY_DEG = 0.25
 MIN_STANDSTILL_S = 0.5
 MAX_SEARCH_S = 10.0
+MOTION_ONSET_MARGIN_S = 0.5
+IMU_WINDOW_S = 0.25
+MAX_SPECIFIC_FORCE_CHANGE_M_S2 = 0.25
 # The first image needs this many corners tracked into a later one for it to say anything (fog,
 # night and a blank wall give fewer).
 MIN_TRACKED_CORNERS = 50
@@ -54,85 +65,108 @@ class StandstillSearch:
 
 @dataclass(frozen=True)
 class _Still:
-    """One sensor's answer: the body is still for `window_s` (None: this sensor cannot tell), and why it ends there."""
+    """One sensor's answer: the body is still for `still_s` from the first frame (None: this
+    sensor cannot tell), whether it saw motion begin there (else its data or the search ended),
+    and why it ends there."""
 
     sensor: str
-    window_s: float | None
+    still_s: float | None
+    saw_motion: bool
     reason: str
 
 
 def find_standstill(sequence: Sequence, frames: range) -> StandstillSearch:
     """The standstill the sequence starts with, from its first frame `frames.start`."""
     start_ns = int(sequence.stamps_ns[frames.start])
-    answers = [camera_still(sequence, frames, start_ns), reference_velocity_still(sequence, start_ns)]
-    told = [a for a in answers if a.window_s is not None]
+    end_ns = min(int(sequence.stamps_ns[frames.stop - 1]), start_ns + int(MAX_SEARCH_S * 1e9))  # the search's last instant
+    answers = [camera_still(sequence, frames, start_ns, end_ns), reference_velocity_still(sequence, start_ns, end_ns)]
+    told = [a for a in answers if a.still_s is not None]
     if not told:
         return StandstillSearch(0.0, (), "; ".join(a.reason for a in answers))
-    shortest = min(told, key=lambda a: a.window_s)
-    reasons = "; ".join(a.reason for a in told)
-    if shortest.window_s < MIN_STANDSTILL_S:
-        return StandstillSearch(0.0, (), f"{reasons}: shorter than the {MIN_STANDSTILL_S:g} s a standstill needs")
-    return StandstillSearch(float(shortest.window_s), tuple(a.sensor for a in told), reasons)
+    limits = told + [imu_still(sequence, start_ns, end_ns)]
+    first = min((a for a in limits if a.still_s is not None), key=lambda a: a.still_s)
+    window_s = first.still_s - (MOTION_ONSET_MARGIN_S if first.saw_motion else 0.0)
+    reasons = "; ".join(a.reason for a in limits if a.still_s is not None)
+    if window_s < MIN_STANDSTILL_S:
+        return StandstillSearch(0.0, (), f"{reasons}: less than the {MIN_STANDSTILL_S:g} s a standstill needs before it")
+    ends = f"; the window ends {MOTION_ONSET_MARGIN_S:g} s before the {first.sensor} saw motion" if first.saw_motion else ""
+    return StandstillSearch(float(window_s), tuple(a.sensor for a in told), f"{reasons}{ends}")
 
 
-def camera_still(sequence: Sequence, frames: range, start_ns: int) -> _Still:
-    """How long the camera sees no motion from the first frame on."""
+def camera_still(sequence: Sequence, frames: range, start_ns: int, end_ns: int) -> _Still:
+    """How long the camera sees no motion from the first frame on (up to end_ns)."""
     camera = sequence.calibration.camera
     if camera is None:
-        return _Still("camera", None, "no camera intrinsics to measure the images' motion by")
+        return _Still("camera", None, False, "no camera intrinsics to measure the images' motion by")
     try:
         first = gray_image(sequence, frames.start)
     except DataError as err:
-        return _Still("camera", None, f"the first frame cannot be read ({err.problem})")
+        return _Still("camera", None, False, f"the first frame cannot be read ({err.problem})")
     if first is None:
-        return _Still("camera", None, "no image in the first frame")
+        return _Still("camera", None, False, "no image in the first frame")
     corners = cv2.goodFeaturesToTrack(first, MAX_CORNERS, 0.01, 8)
     if corners is None or len(corners) < MIN_TRACKED_CORNERS:
-        return _Still("camera", None, f"{0 if corners is None else len(corners)} corners in the first image, too few to tell motion by")
-    still_ns, why = start_ns, f"the camera saw no motion in the first {MAX_SEARCH_S:g} s (where the search ends)"
+        return _Still("camera", None, False, f"{0 if corners is None else len(corners)} corners in the first image, too few to tell motion by")
+    still_ns = start_ns
     for i in range(frames.start + 1, frames.stop):
         stamp_ns = int(sequence.stamps_ns[i])
-        if stamp_ns - start_ns > MAX_SEARCH_S * 1e9:
+        if stamp_ns > end_ns:
             break
+        at = f"frame {i}, {(stamp_ns - start_ns) * 1e-9:.2f} s in"
         try:
             image = gray_image(sequence, i)
         except DataError as err:
-            why = f"frame {i}, {(stamp_ns - start_ns) * 1e-9:.2f} s in, cannot be read ({err.problem})"
-            break
+            return _Still("camera", (still_ns - start_ns) * 1e-9, False, f"{at}, cannot be read ({err.problem})")
         if image is None:
-            why = f"frame {i}, {(stamp_ns - start_ns) * 1e-9:.2f} s in, has no image"
-            break
+            return _Still("camera", (still_ns - start_ns) * 1e-9, False, f"{at}, has no image")
         moved_deg, tracked = median_disparity_deg(first, image, corners, camera.fx)
         if tracked < MIN_TRACKED_CORNERS:
-            why = f"frame {i}, {(stamp_ns - start_ns) * 1e-9:.2f} s in: {tracked} corners tracked, too few to tell motion by"
-            break
+            return _Still("camera", (still_ns - start_ns) * 1e-9, False, f"{at}: {tracked} corners tracked, too few to tell motion by")
         if moved_deg > MAX_STILL_DISPARITY_DEG:
-            why = f"the camera's view moved {moved_deg:.2f} deg by frame {i}, {(stamp_ns - start_ns) * 1e-9:.2f} s in"
-            break
+            return _Still("camera", (stamp_ns - start_ns) * 1e-9, True, f"the camera's view moved {moved_deg:.2f} deg by {at}")
         still_ns = stamp_ns
-    else:
-        why = f"the camera saw no motion in all {(still_ns - start_ns) * 1e-9:.2f} s"
-    return _Still("camera", (still_ns - start_ns) * 1e-9, why)
+    return _Still("camera", (still_ns - start_ns) * 1e-9, False, f"the camera saw no motion in {(still_ns - start_ns) * 1e-9:.2f} s")
 
 
-def reference_velocity_still(sequence: Sequence, start_ns: int) -> _Still:
-    """How long a GNSS/INS velocity with the IMU stays below a standstill's from the first frame on."""
+def reference_velocity_still(sequence: Sequence, start_ns: int, end_ns: int) -> _Still:
+    """How long a GNSS/INS velocity with the IMU stays below a standstill's from the first frame on (up to end_ns)."""
     imu = sequence.imu
     if imu is None or imu.reference_velocity_m_s is None or len(imu) == 0:
-        return _Still("reference velocity", None, "no reference velocity with the IMU")
-    after = imu.stamps_ns >= start_ns
-    stamps_ns = imu.stamps_ns[after]
-    speed_m_s = np.linalg.norm(imu.reference_velocity_m_s[after], axis=1)
+        return _Still("reference velocity", None, False, "no reference velocity with the IMU")
+    inside = (imu.stamps_ns >= start_ns) & (imu.stamps_ns <= end_ns)
+    stamps_ns = imu.stamps_ns[inside]
     if len(stamps_ns) == 0:
-        return _Still("reference velocity", None, "no IMU samples after the first frame")
+        return _Still("reference velocity", None, False, "no IMU samples after the first frame")
+    speed_m_s = np.linalg.norm(imu.reference_velocity_m_s[inside], axis=1)
     moving = np.nonzero(speed_m_s > MAX_REFERENCE_SPEED_M_S)[0]
     if len(moving) == 0:
-        return _Still("reference velocity", (int(stamps_ns[-1]) - start_ns) * 1e-9, "the reference velocity stays at rest")
-    end_ns = int(stamps_ns[moving[0]])
-    return _Still(
-        "reference velocity", (end_ns - start_ns) * 1e-9,
-        f"the reference velocity reaches {speed_m_s[moving[0]]:.2f} m/s {(end_ns - start_ns) * 1e-9:.2f} s in",
-    )
+        still_s = (int(stamps_ns[-1]) - start_ns) * 1e-9
+        return _Still("reference velocity", still_s, False, f"the reference velocity stays at rest for {still_s:.2f} s")
+    moved_s = (int(stamps_ns[moving[0]]) - start_ns) * 1e-9
+    return _Still("reference velocity", moved_s, True, f"the reference velocity reaches {speed_m_s[moving[0]]:.2f} m/s {moved_s:.2f} s in")
+
+
+def imu_still(sequence: Sequence, start_ns: int, end_ns: int) -> _Still:
+    """How long the IMU's mean specific force over IMU_WINDOW_S stays within
+    MAX_SPECIFIC_FORCE_CHANGE_M_S2 of the first IMU_WINDOW_S's (up to end_ns); None without
+    enough samples for two such windows."""
+    imu = sequence.imu
+    inside = (imu.stamps_ns >= start_ns) & (imu.stamps_ns <= end_ns) if imu is not None and len(imu) else None
+    if inside is None or inside.sum() < 4:
+        return _Still("IMU", None, False, "too few IMU samples to tell a start by")
+    stamps_ns, accel = imu.stamps_ns[inside], imu.accel_m_s2[inside]
+    width = int(np.searchsorted(stamps_ns, stamps_ns[0] + int(IMU_WINDOW_S * 1e9), side="right"))  # samples in a window
+    if 2 * width > len(stamps_ns):
+        return _Still("IMU", None, False, "too few IMU samples to tell a start by")
+    sums = np.cumsum(np.vstack([np.zeros((1, 3)), accel]), axis=0)
+    means = (sums[width:] - sums[:-width]) / width  # (M, 3): the window ending at sample width - 1 + m
+    change = np.linalg.norm(means - means[0], axis=1)
+    moving = np.nonzero(change > MAX_SPECIFIC_FORCE_CHANGE_M_S2)[0]
+    if len(moving) == 0:
+        still_s = (int(stamps_ns[-1]) - start_ns) * 1e-9
+        return _Still("IMU", still_s, False, f"the IMU's specific force stays within {MAX_SPECIFIC_FORCE_CHANGE_M_S2:g} m/s^2 for {still_s:.2f} s")
+    moved_s = (int(stamps_ns[width - 1 + moving[0]]) - start_ns) * 1e-9
+    return _Still("IMU", moved_s, True, f"the IMU's specific force changes by {change[moving[0]]:.2f} m/s^2 {moved_s:.2f} s in")
 
 
 def gray_image(sequence: Sequence, index: int) -> np.ndarray | None:

@@ -56,12 +56,12 @@ class SpeedProfile:
 
     @classmethod
     def random(
-        cls, duration_s: float, rng: np.random.Generator, max_speed_m_s: float = 14.0, stops: bool = True, v0_m_s: float = 0.0
+        cls, duration_s: float, rng: np.random.Generator, max_speed_m_s: float = 14.0, stops: bool = True, v0_m_s: float = 0.0, first_change_s: float = 0.5,
     ) -> "SpeedProfile":
         """Accelerate (from rest unless v0_m_s), cruise at varying speeds, brake (sometimes to a
-        stop), go again."""
+        stop), go again; the first change of speed at first_change_s."""
         starts, durations, deltas = [], [], []
-        t, v = 0.5, float(v0_m_s)
+        t, v = float(first_change_s), float(v0_m_s)
         while t < duration_s:
             if v < 0.5:
                 target = rng.uniform(0.5, 1.0) * max_speed_m_s

@@ -45,6 +45,8 @@ class Scenario:
     route_length_m: float | None = None  # long drives fix the route length; else it follows the frames
     onset_fraction: float | None = None  # a condition change midway (the demo drive)
     constant: Conditions | None = None  # one degradation held over the whole drive (severity suite)
+    parked_s: float = 0.0  # the car stands still this long before it drives off (else it starts rolling)
+    gyro_bias_deg_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # the gyro's bias at the start, in the IMU's axes
 
     def timeline(self, duration_s: float) -> Timeline:
         """The weather over the drive, with a denser stretch (a fog bank, a downpour) midway."""
@@ -116,6 +118,10 @@ def _build() -> dict[str, Scenario]:
         for i, beta in enumerate(DENSE_FOG_BETAS):
             name = f"{town}_static_{DENSE_FOG}_s{i + 1}"
             out[name] = Scenario(name, town, style, seed, False, f"{DENSE_FOG}_s{i + 1}", constant=Conditions(fog_beta_per_m=beta))
+    # A car parked for 2 s before it drives off, its gyro biased as a real one's can be: where a
+    # run finds the standstill and the bias (a2do_slam.datasets.standstill).
+    name = f"{HELD_OUT_TOWN}_parked_clear_noon"
+    out[name] = Scenario(name, HELD_OUT_TOWN, style, seed, False, "clear_noon", parked_s=2.0, gyro_bias_deg_s=(0.5, -1.0, 2.0))
     out["demo"] = Scenario("demo", HELD_OUT_TOWN, TOWNS[HELD_OUT_TOWN][0], TOWNS[HELD_OUT_TOWN][1], True, "foggy_noon", onset_fraction=0.5)
     return out
 

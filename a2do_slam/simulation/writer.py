@@ -95,8 +95,12 @@ def build_world(scenario: Scenario, frames: int, seed: int, lidar_columns: int =
     town = generate_town(scenario.style, scenario.town_seed)
     duration_s = (frames - 1) / FRAME_RATE_HZ
     max_speed = MAX_SPEED_M_S[scenario.style]
-    # Drives start rolling (30-60 % of the town's top speed), as most recorded sequences do.
-    speed = SpeedProfile.random(max(duration_s, 1.0), rng, max_speed_m_s=max_speed, v0_m_s=float(rng.uniform(0.3, 0.6)) * max_speed)
+    # Drives start rolling (30-60 % of the town's top speed), as most recorded sequences do, or parked.
+    v0_m_s = float(rng.uniform(0.3, 0.6)) * max_speed
+    if scenario.parked_s > 0:
+        speed = SpeedProfile.random(max(duration_s, 1.0), rng, max_speed_m_s=max_speed, first_change_s=scenario.parked_s)
+    else:
+        speed = SpeedProfile.random(max(duration_s, 1.0), rng, max_speed_m_s=max_speed, v0_m_s=v0_m_s)
     needed_m = float(speed.evaluate(np.array([max(duration_s, 1.0)]))[0][0])
     route_m = scenario.route_length_m or needed_m * 1.3 + 3 * town.style.block_m
     drive = Drive(route_waypoints(town, rng, max(route_m, needed_m * 1.3 + 3 * town.style.block_m)), speed, max(duration_s, 1.0))
@@ -207,7 +211,8 @@ def simulate(
     (tmp / "poses.txt").write_text("\n".join(poses_lines) + "\n")
     (tmp / "calib.txt").write_text(_calib_text(world.camera.intrinsics))
     # The IMU, in the same clock: from 0.1 s before the first frame is not needed; frame 0 = t 0.
-    imu, bias_gyro, bias_accel = world.drive.imu(IMU_RATE_HZ, default_T_body_imu(), ImuNoise(), np.random.default_rng(seed + 3))
+    gyro_bias = np.radians(scenario.gyro_bias_deg_s) if any(scenario.gyro_bias_deg_s) else None
+    imu, bias_gyro, bias_accel = world.drive.imu(IMU_RATE_HZ, default_T_body_imu(), ImuNoise(), np.random.default_rng(seed + 3), initial_bias_gyro_rad_s=gyro_bias)
     write_imu_csv(tmp / "imu.csv", imu)
     description = {
         "scenario": scenario.name,
@@ -215,6 +220,7 @@ def simulate(
         "style": scenario.style,
         "dynamic": scenario.dynamic,
         "weather": scenario.weather,
+        **({"parked_s": scenario.parked_s, "gyro_bias_deg_s": list(scenario.gyro_bias_deg_s)} if scenario.parked_s or any(scenario.gyro_bias_deg_s) else {}),
         "seed": seed,
         "frames": frames,
         "frame_rate_hz": FRAME_RATE_HZ,
