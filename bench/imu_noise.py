@@ -23,6 +23,7 @@ from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.datasets.gyro_bias import estimate_gyro_bias_at_rest
 from a2do_slam.datasets.imu_noise import NOISE_TAKEN_RATIO, SENSORS, stream_noise
+from bench.rendered import add_data_argument, rendered_drives
 
 
 def ratios(sequence) -> dict | None:
@@ -36,11 +37,11 @@ def ratios(sequence) -> dict | None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, nargs="*", default=[Path("data/sim"), Path("data/demo")])
+    add_data_argument(parser)
     parser.add_argument("--euroc", type=Path, default=Path("../shared/data/euroc_v101_micro"))
     args = parser.parse_args()
     logging.basicConfig(level=logging.ERROR)
-    drives = sorted({p.parent for root in args.data if root.is_dir() for p in root.rglob("scenario.json")})
+    drives = rendered_drives(args.data)
     simulated = {}
     for drive in drives:
         simulated[str(drive)] = ratios(open_sequence(drive, DatasetConfig()))

@@ -22,6 +22,7 @@ import cv2
 from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.datasets.standstill import MAX_CORNERS, MAX_STILL_DISPARITY_DEG, find_standstill, gray_image, median_disparity_deg
+from bench.rendered import add_data_argument, rendered_drives
 
 
 def first_step_deg(sequence) -> float | None:
@@ -57,11 +58,11 @@ def measure(sequence) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, nargs="*", default=[Path("data/sim"), Path("data/demo")])
+    add_data_argument(parser)
     parser.add_argument("--shared", type=Path, default=Path("../shared/data"))
     args = parser.parse_args()
     logging.basicConfig(level=logging.ERROR)
-    drives = sorted({p.parent for root in args.data if root.is_dir() for p in root.rglob("scenario.json")})
+    drives = rendered_drives(args.data)
     simulated = {str(drive): measure(open_sequence(drive, DatasetConfig())) for drive in drives}
     steps = [m["first_step_deg"] for m in simulated.values() if m["first_step_deg"] is not None]
     out = {
