@@ -107,6 +107,21 @@ def test_the_imus_specific_force_changing_ends_the_standstill_the_camera_sees():
     assert "the IMU's specific force changes by 0.2" in search.reason and search.reason.endswith("the window ends 0.5 s before the IMU saw motion")
 
 
+def test_a_start_seen_after_another_sensors_data_ends_still_ends_the_window_half_a_second_before_it():
+    """The images run out at 1.5 s, still; the accelerometer steps by 0.4 m/s^2 at 1.6 s, which its
+    0.25 s mean shows 0.16 s later: the window ends at 1.26 s, not where the images end."""
+    stamps_ns = np.arange(200, dtype=np.int64) * 10_000_000
+    accel = np.tile([0.0, 0.0, 9.81], (200, 1))
+    accel[160:, 0] += 0.4
+    imu = ImuSamples(stamps_ns, np.zeros((200, 3)), accel)
+    images = still_then_turning(16)[:16]
+    sequence = ImageSequence(images + images[:4], imu)
+    sequence.images[16:] = [None] * 4  # frames 16-19 have no image
+    search = find_standstill(sequence, range(20))
+    assert "frame 16, 1.60 s in, has no image" in search.reason
+    assert search.window_s == pytest.approx(1.26, abs=0.02) and search.reason.endswith("before the IMU saw motion")
+
+
 @pytest.mark.parametrize("scenario", ["Town05_static_clear_noon", "Town05_dynamic_rainy_night"])
 def test_simulated_drives_start_rolling_and_have_no_standstill(scenario, tmp_path):
     from a2do_slam.datasets import open_sequence

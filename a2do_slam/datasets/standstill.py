@@ -83,10 +83,11 @@ def find_standstill(sequence: Sequence, frames: range) -> StandstillSearch:
     told = [a for a in answers if a.still_s is not None]
     if not told:
         return StandstillSearch(0.0, (), "; ".join(a.reason for a in answers))
-    limits = told + [imu_still(sequence, start_ns, end_ns)]
-    first = min((a for a in limits if a.still_s is not None), key=lambda a: a.still_s)
+    limits = [a for a in told + [imu_still(sequence, start_ns, end_ns)] if a.still_s is not None]
+    # Each sensor's window: to where it saw motion less the margin, or to where its data ends.
+    first = min(limits, key=lambda a: a.still_s - (MOTION_ONSET_MARGIN_S if a.saw_motion else 0.0))
     window_s = first.still_s - (MOTION_ONSET_MARGIN_S if first.saw_motion else 0.0)
-    reasons = "; ".join(a.reason for a in limits if a.still_s is not None)
+    reasons = "; ".join(a.reason for a in limits)
     if window_s < MIN_STANDSTILL_S:
         return StandstillSearch(0.0, (), f"{reasons}: less than the {MIN_STANDSTILL_S:g} s a standstill needs before it")
     ends = f"; the window ends {MOTION_ONSET_MARGIN_S:g} s before the {first.sensor} saw motion" if first.saw_motion else ""
