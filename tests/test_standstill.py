@@ -145,6 +145,11 @@ def test_euroc_stands_still_for_the_whole_snippet_as_its_ground_truth_says(euroc
     positions_xyz = gt.poses_T_world_body[gt.stamps_ns <= seq.stamps_ns[-1], :3, 3]
     assert len(positions_xyz) == len(seq)
     assert np.linalg.norm(positions_xyz - positions_xyz[0], axis=1).max() < 0.005  # the MAV moves under 5 mm
+    from a2do_slam.info import format_summary, summarize_sequence
+
+    summary = summarize_sequence(seq)
+    assert summary["standstill"] == {"window_s": search.window_s, "found_by": ["camera"], "reason": search.reason}
+    assert "standstill at the start: 4.70 s, by the camera (the camera saw no motion in 4.70 s;" in format_summary(summary)
 
 
 def test_kitti_07_drives_off_as_its_camera_and_its_oxts_say(kitti07, oxts07):
