@@ -127,6 +127,7 @@ def build_sources(sequence: Sequence, config: Config, at_rest: GyroBiasAtRest | 
             path, device=torch_device(config.run.device), T_body_imu=cal.T_body_imu, per_step=not config.run.learned_factor_inflation,
             lidar=cal.lidar, camera=cal.camera, T_body_cam=cal.T_body_cam, camera_height_m=config.dataset.camera_height_m,
             level_camera_by_gravity=level_camera(sequence, frame_window(len(sequence), config.dataset), config.dataset, at_rest),
+            gravity_accel_m_s2=None if at_rest is None else at_rest.accel_m_s2,
         ))
         c = sources[-1].model.config
         if c.uses["lidar"] and not sequence.has_lidar:
@@ -147,7 +148,7 @@ def level_camera(sequence: Sequence, frames: range, dataset: DatasetConfig, at_r
     """dataset.level_camera_by_gravity, with auto decided: where the body is a camera, level it
     where gravity says it is tilted more than AUTO_LEVEL_TILT_DEG; gravity from the standstill
     `at_rest` where there is one, else from the first two frames' IMU samples (as the odometry
-    levels it)."""
+    levels it by)."""
     if dataset.level_camera_by_gravity != "auto":
         return dataset.level_camera_by_gravity
     from frontend.network_frame import AUTO_LEVEL_TILT_DEG, body_is_camera, camera_tilt_deg

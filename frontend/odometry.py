@@ -19,7 +19,8 @@ LiDAR alignment failed has no LiDAR. An LVIO that fuses its two priors (`fuse_pr
 the LiDAR's share of each axis (`lidar_weight`); without camera geometry it takes the LiDAR's alone.
 The network sees the IMU in its own frame, the body's, or where the body has a camera's axes a car's
 frame at the body's origin (frontend.network_frame): a level camera's, or, levelled by gravity,
-one found when the second frame's IMU samples say where up is (the first frame held till then);
+one found from a standstill's mean specific force where the run found one, else when the second
+frame's IMU samples say where up is (the first frame held till then);
 the priors' diagnostics are in that frame, the Motion in the body's.
 """
 
@@ -56,6 +57,7 @@ class A2doOdometry:
         context_steps: int = 10, T_body_imu: np.ndarray | None = None, factor_inflation=None, lidar: LidarModel | None = None,
         drop_modalities: tuple[str, ...] = (), camera: CameraIntrinsics | None = None, T_body_cam: np.ndarray | None = None,
         own_translation_scale=None, camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M, level_camera_by_gravity: bool = False,
+        gravity_accel_m_s2: np.ndarray | None = None,
     ):
         unknown = set(drop_modalities) - set(DROPPABLE)
         if unknown:
@@ -73,6 +75,8 @@ class A2doOdometry:
         self.context_steps = max(1, int(context_steps))
         self.camera_height_m = float(camera_height_m)
         self.level_camera_by_gravity = bool(level_camera_by_gravity)
+        # A standstill's mean specific force (3,) in the IMU frame to level the camera by; None: the first two frames' samples.
+        self.gravity_accel_m_s2 = None if gravity_accel_m_s2 is None else np.asarray(gravity_accel_m_s2, np.float64).reshape(1, 3)
         # The LiDAR's translation prior (for models that correct it), from the sensor's own geometry.
         self.lidar_prior = LidarTranslationPrior(lidar, cfg=c.lidar_prior_config) if c.uses_translation_prior else None
         self._set_geometry(camera, T_body_cam, T_body_imu)
@@ -99,11 +103,14 @@ class A2doOdometry:
         self._use_network_frame(self._initial_network_frame())
 
     def _initial_network_frame(self) -> np.ndarray | None:
-        """R_body_net: the body's own axes; a level camera's where the body is the camera; None
-        where that camera is to be levelled by gravity (found at the first step)."""
+        """R_body_net: the body's own axes; a level camera's where the body is the camera; where
+        that camera is to be levelled by gravity, levelled by the standstill's, or None (found at
+        the first step)."""
         if not self.camera_body:
             return np.eye(3)
-        return None if self.level_camera_by_gravity else R_body_network(self.T_body_imu, None)
+        if not self.level_camera_by_gravity:
+            return R_body_network(self.T_body_imu, None)
+        return None if self.gravity_accel_m_s2 is None else R_body_network(self.T_body_imu, self.gravity_accel_m_s2)
 
     def _use_network_frame(self, R_body_net: np.ndarray | None) -> None:
         """Inputs in the network's frame from here on: the IMU's and the camera's extrinsics into
@@ -134,7 +141,7 @@ class A2doOdometry:
     def from_checkpoint(
         cls, path, device="cpu", T_body_imu: np.ndarray | None = None, per_step: bool = False, lidar: LidarModel | None = None,
         drop_modalities: tuple[str, ...] = (), camera: CameraIntrinsics | None = None, T_body_cam: np.ndarray | None = None,
-        camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M, level_camera_by_gravity: bool = False,
+        camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M, level_camera_by_gravity: bool = False, gravity_accel_m_s2: np.ndarray | None = None,
     ) -> "A2doOdometry":
         """The model of a checkpoint; T_body_imu (the sequence's calibration) turns the gyro's
         rotation into the body frame for models that correct it, lidar (the calibration's sensor
@@ -144,7 +151,8 @@ class A2doOdometry:
         drop_modalities: sensors (lidar, visual) treated as missing in every frame. camera_height_m:
         the camera's height over the road where the body is the camera (the road prior's scale);
         level_camera_by_gravity: that camera's up from gravity in the first two frames' IMU
-        samples, not its own -y (a camera mounted pitched or rolled)."""
+        samples, not its own -y (a camera mounted pitched or rolled); gravity_accel_m_s2: a
+        standstill's mean specific force (3,) in the IMU frame to take that up from instead."""
         from frontend.checkpoint import load_checkpoint
 
         model, blob = load_checkpoint(path, device)
@@ -153,7 +161,7 @@ class A2doOdometry:
         return cls(
             model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1, T_body_imu=T_body_imu, factor_inflation=inflation, lidar=lidar,
             drop_modalities=drop_modalities, camera=camera, T_body_cam=T_body_cam, own_translation_scale=blob.get("own_translation_scale"),
-            camera_height_m=camera_height_m, level_camera_by_gravity=level_camera_by_gravity,
+            camera_height_m=camera_height_m, level_camera_by_gravity=level_camera_by_gravity, gravity_accel_m_s2=gravity_accel_m_s2,
         )
 
     @property
@@ -165,7 +173,7 @@ class A2doOdometry:
         self._prev, self._prev_stamp_ns, self._context = None, None, []
         self._camera_step, self._bridged, self._held = None, 0, None
         if self.camera_body and self.level_camera_by_gravity:
-            self._use_network_frame(None)  # found again from the next frames' IMU
+            self._use_network_frame(self._initial_network_frame())  # the standstill's, or found again from the next frames' IMU
         if self.lidar_prior is not None:
             self.lidar_prior.reset()
         if self.visual_prior is not None:

@@ -64,3 +64,18 @@ def test_the_runs_camera_height_default_is_the_odometrys():
     from frontend.visual_prior import DEFAULT_CAMERA_HEIGHT_M
 
     assert Config().dataset.camera_height_m == DEFAULT_CAMERA_HEIGHT_M
+
+
+def test_a_standstills_gravity_levels_the_camera_from_the_first_frame():
+    """Given a standstill's mean specific force, the odometry levels the camera by it at once
+    (and again after a reset) instead of holding the first frame for the second's samples."""
+    from frontend.checkpoint import SHIPPED_VIO_MODEL
+    from frontend.odometry import A2doOdometry
+
+    R_cam_level = geometry.so3_exp([-np.radians(22.0), 0.0, 0.0]) @ R_CAM_VEHICLE
+    gravity_imu = 9.81 * R_cam_level[:, 2]  # the IMU in the camera's axes
+    odometry = A2doOdometry.from_checkpoint(SHIPPED_VIO_MODEL, T_body_cam=np.eye(4), T_body_imu=np.eye(4), level_camera_by_gravity=True, gravity_accel_m_s2=gravity_imu)
+    np.testing.assert_allclose(odometry.R_body_net, R_cam_level, atol=1e-9)
+    odometry.reset()
+    np.testing.assert_allclose(odometry.R_body_net, R_cam_level, atol=1e-9)
+    assert A2doOdometry.from_checkpoint(SHIPPED_VIO_MODEL, T_body_cam=np.eye(4), T_body_imu=np.eye(4), level_camera_by_gravity=True).R_body_net is None  # found at the first step
