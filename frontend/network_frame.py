@@ -38,12 +38,9 @@ def body_is_camera(T_body_cam: np.ndarray | None) -> bool:
 def R_body_network(T_body_imu: np.ndarray | None, accel_m_s2: np.ndarray | None) -> np.ndarray:
     """(3, 3) the network frame's axes in a camera body's: from the mean specific force of
     `accel_m_s2` (N, 3) in the IMU frame where it says where up is, else a level camera's."""
-    up_cam = R_CAM_VEHICLE[:, 2].copy()  # a level camera's up: its -y
-    if accel_m_s2 is not None and len(accel_m_s2):
-        R_cam_imu = np.eye(3) if T_body_imu is None else np.asarray(T_body_imu, np.float64)[:3, :3]
-        mean_cam = R_cam_imu @ np.asarray(accel_m_s2, np.float64).mean(axis=0)  # specific force points up
-        if np.linalg.norm(mean_cam) >= MIN_GRAVITY_M_S2:
-            up_cam = mean_cam / np.linalg.norm(mean_cam)
+    up_cam = gravity_up_cam(T_body_imu, accel_m_s2)
+    if up_cam is None:
+        up_cam = R_CAM_VEHICLE[:, 2].copy()  # a level camera's up: its -y
     forward_cam = np.array([0.0, 0.0, 1.0]) - up_cam[2] * up_cam  # the optical axis, level
     if np.linalg.norm(forward_cam) < 1e-3:
         raise ConfigError("dataset.level_camera_by_gravity: gravity says the camera looks straight up or down, so it has no forward direction to level")
@@ -52,17 +49,24 @@ def R_body_network(T_body_imu: np.ndarray | None, accel_m_s2: np.ndarray | None)
     return np.stack([forward_cam, left_cam, up_cam], axis=1)
 
 
-def camera_tilt_deg(T_body_imu: np.ndarray | None, accel_m_s2: np.ndarray | None) -> float | None:
-    """The angle (deg) between a camera body's own up (its -y) and the up the mean specific force
-    of `accel_m_s2` (N, 3) in the IMU frame says; None where that says no direction."""
+def gravity_up_cam(T_body_imu: np.ndarray | None, accel_m_s2: np.ndarray | None) -> np.ndarray | None:
+    """(3,) unit up in a camera body's axes from the mean specific force of `accel_m_s2` (N, 3) in
+    the IMU frame (it points up); None where there are no samples or it is too small to be gravity."""
     if accel_m_s2 is None or len(accel_m_s2) == 0:
         return None
     R_cam_imu = np.eye(3) if T_body_imu is None else np.asarray(T_body_imu, np.float64)[:3, :3]
     mean_cam = R_cam_imu @ np.asarray(accel_m_s2, np.float64).mean(axis=0)
-    if np.linalg.norm(mean_cam) < MIN_GRAVITY_M_S2:
+    norm = float(np.linalg.norm(mean_cam))
+    return None if norm < MIN_GRAVITY_M_S2 else mean_cam / norm
+
+
+def camera_tilt_deg(T_body_imu: np.ndarray | None, accel_m_s2: np.ndarray | None) -> float | None:
+    """The angle (deg) between a camera body's own up (its -y) and the up the mean specific force
+    of `accel_m_s2` (N, 3) in the IMU frame says; None where that says no direction."""
+    up_cam = gravity_up_cam(T_body_imu, accel_m_s2)
+    if up_cam is None:
         return None
-    cosine = float(mean_cam @ R_CAM_VEHICLE[:, 2]) / float(np.linalg.norm(mean_cam))
-    return float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+    return float(np.degrees(np.arccos(np.clip(float(up_cam @ R_CAM_VEHICLE[:, 2]), -1.0, 1.0))))
 
 
 def motion_to_body(T_net_prev_curr: np.ndarray, covariance_net: np.ndarray, R_body_net: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
