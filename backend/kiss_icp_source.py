@@ -82,7 +82,9 @@ def point_to_plane_covariance(
     """Covariance (6x6, rotation first) of the registered pose from its point-to-plane fit, over
     the correspondences whose map neighbourhood is a plane (surface variation at most
     max_surface_variation; 0 takes every one)."""
-    tree = cKDTree(map_points)
+    # Midpoint splits without shrunk node boxes: half the build time of the default tree on a
+    # local map of 100k points, the same exact neighbours.
+    tree = cKDTree(map_points, balanced_tree=False, compact_nodes=False)
     k = min(neighbours, len(map_points))
     dist, idx = tree.query(source_world, k=k, distance_upper_bound=max_distance_m)
     if k == 1:
