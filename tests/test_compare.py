@@ -71,8 +71,12 @@ def test_report_numbers_equal_evaluate(report, drives):
             ref = read_trajectory(run_dir / "ground_truth.tum.txt", "tum")
             expected = evaluate(ref, read_trajectory(run_dir / "trajectory.tum.txt", "tum"))
             got = result["sequences"][d.name]["methods"][m]
-            for key in ("ape_rmse_m", "rpe_trans_m", "rpe_rot_deg"):
+            for key in ("ape_rmse_m", "rpe_trans_m"):
                 assert got[key] == pytest.approx(expected[key], rel=1e-6), (d.name, m, key)
+            # The file's quaternions have nine decimals: each pose's rotation is off by up to
+            # 2e-9 rad, a relative rotation's by 4e-9 rad (2.3e-7 deg), more than 1e-6 of an
+            # RPE of a few hundredths of a degree.
+            assert got["rpe_rot_deg"] == pytest.approx(expected["rpe_rot_deg"], rel=1e-6, abs=2.3e-7), (d.name, m)
     # A geometric method on clean simulated drives beats an untrained network.
     assert result["sequences"]["clear"]["methods"]["kiss-icp"]["ape_rmse_m"] < result["sequences"]["clear"]["methods"]["a2do-lvio"]["ape_rmse_m"]
 
