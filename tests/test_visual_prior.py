@@ -475,9 +475,11 @@ def test_where_the_body_is_the_camera_the_shipped_vio_runs_in_a_cars_frame_and_g
     """The drive by day without its LiDAR, once with the LiDAR's frame as the body and once with
     the camera's (x right, y down, z forward; the IMU's extrinsic into it). The simulator's camera
     is mounted level, so the camera body's motions, turned into the LiDAR's frame, are the LiDAR
-    body's (to 1 mm); levelled by gravity instead they are within 3 cm of the truth on every step,
-    as the LiDAR body's are (0.6-2.6 cm against 0.7-3.1 cm). Run in the camera's own axes, the
-    network read forward as sideways and was 1.0 m off on every 0.7 m step."""
+    body's (to 1 mm); levelled by gravity instead they are within 4 cm of the truth on every step,
+    as the LiDAR body's are, and as close on the whole (0.6-2.6 cm against 0.7-3.1 cm on one
+    machine; 0.6-3.5 cm, mean 1.73, against 1.1-2.9 cm, mean 1.74, on another, whose renders
+    differ). Run in the camera's own axes, the network read forward as sideways and was 1.0 m off
+    on every 0.7 m step."""
     from frontend.checkpoint import SHIPPED_VIO_MODEL
 
     seq = day_and_night["Town02_dynamic_clear_noon"]
@@ -488,7 +490,7 @@ def test_where_the_body_is_the_camera_the_shipped_vio_runs_in_a_cars_frame_and_g
     level, levelled = (A2doOdometry.from_checkpoint(SHIPPED_VIO_MODEL, level_camera_by_gravity=g, **camera) for g in (False, True))
     assert level.camera_body and levelled.camera_body and not lidar_body.camera_body
     gt = seq.ground_truth.poses_T_world_body
-    steps = 0
+    errors_levelled_m, errors_lidar_body_m = [], []
     for i, frame in enumerate(seq.frames):
         frame = dataclasses.replace(frame, points=None)
         m_lidar, m_level, m_levelled = lidar_body.step(frame), level.step(frame), levelled.step(frame)
@@ -498,10 +500,11 @@ def test_where_the_body_is_the_camera_the_shipped_vio_runs_in_a_cars_frame_and_g
         true = geometry.inverse(gt[i - 1]) @ gt[i]
         turned, turned_levelled = (cal.T_body_cam @ m.T_prev_curr @ T_cam_body for m in (m_level, m_levelled))  # into the LiDAR's frame
         np.testing.assert_allclose(turned, m_lidar.T_prev_curr, atol=1e-3)
-        assert np.linalg.norm(turned_levelled[:3, 3] - true[:3, 3]) < 0.03
-        assert np.linalg.norm(m_lidar.T_prev_curr[:3, 3] - true[:3, 3]) < 0.04
+        errors_levelled_m.append(np.linalg.norm(turned_levelled[:3, 3] - true[:3, 3]))
+        errors_lidar_body_m.append(np.linalg.norm(m_lidar.T_prev_curr[:3, 3] - true[:3, 3]))
         assert m_level.diagnostics["prior_taken"] and m_levelled.diagnostics["prior_taken"]
         # The covariance turned with it: forward is the camera's z, left its -x, up its -y.
         np.testing.assert_allclose(np.diag(m_level.covariance)[[2, 0, 1, 5, 3, 4]], np.diag(m_lidar.covariance), rtol=1e-3)
-        steps += 1
-    assert steps == len(seq) - 1
+    assert len(errors_levelled_m) == len(seq) - 1
+    assert max(errors_levelled_m) < 0.04 and max(errors_lidar_body_m) < 0.04
+    assert np.mean(errors_levelled_m) < 1.25 * np.mean(errors_lidar_body_m)
