@@ -27,7 +27,7 @@ from kiss_icp.config import KISSConfig
 from kiss_icp.kiss_icp import KissICP
 from scipy.spatial import cKDTree
 
-from a2do_slam import geometry
+from a2do_slam import geometry, point_to_plane
 from a2do_slam.config import KissIcpConfig
 from a2do_slam.types import Frame, Motion
 
@@ -66,15 +66,6 @@ def sigma_factors(reach_m: float | np.ndarray, config: KissIcpConfig) -> np.ndar
     return shortfall[..., None] ** np.asarray(config.reach_exponent)
 
 
-def surface_variation(neighbours: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Normals (M, 3) and surface variation (M,) of (M, k, 3) neighbourhoods: lambda_0 / (lambda_0
-    + lambda_1 + lambda_2) of their scatter (Pauly et al., 2002), 0 on a plane, 1/3 in a blob."""
-    centred = neighbours - neighbours.mean(axis=1, keepdims=True)
-    eigval, eigvec = np.linalg.eigh(np.einsum("mki,mkj->mij", centred, centred))
-    variation = eigval[:, 0] / np.maximum(eigval.sum(axis=1), 1e-12)
-    return eigvec[:, :, 0], variation  # the smallest eigenvalue's direction is the normal
-
-
 def point_to_plane_covariance(
     source_world: np.ndarray, source_local: np.ndarray, R_world_curr: np.ndarray, map_points: np.ndarray,
     max_distance_m: float, neighbours: int, max_surface_variation: float = 0.0,
@@ -91,7 +82,7 @@ def point_to_plane_covariance(
         dist, idx = dist[:, None], idx[:, None]
     inlier = np.isfinite(dist[:, 0]) & np.all(idx < len(map_points), axis=1)
     nb = map_points[idx[inlier]]  # (M, k, 3) neighbours of each inlier
-    normals, variation = surface_variation(nb)
+    normals, variation = point_to_plane.surface_variation(nb)
     planar = variation <= max_surface_variation if max_surface_variation > 0 else np.ones(len(nb), dtype=bool)
     counts = {"inliers": int(inlier.sum()), "planar": int(planar.sum())}
     if planar.sum() < MIN_POINTS:
@@ -100,15 +91,9 @@ def point_to_plane_covariance(
     nb, normals = nb[planar], normals[planar]
     residual = np.einsum("mi,mi->m", source_world - nb[:, 0], normals)
     # J = n^T R [-[p]x, I] = [ (p x (R^T n))^T , (R^T n)^T ] with n in the world frame.
-    n_local = normals @ R_world_curr
-    J = np.hstack([np.cross(source_local, n_local), n_local])  # (M, 6)
-    H = J.T @ J
+    J = point_to_plane.jacobian(source_local, normals @ R_world_curr)  # (M, 6)
     sigma2 = float(np.mean(residual**2))
-    # Inverse with a floor on the eigenvalues: a direction nothing constrains gets a huge
-    # variance, not the zero a pseudo-inverse would give it.
-    eigval, eigvec = np.linalg.eigh(H)
-    eigval = np.maximum(eigval, eigval[-1] * 1e-12)
-    cov = sigma2 * (eigvec / eigval) @ eigvec.T
+    cov = point_to_plane.covariance(J, sigma2)
     return cov, {**counts, "residual_rms_m": float(np.sqrt(sigma2))}
 
 

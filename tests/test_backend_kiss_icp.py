@@ -10,8 +10,9 @@ import pytest
 from a2do_slam import geometry
 from a2do_slam.config import DatasetConfig, KissIcpConfig
 from a2do_slam.datasets import open_sequence
+from a2do_slam.point_to_plane import surface_variation
 from a2do_slam.types import Frame
-from backend.kiss_icp_source import KissIcpOdometry, point_to_plane_covariance, surface_variation
+from backend.kiss_icp_source import KissIcpOdometry, point_to_plane_covariance
 
 
 @pytest.fixture(scope="module")
