@@ -57,8 +57,8 @@ class DatasetConfig(Section):
     # Seconds from the first frame during which the body stands still: the gyro's mean rate over
     # them is its bias, removed from every sample (a real gyro's, where the simulator's is near
     # zero; a2do_slam.datasets.gyro_bias). 0: the gyro as recorded. auto: as long as the camera
-    # sees no motion and a reference velocity with the IMU says rest (a2do_slam.datasets.standstill);
-    # none found, the gyro as recorded.
+    # and the LiDAR see no motion and a reference velocity with the IMU says rest, each that can
+    # tell (a2do_slam.datasets.standstill); none found, the gyro as recorded.
     gyro_bias_at_rest_s: float | Literal["auto"] = "auto"
     # The IMU's white noise the smoother takes, gyro and accelerometer each only where it is more
     # than twice the calibration's (a vibrating body; a2do_slam.datasets.imu_noise): standstill,

@@ -2,7 +2,8 @@
 every simulated drive rendered here, the real EuRoC snippet (at rest) and KITTI 07 with its OXTS
 (in a curve): per dataset the window found, by which sensors, why it ends, the search's time,
 the camera's view angle moved from frame 0 to frame 1 and, in a window the camera found, the
-largest it moved from frame 0. Prints JSON.
+largest it moved from frame 0; and what the LiDAR alone says (how long it saw no motion, whether
+it saw motion begin, why). Prints JSON.
 
     .venv/bin/python -m bench.standstill [--data data/sim data/demo] [--shared ../shared/data]
 
@@ -21,7 +22,9 @@ import cv2
 
 from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
-from a2do_slam.datasets.standstill import MAX_CORNERS, MAX_STILL_DISPARITY_DEG, find_standstill, gray_image, median_disparity_deg
+from a2do_slam.datasets.standstill import (
+    MAX_CORNERS, MAX_SEARCH_S, MAX_STILL_DISPARITY_DEG, find_standstill, gray_image, lidar_still, median_disparity_deg,
+)
 from bench.rendered import add_data_argument, rendered_drives
 
 
@@ -45,6 +48,13 @@ def largest_still_deg(sequence, window_s: float) -> float | None:
     return max((median_disparity_deg(first, gray_image(sequence, i), corners, sequence.calibration.camera.fx)[0] for i in inside), default=None)
 
 
+def lidar_alone(sequence) -> dict:
+    """The LiDAR's own answer over the search's span."""
+    start_ns = int(sequence.stamps_ns[0])
+    still = lidar_still(sequence, range(len(sequence)), start_ns, min(int(sequence.stamps_ns[-1]), start_ns + int(MAX_SEARCH_S * 1e9)))
+    return {"still_s": still.still_s, "saw_motion": still.saw_motion, "reason": still.reason}
+
+
 def measure(sequence) -> dict:
     t0 = time.perf_counter()
     search = find_standstill(sequence, range(len(sequence)))
@@ -53,6 +63,7 @@ def measure(sequence) -> dict:
         "window_s": search.window_s, "found_by": list(search.found_by), "reason": search.reason, "search_s": search_s,
         "first_step_deg": first_step_deg(sequence),
         "largest_still_deg": largest_still_deg(sequence, search.window_s) if "camera" in search.found_by else None,
+        "lidar": lidar_alone(sequence),
     }
 
 
@@ -72,6 +83,8 @@ def main() -> None:
             "with_a_standstill": sum(m["window_s"] > 0 for m in simulated.values()),
             "first_step_deg_min": min(steps) if steps else None,
             "first_step_deg_max": max(steps) if steps else None,
+            "lidar_saw_motion": sum(m["lidar"]["saw_motion"] for m in simulated.values()),
+            "lidar_could_not_tell": sum(m["lidar"]["still_s"] is None for m in simulated.values()),
             "per_drive": simulated,
         },
     }

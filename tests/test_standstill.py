@@ -5,13 +5,15 @@ rolling), EuRoC's MAV (standing on the floor for the whole snippet) and KITTI 07
 from __future__ import annotations
 
 import json
+import re
 
 import cv2
 import numpy as np
 import pytest
 
 from a2do_slam.datasets.standstill import MAX_STILL_DISPARITY_DEG, MOTION_ONSET_MARGIN_S, find_standstill
-from a2do_slam.types import Calibration, CameraIntrinsics, Frame, ImuSamples, Sequence
+from a2do_slam import geometry
+from a2do_slam.types import Calibration, CameraIntrinsics, Frame, ImuSamples, LidarModel, Sequence
 
 CAMERA = CameraIntrinsics(fx=300.0, fy=300.0, cx=160.0, cy=120.0, width=320, height=240)  # 1 px: 0.19 deg
 RATE_HZ = 10
@@ -122,6 +124,77 @@ def test_a_start_seen_after_another_sensors_data_ends_still_ends_the_window_half
     assert search.window_s == pytest.approx(1.26, abs=0.02) and search.reason.endswith("before the IMU saw motion")
 
 
+class ScanSequence(Sequence):
+    """Frames that hold only a LiDAR scan, at RATE_HZ from stamp 0."""
+
+    def __init__(self, scans: list[np.ndarray]):
+        stamps_ns = np.arange(len(scans), dtype=np.int64) * (1_000_000_000 // RATE_HZ)
+        super().__init__("scans", Calibration(lidar=LidarModel()), stamps_ns)
+        self.scans = scans
+
+    def _load_frame(self, i: int) -> Frame:
+        xyz = self.scans[i]
+        return Frame(i, int(self.stamps_ns[i]), points=np.c_[xyz, np.zeros(len(xyz))].astype(np.float32))
+
+
+def scans_along(scene, poses: list[tuple[np.ndarray, np.ndarray]], seed: int = 0) -> list[np.ndarray]:
+    """One scan of `scene` (sampled afresh each time) from each sensor pose (R, t) in the world."""
+    from tests.test_point_to_plane import seen_from
+
+    rng = np.random.default_rng(seed)
+    return [seen_from(scene(rng), R, t) for R, t in poses]
+
+
+def test_scans_that_stay_put_are_a_standstill_up_to_half_a_second_before_the_lidar_moved_two_centimetres():
+    """Still for frames 0-11, then creeping forward 1.5 cm a frame: 3 cm at frame 13."""
+    from tests.test_point_to_plane import street
+
+    poses = [(np.eye(3), np.array([max(0, k - 11) * 0.015, 0.0, 0.0])) for k in range(16)]
+    search = find_standstill(ScanSequence(scans_along(street, poses)), range(16))
+    assert search.found_by == ("LiDAR",)
+    assert search.window_s == pytest.approx(1.3 - MOTION_ONSET_MARGIN_S)
+    moved_m, turned_deg = (float(x) for x in re.match(r"the LiDAR moved ([\d.]+) m and ([\d.]+) deg by frame 13, 1.30 s in", search.reason).groups())
+    assert moved_m == pytest.approx(0.030, abs=0.002) and turned_deg < 0.02
+    assert search.reason.endswith("; the window ends 0.5 s before the LiDAR saw motion")
+
+
+def test_a_turn_of_a_fifth_of_a_degree_is_motion_to_the_lidar():
+    from tests.test_point_to_plane import street
+
+    poses = [(geometry.so3_exp(np.radians([0, 0, 0.2 * max(0, k - 9)])), np.zeros(3)) for k in range(12)]
+    search = find_standstill(ScanSequence(scans_along(street, poses)), range(12))
+    assert search.window_s == pytest.approx(1.0 - MOTION_ONSET_MARGIN_S)
+    moved_m, turned_deg = (float(x) for x in re.match(r"the LiDAR moved ([\d.]+) m and ([\d.]+) deg by frame 10, 1.00 s in", search.reason).groups())
+    assert moved_m < 0.002 and turned_deg == pytest.approx(0.2, abs=0.005)
+
+
+def test_open_ground_tells_the_lidar_nothing_while_the_car_turns_over_it():
+    from tests.test_point_to_plane import open_ground
+
+    poses = [(geometry.so3_exp(np.radians([0, 0, 1.0 * k])), np.array([0.3 * k, 0.0, 0.0])) for k in range(8)]
+    search = find_standstill(ScanSequence(scans_along(open_ground, poses)), range(8))
+    assert not search.found
+    assert "the first scan holds its weakest direction by 0.0" in search.reason
+    assert "% of its planes (open ground, a tunnel), too little to tell motion by" in search.reason
+
+
+@pytest.mark.parametrize("step_m", [0.1, 0.5, 2.0])
+def test_a_car_driving_off_from_the_first_frame_is_moving_to_the_lidar(step_m):
+    """From 0.3 m a frame on, the alignment from where the first scan was no longer follows (it
+    stays near there, its pairs on the road and the facades along it); started 0.7 m ahead it
+    pairs better, or what it lost, the walls across the road, says the car moved."""
+    from tests.test_point_to_plane import street
+
+    poses = [(np.eye(3), np.array([k * step_m, 0.0, 0.0])) for k in range(6)]
+    search = find_standstill(ScanSequence(scans_along(street, poses)), range(6))
+    assert not search.found
+    if step_m < 0.3:
+        assert search.reason.startswith(f"the LiDAR moved {step_m:.2f}") and "by frame 1, 0.10 s in" in search.reason
+    else:
+        assert search.reason.startswith(("the LiDAR's scan pairs better", "the LiDAR's scan no longer lines up with the first"))
+        assert search.reason.endswith("by frame 1, 0.10 s in: less than the 0.5 s a standstill needs before it")
+
+
 @pytest.mark.parametrize("scenario", ["Town05_static_clear_noon", "Town05_dynamic_rainy_night"])
 def test_simulated_drives_start_rolling_and_have_no_standstill(scenario, tmp_path):
     from a2do_slam.datasets import open_sequence
@@ -222,9 +295,10 @@ def test_a_frame_that_cannot_be_read_ends_the_search_there():
 
 def test_a_simulated_car_parked_with_a_biased_gyro_is_found_at_rest_and_its_bias_taken(tmp_path):
     """Town05_parked_clear_noon stands for 2 s (and creeps the first centimetres after), its gyro
-    2.29 deg/s off. The default run finds the standstill by the camera, ends it half a second
-    before the accelerometer saw the start, and removes the bias: fused APE 0.007 m against 0.271
-    m with the gyro as recorded on 60 frames (0.007 against 0.388 m for the network alone)."""
+    2.29 deg/s off. The default run finds the standstill by the camera and the LiDAR, ends it
+    half a second before the LiDAR saw the car 2 cm on (the camera sees the start only at 5.8 s,
+    the accelerometer at 3.8 s), and removes the bias: fused APE 0.007 m against 0.271 m with the
+    gyro as recorded on 60 frames (0.008 against 0.388 m for the network alone)."""
     from a2do_slam.config import load_config
     from a2do_slam.datasets import open_sequence
     from a2do_slam.pipeline import run
@@ -235,16 +309,42 @@ def test_a_simulated_car_parked_with_a_biased_gyro_is_found_at_rest_and_its_bias
     drive = simulate(scenario, 50, 0, tmp_path / "drive", workers=2, camera_scale=0.5)
     seq = open_sequence(drive)
     search = find_standstill(seq, range(len(seq)))
-    assert search.found_by == ("camera",) and 2.0 <= search.window_s <= 3.6
+    assert search.found_by == ("camera", "LiDAR") and 2.0 <= search.window_s <= 3.6
+    assert search.reason.endswith("the window ends 0.5 s before the LiDAR saw motion")
     positions_xyz = seq.ground_truth.poses_T_world_body[:, :3, 3]
     inside = seq.stamps_ns - seq.stamps_ns[0] <= search.window_s * 1e9
-    assert np.linalg.norm(positions_xyz[inside] - positions_xyz[0], axis=1).max() < 0.05  # at rest, or creeping the first centimetres
+    assert np.linalg.norm(positions_xyz[inside] - positions_xyz[0], axis=1).max() < 0.01  # at rest, or creeping its first millimetres
     apes = {}
     for setting in ("auto", "0"):
         out = tmp_path / setting
         run(drive, load_config(None, ["run.record_mcap=false", "run.write_map=false", f"dataset.gyro_bias_at_rest_s={setting}"]), out)
         apes[setting] = json.loads((out / "metrics.json").read_text())["sources"]["fused"]["ape_rmse_m"]
     at_rest = json.loads((tmp_path / "auto" / "timing.json").read_text())["gyro_bias_at_rest"]
-    assert at_rest["found_by"] == ["camera"]
+    assert at_rest["found_by"] == ["camera", "LiDAR"]
     assert at_rest["bias_deg_s"] == pytest.approx(np.linalg.norm(scenario.gyro_bias_deg_s), abs=0.05)
     assert apes["auto"] < 0.03 and apes["0"] > 5 * apes["auto"]
+
+
+def test_a_parked_car_without_a_camera_is_found_at_rest_by_its_lidar(tmp_path):
+    """The same parked car with LiDAR and IMU only: the LiDAR's scans alone find the standstill
+    (2.8 s; the scans stay within 2.4 mm and 0.006 deg of the first while the car stands) and the
+    run takes the gyro's bias over it: fused APE 0.007 m against 0.270 m with the gyro as
+    recorded on 60 frames."""
+    from a2do_slam.config import load_config
+    from a2do_slam.datasets import open_sequence
+    from a2do_slam.pipeline import run
+    from a2do_slam.simulation.scenarios import SCENARIOS
+    from a2do_slam.simulation.writer import simulate
+
+    scenario = SCENARIOS["Town05_parked_clear_noon"]
+    drive = simulate(scenario, 40, 0, tmp_path / "drive", workers=2, camera=False)
+    search = find_standstill(open_sequence(drive), range(40))
+    assert search.found_by == ("LiDAR",) and search.window_s == pytest.approx(2.8)
+    assert "the LiDAR moved 0.02" in search.reason and "by frame 33, 3.30 s in" in search.reason
+    run(drive, load_config(None, ["run.record_mcap=false", "run.write_map=false"]), tmp_path / "run")
+    at_rest = json.loads((tmp_path / "run" / "timing.json").read_text())["gyro_bias_at_rest"]
+    assert at_rest["found_by"] == ["LiDAR"] and at_rest["given_by"] == "the LiDAR"
+    assert at_rest["bias_deg_s"] == pytest.approx(np.linalg.norm(scenario.gyro_bias_deg_s), abs=0.05)
+    assert "samples; a standstill by the LiDAR)" in (tmp_path / "run" / "run.log").read_text()
+    apes = {k: m["ape_rmse_m"] for k, m in json.loads((tmp_path / "run" / "metrics.json").read_text())["sources"].items()}
+    assert apes["fused"] < 0.03
