@@ -348,3 +348,23 @@ def test_a_parked_car_without_a_camera_is_found_at_rest_by_its_lidar(tmp_path):
     assert "samples; a standstill by the LiDAR)" in (tmp_path / "run" / "run.log").read_text()
     apes = {k: m["ape_rmse_m"] for k, m in json.loads((tmp_path / "run" / "metrics.json").read_text())["sources"].items()}
     assert apes["fused"] < 0.03
+
+
+def test_traffic_passing_a_parked_car_does_not_move_it_to_the_lidar(tmp_path):
+    """The parked car in the held-out town's traffic (its dynamic style; LiDAR and IMU): the
+    LiDAR still finds the standstill and ends it before the car is 1 cm on (seeds 0-2: 2.8, 3.0
+    and 2.22 s, 3.5, 5.5 and 0.1 mm)."""
+    import dataclasses
+
+    from a2do_slam.datasets import open_sequence
+    from a2do_slam.simulation.scenarios import SCENARIOS
+    from a2do_slam.simulation.writer import simulate
+
+    parked = SCENARIOS["Town05_parked_clear_noon"]
+    in_traffic = dataclasses.replace(parked, name="Town05_parked_dynamic_clear_noon", dynamic=True, town_seed=parked.town_seed + 1)
+    seq = open_sequence(simulate(in_traffic, 40, 1, tmp_path / "drive", workers=2, camera=False))
+    search = find_standstill(seq, range(40))
+    assert search.found_by == ("LiDAR",) and search.window_s > 2.0
+    positions_xyz = seq.ground_truth.poses_T_world_body[:, :3, 3]
+    inside = seq.stamps_ns - seq.stamps_ns[0] <= search.window_s * 1e9
+    assert np.linalg.norm(positions_xyz[inside] - positions_xyz[0], axis=1).max() < 0.01
