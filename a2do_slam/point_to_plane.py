@@ -14,8 +14,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from a2do_slam import geometry
+from backend.mapping import voxel_keys
 
-# No spinning LiDAR returns from farther (a bound that keeps voxel keys inside int64).
+# No spinning LiDAR returns from farther (a bound that keeps voxel keys inside their 21 bits an axis).
 MAX_EXTENT_M = 1000.0
 
 
@@ -75,17 +76,13 @@ class Alignment:
         return float(np.linalg.norm(geometry.so3_log(self.R)))
 
 
-def voxel_downsample(points_xyz: np.ndarray, voxel_m: float) -> np.ndarray:
-    """The first point (in scan order) of each voxel_m cube that holds any, (N', 3) float64;
-    points that are not finite or lie beyond MAX_EXTENT_M are left out."""
+def first_point_per_voxel(points_xyz: np.ndarray, voxel_m: float) -> np.ndarray:
+    """The first point (in scan order) of each voxel_m cube that holds any, (N', 3) float64
+    (backend.mapping.voxel_downsample gives their centroids instead); points that are not finite
+    or lie beyond MAX_EXTENT_M are left out."""
     xyz = np.asarray(points_xyz[:, :3], dtype=np.float64)
     xyz = xyz[np.all(np.abs(xyz) < MAX_EXTENT_M, axis=1)]  # NaN compares false too
-    if len(xyz) == 0:
-        return xyz
-    cells = np.floor(xyz / voxel_m).astype(np.int64)  # (N, 3)
-    cells -= cells.min(axis=0)
-    # One key per voxel (a 1-D unique is several times faster than one over rows).
-    _, first = np.unique(np.ravel_multi_index(cells.T, cells.max(axis=0) + 1), return_index=True)
+    _, first = np.unique(voxel_keys(xyz, voxel_m), return_index=True)
     return xyz[np.sort(first)]
 
 
@@ -99,7 +96,7 @@ class PlaneReference:
 
     def __init__(self, points_xyz: np.ndarray, voxel_m: float = 0.2, neighbours: int = 10,
                  max_neighbour_m: float = 1.0, max_surface_variation: float = 0.02):
-        xyz = voxel_downsample(points_xyz, voxel_m)
+        xyz = first_point_per_voxel(points_xyz, voxel_m)
         k = min(neighbours, len(xyz))
         if k < 3:
             self.points, self.normals = np.zeros((0, 3)), np.zeros((0, 3))

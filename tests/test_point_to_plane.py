@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from a2do_slam import geometry
-from a2do_slam.point_to_plane import PlaneReference, constraint_share, voxel_downsample
+from a2do_slam.point_to_plane import PlaneReference, constraint_share, first_point_per_voxel
 
 
 def street(rng, points: int = 30_000, noise_m: float = 0.01) -> np.ndarray:
@@ -35,7 +35,7 @@ def test_a_scan_is_aligned_to_the_reference_within_a_millimetre_and_a_hundredth_
     rng = np.random.default_rng(0)
     reference = PlaneReference(street(rng))
     R_true, t_true = geometry.so3_exp(np.radians([0.3, -0.2, 1.5])), np.array([0.25, -0.1, 0.03])
-    fit = reference.align(voxel_downsample(seen_from(street(rng), R_true, t_true), 0.5))
+    fit = reference.align(first_point_per_voxel(seen_from(street(rng), R_true, t_true), 0.5))
     assert fit is not None and fit.pairs > 1000
     assert np.linalg.norm(fit.t - t_true) < 0.001
     assert np.degrees(np.linalg.norm(geometry.so3_log(fit.R.T @ R_true))) < 0.01
@@ -50,7 +50,7 @@ def test_open_ground_holds_neither_a_drive_along_it_nor_a_turn_though_its_covari
     rng = np.random.default_rng(1)
     reference = PlaneReference(open_ground(rng))
     R_true, t_true = geometry.so3_exp(np.radians([0, 0, 2.0])), np.array([0.5, 0, 0])
-    fit = reference.align(voxel_downsample(seen_from(open_ground(rng), R_true, t_true), 0.5))
+    fit = reference.align(first_point_per_voxel(seen_from(open_ground(rng), R_true, t_true), 0.5))
     assert fit is not None
     assert constraint_share(reference.points, reference.normals) < 0.001 and fit.constraint_share < 0.001
     assert abs(fit.t[0] - t_true[0]) > 10 * fit.trans_sigma_m[0]
@@ -67,5 +67,5 @@ def test_a_reference_without_planes_aligns_nothing():
 
 def test_voxel_downsampling_keeps_the_first_point_of_each_voxel_and_leaves_out_what_is_not_a_return():
     xyz = np.array([[0.1, 0.1, 0.1], [0.2, 0.3, 0.1], [1.2, 0.1, 0.1], [np.nan, 0, 0], [1e9, 0, 0], [-0.1, 0.1, 0.1]])
-    np.testing.assert_array_equal(voxel_downsample(xyz, 0.5), xyz[[0, 2, 5]])
-    assert voxel_downsample(np.zeros((0, 4)), 0.5).shape == (0, 3)
+    np.testing.assert_array_equal(first_point_per_voxel(xyz, 0.5), xyz[[0, 2, 5]])
+    assert first_point_per_voxel(np.zeros((0, 4)), 0.5).shape == (0, 3)

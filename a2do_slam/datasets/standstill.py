@@ -48,7 +48,7 @@ import numpy as np
 
 from a2do_slam.datasets.gyro_bias import MAX_REFERENCE_SPEED_M_S
 from a2do_slam.errors import DataError
-from a2do_slam.point_to_plane import Alignment, PlaneReference, constraint_share, voxel_downsample
+from a2do_slam.point_to_plane import Alignment, PlaneReference, constraint_share, first_point_per_voxel
 from a2do_slam.types import Sequence
 
 MAX_STILL_DISPARITY_DEG = 0.25
@@ -195,7 +195,7 @@ def lidar_still(sequence: Sequence, frames: range, start_ns: int, end_ns: int) -
         if points is None or len(points) == 0:
             return _Still("LiDAR", (still_ns - start_ns) * 1e-9, False, f"{at}, has no scan")
         # Each scan from the previous one's pose: a creeping start stays paired.
-        scan = voxel_downsample(beyond_own_body(points), LIDAR_SCAN_VOXEL_M)
+        scan = first_point_per_voxel(beyond_own_body(points), LIDAR_SCAN_VOXEL_M)
         fit = reference.align(scan, R, t)
         lost = "" if fit is None else lost_alignment(reference, reference_share, scan, fit, probe=R is None)
         if lost:
