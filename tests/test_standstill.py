@@ -1,6 +1,7 @@
-"""The standstill a sequence starts with (a2do_slam.datasets.standstill), found by the camera and a
-GNSS/INS velocity: synthetic image streams whose motion is known, simulated drives (they start
-rolling), EuRoC's MAV (standing on the floor for the whole snippet) and KITTI 07 (in a curve)."""
+"""The standstill a sequence starts with (a2do_slam.datasets.standstill), found by the camera, the
+LiDAR and a GNSS/INS velocity: synthetic image and scan streams whose motion is known, simulated
+drives (they start rolling; the parked one with and without its camera, and in traffic), EuRoC's
+MAV (standing on the floor for the whole snippet) and KITTI 07 (in a curve)."""
 
 from __future__ import annotations
 
@@ -11,8 +12,8 @@ import cv2
 import numpy as np
 import pytest
 
-from a2do_slam.datasets.standstill import MAX_STILL_DISPARITY_DEG, MOTION_ONSET_MARGIN_S, find_standstill
 from a2do_slam import geometry
+from a2do_slam.datasets.standstill import MAX_STILL_DISPARITY_DEG, MOTION_ONSET_MARGIN_S, find_standstill
 from a2do_slam.types import Calibration, CameraIntrinsics, Frame, ImuSamples, LidarModel, Sequence
 
 CAMERA = CameraIntrinsics(fx=300.0, fy=300.0, cx=160.0, cy=120.0, width=320, height=240)  # 1 px: 0.19 deg
