@@ -46,9 +46,9 @@ def covariance(J: np.ndarray, sigma2: float) -> np.ndarray:
 def constraint_share(points: np.ndarray, normals: np.ndarray) -> float:
     """How well pairs, points (M, 3) on planes with normals (M, 3), hold the least constrained
     motion: the smallest eigenvalue of the mean of n n^T (translations) and of (p/|p| x n)(p/|p| x
-    n)^T (rotations), each as if that share of the pairs faced that direction squarely. A street's
-    scans give 0.13-0.20; open ground 0.0002 (its normals' noise alone holds a drive along it or a
-    turn), a tunnel as little along it. A covariance from J^T J counts such noise as constraint."""
+    n)^T (rotations), each as if that share of the pairs faced that direction squarely. The
+    simulated streets' first scans give 0.095-0.14, KITTI 07's 0.15; open ground 0.0002 (its
+    normals' noise alone holds a drive along it or a turn), a tunnel as little along it. A covariance from J^T J counts such noise as constraint."""
     if len(points) == 0:
         return 0.0
     lever = np.cross(points / np.maximum(np.linalg.norm(points, axis=1, keepdims=True), 1e-9), normals)
