@@ -339,9 +339,13 @@ def test_a_parked_car_without_a_camera_is_found_at_rest_by_its_lidar(tmp_path):
 
     scenario = SCENARIOS["Town05_parked_clear_noon"]
     drive = simulate(scenario, 40, 0, tmp_path / "drive", workers=2, camera=False)
-    search = find_standstill(open_sequence(drive), range(40))
-    assert search.found_by == ("LiDAR",) and search.window_s == pytest.approx(2.8)
-    assert "the LiDAR moved 0.02" in search.reason and "by frame 33, 3.30 s in" in search.reason
+    seq = open_sequence(drive)
+    search = find_standstill(seq, range(40))
+    assert search.found_by == ("LiDAR",) and 2.5 <= search.window_s <= 3.0  # 2.8 s here: 2.2 cm on at frame 33
+    assert search.reason.startswith("the LiDAR moved 0.02") and search.reason.endswith("the window ends 0.5 s before the LiDAR saw motion")
+    positions_xyz = seq.ground_truth.poses_T_world_body[:, :3, 3]
+    inside = seq.stamps_ns - seq.stamps_ns[0] <= search.window_s * 1e9
+    assert np.linalg.norm(positions_xyz[inside] - positions_xyz[0], axis=1).max() < 0.01
     run(drive, load_config(None, ["run.record_mcap=false", "run.write_map=false"]), tmp_path / "run")
     at_rest = json.loads((tmp_path / "run" / "timing.json").read_text())["gyro_bias_at_rest"]
     assert at_rest["found_by"] == ["LiDAR"] and at_rest["given_by"] == "the LiDAR"
