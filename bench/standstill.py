@@ -23,7 +23,7 @@ import cv2
 from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.datasets.standstill import (
-    MAX_CORNERS, MAX_SEARCH_S, MAX_STILL_DISPARITY_DEG, find_standstill, gray_image, lidar_still, median_disparity_deg,
+    MAX_CORNERS, MAX_STILL_DISPARITY_DEG, find_standstill, gray_image, lidar_still, median_disparity_deg, search_span,
 )
 from bench.rendered import add_data_argument, rendered_drives
 
@@ -50,8 +50,8 @@ def largest_still_deg(sequence, window_s: float) -> float | None:
 
 def lidar_alone(sequence) -> dict:
     """The LiDAR's own answer over the search's span."""
-    start_ns = int(sequence.stamps_ns[0])
-    still = lidar_still(sequence, range(len(sequence)), start_ns, min(int(sequence.stamps_ns[-1]), start_ns + int(MAX_SEARCH_S * 1e9)))
+    frames = range(len(sequence))
+    still = lidar_still(sequence, frames, *search_span(sequence, frames))
     return {"still_s": still.still_s, "saw_motion": still.saw_motion, "reason": still.reason}
 
 

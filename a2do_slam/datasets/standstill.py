@@ -109,8 +109,7 @@ class _Still:
 
 def find_standstill(sequence: Sequence, frames: range) -> StandstillSearch:
     """The standstill the sequence starts with, from its first frame `frames.start`."""
-    start_ns = int(sequence.stamps_ns[frames.start])
-    end_ns = min(int(sequence.stamps_ns[frames.stop - 1]), start_ns + int(MAX_SEARCH_S * 1e9))  # the search's last instant
+    start_ns, end_ns = search_span(sequence, frames)
     answers = [
         camera_still(sequence, frames, start_ns, end_ns), lidar_still(sequence, frames, start_ns, end_ns),
         reference_velocity_still(sequence, start_ns, end_ns),
@@ -127,6 +126,13 @@ def find_standstill(sequence: Sequence, frames: range) -> StandstillSearch:
         return StandstillSearch(0.0, (), f"{reasons}: less than the {MIN_STANDSTILL_S:g} s a standstill needs before it")
     ends = f"; the window ends {MOTION_ONSET_MARGIN_S:g} s before the {first.sensor} saw motion" if first.saw_motion else ""
     return StandstillSearch(float(window_s), tuple(a.sensor for a in told), f"{reasons}{ends}")
+
+
+def search_span(sequence: Sequence, frames: range) -> tuple[int, int]:
+    """(start_ns, end_ns): the search's first and last instants, the first frame's stamp and at
+    most MAX_SEARCH_S after it."""
+    start_ns = int(sequence.stamps_ns[frames.start])
+    return start_ns, min(int(sequence.stamps_ns[frames.stop - 1]), start_ns + int(MAX_SEARCH_S * 1e9))
 
 
 def camera_still(sequence: Sequence, frames: range, start_ns: int, end_ns: int) -> _Still:
@@ -214,8 +220,9 @@ def lost_alignment(reference: PlaneReference, reference_share: float, scan: np.n
     """Why a scan (N, 3) aligned as `fit` says the body moved further than the alignment follows
     ("" where it does not): the first scan after the first is also aligned from PROBE_SHIFT_M
     along the LiDAR's x and y, which a body driving at the first frame has gone."""
-    for shift in PROBE_SHIFT_M * np.vstack([np.eye(3)[:2], -np.eye(3)[:2]]) if probe else ():
-        other = reference.align(scan, None, shift)
+    shifts_m = PROBE_SHIFT_M * np.array([[1.0, 0, 0], [0, 1.0, 0], [-1.0, 0, 0], [0, -1.0, 0]]) if probe else np.zeros((0, 3))
+    for shift_m in shifts_m:
+        other = reference.align(scan, None, shift_m)
         if other is not None and other.pairs > fit.pairs and np.linalg.norm(other.t - fit.t) > MAX_STILL_TRANSLATION_M:
             return f"the LiDAR's scan pairs better {np.linalg.norm(other.t):.2f} m from where the first was ({other.pairs} pairs against {fit.pairs} there)"
     if fit.constraint_share < MIN_SHARE_KEPT * reference_share:
