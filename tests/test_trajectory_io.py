@@ -1,3 +1,6 @@
+import os
+import stat
+
 import numpy as np
 import pytest
 
@@ -64,6 +67,21 @@ def test_failed_write_leaves_nothing(tmp_path):
     with pytest.raises(ValueError):
         write_trajectory(tmp_path / "x.tum", traj, "tum")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_written_files_get_the_mode_a_plain_open_gives(tmp_path):
+    # The atomic write goes through a private temporary file; what lands must not stay private.
+    old = os.umask(0o022)
+    try:
+        write_trajectory(tmp_path / "x.kitti", random_trajectory(3), "kitti")
+        (tmp_path / "plain.txt").write_text("x")
+        os.umask(0o027)
+        write_trajectory(tmp_path / "y.kitti", random_trajectory(3), "kitti")
+    finally:
+        os.umask(old)
+    mode = lambda name: stat.S_IMODE((tmp_path / name).stat().st_mode)  # noqa: E731
+    assert mode("x.kitti") == mode("plain.txt") == 0o644
+    assert mode("y.kitti") == 0o640
 
 
 def test_interpolation_is_exact_at_samples_and_between():
