@@ -4,7 +4,8 @@ RUN_DIR gets config.yaml (resolved, written first), run.log, trajectory.kitti.tx
 trajectory.tum.txt (fused), trajectory_<source>.{kitti,tum}.txt per source, run.mcap, map.ply,
 metrics.json (when there is ground truth) and timing.json. Trajectory lines are appended and
 flushed frame by frame, so a run killed midway leaves every frame it finished; at the end the
-fused files are rewritten with the smoothed trajectory.
+fused files are rewritten with the smoothed trajectory. A run into a folder that holds an earlier
+run's files removes them first (clear_previous_run), so that none of them passes for this run's.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from a2do_slam.datasets.registry import open_sequence
 from a2do_slam.datasets.standstill import find_standstill
 from a2do_slam.errors import ConfigError, DataError, EvaluationError
 from a2do_slam.metrics import evaluate
+from a2do_slam.plots import RUN_PLOTS
 from a2do_slam.pointcloud_io import PlyWriter
 from a2do_slam.recording import McapRecorder, NullRecorder
 from a2do_slam.report import write_json
@@ -41,6 +43,9 @@ from a2do_slam.types import LidarModel, Sequence
 log = logging.getLogger(__name__)
 
 MAX_MOVED_AT_REST_M = 0.1  # a fused path longer than this in the gyro-bias window is no standstill
+# What a run (and its plots) can write into RUN_DIR: names, then patterns.
+RUN_FILES = ("config.yaml", "run.log", "diagnostics.jsonl", "ground_truth.tum.txt", "metrics.json", "timing.json", "run.mcap", "map.ply", *RUN_PLOTS)
+RUN_FILE_PATTERNS = ("trajectory*.kitti.txt", "trajectory*.tum.txt")
 
 
 @dataclass
@@ -96,6 +101,23 @@ def preflight(config: Config, sequence: Sequence, data: Path | str | None = None
     fail on it)."""
     check_mode(config, sequence)
     return gyro_bias_at_rest(sequence, frame_window(len(sequence), config.dataset), config.dataset, config.smoother.gravity_m_s2, data or sequence.name)
+
+
+def clear_previous_run(out_dir: Path, data: Path | str | None = None) -> list[str]:
+    """Remove the files an earlier run wrote into out_dir (RUN_FILES, RUN_FILE_PATTERNS; nothing
+    else there is touched) and return their names. A folder that is the dataset `data`, or holds
+    it under one of those names (a run's run.mcap read as the dataset), is refused (ConfigError)."""
+    if not out_dir.is_dir():
+        return []
+    found = [out_dir / n for n in RUN_FILES if (out_dir / n).is_file()]
+    found += sorted(p for pattern in RUN_FILE_PATTERNS for p in out_dir.glob(pattern) if p.is_file())
+    if data is not None:
+        source = Path(data).resolve()
+        if source == out_dir.resolve() or any(source == p.resolve() for p in found):
+            raise ConfigError(f"--out {out_dir} would overwrite the dataset {data}: give the run another folder")
+    for path in found:
+        path.unlink()
+    return [p.name for p in found]
 
 
 def check_mode(config: Config, sequence: Sequence) -> None:
@@ -385,9 +407,12 @@ def run(
     frames = frame_window(len(sequence), config.dataset)
     n_frames = len(frames)
     at_rest = preflight(config, sequence, data)
+    replaced = clear_previous_run(out_dir, data)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(dump_config(config))
     handler = _attach_log(out_dir)
+    if replaced:
+        log.info("%s held an earlier run: its %d files (%s) removed first", out_dir, len(replaced), ", ".join(replaced))
     log.info("run %s: %s, %d frames, mode %s", sequence.name, data, n_frames, config.run.mode)
     warn_on_lidar_model(sequence, frames, config)
     if config.dataset.gyro_bias_at_rest_s == "auto":

@@ -199,5 +199,9 @@ def plot_map(run_dir: Path, out_path: Path | None = None, max_points: int = 400_
     return save_figure(fig, Path(out_path or Path(run_dir) / "map_bev.png"), dpi=130)
 
 
+# The files plot_run can write into a run's folder.
+RUN_PLOTS = ("trajectories.png", "errors.png", "keep.png", "map_bev.png")
+
+
 def plot_run(run_dir: Path) -> list[Path]:
     return [p for p in (plot_trajectories(run_dir), plot_errors(run_dir), plot_keep(run_dir), plot_map(run_dir)) if p is not None]

@@ -241,6 +241,30 @@ def test_sigkill_midway_leaves_readable_outputs(drive, untrained_checkpoint, tmp
     assert "MCAP recording" in info.stdout and "/fused/pose" in info.stdout
 
 
+def test_a_run_into_an_earlier_runs_folder_leaves_none_of_that_runs_files(drive, untrained_checkpoint, tmp_path):
+    out = tmp_path / "again"
+    first = ["dataset.max_frames=8", f"run.checkpoint={untrained_checkpoint}"]
+    run(drive, load_config(None, first), out)
+    (out / "keep.png").write_bytes(b"a plot of the first run")
+    (out / "notes.txt").write_text("the user's own file")
+    assert (out / "trajectory_learned.tum.txt").is_file() and (out / "run.mcap").is_file()
+    # The second run, another mode and without a recording: nothing of the first may pass for its own.
+    summary = run(drive, load_config(None, ["dataset.max_frames=6", "run.mode=icp", "run.record_mcap=false", "run.write_map=false"]), out)
+    assert summary.frames == 6
+    for name in ("trajectory_learned.tum.txt", "trajectory_learned.kitti.txt", "keep.png", "run.mcap", "map.ply"):
+        assert not (out / name).exists(), name
+    assert (out / "notes.txt").read_text() == "the user's own file"
+    log_text = (out / "run.log").read_text()
+    assert log_text.count(" frames, mode ") == 1 and "mode icp" in log_text and "removed first" in log_text
+    assert len(read_trajectory(out / "trajectory.tum.txt", "tum")) == 6
+    assert json.loads((out / "timing.json").read_text())["sources"] == ["icp"]
+    assert set(json.loads((out / "metrics.json").read_text())["sources"]) == {"fused", "icp"}
+    # A folder that is the dataset, or holds it as a run's file, is refused before anything goes.
+    with pytest.raises(ConfigError, match="would overwrite the dataset"):
+        run(drive, load_config(None, ["run.mode=icp", "dataset.max_frames=4"]), drive)
+    assert (drive / "times.txt").is_file()
+
+
 @pytest.fixture
 def kitti07_config(kitti07, oxts07, kitti_gt_poses) -> list[str]:
     return [
