@@ -481,6 +481,9 @@ def run(
         summary = _run_with_progress(data, resolved, out, sequence)
     except A2doError as err:
         _fail(str(err))
+    except KeyboardInterrupt:
+        typer.echo(f"interrupted: {out} holds the frames done (trajectories, diagnostics, run.mcap; no metrics), run.log says how many", err=True)
+        raise typer.Exit(130)
     _print_run(summary)
     if plots:
         _print_plots(out)

@@ -428,13 +428,13 @@ def run(
         sequence = with_imu_noise(sequence, noise.used)
         _log_imu_noise(noise)
     recorder = _recorder(config, out_dir, sequence)
-    system = None
+    system, per_frame = None, []
     try:
         system = build_system(sequence, config, recorder, out_dir, at_rest)
         files = _TrajectoryFiles(out_dir, ["fused"] + [s.name for s in system.sources])
         diagnostics = open(out_dir / "diagnostics.jsonl", "w", buffering=1)
         gt_poses = _gt_poses(sequence)
-        per_frame, skipped = [], 0
+        skipped = 0
         t_start = time.perf_counter()
         for i in frames:
             # Read the frame; a frame that cannot be read is skipped with a warning.
@@ -449,8 +449,8 @@ def run(
             T_gt = gt_poses[i] if gt_poses is not None else None
             result = system.step(frame, read_s, T_gt)
             files.append(result.stamp_ns, result.poses)
-            diagnostics.write(json.dumps(_frame_diagnostics(result), default=float) + "\n")
             per_frame.append(result.timing_s)
+            diagnostics.write(json.dumps(_frame_diagnostics(result), default=float) + "\n")
             if progress is not None:
                 progress(1, _progress_info(system, result, T_gt, time.perf_counter() - t_start, len(per_frame)))
         wall_s = time.perf_counter() - t_start
@@ -472,9 +472,10 @@ def run(
             timing["gyro_bias_at_rest"] = at_rest.as_dict()
         write_json(out_dir / "timing.json", timing)
         return RunSummary(out_dir, len(per_frame), skipped, wall_s, metrics, timing)
-    except Exception as err:
-        # run.log says why it ends here (the caller reports the error itself, so only the file gets it).
-        handler.handle(log.makeRecord(log.name, logging.ERROR, __file__, 0, "run stopped: %s: %s", (type(err).__name__, err), None))
+    except (Exception, KeyboardInterrupt) as err:
+        # run.log says why it ends here (the caller reports it itself, so only the file gets it).
+        why = f"interrupted after {len(per_frame)} of {n_frames} frames" if isinstance(err, KeyboardInterrupt) else f"{type(err).__name__}: {err}"
+        handler.handle(log.makeRecord(log.name, logging.ERROR, __file__, 0, "run stopped: %s", (why,), None))
         raise
     finally:
         recorder.close()

@@ -265,6 +265,32 @@ def test_a_run_into_an_earlier_runs_folder_leaves_none_of_that_runs_files(drive,
     assert (drive / "times.txt").is_file()
 
 
+def test_ctrl_c_midway_says_so_and_leaves_readable_outputs(drive, untrained_checkpoint, tmp_path):
+    out = tmp_path / "interrupted"
+    cmd = [sys.executable, "-m", "a2do_slam.cli", "run", str(drive), "--out", str(out), "--set", f"run.checkpoint={untrained_checkpoint}"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    kitti = out / "trajectory.kitti.txt"
+    deadline = time.time() + 240
+    while time.time() < deadline and proc.poll() is None:
+        if kitti.is_file() and len(kitti.read_text().splitlines()) >= 8:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130
+    assert "Traceback" not in stderr and f"interrupted: {out} holds the frames done" in stderr
+    done = len(read_trajectory(kitti, "kitti"))
+    assert 8 <= done < FRAMES
+    last = (out / "run.log").read_text().splitlines()[-1]
+    counted = re.search(rf"run stopped: interrupted after (\d+) of {FRAMES} frames$", last)
+    assert counted, last
+    # The signal can land between a frame's trajectory line and its count.
+    assert int(counted.group(1)) in (done - 1, done)
+    assert summarize_recording(out / "run.mcap")["complete"]  # closed on the way out
+    assert not (out / "timing.json").exists()
+
+
 @pytest.fixture
 def kitti07_config(kitti07, oxts07, kitti_gt_poses) -> list[str]:
     return [
