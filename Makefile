@@ -44,12 +44,13 @@ DROP_FAILED_SCANS = --set drop_failed_lidar_prior=true
 # The shipped model: render the training and validation drives, train the compact LVIO (stage 1),
 # fine-tune it with the LiDAR translation prior (stage 2), export and calibrate it; then give it
 # the forward probe and refit its LiDAR sigma on the degraded drives too (rendered here); a failed
-# LiDAR alignment counts as a missing scan.
+# LiDAR alignment counts as a missing scan. Like variants and fused below, it trains from nothing:
+# an earlier training in runs/train/ is replaced (train --overwrite).
 model: $(STAMP)
 	$(VENV)/bin/a2do-slam simulate --suite training --frames 150 --seed 0 --camera-scale 0.5 --out data/sim/training
 	$(VENV)/bin/a2do-slam simulate --suite validation --frames 100 --seed 500 --camera-scale 0.5 --out data/sim/validation
-	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio.yaml
-	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_prior.yaml --init runs/train/compact_lvio/best.pt
+	$(VENV)/bin/a2do-slam train --overwrite --config configs/train_compact_lvio.yaml
+	$(VENV)/bin/a2do-slam train --overwrite --config configs/train_compact_lvio_prior.yaml --init runs/train/compact_lvio/best.pt
 	$(VENV)/bin/a2do-slam export runs/train/compact_lvio_prior/best.pt frontend/models/a2do_compact_lvio.pt $(PRIORS_AS_THEY_ARE) $(NEAR_RETURNS)
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt --config configs/train_compact_lvio_prior.yaml $(PRIOR_SIGMA)
 	$(VENV)/bin/a2do-slam simulate --suite training-dense-fog --frames 150 --seed 2000 --camera-scale 0.5 --out data/sim/training-dense-fog
@@ -72,7 +73,7 @@ ABLATION_SCHEDULE = --set training.epochs=3 --set training.warmup_epochs=0
 variants: $(STAMP)
 	for v in vio lio; do \
 	  near=; [ $$v = lio ] && near="$(NEAR_RETURNS)"; \
-	  $(VENV)/bin/a2do-slam train --config configs/train_compact_$$v.yaml --init $(INIT) && \
+	  $(VENV)/bin/a2do-slam train --overwrite --config configs/train_compact_$$v.yaml --init $(INIT) && \
 	  $(VENV)/bin/a2do-slam export runs/train/compact_$$v/best.pt frontend/models/a2do_compact_$$v.pt $(PRIORS_AS_THEY_ARE) $$near --half && \
 	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_$$v.pt --config configs/train_compact_$$v.yaml $(PRIOR_SIGMA) || exit 1; \
 	done
@@ -84,7 +85,7 @@ variants: $(STAMP)
 	  --set bridge_failed_visual_prior_steps=20
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_vio.pt --config configs/train_compact_vio.yaml $(PRIOR_SIGMA)
 	for a in base tf sf; do \
-	  $(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_prior.yaml --init $(INIT) $(ABLATION_SCHEDULE) \
+	  $(VENV)/bin/a2do-slam train --overwrite --config configs/train_compact_lvio_prior.yaml --init $(INIT) $(ABLATION_SCHEDULE) \
 	    --set training.ablation=$$a --set training.out_dir=runs/train/compact_lvio_$$a && \
 	  $(VENV)/bin/a2do-slam export runs/train/compact_lvio_$$a/best.pt frontend/models/a2do_compact_lvio_$$a.pt $(PRIORS_AS_THEY_ARE) --half && \
 	  $(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio_$$a.pt --config configs/train_compact_lvio_prior.yaml $(PRIOR_SIGMA) || exit 1; \
@@ -110,7 +111,7 @@ fused: $(STAMP)
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior_degraded.yaml --fit-prior-sigma --prior lidar --sigma-features extent
 	$(VENV)/bin/a2do-slam export $(FUSED) $(FUSED) --set fuse_priors=true --set lidar_prior_probe_shift_m=0.0
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior.yaml --refit-scale
-	$(VENV)/bin/a2do-slam train --config configs/train_compact_lvio_fused_filter.yaml --init $(FUSED)
+	$(VENV)/bin/a2do-slam train --overwrite --config configs/train_compact_lvio_fused_filter.yaml --init $(FUSED)
 	$(VENV)/bin/a2do-slam export runs/train/compact_lvio_fused_filter/best.pt $(FUSED) --half
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior.yaml --refit-scale
 	$(VENV)/bin/a2do-slam export $(FUSED) $(FUSED) --half $(DROP_FAILED_SCANS) --set drop_failed_visual_prior=true

@@ -253,6 +253,7 @@ def train_cmd(
     set_: list[str] = typer.Option([], "--set", help="key=value override, repeatable."),
     init: Optional[Path] = typer.Option(None, "--init", help="Start from this checkpoint's weights (fine-tuning)."),
     resume: bool = typer.Option(False, help="Continue from out_dir/last.pt if it exists."),
+    overwrite: bool = typer.Option(False, help="Start again from nothing where out_dir holds an earlier training's last.pt."),
     export: Optional[Path] = typer.Option(None, help="Also write the final model, without optimizer state, here."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
@@ -266,13 +267,17 @@ def train_cmd(
         _fail(str(err))
     if not resolved.training.train_sequences:
         _fail(f"{config}: training.train_sequences is empty")
-    from frontend.train import train
+    from frontend.train import check_out_dir, train
 
+    try:
+        check_out_dir(resolved.training, resume, overwrite)  # before config.yaml replaces the earlier one's
+    except A2doError as err:
+        _fail(str(err))
     out_dir = Path(resolved.training.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(dump_config(resolved))
     try:
-        path = train(resolved.training, init=init, resume=resume)
+        path = train(resolved.training, init=init, resume=resume, overwrite=overwrite)
     except A2doError as err:
         _fail(str(err))
     typer.echo(f"checkpoint: {path}")

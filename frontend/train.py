@@ -274,11 +274,26 @@ def fit_covariance_scale(ratios: torch.Tensor, fit: str) -> torch.Tensor:
     raise ValueError(f"unknown covariance fit {fit!r} (mean or coverage)")
 
 
-def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, progress: bool = True) -> Path:
+def check_out_dir(cfg: TrainingConfig, resume: bool = False, overwrite: bool = False) -> None:
+    """An earlier training's last.pt in cfg.out_dir is continued (`resume`) or replaced
+    (`overwrite`), never replaced unasked: ConfigError, before anything is written."""
+    if resume and overwrite:
+        raise ConfigError("resume continues the training in training.out_dir and overwrite starts it again: one or the other")
+    last = Path(cfg.out_dir) / "last.pt"
+    if last.is_file() and not (resume or overwrite):
+        raise ConfigError(
+            f"{cfg.out_dir} holds an earlier training ({last.name}): --resume continues it, --overwrite starts "
+            "again from nothing (its checkpoints replaced epoch by epoch), or give training.out_dir another folder"
+        )
+
+
+def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, progress: bool = True, overwrite: bool = False) -> Path:
     """Run the schedule; returns the path of the best checkpoint (written by rank 0): `best.pt`,
     the latest epoch whose validation error of the window-composed translation is no worse than
     the lowest so far (the lowest itself by default; cfg.best_within_standard_errors, paired_excess).
-    `last.pt` is the latest epoch, the one `resume` continues from."""
+    `last.pt` is the latest epoch, the one `resume` continues from; a training folder that holds
+    one already needs `resume` or `overwrite` (check_out_dir)."""
+    check_out_dir(cfg, resume, overwrite)
     rank, world = _distributed()
     torch.manual_seed(cfg.seed + rank)
     device = torch_device(cfg.device, "training.device")

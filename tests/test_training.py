@@ -63,6 +63,14 @@ def test_tiny_run_trains_checkpoints_and_resumes(drives, tmp_path):
     _, blob2 = load_checkpoint(tmp_path / "run" / "last.pt")
     assert [h["epoch"] for h in blob2["extra"]["history"]] == [0, 1, 2, 3, 4]
     assert blob2["extra"]["history"][:3] == history
+    # Trained again into that folder unasked: refused before anything is written; asked, from nothing.
+    with pytest.raises(ConfigError, match="holds an earlier training"):
+        train(more, progress=False)
+    assert load_checkpoint(tmp_path / "run" / "last.pt")[1]["extra"]["epoch"] == 4
+    with pytest.raises(ConfigError, match="one or the other"):
+        train(more, resume=True, overwrite=True, progress=False)
+    train(tiny_config(drives, tmp_path, epochs=1), overwrite=True, progress=False)
+    assert [h["epoch"] for h in load_checkpoint(tmp_path / "run" / "last.pt")[1]["extra"]["history"]] == [0]
 
 
 def test_an_epoch_is_set_against_the_lowest_on_the_same_windows():
@@ -199,6 +207,11 @@ def test_two_processes_with_gloo(drives, tmp_path):
     history = json.loads((tmp_path / "run" / "history.json").read_text())
     assert len(history) == 2
     assert (tmp_path / "run" / "last.pt").is_file() and (tmp_path / "run" / "config.yaml").is_file()
+    # The same command again: one line, and the earlier training's config.yaml as it was.
+    written = (tmp_path / "run" / "config.yaml").read_text()
+    again = subprocess.run([sys.executable, "-m", "a2do_slam.cli", "train", "--config", str(config_file)], capture_output=True, text=True, timeout=120)
+    assert again.returncode != 0 and "holds an earlier training (last.pt): --resume continues it" in again.stderr
+    assert "Traceback" not in again.stderr and (tmp_path / "run" / "config.yaml").read_text() == written
 
 
 def test_the_shipped_model_is_small_and_loaded_by_default():
