@@ -42,6 +42,16 @@ def make_sequence(tmp_path: Path, source: Path, n: int = 3) -> Path:
     return seq
 
 
+def test_a_frame_without_its_image_is_warned_once_and_runs_without_the_camera(tmp_path, kitti07, caplog):
+    seq = make_sequence(tmp_path, kitti07, n=4)
+    (seq / "image_2" / "000002.png").unlink()
+    with caplog.at_level(logging.WARNING):
+        sequence = open_sequence(seq)
+    assert "image_2/ lacks 1 of the 4 frames (the first: 000002); they run without that sensor" in caplog.text
+    assert len(sequence) == 4
+    assert sequence[2].image is None and sequence[2].points is not None and sequence[3].image is not None
+
+
 def test_bin_size_not_multiple_of_16(tmp_path, kitti07):
     seq = make_sequence(tmp_path, kitti07)
     bad = seq / "velodyne" / "000001.bin"

@@ -94,6 +94,14 @@ class KittiSequence(Sequence):
         frame_ids = sorted(set(self.velodyne_files) | set(self.image_files))
         frame_ids = frame_ids[: config.frames_to_open]
         self.frame_ids = np.array(frame_ids, dtype=np.int64)
+        # A frame that lacks one sensor's file runs without that sensor (as one it dropped): said once.
+        for folder, files in (("velodyne", self.velodyne_files), ("image_2", self.image_files)):
+            missing = [i for i in frame_ids if i not in files]
+            if files and missing:
+                log.warning(
+                    "%s: %s/ lacks %d of the %d frames (the first: %06d); they run without that sensor",
+                    root, folder, len(missing), len(frame_ids), missing[0],
+                )
         # Cheap checks first, so a broken file stops the run before any work is done.
         for i in frame_ids:
             if i in self.velodyne_files and self.velodyne_files[i].stat().st_size % POINT_BYTES:
