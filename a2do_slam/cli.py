@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Optional
 
@@ -29,6 +30,16 @@ def _setup_logging(verbose: bool) -> None:
         stream=sys.stderr,
         force=True,
     )
+
+
+@contextmanager
+def _progress_bar(**kwargs):
+    """A tqdm bar; the console's log lines go above it instead of into its line."""
+    from tqdm import tqdm
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
+    with logging_redirect_tqdm(), tqdm(**kwargs) as bar:
+        yield bar
 
 
 def _fail(message: str) -> None:
@@ -227,8 +238,6 @@ def simulate(
 
     if lidar not in LIDAR_SENSORS:
         _fail(f"unknown --lidar '{lidar}'; choose one of {', '.join(LIDAR_SENSORS)}")
-    from tqdm import tqdm
-
     from a2do_slam.simulation.provenance import render_mismatch
     from a2do_slam.simulation.writer import simulate as run_simulation
 
@@ -242,7 +251,7 @@ def simulate(
                 typer.echo(f"{drive_out} exists, kept")
                 continue
             typer.echo(f"{drive_out}: {reason}; rendering it again")
-        with tqdm(total=frames, desc=f"simulate {name}", unit="frame") as bar:
+        with _progress_bar(total=frames, desc=f"simulate {name}", unit="frame") as bar:
             path = run_simulation(SCENARIOS[name], frames, drive_seed, drive_out, progress=bar.update, workers=workers, camera=camera, camera_scale=camera_scale, lidar_sensor=lidar)
         typer.echo(f"wrote {frames} frames to {path}")
 
@@ -372,8 +381,6 @@ def convert(
 ) -> None:
     """Write a dataset as a ROS 2 bag (MCAP) that ROS tools, Foxglove and our reader open."""
     _setup_logging(verbose)
-    from tqdm import tqdm
-
     from a2do_slam.datasets import open_sequence
     from a2do_slam.datasets.bag_writer import write_sequence_bag
 
@@ -383,7 +390,7 @@ def convert(
         _fail(f"{out}: already exists; choose a new output path")
     try:
         seq = open_sequence(path, _dataset_config(kind, calib, gt, oxts))
-        with tqdm(total=len(seq), desc="convert", unit="frame") as bar:
+        with _progress_bar(total=len(seq), desc="convert", unit="frame") as bar:
             write_sequence_bag(seq, out, storage=storage, progress=bar.update)
     except A2doError as err:
         _fail(str(err))
@@ -408,15 +415,13 @@ def convert(
 
 
 def _run_with_progress(data: Path, resolved, out: Path, sequence=None):
-    from tqdm import tqdm
-
     from a2do_slam.pipeline import frame_window, preflight, run as run_pipeline
 
     total = None
     if sequence is not None:
         total = len(frame_window(len(sequence), resolved.dataset))
         preflight(resolved, sequence, data)  # a bad model file or device, no standstill: one line, before the bar
-    with tqdm(total=total, desc=f"run {resolved.run.mode}", unit="frame") as bar:
+    with _progress_bar(total=total, desc=f"run {resolved.run.mode}", unit="frame") as bar:
 
         def progress(n: int, info: dict) -> None:
             bar.update(n)
@@ -520,8 +525,6 @@ def compare(
 ) -> None:
     """Run several methods on several sequences; write a report with tables and plots."""
     _setup_logging(verbose)
-    from tqdm import tqdm
-
     from a2do_slam.compare import compare as run_compare
     from a2do_slam.config import load_config
     from a2do_slam.datasets.registry import reader_kind
@@ -532,7 +535,7 @@ def compare(
         base = load_config(config, set_ + ([] if mcap else ["run.record_mcap=false"]))
         for d in data:
             reader_kind(d, base.dataset)  # a path no reader knows: one line, before the bar
-        with tqdm(total=len(data) * len(names), desc="compare", unit="run") as bar:
+        with _progress_bar(total=len(data) * len(names), desc="compare", unit="run") as bar:
             result = run_compare(data, names, out, base, models, jobs, progress=lambda _: bar.update(1))
     except A2doError as err:
         _fail(str(err))
@@ -602,8 +605,6 @@ def demo(
 ) -> None:
     """The built-in demo: a held-out-town drive into fog, run in the default hybrid mode."""
     _setup_logging(verbose)
-    from tqdm import tqdm
-
     from a2do_slam.config import Config
     from a2do_slam.datasets import open_sequence
     from a2do_slam.simulation.provenance import render_mismatch
@@ -617,7 +618,7 @@ def demo(
     else:
         if (drive / "scenario.json").is_file():
             typer.echo(f"{drive}: {reason}; rendering it again")
-        with tqdm(total=frames, desc="simulate demo drive", unit="frame") as bar:
+        with _progress_bar(total=frames, desc="simulate demo drive", unit="frame") as bar:
             run_simulation(SCENARIOS["demo"], frames, 0, drive, progress=bar.update)
     try:
         resolved = Config()

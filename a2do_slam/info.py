@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 
 from a2do_slam.datasets.gyro_bias import MAX_REFERENCE_SPEED_M_S
+from a2do_slam.datasets.imu_gaps import imu_gaps
 from a2do_slam.datasets.imu_noise import MIN_STREAM_RATE_HZ, NOISE_TAKEN_RATIO, SENSORS, deviation_noise, stream_noise
 from a2do_slam.datasets.standstill import find_standstill
 from a2do_slam.datasets.lidar_fov import ScanElevations, fov_mismatch, scan_elevations
@@ -77,6 +78,7 @@ def summarize_sequence(seq: Sequence) -> dict:
         "imu_rate_hz": imu.rate_hz if imu is not None and len(imu) > 1 else None,
         "imu_samples": len(imu) if imu is not None else 0,
         "imu_first_second": _imu_first_second(imu, int(seq.stamps_ns[0])) if imu is not None and n else None,
+        "imu_gaps": _imu_gaps(imu, seq.stamps_ns) if n else None,
         "standstill": _standstill(seq) if imu is not None and len(imu) and n else None,
         "imu_noise": {
             "calibration": dataclasses.asdict(seq.calibration.imu_noise),
@@ -87,6 +89,11 @@ def summarize_sequence(seq: Sequence) -> dict:
         else {"poses": len(gt), "path_length_m": gt.path_length_m},
         "provenance": seq.provenance,
     }
+
+
+def _imu_gaps(imu, stamps_ns: np.ndarray) -> dict | None:
+    gaps = imu_gaps(imu, int(stamps_ns[0]), int(stamps_ns[-1]))
+    return None if gaps is None else {**gaps.as_dict(), "description": gaps.describe()}
 
 
 def _standstill(seq: Sequence) -> dict:
@@ -167,6 +174,8 @@ def format_summary(summary: dict) -> str:
             lines.append(line)
         if s.get("imu_noise"):
             lines.append(_noise_line(s["imu_noise"], None if moving else first))
+        if s.get("imu_gaps"):
+            lines.append(f"  imu gaps: {s['imu_gaps']['description']}")
         still = s.get("standstill")
         if still:
             if still["window_s"] > 0:

@@ -25,6 +25,7 @@ from a2do_slam import __version__
 from a2do_slam.config import Config, DatasetConfig, dump_config
 from a2do_slam.coverage import coverage
 from a2do_slam.datasets.gyro_bias import GyroBiasAtRest, estimate_gyro_bias_at_rest, without_gyro_bias
+from a2do_slam.datasets.imu_gaps import ImuGaps, imu_gaps
 from a2do_slam.datasets.imu_noise import SENSORS, ImuNoiseChoice, choose_imu_noise, stream_noise, with_imu_noise
 from a2do_slam.datasets.lidar_fov import ScanElevations, fov_mismatch, scan_elevations
 from a2do_slam.datasets.registry import open_sequence
@@ -269,13 +270,28 @@ def gyro_bias_at_rest(sequence: Sequence, frames: range, dataset: DatasetConfig,
     return estimate_gyro_bias_at_rest(sequence.imu, int(sequence.stamps_ns[frames.start]), window_s, gravity_m_s2, path, frames.start)
 
 
+def reads_imu(config: Config) -> bool:
+    """Whether the run's estimate reads the IMU: the learned odometry does, and the smoother in a mode with it."""
+    return "learned" in MODE_SOURCES[config.run.mode] or (config.smoother.use_imu and MODE_USES_IMU[config.run.mode])
+
+
+def warn_on_imu_gaps(sequence: Sequence, frames: range, config: Config) -> ImuGaps | None:
+    """A warning where the IMU stream over the run's frames has gaps (a2do_slam.datasets.imu_gaps)
+    and the run reads it; the gaps, or None."""
+    if not reads_imu(config):
+        return None
+    gaps = imu_gaps(sequence.imu, int(sequence.stamps_ns[frames.start]), int(sequence.stamps_ns[frames.stop - 1]))
+    if gaps is not None:
+        log.warning("%s: %s; the smoother integrates across each as one step", sequence.name, gaps.describe())
+    return gaps
+
+
 def found_gyro_bias_at_rest(sequence: Sequence, frames: range, config: Config, path) -> GyroBiasAtRest | None:
     """For dataset.gyro_bias_at_rest_s auto: the gyro's bias over the standstill the sequence
     starts with, where its other sensors find one (a2do_slam.datasets.standstill) and the IMU
     agrees; None (and why, in the log) where not, or where the mode's estimate reads no gyro."""
     imu = sequence.imu
-    reads_gyro = "learned" in MODE_SOURCES[config.run.mode] or (config.smoother.use_imu and MODE_USES_IMU[config.run.mode])
-    if imu is None or len(imu) == 0 or not reads_gyro:
+    if imu is None or len(imu) == 0 or not reads_imu(config):
         return None
     search = find_standstill(sequence, frames)
     if not search.found:
@@ -415,6 +431,7 @@ def run(
         log.info("%s held an earlier run: its %d files (%s) removed first", out_dir, len(replaced), ", ".join(replaced))
     log.info("run %s: %s, %d frames, mode %s", sequence.name, data, n_frames, config.run.mode)
     warn_on_lidar_model(sequence, frames, config)
+    warn_on_imu_gaps(sequence, frames, config)
     if config.dataset.gyro_bias_at_rest_s == "auto":
         at_rest = found_gyro_bias_at_rest(sequence, frames, config, data)
     if at_rest is not None:

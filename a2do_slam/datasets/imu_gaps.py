@@ -1,0 +1,60 @@
+"""Gaps in an IMU stream: intervals between samples far longer than the stream's usual one.
+
+The smoother integrates across a gap as one step (the midpoint of the samples either side), with
+the noise that interval's length gives; a turn or a brake inside it is not seen. A dropped USB
+packet, a bag recorded with a full queue or a driver restart leaves one; a run warns of them
+before it starts and `info` lists them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from a2do_slam.types import ImuSamples
+
+# An interval this many times the stream's median one is a gap (a 100 Hz IMU: over 50 ms; KITTI's
+# 10 Hz OXTS: over 0.5 s).
+GAP_FACTOR = 5.0
+
+
+@dataclass(frozen=True)
+class ImuGaps:
+    count: int
+    median_interval_s: float
+    longest_s: float
+    longest_after_s: float  # where the longest begins, from first_ns
+    total_s: float
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def describe(self) -> str:
+        return (
+            f"{self.count} gap{'s' if self.count != 1 else ''} in the IMU stream longer than {GAP_FACTOR:g} times its "
+            f"median interval ({1e3 * self.median_interval_s:.1f} ms), {self.total_s:.2f} s in all; the longest "
+            f"{self.longest_s:.2f} s, {self.longest_after_s:.2f} s after the first frame"
+        )
+
+
+def imu_gaps(imu: ImuSamples | None, first_ns: int, last_ns: int) -> ImuGaps | None:
+    """The gaps among the samples from first_ns to last_ns (those edges included: a stream that
+    begins late or ends early counts as gaps there); None where there are none or too few
+    samples to tell the usual interval."""
+    if imu is None or len(imu) < 3:
+        return None
+    inside = imu.stamps_ns[(imu.stamps_ns >= first_ns) & (imu.stamps_ns <= last_ns)]
+    if len(inside) < 3:
+        return None
+    intervals_ns = np.diff(np.concatenate([[first_ns], inside, [last_ns]]))  # (n + 1,)
+    median_ns = float(np.median(np.diff(inside)))
+    gap = intervals_ns > GAP_FACTOR * median_ns
+    if not gap.any():
+        return None
+    longest = int(np.argmax(np.where(gap, intervals_ns, -1)))
+    starts_ns = np.concatenate([[first_ns], inside])
+    return ImuGaps(
+        count=int(gap.sum()), median_interval_s=median_ns * 1e-9, longest_s=float(intervals_ns[longest]) * 1e-9,
+        longest_after_s=float(starts_ns[longest] - first_ns) * 1e-9, total_s=float(intervals_ns[gap].sum()) * 1e-9,
+    )
