@@ -46,7 +46,7 @@ log = logging.getLogger(__name__)
 MAX_MOVED_AT_REST_M = 0.1  # a fused path longer than this in the gyro-bias window is no standstill
 # What a run (and its plots) can write into RUN_DIR: names, then patterns.
 RUN_FILES = ("config.yaml", "run.log", "diagnostics.jsonl", "ground_truth.tum.txt", "metrics.json", "timing.json", "run.mcap", "map.ply", *RUN_PLOTS)
-RUN_FILE_PATTERNS = ("trajectory*.kitti.txt", "trajectory*.tum.txt")
+RUN_FILE_PATTERNS = ("trajectory*.kitti.txt", "trajectory*.tum.txt", "scans/*.f32")  # scans/: a killed run's working files
 
 
 @dataclass

@@ -247,11 +247,13 @@ def test_a_run_into_an_earlier_runs_folder_leaves_none_of_that_runs_files(drive,
     run(drive, load_config(None, first), out)
     (out / "keep.png").write_bytes(b"a plot of the first run")
     (out / "notes.txt").write_text("the user's own file")
+    (out / "scans").mkdir()
+    (out / "scans" / "map.f32").write_bytes(b"a killed run's scan store")
     assert (out / "trajectory_learned.tum.txt").is_file() and (out / "run.mcap").is_file()
     # The second run, another mode and without a recording: nothing of the first may pass for its own.
     summary = run(drive, load_config(None, ["dataset.max_frames=6", "run.mode=icp", "run.record_mcap=false", "run.write_map=false"]), out)
     assert summary.frames == 6
-    for name in ("trajectory_learned.tum.txt", "trajectory_learned.kitti.txt", "keep.png", "run.mcap", "map.ply"):
+    for name in ("trajectory_learned.tum.txt", "trajectory_learned.kitti.txt", "keep.png", "run.mcap", "map.ply", "scans"):
         assert not (out / name).exists(), name
     assert (out / "notes.txt").read_text() == "the user's own file"
     log_text = (out / "run.log").read_text()
