@@ -270,7 +270,10 @@ def test_a_run_into_an_earlier_runs_folder_leaves_none_of_that_runs_files(drive,
 def test_ctrl_c_midway_says_so_and_leaves_readable_outputs(drive, untrained_checkpoint, tmp_path):
     out = tmp_path / "interrupted"
     cmd = [sys.executable, "-m", "a2do_slam.cli", "run", str(drive), "--out", str(out), "--set", f"run.checkpoint={untrained_checkpoint}"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # A test run started in the background inherits SIGINT ignored (the shell's rule for background
+    # jobs), and Python then installs no KeyboardInterrupt for it: the child gets it back.
+    restore_sigint = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=restore_sigint)
     kitti = out / "trajectory.kitti.txt"
     deadline = time.time() + 240
     while time.time() < deadline and proc.poll() is None:
