@@ -7,7 +7,10 @@ the previous frame, is projected into the previous vertex image; the pixel it la
 point and normal it is compared with (no search), and a few Gauss-Newton steps with a shrinking
 outlier gate solve for the translation. Damping pulls the solution towards the start (the
 previous step's translation) along directions the scene does not constrain (a straight road
-between parallel walls says little about the forward motion).
+between parallel walls says little about the forward motion). Where a step has no gyro samples
+(a dataset without an IMU, or a gap in its stream), the rotation comes from the scans first: the
+same association solved in all six degrees of freedom (rotation_from_scans), then the
+translation as above with that rotation.
 
 Besides the translation it returns what the network needs to judge it: the share of points that
 agreed, their residual, and how well each direction was constrained; and two facts of the scan
@@ -52,6 +55,9 @@ SAW_FORWARD_RETAINED_X = 0.5
 # every PROBE_POINT_STRIDE-th point (a share of the start kept, not a translation).
 PROBE_ITERATIONS = 4
 PROBE_POINT_STRIDE = 4
+# A step without gyro samples solves its rotation from every this-many-th surface point (the
+# translation then from all of them, with that rotation).
+ROTATION_POINT_STRIDE = 2
 
 
 @dataclass(frozen=True)
@@ -133,38 +139,16 @@ def translation_prior(
     proj = proj or ProjectionConfig(height=H, width=W)
     if (proj.height, proj.width) != (H, W):
         raise ValueError(f"vertex images are {H}x{W} but the projection is {proj.height}x{proj.width}")
-    a_all = vertex_prev.float().flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) previous points
-    n_all = normal_prev.float().flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) their normals
-    p = vertex_curr.float().flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) current points
-    smooth_prev = surface_mask(vertex_prev, cfg)  # (B, H, W)
-    # A previous point counts where it and the neighbours its normal came from lie on surfaces.
-    if cfg.neighbours == "one":
-        horizontal = torch.roll(smooth_prev, 1, 2) | torch.roll(smooth_prev, -1, 2)
-        vertical = F.pad(smooth_prev[:, 1:], (0, 0, 0, 1)) | F.pad(smooth_prev[:, :-1], (0, 0, 1, 0))
-        around = smooth_prev & horizontal & vertical
-    else:
-        around = smooth_prev & torch.roll(smooth_prev, 1, 2) & torch.roll(smooth_prev, -1, 2)
-        around = around & F.pad(around[:, 1:], (0, 0, 0, 1)) & F.pad(around[:, :-1], (0, 0, 1, 0))
-    has_prev = around.flatten(1) & (n_all.abs().sum(-1) > 0.5)  # (B, HW)
-    table = torch.cat([a_all, n_all, has_prev[..., None].float()], dim=-1)  # (B, HW, 7) what a pixel gives
-    has_curr = surface_mask(vertex_curr, cfg).flatten(1)  # (B, HW)
-    seen_share, reach_m = scan_extent(vertex_curr, has_curr)
-    used = has_curr.any(0)  # pixels no scan of the batch has are left out (all empty ones when B = 1)
-    p, has_curr = p[:, used], has_curr[:, used]  # (B, P, 3), (B, P)
+    table = _previous_table(vertex_prev, normal_prev, cfg)
+    has_surface = surface_mask(vertex_curr, cfg).flatten(1)  # (B, HW)
+    seen_share, reach_m = scan_extent(vertex_curr, has_surface)
+    p, has_curr = _surface_points(vertex_curr, has_surface)
     rp = p @ R_prev_curr.float().transpose(1, 2)  # (B, P, 3) rotated into the previous frame
     t0 = torch.zeros(B, 3, device=p.device) if t_start is None else t_start.float().clone()
     eye = torch.eye(3, device=p.device)
 
     def associate(t: torch.Tensor, gate: float, rp=rp, has_curr=has_curr) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Weights (B, P) of the pairs inside the gate, their residuals and normals."""
-        q = rp + t[:, None]  # (B, P, 3) current points in the previous frame
-        idx, inside = _project(q, proj)
-        g = torch.gather(table, 1, idx[..., None].expand(-1, -1, 7))  # (B, P, 7)
-        a, n = g[..., :3], g[..., 3:6]
-        d = q - a
-        ok = has_curr & inside & (g[..., 6] > 0) & ((d * d).sum(-1) < cfg.max_point_distance_m**2)
-        r = (n * d).sum(-1)  # (B, P) point-to-plane residual
-        return (ok & (r.abs() < gate)).float(), r, n
+        return _associate(table, rp + t[:, None], has_curr, gate, proj, cfg)
 
     def solve(t0: torch.Tensor, iterations: int, points: slice = slice(None)) -> torch.Tensor:
         t = t0.clone()
@@ -194,6 +178,77 @@ def translation_prior(
     info = torch.einsum("bp,bpi,bpi->bi", w, n, n)  # (B, 3) information along x, y, z
     quality = torch.stack([w.sum(-1) / valid, ((w * r**2).sum(-1) / count).sqrt(), *torch.log1p(info).unbind(-1), valid / (H * W), seen_share, reach_m, retained_x], dim=-1)
     return t, quality
+
+
+@torch.no_grad()
+def rotation_from_scans(
+    vertex_prev: torch.Tensor, normal_prev: torch.Tensor, vertex_curr: torch.Tensor, R_start: torch.Tensor, t_start: torch.Tensor,
+    proj: ProjectionConfig, cfg: LidarPriorConfig = LidarPriorConfig(),
+) -> torch.Tensor:
+    """R_prev_curr (B, 3, 3) from the scans alone, for a step without gyro samples: projective
+    point-to-plane alignment in all six degrees of freedom (the translation's association, gates
+    and iterations), from R_start (B, 3, 3) and t_start (B, 3); the translation it finds is left to
+    translation_prior, which solves it again with this rotation. Images as translation_prior's."""
+    table = _previous_table(vertex_prev, normal_prev, cfg)
+    p, has_curr = _surface_points(vertex_curr, surface_mask(vertex_curr, cfg).flatten(1))  # (B, P, 3), (B, P)
+    p, has_curr = p[:, ::ROTATION_POINT_STRIDE], has_curr[:, ::ROTATION_POINT_STRIDE]
+    R, t = R_start.float().clone(), t_start.float().clone()
+    damping = cfg.damping * torch.eye(6, device=p.device)
+    for gate in np.geomspace(cfg.gate_start_m, cfg.gate_end_m, cfg.iterations):
+        q = p @ R.transpose(1, 2) + t[:, None]  # (B, P, 3) current points in the previous frame
+        w, r, n = _associate(table, q, has_curr, gate, proj, cfg)
+        # Gauss-Newton on T <- (Exp(w), dt) T: d r / d(w, dt) = [q x n, n].
+        J = torch.cat([torch.cross(q, n, dim=-1), n], dim=-1)  # (B, P, 6)
+        H = torch.einsum("bp,bpi,bpj->bij", w, J, J) + damping
+        g = torch.einsum("bp,bpi,bp->bi", w, J, r)
+        delta = -torch.linalg.solve(H, g[..., None])[..., 0]  # (B, 6)
+        wx, wy, wz = delta[:, 0], delta[:, 1], delta[:, 2]
+        zero = torch.zeros_like(wx)
+        skew = torch.stack([zero, -wz, wy, wz, zero, -wx, -wy, wx, zero], dim=-1).reshape(-1, 3, 3)
+        dR = torch.linalg.matrix_exp(skew)
+        R, t = dR @ R, (dR @ t[..., None])[..., 0] + delta[:, 3:]
+    return R
+
+
+def _previous_table(vertex_prev: torch.Tensor, normal_prev: torch.Tensor, cfg: LidarPriorConfig) -> torch.Tensor:
+    """(B, HW, 7) what each pixel of the previous scan gives a point projected onto it: its
+    point (3), normal (3) and whether it counts (1), from (B, 3, H, W) vertex and normal images."""
+    a_all = vertex_prev.float().flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) previous points
+    n_all = normal_prev.float().flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) their normals
+    smooth_prev = surface_mask(vertex_prev, cfg)  # (B, H, W)
+    # A previous point counts where it and the neighbours its normal came from lie on surfaces.
+    if cfg.neighbours == "one":
+        horizontal = torch.roll(smooth_prev, 1, 2) | torch.roll(smooth_prev, -1, 2)
+        vertical = F.pad(smooth_prev[:, 1:], (0, 0, 0, 1)) | F.pad(smooth_prev[:, :-1], (0, 0, 1, 0))
+        around = smooth_prev & horizontal & vertical
+    else:
+        around = smooth_prev & torch.roll(smooth_prev, 1, 2) & torch.roll(smooth_prev, -1, 2)
+        around = around & F.pad(around[:, 1:], (0, 0, 0, 1)) & F.pad(around[:, :-1], (0, 0, 1, 0))
+    has_prev = around.flatten(1) & (n_all.abs().sum(-1) > 0.5)  # (B, HW)
+    return torch.cat([a_all, n_all, has_prev[..., None].float()], dim=-1)
+
+
+def _surface_points(vertex_curr: torch.Tensor, has_surface: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The current scan's points (B, P, 3) and which lie on surfaces (B, P), from its (B, 3, H, W)
+    vertex image and its surface pixels (B, HW); pixels no scan of the batch has are left out
+    (all empty ones when B = 1)."""
+    p = vertex_curr.float().flatten(2).transpose(1, 2).contiguous()  # (B, HW, 3) current points
+    used = has_surface.any(0)
+    return p[:, used], has_surface[:, used]
+
+
+def _associate(
+    table: torch.Tensor, q: torch.Tensor, has_curr: torch.Tensor, gate: float, proj: ProjectionConfig, cfg: LidarPriorConfig,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Weights (B, P) of the pairs inside the gate, their point-to-plane residuals (B, P) and
+    normals (B, P, 3), for current points q (B, P, 3) moved into the previous frame."""
+    idx, inside = _project(q, proj)
+    g = torch.gather(table, 1, idx[..., None].expand(-1, -1, 7))  # (B, P, 7)
+    a, n = g[..., :3], g[..., 3:6]
+    d = q - a
+    ok = has_curr & inside & (g[..., 6] > 0) & ((d * d).sum(-1) < cfg.max_point_distance_m**2)
+    r = (n * d).sum(-1)  # (B, P) point-to-plane residual
+    return (ok & (r.abs() < gate)).float(), r, n
 
 
 def scan_extent(vertex: torch.Tensor, surface: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -265,15 +320,28 @@ class LidarTranslationPrior:
     def __init__(self, lidar: LidarModel | None = None, columns: int = 1024, cfg: LidarPriorConfig = LidarPriorConfig()):
         self.proj = prior_projection(lidar, columns)
         self.cfg = cfg
-        self._prev: tuple[torch.Tensor, torch.Tensor] | None = None
-        self._t_prev = torch.zeros(1, 3)
-        self._start_age = 0.0
+        self.reset()
 
     def reset(self) -> None:
-        self._prev, self._t_prev, self._start_age = None, torch.zeros(1, 3), 0.0
+        self._prev: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._t_prev, self._rotvec_prev, self._start_age = torch.zeros(1, 3), np.zeros(3), 0.0
 
     def step(self, points: np.ndarray | None, rotvec_prev_curr: np.ndarray) -> np.ndarray:
+        return self._step(scan_images(points, self.proj, self.cfg), rotvec_prev_curr)
+
+    def step_without_gyro(self, points: np.ndarray | None) -> tuple[np.ndarray, np.ndarray | None]:
+        """As step, where the step has no gyro samples: the rotation from the scans first
+        (rotation_from_scans, started from the previous step's motion), then the translation with
+        it. (row, rotation vector), the rotation None where either scan is missing."""
         current = scan_images(points, self.proj, self.cfg)
+        rotvec = None
+        if self._prev is not None and current is not None:
+            R_start = torch.from_numpy(geometry.so3_exp(self._rotvec_prev))[None].float()
+            R = rotation_from_scans(self._prev[0][None], self._prev[1][None], current[0][None], R_start, self._t_prev, self.proj, self.cfg)
+            rotvec = geometry.so3_log(R[0].double().numpy())
+        return self._step(current, np.zeros(3) if rotvec is None else rotvec), rotvec
+
+    def _step(self, current: tuple[torch.Tensor, torch.Tensor] | None, rotvec_prev_curr: np.ndarray) -> np.ndarray:
         prev, self._prev = self._prev, current
         row = np.zeros(PRIOR_WIDTH, np.float32)
         if prev is None or current is None:
@@ -283,6 +351,7 @@ class LidarTranslationPrior:
             t, quality = translation_prior(prev[0][None], prev[1][None], current[0][None], R, self._t_prev, self.proj, self.cfg)
             self._t_prev = t
             row[: 3 + SOLVE_QUALITY] = torch.cat([t[0], quality[0]]).numpy()
+        self._rotvec_prev = np.asarray(rotvec_prev_curr, np.float64)
         row[QUALITY_COLUMN["start_age_steps"]] = self._start_age
         self._start_age = next_start_age(self._start_age, row)
         return row

@@ -47,6 +47,9 @@ log = logging.getLogger(__name__)
 
 SOURCE_NAME = "learned"
 DROPPABLE = {"lidar": "points", "visual": "image"}  # modality -> the Frame field a missing sensor leaves empty
+# A step with neither gyro samples nor a LiDAR alignment has no rotation (a model with the rotation
+# prior takes the gyro's): its rotation sigma, so that the smoother takes the rotation from any other source.
+UNKNOWN_ROTATION_SIGMA_RAD = 0.5
 
 
 class A2doOdometry:
@@ -92,6 +95,7 @@ class A2doOdometry:
         self._camera_step: tuple[np.ndarray, np.ndarray, float] | None = None
         self._bridged = 0
         self._held: Frame | None = None  # a camera body's first frame, until its frame is known
+        self._rotation_warned: set[str] = set()  # where a step's rotation came from other than the gyro, once warned
 
     def _set_geometry(self, camera: CameraIntrinsics | None, T_body_cam: np.ndarray | None, T_body_imu: np.ndarray | None) -> None:
         """The sequence's camera and extrinsics; the network's frame the body's, or, where the body
@@ -233,6 +237,19 @@ class A2doOdometry:
         T_prev_curr, covariance = motion_to_body(motion.T_prev_curr, motion.covariance, self.R_body_net)
         return dataclasses.replace(motion, T_prev_curr=T_prev_curr, covariance=covariance)
 
+    def _say_where_the_rotation_comes_from(self, frame_index: int, rotation_from: str) -> None:
+        """A warning the first time a step's rotation is not the gyro's (a run without an IMU, or a gap in it)."""
+        if rotation_from in ("gyro", "network") or rotation_from in self._rotation_warned:
+            return
+        self._rotation_warned.add(rotation_from)
+        if rotation_from == "lidar":
+            log.warning("frame %d: no gyro samples for the step: the learned odometry takes its rotation from the LiDAR's scans (point-to-plane, all six degrees of freedom) on such steps", frame_index)
+        else:
+            log.warning(
+                "frame %d: no gyro samples and no LiDAR alignment for the step: the learned odometry has no rotation there (its sigma set to %g rad) on such steps",
+                frame_index, UNKNOWN_ROTATION_SIGMA_RAD,
+            )
+
     @torch.no_grad()
     def _step_network(self, frame: Frame) -> Motion | None:
         """One frame's motion in the network's frame."""
@@ -257,14 +274,25 @@ class A2doOdometry:
         rgb = torch.cat([prev["rgb"], current["rgb"]], 0)[None].to(d)
         imu = torch.stack([prev["imu"], current["imu"]], 0)[None].to(d)
         present = (prev["present"] * current["present"])[None].to(d)
-        rotvec, _ = gyro_rotation_prior(frame.imu, step_start_ns, int(frame.stamp_ns), self.T_net_imu)
-        rot_prior = torch.as_tensor(rotvec, dtype=torch.float32)[None].to(d)  # (1, 3)
+        rotvec, from_gyro = gyro_rotation_prior(frame.imu, step_start_ns, int(frame.stamp_ns), self.T_net_imu)
+        rotation_from = "gyro" if from_gyro else "none"
         lidar_prior = None
         if self.lidar_prior is not None:
-            lidar_prior = torch.from_numpy(self.lidar_prior.step(frame.points, rotvec))[None].to(d)  # (1, PRIOR_WIDTH)
+            if from_gyro:
+                row = self.lidar_prior.step(frame.points, rotvec)
+            else:
+                # No gyro samples for the step (no IMU, or a gap in it): the rotation from the scans.
+                row, scans_rotvec = self.lidar_prior.step_without_gyro(frame.points)
+                if scans_rotvec is not None:
+                    rotvec, rotation_from = scans_rotvec, "lidar"
+            lidar_prior = torch.from_numpy(row)[None].to(d)  # (1, PRIOR_WIDTH)
             if c.drop_failed_lidar_prior and not bool(lidar_prior[0, LIDAR_INLIER_SHARE] > 0):
                 present = present.clone()
                 present[0, MODALITIES.index("lidar")] = 0.0  # a failed alignment: no LiDAR this step
+        if not c.rotation_prior:
+            rotation_from = "network"  # a model that predicts the rotation itself (the prior only aligns the scans)
+        self._say_where_the_rotation_comes_from(frame.index, rotation_from)
+        rot_prior = torch.as_tensor(rotvec, dtype=torch.float32)[None].to(d)  # (1, 3)
         visual_prior, failed_solve = None, False
         if c.uses_visual_prior and self.visual_prior is None:  # an LVIO that fuses, without camera geometry: the LiDAR's alone
             visual_prior = torch.zeros(1, VISUAL_PRIOR_FEATURES, device=d)
@@ -312,6 +340,8 @@ class A2doOdometry:
         T_prev_curr = geometry.make_pose(geometry.so3_exp(pose[:3]), pose[3:])
         scale = self.covariance_scale if prior_taken else np.r_[self.covariance_scale[:3], self.own_translation_scale]
         covariance = np.diag(np.exp(logvar) * self.factor_inflation * scale)  # rotation first, as GTSAM
+        if rotation_from == "none":
+            covariance[:3, :3] = np.eye(3) * UNKNOWN_ROTATION_SIGMA_RAD**2  # the model's rotation is the gyro's (corrected), and there is none
         keep = out["keep"][0].cpu().numpy()
         keep_prob = out["keep_prob"][0].cpu().numpy()
         diagnostics = {
@@ -323,6 +353,7 @@ class A2doOdometry:
             "camera_vetoed": vetoed,
             "camera_bridged": bridged,
             "present": {m: bool(present[0, i] > 0.5) for i, m in enumerate(MODALITIES)},
+            "rotation_from": rotation_from,
         }
         if "lidar_weight" in out:  # per axis, the LiDAR prior's share of a translation fused with the camera's
             diagnostics["lidar_weight"] = out["lidar_weight"][0].double().cpu().numpy().tolist()

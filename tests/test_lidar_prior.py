@@ -51,6 +51,30 @@ def test_the_prior_recovers_the_translation_of_real_kitti_scans(kitti07, oxts07,
     assert (inlier_share > 0.3).all(), inlier_share
 
 
+def test_without_a_gyro_the_scans_give_the_rotation_of_real_kitti_steps(kitti07, kitti_gt_poses):
+    """KITTI 07's first ten scans without the OXTS (a curve, 0.37-1.15 deg a step): each step's
+    rotation from the scans alone (six degrees of freedom, from the previous step's motion)
+    within 0.05 deg of the ground truth (0.005-0.023 measured; the OXTS gyro's 0.002-0.020), and
+    the translation solved with it within 2 cm as with the gyro (4-7 mm)."""
+    from a2do_slam import geometry
+
+    seq = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt"), gt_file=str(kitti_gt_poses / "07.txt")))
+    assert seq.imu is None
+    truth = true_relative_motions(seq)  # (N - 1, 6) rotation vector, translation of each step
+    prior = LidarTranslationPrior(seq.calibration.lidar)
+    row, rotvec = prior.step_without_gyro(seq[0].points)
+    assert rotvec is None and not row[:3].any()  # nothing to align the first scan with
+    rotation_errors_deg, translation_errors_m = [], []
+    for i in range(1, len(seq)):
+        row, rotvec = prior.step_without_gyro(seq[i].points)
+        R_error = geometry.so3_exp(truth[i - 1, :3]).T @ geometry.so3_exp(rotvec)
+        rotation_errors_deg.append(np.degrees(np.linalg.norm(geometry.so3_log(R_error))))
+        translation_errors_m.append(np.linalg.norm(row[:3] - truth[i - 1, 3:]))
+    assert np.degrees(np.linalg.norm(truth[:, :3], axis=1)).min() > 0.3  # the steps turn
+    assert max(rotation_errors_deg) < 0.05, rotation_errors_deg
+    assert max(translation_errors_m) < 0.02, translation_errors_m
+
+
 def test_in_fog_the_full_resolution_prior_holds_where_the_coarse_image_fails(foggy_drive):
     """Fog backscatter returns at a few metres. In the network's 32x256 image, where the nearest of
     several returns wins, it hides most surfaces; in one pixel per return it stays isolated

@@ -318,6 +318,34 @@ def test_kitti07_with_oxts_runs_in_every_mode(mode, kitti07, kitti07_config, unt
         assert metrics["sources"]["icp"]["ape_rmse_m"] < 0.5
 
 
+def test_kitti07_without_its_oxts_takes_the_learned_rotation_from_the_scans(kitti07, kitti_gt_poses, tmp_path, caplog):
+    # A KITTI odometry folder as distributed, without an IMU: the shipped model's rotation is the
+    # gyro's, so the scans give it (before: none, the identity each step, APE 0.139 m and 0.121 m fused).
+    overrides = [f"dataset.calib_file={kitti07 / 'calib_with_Tr.txt'}", f"dataset.gt_file={kitti_gt_poses / '07.txt'}", "run.record_mcap=false", "run.write_map=false"]
+    summary = run(kitti07, load_config(None, overrides + ["run.mode=learned"]), tmp_path / "learned")
+    assert "frame 1: no gyro samples for the step: the learned odometry takes its rotation from the LiDAR's scans" in caplog.text
+    rows = [json.loads(line) for line in (tmp_path / "learned" / "diagnostics.jsonl").read_text().splitlines()]
+    assert [r["learned"]["rotation_from"] for r in rows[1:]] == ["lidar"] * 9
+    assert summary.metrics["sources"]["learned"]["ape_rmse_m"] < 0.03  # 0.007 measured
+    fused = run(kitti07, load_config(None, overrides), tmp_path / "default")
+    assert fused.metrics["sources"]["fused"]["ape_rmse_m"] < 0.03  # 0.006 measured
+    assert fused.timing["crosscheck"]["learned"]["as_given"] == 9  # it agrees with KISS-ICP now
+
+
+def test_without_a_gyro_and_a_lidar_the_learned_rotation_is_unknown_to_the_smoother(kitti07, tmp_path, caplog):
+    # KITTI 07's images alone: the VIO's rotation is the gyro's, and nothing else gives one.
+    images = tmp_path / "images"
+    images.mkdir()
+    for name in ("image_2", "times.txt"):
+        (images / name).symlink_to(kitti07 / name)
+    (images / "calib.txt").symlink_to(kitti07 / "calib_with_Tr.txt")
+    run(images, load_config(None, ["run.mode=learned", "run.record_mcap=false", "run.write_map=false"]), tmp_path / "run")
+    assert "no gyro samples and no LiDAR alignment for the step: the learned odometry has no rotation there (its sigma set to 0.5 rad)" in caplog.text
+    rows = [json.loads(line) for line in (tmp_path / "run" / "diagnostics.jsonl").read_text().splitlines()][1:]
+    assert {r["learned"]["rotation_from"] for r in rows} == {"none"}
+    assert all(r["sigmas"]["learned"][:3] == pytest.approx([0.5, 0.5, 0.5]) for r in rows)
+
+
 def test_cli_run_and_info(drive, untrained_checkpoint, tmp_path):
     out = tmp_path / "cli"
     cmd = [sys.executable, "-m", "a2do_slam.cli"]
