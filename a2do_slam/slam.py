@@ -171,7 +171,7 @@ class SlamSystem:
         times = frame.point_times_s
         if times is None or len(times) != len(xyz) or len(self._poses) < 2:
             return xyz
-        from backend.mapping import motion_compensate
+        from a2do_slam.deskew import motion_compensate
 
         T_prev_curr = geometry.relative(self._poses[-2], T_fused)
         dt_s = (self.stamps_ns[-1] - self.stamps_ns[-2]) * 1e-9

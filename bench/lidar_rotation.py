@@ -54,7 +54,8 @@ def main() -> None:
             gyro, _ = gyro_rotation_prior(frame.imu, int(previous.stamp_ns), int(frame.stamp_ns), seq.calibration.T_body_imu)
         # Each step timed: the rotation from the scans then the translation, against the translation alone.
         t0 = time.perf_counter()
-        _, rotvec = without_gyro.step_without_gyro(frame.points)
+        dt_s = 0.0 if previous is None else (int(frame.stamp_ns) - int(previous.stamp_ns)) * 1e-9
+        _, rotvec = without_gyro.step_without_gyro(frame.points, frame.point_times_s, dt_s)
         t1 = time.perf_counter()
         with_gyro.step(frame.points, gyro)
         t2 = time.perf_counter()

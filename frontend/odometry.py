@@ -274,6 +274,7 @@ class A2doOdometry:
         rgb = torch.cat([prev["rgb"], current["rgb"]], 0)[None].to(d)
         imu = torch.stack([prev["imu"], current["imu"]], 0)[None].to(d)
         present = (prev["present"] * current["present"])[None].to(d)
+        dt_s = (int(frame.stamp_ns) - step_start_ns) * 1e-9
         rotvec, from_gyro = gyro_rotation_prior(frame.imu, step_start_ns, int(frame.stamp_ns), self.T_net_imu)
         rotation_from = "gyro" if from_gyro else "none"
         lidar_prior = None
@@ -282,7 +283,7 @@ class A2doOdometry:
                 row = self.lidar_prior.step(frame.points, rotvec)
             else:
                 # No gyro samples for the step (no IMU, or a gap in it): the rotation from the scans.
-                row, scans_rotvec = self.lidar_prior.step_without_gyro(frame.points)
+                row, scans_rotvec = self.lidar_prior.step_without_gyro(frame.points, frame.point_times_s, dt_s)
                 if scans_rotvec is not None:
                     rotvec, rotation_from = scans_rotvec, "lidar"
             lidar_prior = torch.from_numpy(row)[None].to(d)  # (1, PRIOR_WIDTH)
@@ -324,7 +325,6 @@ class A2doOdometry:
         rescued = c.visual_prior_rescue and not prior_taken and bool(present[0, 1] > 0.5) and self._rescue_camera(out, visual_prior, pose, logvar)
         prior_taken = prior_taken or rescued
         # A failed road solve between good ones: the last camera step held (a bridge, when enabled).
-        dt_s = (int(frame.stamp_ns) - step_start_ns) * 1e-9
         bridged = bool(c.bridge_failed_visual_prior_steps) and failed_solve and not prior_taken and self._bridge_camera(pose, logvar, dt_s)
         prior_taken = prior_taken or bridged
         # Held for the bridge: a camera translation the filter kept, not one the rescue took (at

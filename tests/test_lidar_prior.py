@@ -75,6 +75,30 @@ def test_without_a_gyro_the_scans_give_the_rotation_of_real_kitti_steps(kitti07,
     assert max(translation_errors_m) < 0.02, translation_errors_m
 
 
+def test_without_a_gyro_a_sweep_with_point_times_is_deskewed_by_the_previous_steps_motion(foggy_drive):
+    """The scan a step without gyro samples aligns is its sweep moved to the stamp by the previous
+    step's motion (a2do_slam.deskew); without point times, or before there is a motion, as measured."""
+    from a2do_slam import geometry
+    from a2do_slam.deskew import motion_compensate
+
+    frames = [foggy_drive[i] for i in range(4)]
+    assert frames[2].point_times_s is not None and np.ptp(frames[2].point_times_s) > 0.09  # a 0.1 s sweep
+    dt_s = [0.0] + [(b.stamp_ns - a.stamp_ns) * 1e-9 for a, b in zip(frames, frames[1:])]
+    timed, plain, by_hand = (LidarTranslationPrior(foggy_drive.calibration.lidar) for _ in range(3))
+    for i, frame in enumerate(frames[:3]):
+        row, rotvec = timed.step_without_gyro(frame.points, frame.point_times_s, dt_s[i])
+        row_plain, rotvec_plain = plain.step_without_gyro(frame.points)
+        if i < 2:  # no motion to deskew by yet: the sweep as measured
+            np.testing.assert_array_equal(row, row_plain)
+            by_hand.step_without_gyro(frame.points)
+            T_prev_curr = geometry.make_pose(geometry.so3_exp(rotvec if rotvec is not None else np.zeros(3)), row[:3].astype(np.float64))
+    deskewed = np.concatenate([motion_compensate(frames[2].points[:, :3], frames[2].point_times_s, T_prev_curr, dt_s[2]), frames[2].points[:, 3:]], axis=1)
+    row_by_hand, rotvec_by_hand = by_hand.step_without_gyro(deskewed.astype(frames[2].points.dtype))
+    np.testing.assert_allclose(row, row_by_hand, atol=1e-6)
+    np.testing.assert_allclose(rotvec, rotvec_by_hand, atol=1e-9)
+    assert not np.allclose(row[:3], row_plain[:3], atol=1e-6)  # the shear moves the solution
+
+
 def test_in_fog_the_full_resolution_prior_holds_where_the_coarse_image_fails(foggy_drive):
     """Fog backscatter returns at a few metres. In the network's 32x256 image, where the nearest of
     several returns wins, it hides most surfaces; in one pixel per return it stays isolated

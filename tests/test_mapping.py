@@ -72,7 +72,7 @@ def test_motion_compensation_puts_a_sweep_back_at_its_stamp():
     from where the sensor was at its own time comes back to where the sensor was at the stamp."""
     import gtsam
 
-    from backend.mapping import motion_compensate
+    from a2do_slam.deskew import motion_compensate
 
     rng = np.random.default_rng(3)
     scene = rng.uniform(-40, 40, (5000, 3))
