@@ -208,16 +208,21 @@ def test_first_frame_runs_the_drive_from_there_as_a_folder_that_begins_there(dri
     assert not (tmp_path / "beyond").exists()
 
 
+def wait_for_lines(proc: subprocess.Popen, path: Path, lines: int, timeout_s: float = 240) -> None:
+    """Until the running `proc` has written `lines` lines to `path` (or has ended, or the time is up)."""
+    deadline = time.time() + timeout_s
+    while time.time() < deadline and proc.poll() is None:
+        if path.is_file() and len(path.read_text().splitlines()) >= lines:
+            return
+        time.sleep(0.05)
+
+
 def test_sigkill_midway_leaves_readable_outputs(drive, untrained_checkpoint, tmp_path):
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "a2do_slam.cli", "run", str(drive), "--out", str(out), "--set", f"run.checkpoint={untrained_checkpoint}", "--set", "run.mcap_chunk_bytes=32768"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     kitti = out / "trajectory.kitti.txt"
-    deadline = time.time() + 240
-    while time.time() < deadline and proc.poll() is None:
-        if kitti.is_file() and len(kitti.read_text().splitlines()) >= 12:
-            break
-        time.sleep(0.05)
+    wait_for_lines(proc, kitti, 12)
     assert proc.poll() is None, "the run ended before it could be killed"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
@@ -275,11 +280,7 @@ def test_ctrl_c_midway_says_so_and_leaves_readable_outputs(drive, untrained_chec
     restore_sigint = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=restore_sigint)
     kitti = out / "trajectory.kitti.txt"
-    deadline = time.time() + 240
-    while time.time() < deadline and proc.poll() is None:
-        if kitti.is_file() and len(kitti.read_text().splitlines()) >= 8:
-            break
-        time.sleep(0.05)
+    wait_for_lines(proc, kitti, 8)
     assert proc.poll() is None, "the run ended before it could be interrupted"
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=120)
