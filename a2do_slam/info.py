@@ -183,6 +183,9 @@ def format_summary(summary: dict) -> str:
             else:
                 line = f"none ({still['reason']})"
             lines.append(f"  standstill at the start: {line} (dataset.gyro_bias_at_rest_s: auto)")
+    else:
+        rotation = "from the LiDAR's scans" if s["sensors"]["lidar"] else "from nothing (no LiDAR either: its rotation sigma is set wide)"
+        lines.append(f"  imu: none; the learned odometry, whose rotation is the gyro's, takes it {rotation}")
     if s["ground_truth"]:
         g = s["ground_truth"]
         lines.append(f"  ground truth: {g['poses']} poses, {g['path_length_m']:.1f} m")

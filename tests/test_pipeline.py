@@ -331,6 +331,10 @@ def test_kitti07_without_its_oxts_takes_the_learned_rotation_from_the_scans(kitt
     fused = run(kitti07, load_config(None, overrides), tmp_path / "default")
     assert fused.metrics["sources"]["fused"]["ape_rmse_m"] < 0.03  # 0.006 measured
     assert fused.timing["crosscheck"]["learned"]["as_given"] == 9  # it agrees with KISS-ICP now
+    from a2do_slam.info import format_summary, summarize_sequence
+
+    summary_text = format_summary(summarize_sequence(open_sequence(kitti07, load_config(None, overrides).dataset)))
+    assert "  imu: none; the learned odometry, whose rotation is the gyro's, takes it from the LiDAR's scans" in summary_text
 
 
 def test_without_a_gyro_and_a_lidar_the_learned_rotation_is_unknown_to_the_smoother(kitti07, tmp_path, caplog):
