@@ -34,6 +34,7 @@ import torch.nn.functional as F
 from a2do_slam import geometry
 from a2do_slam.deskew import motion_compensate
 from a2do_slam.types import LidarModel, Sequence
+from frontend.losses import so3_exp
 from frontend.projection import ProjectionConfig, normals_from_vertex, spherical_projection
 
 # Quality features that go with a prior (their order in the `quality` tensor). The network's
@@ -203,10 +204,7 @@ def rotation_from_scans(
         H = torch.einsum("bp,bpi,bpj->bij", w, J, J) + damping
         g = torch.einsum("bp,bpi,bp->bi", w, J, r)
         delta = -torch.linalg.solve(H, g[..., None])[..., 0]  # (B, 6)
-        wx, wy, wz = delta[:, 0], delta[:, 1], delta[:, 2]
-        zero = torch.zeros_like(wx)
-        skew = torch.stack([zero, -wz, wy, wz, zero, -wx, -wy, wx, zero], dim=-1).reshape(-1, 3, 3)
-        dR = torch.linalg.matrix_exp(skew)
+        dR = so3_exp(delta[:, :3])  # (B, 3, 3)
         R, t = dR @ R, (dR @ t[..., None])[..., 0] + delta[:, 3:]
     return R
 
