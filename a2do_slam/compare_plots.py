@@ -5,6 +5,7 @@ condition timeline and the cross-check's decisions; over all sequences, APE bars
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,12 @@ from a2do_slam.metrics import align_trajectory, associate
 from a2do_slam.plots import draw_paths, pyplot, save_figure
 from a2do_slam.simulation.provenance import read_description
 from a2do_slam.trajectory_io import read_trajectory
+
+log = logging.getLogger(__name__)
+
+# The names a report's plots take in its folder: what an earlier report there wrote and this one
+# does not (a sequence or method left out this time) is removed, so the folder shows this report.
+PLOT_PATTERNS = ("ape_by_condition.png", "trajectories_*.png", "errors_*.png", "decisions_*.png")
 
 COLORS = {"a2do-lvio": "tab:blue", "a2do-vio": "tab:orange", "a2do-lio": "tab:green", "kiss-icp": "tab:olive", "imu": "tab:gray", "fused": "tab:red"}
 
@@ -153,4 +160,16 @@ def plot_all(out_dir: Path, datasets: list[Path], methods: list[str], result: di
     paths = [plot_ape_bars(out_dir, methods, result)]
     for d in datasets:
         paths += plot_sequence(out_dir, Path(d), methods)
+    remove_stale_plots(out_dir, paths)
     return paths
+
+
+def remove_stale_plots(out_dir: Path, written: list[Path]) -> list[str]:
+    """Remove the plots (PLOT_PATTERNS) in out_dir that are not among `written`; their names."""
+    keep = {Path(p).resolve() for p in written}
+    stale = sorted(p for pattern in PLOT_PATTERNS for p in Path(out_dir).glob(pattern) if p.is_file() and p.resolve() not in keep)
+    for path in stale:
+        path.unlink()
+    if stale:
+        log.info("removed an earlier report's plots in %s: %s", out_dir, ", ".join(p.name for p in stale))
+    return [p.name for p in stale]

@@ -81,6 +81,24 @@ def test_report_numbers_equal_evaluate(report, drives):
     assert result["sequences"]["clear"]["methods"]["kiss-icp"]["ape_rmse_m"] < result["sequences"]["clear"]["methods"]["a2do-lvio"]["ape_rmse_m"]
 
 
+def test_a_report_rewritten_for_fewer_sequences_removes_the_plots_it_no_longer_writes(report, drives, tmp_path, caplog):
+    """The same folder reported again for the clear drive alone: the rain drive's plots go (they
+    read as this report's), the clear drive's are rewritten, a file of the user's stays."""
+    import shutil
+
+    from a2do_slam.compare import write_report
+
+    out = tmp_path / "report"
+    shutil.copytree(report[0], out)
+    (out / "notes.png").write_bytes(b"the user's")
+    with caplog.at_level("INFO", logger="a2do_slam.compare_plots"):
+        result = write_report(out, drives[:1], METHODS)
+    left = sorted(p.name for p in out.glob("*.png"))
+    assert left == sorted(["ape_by_condition.png", "notes.png"] + [f"{k}_clear.png" for k in ("trajectories", "errors", "decisions")])
+    assert sorted(Path(p).name for p in result["plots"]) == sorted(n for n in left if n != "notes.png")
+    assert "decisions_rain.png, errors_rain.png, trajectories_rain.png" in caplog.text
+
+
 def test_unknown_method_and_missing_model_are_clear_errors(drives, tmp_path):
     with pytest.raises(ConfigError, match="unknown method"):
         compare(drives, ["orb-slam"], tmp_path / "x")
