@@ -10,7 +10,8 @@ previous step's translation) along directions the scene does not constrain (a st
 between parallel walls says little about the forward motion). Where a step has no gyro samples
 (a dataset without an IMU, or a gap in its stream), the rotation comes from the scans first: the
 same association solved in all six degrees of freedom (rotation_from_scans), then the
-translation as above with that rotation.
+translation as above with that rotation; with the gyro, a model may take that solve's rotation,
+started from the gyro's, or its yaw alone (LidarPriorConfig.rotation).
 
 Besides the translation it returns what the network needs to judge it: the share of points that
 agreed, their residual, and how well each direction was constrained; and two facts of the scan
@@ -60,6 +61,13 @@ PROBE_POINT_STRIDE = 4
 # A step without gyro samples solves its rotation from every this-many-th surface point (the
 # translation then from all of them, with that rotation).
 ROTATION_POINT_STRIDE = 2
+# Where a step with gyro samples takes its rotation from (LidarPriorConfig.rotation).
+ROTATIONS = ("gyro", "scans", "scans_yaw")
+# A step with gyro samples keeps the gyro's rotation where the scans' (or the gyro's turned by
+# their yaw) is further from it than this: 5x the simulated gyro's per-axis noise a step at 10 Hz
+# (0.018 deg), over the held-out drives' largest disagreement (0.087 deg, static clear noon to
+# dynamic rainy night), under the scans' 0.42 deg at rest in a foggy drive's first second.
+SCANS_ROTATION_GATE_DEG = 0.15
 
 
 @dataclass(frozen=True)
@@ -90,6 +98,13 @@ class LidarPriorConfig:
     # from its start and from this far ahead (along the previous body's x), and start_retained_x
     # says how much of the shift survived. 0: no probe.
     probe_shift_m: float = 0.0
+    # Where a step with gyro samples takes its rotation (ROTATIONS): "gyro", the gyro's, the sweep
+    # as the sensor gave it (what checkpoints saved before the setting existed load with);
+    # "scans", the scans' (rotation_from_scans started from the gyro's, the sweep first deskewed
+    # by it and the previous step's translation); "scans_yaw", the gyro's with the yaw (about
+    # the LiDAR's z) of that solve. The translation is then solved with that rotation. A step
+    # without gyro samples takes the scans' in any case (step_without_gyro).
+    rotation: str = "gyro"
 
     def __post_init__(self):
         if self.neighbours not in ("all", "one"):
@@ -100,6 +115,8 @@ class LidarPriorConfig:
             raise ValueError(f"LidarPriorConfig.min_range_keep is a count of returns >= 0, not {self.min_range_keep!r}")
         if isinstance(self.probe_shift_m, bool) or not isinstance(self.probe_shift_m, (int, float)) or not self.probe_shift_m >= 0.0:
             raise ValueError(f"LidarPriorConfig.probe_shift_m is a distance in m >= 0, not {self.probe_shift_m!r}")
+        if self.rotation not in ROTATIONS:
+            raise ValueError(f"LidarPriorConfig.rotation is one of {', '.join(ROTATIONS)}, not {self.rotation!r}")
 
 
 def surface_mask(vertex: torch.Tensor, cfg: LidarPriorConfig) -> torch.Tensor:
@@ -207,6 +224,21 @@ def rotation_from_scans(
         dR = so3_exp(delta[:, :3])  # (B, 3, 3)
         R, t = dR @ R, (dR @ t[..., None])[..., 0] + delta[:, 3:]
     return R
+
+
+def rotation_between_deg(rotvec_a: np.ndarray, rotvec_b: np.ndarray) -> float:
+    """The angle (deg) of the rotation between two rotations given as rotation vectors."""
+    return float(np.degrees(np.linalg.norm(geometry.so3_log(geometry.so3_exp(rotvec_a).T @ geometry.so3_exp(rotvec_b)))))
+
+
+def gyro_with_scans_yaw(rotvec_gyro: np.ndarray, rotvec_scans: np.ndarray) -> np.ndarray:
+    """The gyro's rotation (a rotation vector, R_prev_curr) turned about its z axis by the scans'
+    yaw against it: R_gyro Exp(z [Log(R_gyro^T R_scans)]_z). The scans' roll and pitch are left:
+    in rain their tilt drifts (0.0025 deg a step of pitch on the held-out rainy nights, 0.0008 at
+    clear noon) where the gyro's does not, while their yaw errs less than the gyro's."""
+    R_gyro = geometry.so3_exp(np.asarray(rotvec_gyro, np.float64))
+    yaw = geometry.so3_log(R_gyro.T @ geometry.so3_exp(np.asarray(rotvec_scans, np.float64)))[2]
+    return geometry.so3_log(R_gyro @ geometry.so3_exp(np.array([0.0, 0.0, yaw])))
 
 
 def _previous_table(vertex_prev: torch.Tensor, normal_prev: torch.Tensor, cfg: LidarPriorConfig) -> torch.Tensor:
@@ -328,6 +360,26 @@ class LidarTranslationPrior:
     def step(self, points: np.ndarray | None, rotvec_prev_curr: np.ndarray) -> np.ndarray:
         return self._step(scan_images(points, self.proj, self.cfg), rotvec_prev_curr)
 
+    def step_with_gyro(
+        self, points: np.ndarray | None, rotvec_gyro: np.ndarray, point_times_s: np.ndarray | None = None, dt_s: float = 0.0,
+    ) -> tuple[np.ndarray, np.ndarray, str]:
+        """(row, rotation vector the translation was solved with, where it came from: "gyro",
+        "lidar" or "gyro_lidar_yaw") of a step with the gyro's rotation, as cfg.rotation asks:
+        the gyro's (step); the scans', solved from the gyro's on the sweep deskewed by it (points'
+        times in s from the stamp, the step's length); or the gyro's turned by the scans' yaw.
+        The gyro's where either scan is missing or the scans' is over SCANS_ROTATION_GATE_DEG
+        from it."""
+        rotvec_gyro = np.asarray(rotvec_gyro, np.float64)
+        if self.cfg.rotation == "gyro":
+            return self.step(points, rotvec_gyro), rotvec_gyro, "gyro"
+        current, rotvec = self._scans_rotation(points, point_times_s, dt_s, rotvec_gyro)
+        source = "lidar"
+        if rotvec is not None and self.cfg.rotation == "scans_yaw":
+            rotvec, source = gyro_with_scans_yaw(rotvec_gyro, rotvec), "gyro_lidar_yaw"
+        if rotvec is None or rotation_between_deg(rotvec_gyro, rotvec) > SCANS_ROTATION_GATE_DEG:
+            rotvec, source = rotvec_gyro, "gyro"
+        return self._step(current, rotvec), rotvec, source
+
     def step_without_gyro(
         self, points: np.ndarray | None, point_times_s: np.ndarray | None = None, dt_s: float = 0.0,
     ) -> tuple[np.ndarray, np.ndarray | None]:
@@ -337,17 +389,25 @@ class LidarTranslationPrior:
         points' times (s from the stamp) and the step's length, the scan is first deskewed by the
         previous step's motion: a sweep taken while driving is sheared, and the shear reads as a
         turn (0.003 deg a step of yaw on a held-out drive; 0.0003 deskewed)."""
+        current, rotvec = self._scans_rotation(points, point_times_s, dt_s, self._rotvec_prev)
+        return self._step(current, np.zeros(3) if rotvec is None else rotvec), rotvec
+
+    def _scans_rotation(
+        self, points: np.ndarray | None, point_times_s: np.ndarray | None, dt_s: float, rotvec_start: np.ndarray,
+    ) -> tuple[tuple[torch.Tensor, torch.Tensor] | None, np.ndarray | None]:
+        """The current scan's images, its sweep first deskewed by the start rotation and the
+        previous step's translation, and the rotation the scans give from that start (None where
+        either scan is missing)."""
         if points is not None and point_times_s is not None and len(point_times_s) == len(points) and self._prev is not None and dt_s > 0:
-            T_prev_curr = geometry.make_pose(geometry.so3_exp(self._rotvec_prev), self._t_prev[0].double().numpy())
+            T_prev_curr = geometry.make_pose(geometry.so3_exp(rotvec_start), self._t_prev[0].double().numpy())
             xyz = motion_compensate(points[:, :3], point_times_s, T_prev_curr, dt_s)
             points = np.concatenate([xyz, points[:, 3:]], axis=1).astype(points.dtype)
         current = scan_images(points, self.proj, self.cfg)
-        rotvec = None
-        if self._prev is not None and current is not None:
-            R_start = torch.from_numpy(geometry.so3_exp(self._rotvec_prev))[None].float()
-            R = rotation_from_scans(self._prev[0][None], self._prev[1][None], current[0][None], R_start, self._t_prev, self.proj, self.cfg)
-            rotvec = geometry.so3_log(R[0].double().numpy())
-        return self._step(current, np.zeros(3) if rotvec is None else rotvec), rotvec
+        if self._prev is None or current is None:
+            return current, None
+        R_start = torch.from_numpy(geometry.so3_exp(rotvec_start))[None].float()
+        R = rotation_from_scans(self._prev[0][None], self._prev[1][None], current[0][None], R_start, self._t_prev, self.proj, self.cfg)
+        return current, geometry.so3_log(R[0].double().numpy())
 
     def _step(self, current: tuple[torch.Tensor, torch.Tensor] | None, rotvec_prev_curr: np.ndarray) -> np.ndarray:
         prev, self._prev = self._prev, current
@@ -389,8 +449,23 @@ def start_ages(priors: np.ndarray) -> np.ndarray:
 def sequence_lidar_priors(seq: Sequence, rot_priors: np.ndarray, columns: int = 1024, cfg: LidarPriorConfig = LidarPriorConfig()) -> np.ndarray:
     """(N, PRIOR_WIDTH) float32: row i is the prior of the motion from frame i - 1 to frame i (zeros for
     frame 0 and where a scan is missing), given the gyro rotations of the same steps."""
+    return sequence_lidar_motion(seq, rot_priors, columns, cfg)[0]
+
+
+def sequence_lidar_motion(
+    seq: Sequence, rot_priors: np.ndarray, columns: int = 1024, cfg: LidarPriorConfig = LidarPriorConfig(),
+) -> tuple[np.ndarray, np.ndarray]:
+    """The priors (N, PRIOR_WIDTH) float32 and the rotations (N, 3) float32 their translations
+    were solved with (rot_priors, the gyro's, unless cfg.rotation takes the scans'), as the
+    stream gives them (LidarTranslationPrior.step_with_gyro)."""
     prior = LidarTranslationPrior(seq.calibration.lidar, columns, cfg)
-    return np.stack([prior.step(frame.points, rot_priors[i]) for i, frame in enumerate(seq.frames)])
+    dts_s = np.diff(np.asarray(seq.stamps_ns, np.int64), prepend=np.int64(seq.stamps_ns[0])) * 1e-9  # (N,) 0 for frame 0
+    rows, rotations = [], []
+    for i, frame in enumerate(seq.frames):
+        row, rotvec, _ = prior.step_with_gyro(frame.points, rot_priors[i], frame.point_times_s, float(dts_s[i]))
+        rows.append(row)
+        rotations.append(rotvec)
+    return np.stack(rows), np.stack(rotations).astype(np.float32)
 
 
 def prior_features(prior: torch.Tensor) -> torch.Tensor:

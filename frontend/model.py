@@ -127,6 +127,11 @@ class A2doConfig:
     # (LidarPriorConfig.probe_shift_m; 0.0, no probe, is what checkpoints saved before the setting
     # existed load with). The "observability" sigma features read its result.
     lidar_prior_probe_shift_m: float = 0.0
+    # ... and where a step with gyro samples takes the rotation it solves the translation with,
+    # and gives as its own (LidarPriorConfig.rotation): "gyro" (what checkpoints saved before the
+    # setting existed load with), "scans" (solved from the scans, started from the gyro's, the
+    # sweep deskewed first) or "scans_yaw" (the gyro's, turned by that solve's yaw).
+    lidar_prior_rotation: str = "gyro"
     # Streaming inference only: up to this many consecutive steps whose road solve failed (with
     # drop_failed_visual_prior) after a step whose camera the filter kept take that step's
     # translation again (a constant-velocity bridge over a lost step, as visual odometry does),
@@ -156,6 +161,8 @@ class A2doConfig:
             raise ValueError("drop_failed_visual_prior drops the camera where its road prior failed: it needs visual_prior=true")
         if self.drop_failed_lidar_prior and not self.uses_translation_prior:
             raise ValueError("drop_failed_lidar_prior drops the LiDAR where its alignment failed: it needs a model with the LiDAR and translation_prior=true")
+        if self.lidar_prior_rotation != "gyro" and not self.uses_translation_prior:
+            raise ValueError(f"lidar_prior_rotation={self.lidar_prior_rotation!r} takes the rotation from the LiDAR prior's solve: it needs a model with the LiDAR and translation_prior=true")
         if self.visual_prior_veto and not self.visual_prior_sigma:
             raise ValueError("visual_prior_veto compares the camera prior's sigma with the network's: it needs visual_prior_sigma=true")
         steps = self.bridge_failed_visual_prior_steps
@@ -218,7 +225,7 @@ class A2doConfig:
     def lidar_prior_config(self) -> LidarPriorConfig:
         return LidarPriorConfig(
             neighbours=self.lidar_prior_neighbours, min_range_m=self.lidar_prior_min_range_m, min_range_keep=self.lidar_prior_min_range_keep,
-            probe_shift_m=self.lidar_prior_probe_shift_m,
+            probe_shift_m=self.lidar_prior_probe_shift_m, rotation=self.lidar_prior_rotation,
         )
 
     @property

@@ -238,8 +238,9 @@ class A2doOdometry:
         return dataclasses.replace(motion, T_prev_curr=T_prev_curr, covariance=covariance)
 
     def _say_where_the_rotation_comes_from(self, frame_index: int, rotation_from: str) -> None:
-        """A warning the first time a step's rotation is not the gyro's (a run without an IMU, or a gap in it)."""
-        if rotation_from in ("gyro", "network") or rotation_from in self._rotation_warned:
+        """A warning the first time a step without gyro samples (a run without an IMU, or a gap in
+        it) takes its rotation from elsewhere, or has none."""
+        if rotation_from == "network" or rotation_from in self._rotation_warned:
             return
         self._rotation_warned.add(rotation_from)
         if rotation_from == "lidar":
@@ -279,8 +280,8 @@ class A2doOdometry:
         rotation_from = "gyro" if from_gyro else "none"
         lidar_prior = None
         if self.lidar_prior is not None:
-            if from_gyro:
-                row = self.lidar_prior.step(frame.points, rotvec)
+            if from_gyro:  # the gyro's rotation, or the scans' started from it (lidar_prior_rotation)
+                row, rotvec, rotation_from = self.lidar_prior.step_with_gyro(frame.points, rotvec, frame.point_times_s, dt_s)
             else:
                 # No gyro samples for the step (no IMU, or a gap in it): the rotation from the scans.
                 row, scans_rotvec = self.lidar_prior.step_without_gyro(frame.points, frame.point_times_s, dt_s)
@@ -292,7 +293,8 @@ class A2doOdometry:
                 present[0, MODALITIES.index("lidar")] = 0.0  # a failed alignment: no LiDAR this step
         if not c.rotation_prior:
             rotation_from = "network"  # a model that predicts the rotation itself (the prior only aligns the scans)
-        self._say_where_the_rotation_comes_from(frame.index, rotation_from)
+        if not from_gyro:
+            self._say_where_the_rotation_comes_from(frame.index, rotation_from)
         rot_prior = torch.as_tensor(rotvec, dtype=torch.float32)[None].to(d)  # (1, 3)
         visual_prior, failed_solve = None, False
         if c.uses_visual_prior and self.visual_prior is None:  # an LVIO that fuses, without camera geometry: the LiDAR's alone

@@ -495,3 +495,109 @@ def test_the_start_age_counts_the_steps_since_an_alignment_saw_the_forward_motio
         for column, value in kind.items():
             rows[i, column] = value
     np.testing.assert_array_equal(start_ages(rows), [0, 1, 0, 1, 2, 3, 0])
+
+
+@pytest.fixture(scope="module")
+def moving_drive(tmp_path_factory):
+    """16 frames of a drive under way through the held-out town by day, curving (0.06-0.36 deg a step)."""
+    path = simulate(SCENARIOS["Town05_static_clear_noon"], 16, 1, tmp_path_factory.mktemp("moving") / "drive", workers=2, camera=False)
+    return open_sequence(path)
+
+
+def test_with_the_gyro_a_model_may_take_the_scans_rotation_or_their_yaw(moving_drive):
+    """lidar_prior rotation "gyro" is step() as before; "scans" solves the rotation from the scans
+    (started from the gyro's, the sweep deskewed), "scans_yaw" keeps the gyro's roll and pitch and
+    takes their yaw. Once the sweeps are deskewed (from the third step) the scans' rotation errs
+    a quarter of the simulated gyro's (0.007 against 0.028 deg a step measured), the yaw so taken
+    a third of its yaw (0.004 against 0.014)."""
+    from a2do_slam import geometry
+    from frontend.data import true_relative_motions
+    from frontend.lidar_prior import gyro_with_scans_yaw
+
+    seq = moving_drive
+    truth = true_relative_motions(seq)  # (N - 1, 6)
+    rot = sequence_rotation_priors(seq)
+    dt_s = np.diff(seq.stamps_ns, prepend=seq.stamps_ns[0]) * 1e-9
+    priors = {r: LidarTranslationPrior(seq.calibration.lidar, cfg=LidarPriorConfig(rotation=r)) for r in ("gyro", "scans", "scans_yaw")}
+    plain = LidarTranslationPrior(seq.calibration.lidar)
+    errors = {r: [] for r in priors}
+    for i, frame in enumerate(seq.frames):
+        out = {r: p.step_with_gyro(frame.points, rot[i], frame.point_times_s, float(dt_s[i])) for r, p in priors.items()}
+        np.testing.assert_array_equal(out["gyro"][0], plain.step(frame.points, rot[i]))  # the gyro's: the prior as before
+        assert out["gyro"][2] == "gyro" and np.array_equal(out["gyro"][1], rot[i].astype(np.float64))
+        if i == 0:
+            assert {o[2] for o in out.values()} == {"gyro"}  # no scan before the first: the gyro's
+            continue
+        assert (out["scans"][2], out["scans_yaw"][2]) == ("lidar", "gyro_lidar_yaw")
+        # The yaw taken alone: the gyro's rotation turned about z only.
+        tilt = geometry.so3_log(geometry.so3_exp(rot[i].astype(np.float64)).T @ geometry.so3_exp(out["scans_yaw"][1]))
+        np.testing.assert_allclose(tilt[:2], 0.0, atol=1e-12)
+        R_true = geometry.so3_exp(truth[i - 1, :3])
+        for r, o in out.items():
+            errors[r].append(np.degrees(geometry.so3_log(R_true.T @ geometry.so3_exp(o[1]))))
+    after_deskew = {r: np.array(e[2:]) for r, e in errors.items()}  # (13, 3) per step, deg
+    angle = {r: np.linalg.norm(e, axis=1).mean() for r, e in after_deskew.items()}
+    yaw = {r: np.abs(e[:, 2]).mean() for r, e in after_deskew.items()}
+    assert angle["scans"] < 0.5 * angle["gyro"], angle
+    assert yaw["scans_yaw"] < 0.5 * yaw["gyro"], yaw
+    # gyro_with_scans_yaw alone: the yaw of the scans against the gyro, nothing of their tilt.
+    turned = gyro_with_scans_yaw(np.array([0.01, -0.02, 0.3]), geometry.so3_log(geometry.so3_exp(np.array([0.01, -0.02, 0.3])) @ geometry.so3_exp(np.array([0.003, 0.004, 0.005]))))
+    np.testing.assert_allclose(geometry.so3_log(geometry.so3_exp(np.array([0.01, -0.02, 0.3])).T @ geometry.so3_exp(turned)), [0.0, 0.0, 0.005], atol=1e-12)
+
+
+def test_a_scans_rotation_far_from_the_gyros_is_not_taken(moving_drive, monkeypatch):
+    """Where the scans' rotation is more than SCANS_ROTATION_GATE_DEG from the gyro's (the scans
+    at rest in fog: 0.42 deg), the step keeps the gyro's and says so."""
+    import frontend.lidar_prior as lidar_prior
+
+    seq = moving_drive
+    rot = sequence_rotation_priors(seq)
+    prior = LidarTranslationPrior(seq.calibration.lidar, cfg=LidarPriorConfig(rotation="scans"))
+    prior.step_with_gyro(seq[0].points, rot[0])
+    monkeypatch.setattr(lidar_prior, "SCANS_ROTATION_GATE_DEG", 0.0)  # every disagreement too large
+    row, rotvec, source = prior.step_with_gyro(seq[1].points, rot[1])
+    assert source == "gyro" and np.array_equal(rotvec, rot[1].astype(np.float64))
+    assert row[INLIER_SHARE] > 0.5  # the translation solved with the gyro's rotation
+
+
+def test_training_takes_the_rotations_and_priors_the_stream_takes_from_the_scans(moving_drive, tmp_path):
+    """A model with lidar_prior_rotation "scans": prepare_sequence's rotations and priors (cached
+    under their own key; the gyro's cache file is another) are the streaming odometry's, whose
+    diagnostics say where each step's rotation came from, without the no-gyro warning."""
+    import logging
+
+    seq = moving_drive
+    cfg = A2doConfig.compact(**TINY, ablation="base", variant="lio", translation_prior=True, lidar_prior_rotation="scans")
+    data = prepare_sequence(seq, "moving", cfg, tmp_path / "cache")
+    again = prepare_sequence(seq, "moving", cfg, tmp_path / "cache")  # from the cache
+    assert torch.equal(data["rot_prior"], again["rot_prior"]) and torch.equal(data["lidar_prior"], again["lidar_prior"])
+    gyro = prepare_sequence(seq, "moving", dataclasses.replace(cfg, lidar_prior_rotation="gyro"), tmp_path / "cache")
+    assert len(list((tmp_path / "cache").glob("*-prior-*.pt"))) == 2
+    np.testing.assert_array_equal(gyro["rot_prior"].numpy(), sequence_rotation_priors(seq))
+    assert not torch.allclose(data["rot_prior"][2:], gyro["rot_prior"][2:], atol=1e-6)
+    odometry = A2doOdometry(A2do(cfg).eval(), context_steps=3, lidar=seq.calibration.lidar)
+    odometry.T_body_imu = seq.calibration.T_body_imu
+    logger = logging.getLogger("frontend.odometry")
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logger.addHandler(handler)
+    try:
+        motions = [m for m in (odometry.step(f) for f in seq.frames) if m is not None]
+    finally:
+        logger.removeHandler(handler)
+    assert not [r for r in records if r.levelno >= logging.WARNING]
+    assert {m.diagnostics["rotation_from"] for m in motions} == {"lidar"}
+    from a2do_slam import geometry
+
+    streamed_rotations = np.array([geometry.so3_log(m.T_prev_curr[:3, :3]) for m in motions])
+    np.testing.assert_allclose(streamed_rotations, data["rot_prior"][1:].numpy(), atol=1e-5)  # an untrained model's rotation is its prior
+    np.testing.assert_allclose(np.array([m.T_prev_curr[:3, 3] for m in motions]), data["lidar_prior"][1:, :3].numpy(), atol=1e-5)
+
+
+def test_the_rotation_setting_is_checked_and_older_models_load_the_gyros():
+    with pytest.raises(ValueError, match="lidar_prior_rotation is one of gyro, scans, scans_yaw"):
+        A2doConfig.compact(**TINY, variant="lio", translation_prior=True, lidar_prior_rotation="imu")
+    with pytest.raises(ValueError, match="lidar_prior_rotation='scans' takes the rotation from the LiDAR prior's solve"):
+        A2doConfig.compact(**TINY, variant="vio", translation_prior=True, lidar_prior_rotation="scans")
+    assert A2doConfig.from_dict({}).lidar_prior_rotation == "gyro"
