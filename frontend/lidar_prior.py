@@ -64,9 +64,10 @@ ROTATION_POINT_STRIDE = 2
 # Where a step with gyro samples takes its rotation from (LidarPriorConfig.rotation).
 ROTATIONS = ("gyro", "scans", "scans_yaw")
 # A step with gyro samples keeps the gyro's rotation where the scans' (or the gyro's turned by
-# their yaw) is further from it than this: 5x the simulated gyro's per-axis noise a step at 10 Hz
-# (0.018 deg), over the held-out drives' largest disagreement (0.087 deg, static clear noon to
-# dynamic rainy night), under the scans' 0.42 deg at rest in a foggy drive's first second.
+# their yaw) is further from it than this: about 5x the simulated gyro's error a step (0.028 deg
+# on average); the scans' started from the gyro's err at most 0.073 deg on the held-out static
+# clear noon and 0.053 on its rainy night (bench.lidar_rotation), but up to 0.42 at rest in the
+# tests' foggy drive, and 0.15 on the second step of a stream (aligned with an undeskewed sweep).
 SCANS_ROTATION_GATE_DEG = 0.15
 
 
@@ -234,8 +235,8 @@ def rotation_between_deg(rotvec_a: np.ndarray, rotvec_b: np.ndarray) -> float:
 def gyro_with_scans_yaw(rotvec_gyro: np.ndarray, rotvec_scans: np.ndarray) -> np.ndarray:
     """The gyro's rotation (a rotation vector, R_prev_curr) turned about its z axis by the scans'
     yaw against it: R_gyro Exp(z [Log(R_gyro^T R_scans)]_z). The scans' roll and pitch are left:
-    in rain their tilt drifts (0.0025 deg a step of pitch on the held-out rainy nights, 0.0008 at
-    clear noon) where the gyro's does not, while their yaw errs less than the gyro's."""
+    in rain their pitch drifts (0.0024 deg a step on the held-out static rainy night, 0.0008 at
+    clear noon; bench.lidar_rotation) where the gyro's does not, while their yaw errs less."""
     R_gyro = geometry.so3_exp(np.asarray(rotvec_gyro, np.float64))
     yaw = geometry.so3_log(R_gyro.T @ geometry.so3_exp(np.asarray(rotvec_scans, np.float64)))[2]
     return geometry.so3_log(R_gyro @ geometry.so3_exp(np.array([0.0, 0.0, yaw])))
