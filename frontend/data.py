@@ -16,7 +16,7 @@ from torch.utils.data import Dataset
 
 from a2do_slam import geometry
 from a2do_slam.types import Sequence
-from frontend.imu_prior import sequence_rotation_priors
+from frontend.imu_prior import sequence_rotation_priors, sequence_rotation_priors_and_presence
 from frontend.lidar_prior import PRIOR_WIDTH, PROBE_ITERATIONS, PROBE_POINT_STRIDE, QUALITY_COLUMN, QUALITY_NAMES, SOLVE_QUALITY, LidarPriorConfig, sequence_lidar_motion, start_ages
 from frontend.model import A2doConfig
 from frontend.network_frame import body_is_camera
@@ -61,30 +61,34 @@ def prepare_sequence(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Pat
     if body_is_camera(seq.calibration.T_body_cam):
         raise ValueError(f"sequence {seq.name}: its body is its camera; training takes a body with a car's axes (x forward, z up), as a LiDAR's")
     data = _prepare_frames(seq, source, cfg, cache_dir)
-    rot_prior = sequence_rotation_priors(seq)
+    gyro_rotations, has_gyro = sequence_rotation_priors_and_presence(seq)
+    rot_prior = gyro_rotations
     if cfg.uses_translation_prior:
-        prior, rotations = lidar_priors_and_rotations(seq, source, cache_dir, rot_prior, cfg.lidar_prior_config)
+        prior, rotations = lidar_priors_and_rotations(seq, source, cache_dir, gyro_rotations, cfg.lidar_prior_config, has_gyro)
         data["lidar_prior"] = prior
-        rot_prior = rotations.numpy()  # the gyro's, or the scans' where the model takes those (lidar_prior_rotation)
+        rot_prior = rotations.numpy()  # the gyro's, or the scans' where a step has none or the model takes those (lidar_prior_rotation)
     data["rot_prior"] = torch.from_numpy(rot_prior)
     if cfg.uses_visual_prior:
-        data["visual_prior"] = visual_priors(seq, source, cache_dir, rot_prior, cfg.visual_prior_config, rotation_cache_key(cfg))
+        data["visual_prior"] = visual_priors(seq, source, cache_dir, rot_prior, cfg.visual_prior_config, rotations_cache_key(gyro_rotations, rot_prior))
     return data
 
 
 def step_rotations(seq: Sequence, source: str, cache_dir: Path | None, cfg: A2doConfig) -> np.ndarray:
-    """(N, 3) the rotation of each step a model takes: the gyro's (frontend.imu_prior), or the
-    LiDAR prior's where lidar_prior_rotation says so."""
-    rot_prior = sequence_rotation_priors(seq)
-    if cfg.uses_translation_prior and cfg.lidar_prior_config.rotation != "gyro":
-        return lidar_priors_and_rotations(seq, source, cache_dir, rot_prior, cfg.lidar_prior_config)[1].numpy()
-    return rot_prior
+    """(N, 3) the rotation of each step a model takes, as prepare_sequence gives it: the gyro's
+    (frontend.imu_prior), or with the LiDAR prior the scans' where a step has no gyro samples or
+    lidar_prior_rotation says so."""
+    gyro_rotations, has_gyro = sequence_rotation_priors_and_presence(seq)
+    if cfg.uses_translation_prior:
+        return lidar_priors_and_rotations(seq, source, cache_dir, gyro_rotations, cfg.lidar_prior_config, has_gyro)[1].numpy()
+    return gyro_rotations
 
 
-def rotation_cache_key(cfg: A2doConfig) -> dict:
-    """What a camera prior's cache key adds for the rotations it was solved with (nothing for the gyro's)."""
-    rotation = cfg.lidar_prior_config.rotation if cfg.uses_translation_prior else "gyro"
-    return {} if rotation == "gyro" else {"rotation": rotation}
+def rotations_cache_key(gyro_rotations: np.ndarray, rotations: np.ndarray) -> dict:
+    """What a camera prior's cache key adds for the rotations (N, 3) it was solved with: nothing
+    where they are the gyro's, else their digest."""
+    if np.array_equal(np.asarray(gyro_rotations, np.float32), np.asarray(rotations, np.float32)):
+        return {}
+    return {"rotations": hashlib.sha1(np.ascontiguousarray(rotations, np.float32).tobytes()).hexdigest()[:16]}
 
 
 def lidar_priors(
@@ -97,15 +101,19 @@ def lidar_priors(
 
 def lidar_priors_and_rotations(
     seq: Sequence, source: str, cache_dir: Path | None, rot_prior: np.ndarray | None = None, settings: LidarPriorConfig = LidarPriorConfig(),
+    has_gyro: np.ndarray | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The sequence's LiDAR priors (N, PRIOR_WIDTH) and the rotations (N, 3) they were solved
-    with (the gyro's rot_prior, or the scans' by settings.rotation), cached apart from the frames.
+    with, as the stream solves them (frontend.lidar_prior.sequence_lidar_motion): the gyro's
+    rot_prior, the scans' where a step has no gyro samples (has_gyro (N,) bool; from the
+    sequence's IMU when None) or where settings.rotation says so; cached apart from the frames.
     The cache holds the solve's columns (without start_retained_x where the settings have no
-    probe, so that caches written before it still hit; then the rotations where they are the
-    scans'); start_retained_x is then 0, and the start's age is counted from the others
+    probe, so that caches written before it still hit; then the rotations where they are not all
+    the gyro's); start_retained_x is then 0, and the start's age is counted from the others
     (frontend.lidar_prior.start_ages)."""
-    if rot_prior is None:
-        rot_prior = sequence_rotation_priors(seq)
+    gyro_rotations, present = sequence_rotation_priors_and_presence(seq)
+    rot_prior = gyro_rotations if rot_prior is None else rot_prior
+    has_gyro = present if has_gyro is None else np.asarray(has_gyro, bool)
     key_settings, columns = asdict(settings), QUALITY_NAMES[:SOLVE_QUALITY]
     if settings.min_range_keep == 0:
         del key_settings["min_range_keep"]  # a fixed cut keeps the key of caches written before the setting existed
@@ -115,20 +123,23 @@ def lidar_priors_and_rotations(
         # Without the probe its column says nothing and is left out: caches written before it still hit.
         del key_settings["probe_shift_m"]
         columns = tuple(c for c in columns if c != "start_retained_x")
-    from_scans = settings.rotation != "gyro"
-    if not from_scans:
+    if settings.rotation == "gyro":
         del key_settings["rotation"]  # the gyro's: the key of caches written before the setting existed
+    without_gyro = not has_gyro[1:].all()
+    if without_gyro:  # steps without gyro samples take the scans' rotation (caches before that took none)
+        key_settings["without_gyro"] = "scans"
+    with_rotations = settings.rotation != "gyro" or without_gyro
 
     def compute(s: Sequence, r: np.ndarray) -> np.ndarray:
-        priors, rotations = sequence_lidar_motion(s, r, cfg=settings)
-        return np.concatenate([priors[:, : 3 + len(columns)]] + ([rotations] if from_scans else []), axis=1)
+        priors, rotations = sequence_lidar_motion(s, r, cfg=settings, has_gyro=has_gyro)
+        return np.concatenate([priors[:, : 3 + len(columns)]] + ([rotations] if with_rotations else []), axis=1)
 
     cached = _sequence_priors(seq, source, cache_dir, rot_prior, "lidar_prior", "prior", key_settings, compute, columns)
     width = 3 + len(columns)
     priors = torch.zeros(len(cached), PRIOR_WIDTH, dtype=cached.dtype)
     priors[:, :width] = cached[:, :width]  # without the probe start_retained_x, the solve's last column, stays 0
     priors[:, QUALITY_COLUMN["start_age_steps"]] = torch.from_numpy(start_ages(priors.numpy()))
-    rotations = cached[:, width : width + 3].float() if from_scans else torch.from_numpy(np.asarray(rot_prior, np.float32))
+    rotations = cached[:, width : width + 3].float() if with_rotations else torch.from_numpy(np.asarray(rot_prior, np.float32))
     return priors, rotations
 
 
@@ -137,7 +148,7 @@ def visual_priors(
     rotation_key: dict | None = None,
 ) -> torch.Tensor:
     """(N, 7) the sequence's camera priors (frontend.visual_prior), cached apart from the frames;
-    rotation_key names the rotations rot_prior holds where they are not the gyro's (rotation_cache_key)."""
+    rotation_key names the rotations rot_prior holds where they are not the gyro's (rotations_cache_key)."""
     compute = lambda s, r: sequence_visual_priors(s, r, settings)  # noqa: E731
     return _sequence_priors(seq, source, cache_dir, rot_prior, "visual_prior", "vprior", asdict(settings) | (rotation_key or {}), compute)
 

@@ -34,11 +34,17 @@ def gyro_rotation_prior(imu: ImuSamples, t0_ns: int, t1_ns: int, R_body_imu: np.
 def sequence_rotation_priors(seq: Sequence) -> np.ndarray:
     """(N, 3) float32: row i is the prior of the motion from frame i - 1 to frame i (zeros for
     frame 0 and where a frame has no IMU samples), from the same samples a frame carries."""
-    priors = np.zeros((len(seq), 3), np.float32)
+    return sequence_rotation_priors_and_presence(seq)[0]
+
+
+def sequence_rotation_priors_and_presence(seq: Sequence) -> tuple[np.ndarray, np.ndarray]:
+    """The priors of sequence_rotation_priors and (N,) bool whether each step had gyro samples
+    (False for frame 0, for every step without an IMU, and in a gap)."""
+    priors, present = np.zeros((len(seq), 3), np.float32), np.zeros(len(seq), bool)
     if seq.imu is None:
-        return priors
+        return priors, present
     T_body_imu = seq.calibration.T_body_imu
     for i in range(1, len(seq)):
         t0, t1 = int(seq.stamps_ns[i - 1]), int(seq.stamps_ns[i])
-        priors[i] = gyro_rotation_prior(seq.imu.between(t0, t1), t0, t1, T_body_imu)[0]
-    return priors
+        priors[i], present[i] = gyro_rotation_prior(seq.imu.between(t0, t1), t0, t1, T_body_imu)
+    return priors, present

@@ -454,16 +454,22 @@ def sequence_lidar_priors(seq: Sequence, rot_priors: np.ndarray, columns: int = 
 
 
 def sequence_lidar_motion(
-    seq: Sequence, rot_priors: np.ndarray, columns: int = 1024, cfg: LidarPriorConfig = LidarPriorConfig(),
+    seq: Sequence, rot_priors: np.ndarray, columns: int = 1024, cfg: LidarPriorConfig = LidarPriorConfig(), has_gyro: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The priors (N, PRIOR_WIDTH) float32 and the rotations (N, 3) float32 their translations
-    were solved with (rot_priors, the gyro's, unless cfg.rotation takes the scans'), as the
-    stream gives them (LidarTranslationPrior.step_with_gyro)."""
+    were solved with, as the stream gives them: the gyro's rot_priors (or the scans' where
+    cfg.rotation says so, LidarTranslationPrior.step_with_gyro), and where has_gyro (N,) bool
+    says a step had no gyro samples the scans' (step_without_gyro; zeros where a scan is
+    missing). has_gyro None: every step had them."""
     prior = LidarTranslationPrior(seq.calibration.lidar, columns, cfg)
     dts_s = np.diff(np.asarray(seq.stamps_ns, np.int64), prepend=np.int64(seq.stamps_ns[0])) * 1e-9  # (N,) 0 for frame 0
     rows, rotations = [], []
     for i, frame in enumerate(seq.frames):
-        row, rotvec, _ = prior.step_with_gyro(frame.points, rot_priors[i], frame.point_times_s, float(dts_s[i]))
+        if i > 0 and has_gyro is not None and not has_gyro[i]:
+            row, rotvec = prior.step_without_gyro(frame.points, frame.point_times_s, float(dts_s[i]))
+            rotvec = np.zeros(3) if rotvec is None else rotvec
+        else:
+            row, rotvec, _ = prior.step_with_gyro(frame.points, rot_priors[i], frame.point_times_s, float(dts_s[i]))
         rows.append(row)
         rotations.append(rotvec)
     return np.stack(rows), np.stack(rotations).astype(np.float32)

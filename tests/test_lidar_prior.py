@@ -601,3 +601,27 @@ def test_the_rotation_setting_is_checked_and_older_models_load_the_gyros():
     with pytest.raises(ValueError, match="lidar_prior_rotation='scans' takes the rotation from the LiDAR prior's solve"):
         A2doConfig.compact(**TINY, variant="vio", translation_prior=True, lidar_prior_rotation="scans")
     assert A2doConfig.from_dict({}).lidar_prior_rotation == "gyro"
+
+
+def test_training_takes_the_scans_rotation_where_the_stream_does_without_a_gyro(kitti07, kitti_gt_poses, tmp_path):
+    """KITTI 07 without its OXTS: prepare_sequence gives the steps the rotation and the priors the
+    streaming odometry solves from the scans (before: no rotation, and priors solved without one,
+    where the stream had the scans'), and the camera's road prior is solved with those rotations."""
+    from a2do_slam import geometry
+    from frontend.data import rotations_cache_key
+
+    seq = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt"), gt_file=str(kitti_gt_poses / "07.txt")))
+    assert seq.imu is None
+    cfg = A2doConfig.compact(**TINY, ablation="base", translation_prior=True, visual_prior=True)
+    data = prepare_sequence(seq, "kitti07", cfg, tmp_path / "cache")
+    odometry = A2doOdometry(A2do(cfg).eval(), context_steps=3, lidar=seq.calibration.lidar, camera=seq.calibration.camera, T_body_cam=seq.calibration.T_body_cam)
+    motions = [m for m in (odometry.step(f) for f in seq.frames) if m is not None]
+    assert {m.diagnostics["rotation_from"] for m in motions} == {"lidar"}
+    streamed = np.array([geometry.so3_log(m.T_prev_curr[:3, :3]) for m in motions])
+    np.testing.assert_allclose(data["rot_prior"][1:].numpy(), streamed, atol=1e-5)
+    assert np.degrees(np.linalg.norm(streamed, axis=1)).min() > 0.3  # the curve's steps: a rotation, not none
+    np.testing.assert_allclose(data["lidar_prior"][1:, :3].numpy(), np.array([m.T_prev_curr[:3, 3] for m in motions]), atol=1e-5)
+    streamed_road = np.array([m.diagnostics["visual_prior"]["t_m"] for m in motions])
+    np.testing.assert_allclose(data["visual_prior"][1:, :3].numpy(), streamed_road, atol=1e-5)
+    assert np.abs(streamed_road).max() > 0.05  # the road solve found the motion
+    assert rotations_cache_key(sequence_rotation_priors(seq), data["rot_prior"].numpy())  # the camera's cache names these rotations
