@@ -44,7 +44,8 @@ DROP_FAILED_SCANS = --set drop_failed_lidar_prior=true
 # The shipped model: render the training and validation drives, train the compact LVIO (stage 1),
 # fine-tune it with the LiDAR translation prior (stage 2), export and calibrate it; then give it
 # the forward probe and refit its LiDAR sigma on the degraded drives too (rendered here); a failed
-# LiDAR alignment counts as a missing scan. Like variants and fused below, it trains from nothing:
+# LiDAR alignment counts as a missing scan; last, the scale of steps without gyro samples (their
+# rotation the scans') on the validation drives with their IMU left out. Like variants and fused below, it trains from nothing:
 # an earlier training in runs/train/ is replaced (train --overwrite).
 model: $(STAMP)
 	$(VENV)/bin/a2do-slam simulate --suite training --frames 150 --seed 0 --camera-scale 0.5 --out data/sim/training
@@ -59,6 +60,7 @@ model: $(STAMP)
 	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_lvio.pt frontend/models/a2do_compact_lvio.pt $(PROBE)
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt $(PROBE_SIGMA)
 	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_lvio.pt frontend/models/a2do_compact_lvio.pt $(DROP_FAILED_SCANS)
+	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt --config configs/train_compact_lvio_prior.yaml --without-gyro
 
 # The VIO, LIO and ablation models (Table I and III): each fine-tuned for 3 epochs on the same
 # drives (`make model` first), stored in float16, then calibrated. All start from the shipped LVIO

@@ -337,6 +337,9 @@ def calibrate(
     sigma_features: str = typer.Option(
         None, "--sigma-features", help="With --fit-prior-sigma: what the LiDAR's sigma is read from: alignment, extent, observability or observability_age (default: the model's).",
     ),
+    without_gyro: bool = typer.Option(
+        False, "--without-gyro", help="Instead, fit the covariance scale of steps without gyro samples on the validation sequences with their IMU left out.",
+    ),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
     """Fit a model's factor inflation (the smoother's covariance over the per-step one) on validation sequences."""
@@ -358,13 +361,18 @@ def calibrate(
         _fail("--prior chooses which prior's sigma --fit-prior-sigma fits: give --fit-prior-sigma too")
     if sigma_features is not None and not fit_prior_sigma:
         _fail("--sigma-features chooses what --fit-prior-sigma fits the LiDAR's sigma on: give --fit-prior-sigma too")
+    if without_gyro and (refit_scale or fit_prior_sigma):
+        _fail("--without-gyro fits the scale of steps without gyro samples alone: leave out --refit-scale and --fit-prior-sigma")
     from frontend.train import calibrate as fit
 
     try:
-        scale, own_scale, inflation = fit(model, resolved.training, refit_scale, fit_prior_sigma, tuple(prior) or None, sigma_features)
+        scale, own_scale, inflation = fit(model, resolved.training, refit_scale, fit_prior_sigma, tuple(prior) or None, sigma_features, without_gyro)
     except (A2doError, ValueError) as err:
         _fail(str(err))
     numbers = lambda xs: " ".join(f"{x:.3g}" for x in xs)  # noqa: E731
+    if without_gyro:
+        typer.echo(f"{model}: covariance scale without gyro samples {numbers(scale)} (rotation, translation)")
+        return
     typer.echo(f"{model}: covariance scale {numbers(scale)} (rotation, translation; the network's own translation: {numbers(own_scale)}), factor inflation {numbers(inflation)}")
 
 

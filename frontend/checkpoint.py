@@ -69,6 +69,15 @@ def set_calibration(path: Path | str, covariance_scale: float | list[float], fac
     _atomic_save(blob, Path(path))
 
 
+def set_scale_without_gyro(path: Path | str, covariance_scale: list[float]) -> None:
+    """Give a model file the covariance scale (6, rotation first) of the steps without gyro
+    samples, whose rotation (and deskewed translation) the LiDAR's scans give (frontend.train.
+    calibrate with without_gyro); weights and the other calibration untouched."""
+    blob = torch.load(Path(path), map_location="cpu", weights_only=False)
+    blob["covariance_scale_without_gyro"] = _scale(covariance_scale)
+    _atomic_save(blob, Path(path))
+
+
 def set_prior_sigma(
     path: Path | str, weight: torch.Tensor, bias: torch.Tensor, kind: str = "lidar", feature_set: str | None = None, feature_range: torch.Tensor | None = None,
 ) -> None:
@@ -172,7 +181,7 @@ def export_checkpoint(src: Path | str, dst: Path | str, model_overrides: dict | 
     state_dict = _with_added_priors(blob["state_dict"], A2doConfig.from_dict(config), src)  # the overrides must still describe a model
     state_dict = {k: v.half() if half and v.is_floating_point() and not k.startswith(SIGMA_HEADS) else v for k, v in state_dict.items()}
     out = {"config": config, "state_dict": state_dict, "covariance_scale": blob["covariance_scale"], "extra": extra}
-    for key in ("factor_inflation", "own_translation_scale"):
+    for key in ("factor_inflation", "own_translation_scale", "covariance_scale_without_gyro"):
         if key in blob:
             out[key] = blob[key]
     _atomic_save(out, Path(dst))

@@ -60,7 +60,7 @@ class A2doOdometry:
         context_steps: int = 10, T_body_imu: np.ndarray | None = None, factor_inflation=None, lidar: LidarModel | None = None,
         drop_modalities: tuple[str, ...] = (), camera: CameraIntrinsics | None = None, T_body_cam: np.ndarray | None = None,
         own_translation_scale=None, camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M, level_camera_by_gravity: bool = False,
-        gravity_accel_m_s2: np.ndarray | None = None,
+        gravity_accel_m_s2: np.ndarray | None = None, covariance_scale_without_gyro=None,
     ):
         unknown = set(drop_modalities) - set(DROPPABLE)
         if unknown:
@@ -70,6 +70,9 @@ class A2doOdometry:
         self.covariance_scale = np.broadcast_to(np.asarray(covariance_scale, np.float64), (6,)).copy()  # per DoF
         # The translation's scale on the steps where it is the network's own, not a prior's.
         self.own_translation_scale = self.covariance_scale[3:].copy() if own_translation_scale is None else np.asarray(own_translation_scale, np.float64)
+        # On a step without gyro samples that took the scans' rotation: the scale fitted on such
+        # steps (frontend.train.calibrate, without_gyro), where the model file has one.
+        self.covariance_scale_without_gyro = None if covariance_scale_without_gyro is None else np.broadcast_to(np.asarray(covariance_scale_without_gyro, np.float64), (6,)).copy()
         # Per DoF, times the scale: a Motion's covariance is what the smoother's factor uses, and
         # the network's errors persist from step to step (frontend.train.validate). Ones: per step.
         self.factor_inflation = np.ones(6) if factor_inflation is None else np.asarray(factor_inflation, np.float64)
@@ -166,6 +169,7 @@ class A2doOdometry:
             model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1, T_body_imu=T_body_imu, factor_inflation=inflation, lidar=lidar,
             drop_modalities=drop_modalities, camera=camera, T_body_cam=T_body_cam, own_translation_scale=blob.get("own_translation_scale"),
             camera_height_m=camera_height_m, level_camera_by_gravity=level_camera_by_gravity, gravity_accel_m_s2=gravity_accel_m_s2,
+            covariance_scale_without_gyro=blob.get("covariance_scale_without_gyro"),
         )
 
     @property
@@ -340,7 +344,10 @@ class A2doOdometry:
         elif not bridged:
             self._camera_step = None  # a step of the network's own: nothing to hold any more
         T_prev_curr = geometry.make_pose(geometry.so3_exp(pose[:3]), pose[3:])
-        scale = self.covariance_scale if prior_taken else np.r_[self.covariance_scale[:3], self.own_translation_scale]
+        step_scale = self.covariance_scale
+        if not from_gyro and rotation_from == "lidar" and self.covariance_scale_without_gyro is not None:
+            step_scale = self.covariance_scale_without_gyro  # the scans' rotation and a deskewed sweep: errors of their own
+        scale = step_scale if prior_taken else np.r_[step_scale[:3], self.own_translation_scale]
         covariance = np.diag(np.exp(logvar) * self.factor_inflation * scale)  # rotation first, as GTSAM
         if rotation_from == "none":
             covariance[:3, :3] = np.eye(3) * UNKNOWN_ROTATION_SIGMA_RAD**2  # the model's rotation is the gyro's (corrected), and there is none

@@ -59,11 +59,14 @@ def model_config(cfg: TrainingConfig) -> A2doConfig:
     return A2doConfig.from_dict(base.as_dict() | dict(cfg.model_overrides) | {"variant": cfg.variant, "ablation": cfg.ablation})
 
 
-def _prepared(paths: list[str], mcfg: A2doConfig, cache_dir: str) -> list[dict]:
+def _prepared(paths: list[str], mcfg: A2doConfig, cache_dir: str, without_imu: bool = False) -> list[dict]:
+    """The sequences' prepared tensors; without_imu: each as if it had no IMU (cached apart)."""
     out = []
     for p in paths:
-        seq = open_sequence(p, DatasetConfig())
-        out.append(prepare_sequence(seq, str(Path(p).resolve()), mcfg, Path(cache_dir)))
+        seq, source = open_sequence(p, DatasetConfig()), str(Path(p).resolve())
+        if without_imu:
+            seq.imu, source = None, source + "#without-imu"
+        out.append(prepare_sequence(seq, source, mcfg, Path(cache_dir)))
     return out
 
 
@@ -86,9 +89,10 @@ def _training_priors(cfg: TrainingConfig, mcfg: A2doConfig, kind: str = "lidar")
     return torch.cat(priors), torch.cat(true_t)
 
 
-def _validation_loader(cfg: TrainingConfig, mcfg: A2doConfig) -> DataLoader:
-    """Non-overlapping windows of the validation sequences (the training ones when none are named)."""
-    val_set = WindowDataset(_prepared(cfg.val_sequences or cfg.train_sequences, mcfg, cfg.cache_dir), cfg.window, cfg.window)
+def _validation_loader(cfg: TrainingConfig, mcfg: A2doConfig, without_imu: bool = False) -> DataLoader:
+    """Non-overlapping windows of the validation sequences (the training ones when none are
+    named); without_imu: with their IMU left out."""
+    val_set = WindowDataset(_prepared(cfg.val_sequences or cfg.train_sequences, mcfg, cfg.cache_dir, without_imu), cfg.window, cfg.window)
     return DataLoader(val_set, batch_size=cfg.batch_size)
 
 
@@ -420,7 +424,7 @@ def _save(path: Path, model, loss_fn, opt, epoch, history, cfg, lowest_window_er
 
 def calibrate(
     model_path: Path, cfg: TrainingConfig, refit_scale: bool = False, prior_sigma: bool = False, prior_kinds: tuple[str, ...] | None = None,
-    sigma_features: str | None = None,
+    sigma_features: str | None = None, without_gyro: bool = False,
 ) -> tuple[list[float], list[float], list[float]]:
     """Fit a model's factor inflation on cfg's validation sequences (as training does after each
     epoch), relative to its covariance scale (or, with refit_scale, to a refitted one), and write
@@ -428,8 +432,13 @@ def calibrate(
     is (the LiDAR's, the camera's; frontend.prior_sigma) on cfg's training sequences and gives it
     to the model; prior_kinds ("lidar", "visual") limits the fit to those (the others keep theirs);
     sigma_features names the LiDAR sigma's feature set (frontend.prior_sigma.SIGMA_FEATURE_SETS;
-    the model's own when None)."""
-    from frontend.checkpoint import load_checkpoint, set_calibration, set_prior_sigma
+    the model's own when None). without_gyro: instead, the scale of steps without gyro samples
+    (their rotation the scans') is fitted on the validation sequences with their IMU left out and
+    written as the model's covariance_scale_without_gyro, the rest of its calibration as it is."""
+    from frontend.checkpoint import load_checkpoint, set_calibration, set_prior_sigma, set_scale_without_gyro
+
+    if without_gyro:
+        return _calibrate_without_gyro(model_path, cfg, set_scale_without_gyro)
 
     device = torch_device(cfg.device, "training.device")
     if prior_sigma:
@@ -463,4 +472,17 @@ def calibrate(
     scale, own_scale, validation = validate(module, _validation_loader(cfg, model.config), device, given, cfg.covariance_fit, None if refit_scale else blob.get("own_translation_scale"))
     set_calibration(model_path, scale, validation["factor_inflation"], own_scale)
     log.info("validation coverage %.3f / %.3f at 1 / 2 sigma (per axis at 1 sigma %s)", validation["coverage_1sigma"], validation["coverage_2sigma"], validation["coverage_1sigma_axis"])
+    return scale, own_scale, validation["factor_inflation"]
+
+
+def _calibrate_without_gyro(model_path: Path, cfg: TrainingConfig, write) -> tuple[list[float], list[float], list[float]]:
+    """calibrate's without_gyro: the scale fitted on the validation sequences without their IMU."""
+    device = torch_device(cfg.device, "training.device")
+    model, _ = load_checkpoint(model_path, device)
+    if not model.config.uses_translation_prior:
+        raise ConfigError(f"{model_path}: a {model.config.variant} model without the LiDAR prior takes no rotation from the scans where the gyro is missing")
+    module = TrainModule(model, A2doLoss().to(device), cfg.drop_failed_visual_prior)
+    scale, own_scale, validation = validate(module, _validation_loader(cfg, model.config, without_imu=True), device, None, cfg.covariance_fit, None)
+    write(model_path, scale)
+    log.info("without gyro: validation coverage %.3f / %.3f at 1 / 2 sigma", validation["coverage_1sigma"], validation["coverage_2sigma"])
     return scale, own_scale, validation["factor_inflation"]

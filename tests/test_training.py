@@ -3,6 +3,7 @@ starts from the given weights; two processes with gloo (torchrun) train together
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -17,6 +18,7 @@ from a2do_slam.datasets import open_sequence
 from a2do_slam.errors import ConfigError
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
+from a2do_slam.types import ImuSamples
 from frontend.checkpoint import export_checkpoint, load_checkpoint, set_calibration
 from frontend.data import WindowDataset
 from frontend.lidar_prior import LidarPriorConfig
@@ -591,3 +593,61 @@ def test_the_midpoint_decision_gradient_is_the_exact_change_of_the_translation_l
     if other_steps_error_m == 0.0:
         # The blind spot kept; dropped, a quadratic's slope at b is twice its chord.
         assert float(straight_grad) == pytest.approx(0.0 if kept else 2 * exact, abs=1e-6, rel=1e-5)
+
+
+def test_calibrate_without_gyro_fits_the_scale_of_steps_the_scans_turn_and_the_odometry_applies_it(drives, tmp_path):
+    """calibrate with without_gyro: the validation drive with its IMU left out (cached apart), the
+    scale fitted there written as the model's covariance_scale_without_gyro and nothing else
+    changed (export keeps it); the streaming odometry takes it on a step without gyro samples
+    whose rotation the scans gave, and the model's own scale on a step with them."""
+    from frontend.checkpoint import save_checkpoint
+    from frontend.odometry import A2doOdometry
+    from frontend.train import calibrate
+
+    cfg = tiny_config(drives, tmp_path, model_overrides={**TINY, "translation_prior": True, "translation_correction": False})
+    torch.manual_seed(0)
+    path = tmp_path / "model.pt"
+    save_checkpoint(path, A2do(model_config(cfg)), 1.0)
+    with_imu, _, _ = calibrate(path, cfg, refit_scale=True)
+    before = load_checkpoint(path)[1]
+    without, _, _ = calibrate(path, cfg, without_gyro=True)
+    after = load_checkpoint(path)[1]
+    assert after["covariance_scale_without_gyro"] == without and without != pytest.approx(with_imu, rel=1e-2)
+    assert {k: after[k] for k in ("covariance_scale", "factor_inflation", "own_translation_scale")} == {k: before[k] for k in ("covariance_scale", "factor_inflation", "own_translation_scale")}
+    assert len({p.name.split("-prior-")[0] for p in (tmp_path / "cache").glob("*-prior-*.pt")}) == 1 and len(list((tmp_path / "cache").glob("*-prior-*.pt"))) == 2
+    export_checkpoint(path, tmp_path / "exported.pt")
+    assert load_checkpoint(tmp_path / "exported.pt")[1]["covariance_scale_without_gyro"] == without
+    plain = tmp_path / "plain.pt"
+    save_checkpoint(plain, A2do(model_config(cfg.model_copy(update={"model_overrides": TINY}))), 1.0)
+    with pytest.raises(ConfigError, match="without the LiDAR prior takes no rotation from the scans"):
+        calibrate(plain, cfg, without_gyro=True)
+    # The odometry: the same step with and without its gyro samples.
+    seq = open_sequence(drives[1])
+    no_gyro = dataclasses.replace(seq[1], imu=ImuSamples.empty())
+
+    def second_step(frame, scale_without_gyro: bool = True):
+        odometry = A2doOdometry.from_checkpoint(path, per_step=True, lidar=seq.calibration.lidar)
+        if not scale_without_gyro:
+            odometry.covariance_scale_without_gyro = None
+        odometry.T_body_imu = seq.calibration.T_body_imu
+        odometry.step(seq[0])
+        return odometry.step(frame)
+
+    with_gyro, scaled, unscaled = second_step(seq[1]), second_step(no_gyro), second_step(no_gyro, False)
+    assert (with_gyro.diagnostics["rotation_from"], scaled.diagnostics["rotation_from"]) == ("gyro", "lidar")
+    expected = np.array(without) / np.array(after["covariance_scale"])
+    if not scaled.diagnostics["prior_taken"]:
+        expected[3:] = 1.0  # the network's own translation keeps its own scale
+    np.testing.assert_allclose(np.diag(scaled.covariance) / np.diag(unscaled.covariance), expected, rtol=1e-6)
+    np.testing.assert_array_equal(scaled.T_prev_curr, unscaled.T_prev_curr)
+
+
+def test_calibrate_without_gyro_is_alone_on_the_command_line(tmp_path):
+    from tests.test_bad_input import assert_one_line_error, run_cli
+
+    model = tmp_path / "model.pt"
+    model.write_bytes(b"")
+    config = tmp_path / "c.yaml"
+    config.write_text("training:\n  val_sequences: [x]\n")
+    result = run_cli("calibrate", model, "--config", config, "--without-gyro", "--refit-scale")
+    assert_one_line_error(result, "--without-gyro fits the scale of steps without gyro samples alone")
