@@ -111,9 +111,11 @@ def lidar_priors_and_rotations(
     probe, so that caches written before it still hit; then the rotations where they are not all
     the gyro's); start_retained_x is then 0, and the start's age is counted from the others
     (frontend.lidar_prior.start_ages)."""
-    gyro_rotations, present = sequence_rotation_priors_and_presence(seq)
-    rot_prior = gyro_rotations if rot_prior is None else rot_prior
-    has_gyro = present if has_gyro is None else np.asarray(has_gyro, bool)
+    if rot_prior is None or has_gyro is None:
+        gyro_rotations, present = sequence_rotation_priors_and_presence(seq)
+        rot_prior = gyro_rotations if rot_prior is None else rot_prior
+        has_gyro = present if has_gyro is None else has_gyro
+    has_gyro = np.asarray(has_gyro, bool)
     key_settings, columns = asdict(settings), QUALITY_NAMES[:SOLVE_QUALITY]
     if settings.min_range_keep == 0:
         del key_settings["min_range_keep"]  # a fixed cut keeps the key of caches written before the setting existed
