@@ -73,14 +73,14 @@ def prepare_sequence(seq: Sequence, source: str, cfg: A2doConfig, cache_dir: Pat
     return data
 
 
-def step_rotations(seq: Sequence, source: str, cache_dir: Path | None, cfg: A2doConfig) -> np.ndarray:
-    """(N, 3) the rotation of each step a model takes, as prepare_sequence gives it: the gyro's
-    (frontend.imu_prior), or with the LiDAR prior the scans' where a step has no gyro samples or
-    lidar_prior_rotation says so."""
+def step_rotations(seq: Sequence, source: str, cache_dir: Path | None, cfg: A2doConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The gyro's rotation of each step (N, 3) (frontend.imu_prior) and the one a model takes, as
+    prepare_sequence gives it (N, 3): the gyro's, or with the LiDAR prior the scans' where a step
+    has no gyro samples or lidar_prior_rotation says so."""
     gyro_rotations, has_gyro = sequence_rotation_priors_and_presence(seq)
     if cfg.uses_translation_prior:
-        return lidar_priors_and_rotations(seq, source, cache_dir, gyro_rotations, cfg.lidar_prior_config, has_gyro)[1].numpy()
-    return gyro_rotations
+        return gyro_rotations, lidar_priors_and_rotations(seq, source, cache_dir, gyro_rotations, cfg.lidar_prior_config, has_gyro)[1].numpy()
+    return gyro_rotations, gyro_rotations
 
 
 def rotations_cache_key(gyro_rotations: np.ndarray, rotations: np.ndarray) -> dict:

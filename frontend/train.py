@@ -26,7 +26,6 @@ from a2do_slam.datasets import open_sequence
 from a2do_slam.errors import ConfigError
 from frontend.checkpoint import load_checkpoint, torch_device
 from frontend.data import WindowDataset, lidar_priors, prepare_sequence, rotations_cache_key, step_rotations, true_relative_motions, visual_priors
-from frontend.imu_prior import sequence_rotation_priors
 from frontend.losses import A2doLoss, LossWeights, window_global_t
 from frontend.model import MODALITIES, A2do, A2doConfig
 from frontend.prior_sigma import COVERAGE_1SIGMA, RANGE_HELD_SETS, SIGMA_FEATURE_SETS, fit_prior_sigma, fit_visual_prior_sigma, sigma_feature_range
@@ -77,8 +76,8 @@ def _training_priors(cfg: TrainingConfig, mcfg: A2doConfig, kind: str = "lidar")
     if not cfg.train_sequences:
         raise ConfigError("training.train_sequences is empty: no steps to fit the prior's sigma on")
     def visual(seq, source, cache_dir):  # solved with the rotations the model takes (the gyro's, or the LiDAR prior's)
-        rotations = step_rotations(seq, source, cache_dir, mcfg)
-        return visual_priors(seq, source, cache_dir, rotations, mcfg.visual_prior_config, rotations_cache_key(sequence_rotation_priors(seq), rotations))
+        gyro_rotations, rotations = step_rotations(seq, source, cache_dir, mcfg)
+        return visual_priors(seq, source, cache_dir, rotations, mcfg.visual_prior_config, rotations_cache_key(gyro_rotations, rotations))
 
     of_sequence = {"lidar": lambda *a: lidar_priors(*a, settings=mcfg.lidar_prior_config), "visual": visual}[kind]
     priors, true_t = [], []
