@@ -251,8 +251,16 @@ def simulate(
                 typer.echo(f"{drive_out} exists, kept")
                 continue
             typer.echo(f"{drive_out}: {reason}; rendering it again")
+        path, rendered = None, 0
         with _progress_bar(total=frames, desc=f"simulate {name}", unit="frame") as bar:
-            path = run_simulation(SCENARIOS[name], frames, drive_seed, drive_out, progress=bar.update, workers=workers, camera=camera, camera_scale=camera_scale, lidar_sensor=lidar)
+            try:
+                path = run_simulation(SCENARIOS[name], frames, drive_seed, drive_out, progress=bar.update, workers=workers, camera=camera, camera_scale=camera_scale, lidar_sensor=lidar)
+            except KeyboardInterrupt:
+                rendered = bar.n
+        if path is None:  # (interrupted) a drive is moved into place only once whole
+            left = f"; {drive_out} as it was" if drive_out.exists() else f"; nothing written to {drive_out}"
+            typer.echo(f"interrupted after {rendered} of {frames} frames of {name}{left} (the frames so far in {drive_out.name}.partial beside it, rendered again from the start next time)", err=True)
+            raise typer.Exit(130)
         typer.echo(f"wrote {frames} frames to {path}")
 
 
@@ -276,7 +284,8 @@ def train_cmd(
         _fail(str(err))
     if not resolved.training.train_sequences:
         _fail(f"{config}: training.train_sequences is empty")
-    from frontend.train import check_out_dir, train
+    from a2do_slam.logfile import last_message
+    from frontend.train import TRAIN_LOG, check_out_dir, train
 
     try:
         check_out_dir(resolved.training, resume, overwrite)  # before config.yaml replaces the earlier one's
@@ -289,6 +298,10 @@ def train_cmd(
         path = train(resolved.training, init=init, resume=resume, overwrite=overwrite)
     except A2doError as err:
         _fail(str(err))
+    except KeyboardInterrupt:
+        stopped = last_message(out_dir / TRAIN_LOG) or "training stopped: interrupted"
+        typer.echo(f"{stopped.removeprefix('training stopped: ')} ({out_dir / TRAIN_LOG} has the epochs' records)", err=True)
+        raise typer.Exit(130)
     typer.echo(f"checkpoint: {path}")
     if export is not None:
         from frontend.checkpoint import export_checkpoint
@@ -500,11 +513,15 @@ def run(
     except A2doError as err:
         _fail(str(err))
     except KeyboardInterrupt:
-        typer.echo(f"interrupted: {out} holds the frames done (trajectories, diagnostics, run.mcap; no metrics), run.log says how many", err=True)
-        raise typer.Exit(130)
+        _interrupted_run(out)
     _print_run(summary)
     if plots:
         _print_plots(out)
+
+
+def _interrupted_run(out: Path) -> None:
+    typer.echo(f"interrupted: {out} holds the frames done (trajectories, diagnostics, run.mcap; no metrics), run.log says how many", err=True)
+    raise typer.Exit(130)
 
 
 def _print_plots(out: Path) -> None:
@@ -547,6 +564,9 @@ def compare(
             result = run_compare(data, names, out, base, models, jobs, progress=lambda _: bar.update(1))
     except A2doError as err:
         _fail(str(err))
+    except KeyboardInterrupt:
+        typer.echo(f"interrupted: no report written; the runs so far are in {out / 'runs'} (a run's timing.json says it finished, its run.log where it stopped)", err=True)
+        raise typer.Exit(130)
     for name, seq in result["sequences"].items():
         cells = "  ".join(f"{m} {seq['methods'][m]['ape_rmse_m']:.3f}" if seq["methods"][m]["ape_rmse_m"] is not None else f"{m} n/a" for m in names)
         typer.echo(f"{name}: APE (m) {cells}  best: {seq['best_ape']}")
@@ -626,13 +646,19 @@ def demo(
     else:
         if (drive / "scenario.json").is_file():
             typer.echo(f"{drive}: {reason}; rendering it again")
-        with _progress_bar(total=frames, desc="simulate demo drive", unit="frame") as bar:
-            run_simulation(SCENARIOS["demo"], frames, 0, drive, progress=bar.update)
+        try:
+            with _progress_bar(total=frames, desc="simulate demo drive", unit="frame") as bar:
+                run_simulation(SCENARIOS["demo"], frames, 0, drive, progress=bar.update)
+        except KeyboardInterrupt:
+            typer.echo(f"interrupted while rendering the demo drive (nothing moved into {drive}; `a2do-slam demo` renders it again)", err=True)
+            raise typer.Exit(130)
     try:
         resolved = Config()
         summary = _run_with_progress(drive, resolved, out, open_sequence(drive, resolved.dataset))
     except A2doError as err:
         _fail(str(err))
+    except KeyboardInterrupt:
+        _interrupted_run(out)
     _print_run(summary)
     typer.echo(f"report:  {out / 'metrics.json'}  {out / 'timing.json'}")
     typer.echo(f"MCAP:    {out / 'run.mcap'}  (open it in Foxglove)")
@@ -641,11 +667,7 @@ def demo(
 
 
 def main() -> None:
-    try:
-        app()
-    except KeyboardInterrupt:
-        typer.echo("interrupted", err=True)
-        sys.exit(130)
+    app()  # (typer turns a Ctrl-C no command caught into exit status 130)
 
 
 if __name__ == "__main__":

@@ -69,6 +69,14 @@ def method_config(base: Config, method: Method, models: dict[str, str]) -> Confi
     return base.model_copy(update={"run": base.run.model_copy(update=overrides)})
 
 
+_interrupted = None  # in a worker: the comparison's event, set once it is interrupted
+
+
+def _set_interrupted_event(event) -> None:
+    global _interrupted
+    _interrupted = event
+
+
 def _run_job(data: str, config_yaml: str, out_dir: str) -> tuple[str, str, str | None]:
     """One run in a worker process (one torch thread each, the jobs share the cores): (data,
     out_dir, why it did not finish or None); the reason is also RUN_DIR/error.txt."""
@@ -78,6 +86,8 @@ def _run_job(data: str, config_yaml: str, out_dir: str) -> tuple[str, str, str |
 
     from a2do_slam.pipeline import run
 
+    if _interrupted is not None and _interrupted.is_set():
+        return data, out_dir, "not begun: the comparison was interrupted"  # (handed to the worker before it was)
     torch.set_num_threads(1)
     error_file = Path(out_dir) / ERROR_FILE
     error_file.unlink(missing_ok=True)  # a failure of an earlier report in the same folder
@@ -135,9 +145,19 @@ def run_methods(
     else:
         import multiprocessing
 
-        with ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            for fut in as_completed([pool.submit(_run_job, *t) for t in tasks]):
-                finished(*fut.result())
+        context = multiprocessing.get_context("spawn")
+        interrupted = context.Event()
+        with ProcessPoolExecutor(jobs, mp_context=context, initializer=_set_interrupted_event, initargs=(interrupted,)) as pool:
+            futures = [pool.submit(_run_job, *t) for t in tasks]
+            try:
+                for fut in as_completed(futures):
+                    finished(*fut.result())
+            except KeyboardInterrupt:
+                # Runs not begun are dropped; those under way stop on their own Ctrl-C (a terminal
+                # sends it to every process of the job) and their run.log says so.
+                interrupted.set()
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
 
 
 # --- the report ------------------------------------------------------------------------------

@@ -31,6 +31,7 @@ from a2do_slam.datasets.lidar_fov import ScanElevations, fov_mismatch, scan_elev
 from a2do_slam.datasets.registry import open_sequence
 from a2do_slam.datasets.standstill import find_standstill
 from a2do_slam.errors import ConfigError, DataError, EvaluationError
+from a2do_slam.logfile import attach_log_file, detach_log_file, write_to_file_only
 from a2do_slam.metrics import evaluate
 from a2do_slam.plots import RUN_PLOTS
 from a2do_slam.pointcloud_io import PlyWriter
@@ -402,20 +403,6 @@ def read_run_summary(out_dir: Path | str) -> RunSummary | None:
     return RunSummary(out_dir, timing["frames"], timing.get("skipped_frames", 0), timing["wall_s"], metrics, timing)
 
 
-def _attach_log(out_dir: Path) -> logging.Handler:
-    handler = logging.FileHandler(out_dir / "run.log")
-    handler.setLevel(logging.INFO)
-    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    root = logging.getLogger()
-    root.addHandler(handler)
-    if root.level > logging.INFO or root.level == logging.NOTSET:
-        root.setLevel(logging.INFO)
-        for h in root.handlers:
-            if h is not handler and h.level == logging.NOTSET:
-                h.setLevel(logging.WARNING)
-    return handler
-
-
 def run(
     data: Path | str, config: Config, out_dir: Path | str,
     progress: Callable[[int, dict], None] | None = None, sequence: Sequence | None = None,
@@ -429,7 +416,7 @@ def run(
     replaced = clear_previous_run(out_dir, data)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "config.yaml").write_text(dump_config(config))
-    handler = _attach_log(out_dir)
+    handler = attach_log_file(out_dir / "run.log")
     if replaced:
         log.info("%s held an earlier run: its %d files (%s) removed first", out_dir, len(replaced), ", ".join(replaced))
     log.info("run %s: %s, %d frames, mode %s", sequence.name, data, n_frames, config.run.mode)
@@ -495,7 +482,7 @@ def run(
     except (Exception, KeyboardInterrupt) as err:
         # run.log says why it ends here (the caller reports it itself, so only the file gets it).
         why = f"interrupted after {len(per_frame)} of {n_frames} frames" if isinstance(err, KeyboardInterrupt) else f"{type(err).__name__}: {err}"
-        handler.handle(log.makeRecord(log.name, logging.ERROR, __file__, 0, "run stopped: %s", (why,), None))
+        write_to_file_only(handler, log, "run stopped: %s", why)
         raise
     finally:
         recorder.close()
@@ -504,8 +491,7 @@ def run(
             scans_dir = out_dir / "scans"
             if scans_dir.is_dir() and not any(scans_dir.iterdir()):
                 scans_dir.rmdir()
-        logging.getLogger().removeHandler(handler)
-        handler.close()
+        detach_log_file(handler)
 
 
 def upper_correlations(covariance: np.ndarray) -> list[float]:

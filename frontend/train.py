@@ -10,6 +10,7 @@ scales its covariance) and stored in the checkpoint.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import os
@@ -24,6 +25,7 @@ from torch.utils.data import DataLoader, DistributedSampler
 from a2do_slam.config import DatasetConfig, TrainingConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.errors import ConfigError
+from a2do_slam.logfile import attach_log_file, detach_log_file, write_to_file_only
 from frontend.checkpoint import load_checkpoint, torch_device
 from frontend.data import WindowDataset, lidar_priors, prepare_sequence, rotations_cache_key, step_rotations, true_relative_motions, visual_priors
 from frontend.losses import A2doLoss, LossWeights, window_global_t
@@ -32,6 +34,8 @@ from frontend.prior_sigma import COVERAGE_1SIGMA, RANGE_HELD_SETS, SIGMA_FEATURE
 from frontend.visual_prior import VISUAL_INLIER_SHARE, with_failures
 
 log = logging.getLogger(__name__)
+
+TRAIN_LOG = "train.log"  # in the training folder, beside last.pt and history.json
 MIN_STEPS_PER_SCALE = 50  # validation steps of a kind (prior taken or not) its own translation scale needs
 
 
@@ -300,9 +304,57 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
     the latest epoch whose validation error of the window-composed translation is no worse than
     the lowest so far (the lowest itself by default; cfg.best_within_standard_errors, paired_excess).
     `last.pt` is the latest epoch, the one `resume` continues from; a training folder that holds
-    one already needs `resume` or `overwrite` (check_out_dir)."""
+    one already needs `resume` or `overwrite` (check_out_dir). `train.log` there has the epochs'
+    records and, where the training stopped early, why and what last.pt then holds."""
     check_out_dir(cfg, resume, overwrite)
     rank, world = _distributed()
+    state = TrainingState()
+    if rank != 0:
+        return _train(cfg, init, resume, progress, rank, world, state)
+    # Rank 0 keeps train.log in the training folder (continued on resume) and says there why it stopped.
+    out_dir = Path(cfg.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    earlier = "resumed" if resume and (out_dir / "last.pt").is_file() else "replaced" if (out_dir / "last.pt").is_file() else None
+    handler = attach_log_file(out_dir / TRAIN_LOG, mode="a" if resume else "w")
+    try:
+        log.info(
+            "training into %s: epochs %d (warm-up %d), %d training and %d validation sequences, %d process(es), device %s%s",
+            out_dir, cfg.epochs, cfg.warmup_epochs, len(cfg.train_sequences), len(cfg.val_sequences), world, cfg.device,
+            {"resumed": ", resuming last.pt", "replaced": ", replacing an earlier training's last.pt as epochs finish", None: ""}[earlier],
+        )
+        path = _train(cfg, init, resume, progress, rank, world, state)
+        ran = "no epoch left to run" if state.saved_epoch is None else f"last.pt holds epoch {state.saved_epoch + 1} of {cfg.epochs}"
+        log.info("training finished (%s): %s", ran, path)
+        return path
+    except (Exception, KeyboardInterrupt) as err:
+        what = "interrupted" if isinstance(err, KeyboardInterrupt) else f"{type(err).__name__}: {err}"
+        write_to_file_only(handler, log, "training stopped: %s", f"{what} {state.describe(cfg.epochs, earlier)}")
+        raise
+    finally:
+        detach_log_file(handler)
+
+
+@dataclasses.dataclass
+class TrainingState:
+    """Where a training is, for the line train.log ends with when it stops early."""
+
+    epoch: int | None = None  # the epoch under way (from 0)
+    saved_epoch: int | None = None  # the latest epoch last.pt holds from this training
+
+    def describe(self, epochs: int, earlier: str | None) -> str:
+        where = "before its first epoch" if self.epoch is None else f"in epoch {self.epoch + 1} of {epochs}"
+        if self.saved_epoch is not None:
+            held = f"last.pt holds epoch {self.saved_epoch + 1} (--resume continues from it)"
+        elif earlier == "resumed":
+            held = "last.pt holds the resumed training's latest epoch, as before (--resume continues from it)"
+        elif earlier == "replaced":
+            held = "last.pt is still the earlier training's (no epoch of this one finished)"
+        else:
+            held = "no epoch finished, so there is no last.pt"
+        return f"{where}; {held}"
+
+
+def _train(cfg: TrainingConfig, init: Path | None, resume: bool, progress: bool, rank: int, world: int, state: TrainingState) -> Path:
     torch.manual_seed(cfg.seed + rank)
     device = torch_device(cfg.device, "training.device")
     out_dir = Path(cfg.out_dir)
@@ -343,6 +395,7 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
         log.info("the loss's log variances start at their equilibrium for the starting model: s1 %.3f, s2 %.3f", s1, s2)
     ddp = nn.parallel.DistributedDataParallel(module, find_unused_parameters=True) if world > 1 else module
     for epoch in range(start_epoch, cfg.epochs):
+        state.epoch = epoch
         if sampler is not None:
             sampler.set_epoch(epoch)
         warmup = epoch < cfg.warmup_epochs
@@ -402,6 +455,7 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
         if rank == 0:
             log.info("epoch %d: %s", epoch, json.dumps(record))
             _save(ckpt_path, model, loss_fn, opt, epoch, history, cfg, lowest_window_errors)
+            state.saved_epoch = epoch
             if selected:
                 _save(best_path, model, loss_fn, opt, epoch, history, cfg, lowest_window_errors)
                 log.info("epoch %d taken as the best so far (validation global_t %.4g m^2, the lowest %.4g): %s", epoch, record["val_global_t"], lowest_val, best_path)

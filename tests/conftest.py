@@ -4,6 +4,10 @@ here), a tiny network size, random window inputs."""
 from __future__ import annotations
 
 import os
+import signal
+import subprocess
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -13,6 +17,21 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = Path(os.environ.get("A2DO_SHARED_DATA", REPO_ROOT.parent / "shared" / "data"))
 # A network small enough for unit tests (A2doConfig.compact overrides).
 TINY = dict(lidar_hw=(16, 64), rgb_hw=(32, 64), widths=(8, 16, 16, 32), feature_dim=32, imu_hidden=32, decoder_hidden=64)
+
+
+def wait_until(proc: subprocess.Popen, done: Callable[[], bool], timeout_s: float = 240) -> None:
+    """Until `done()` holds while the running `proc` goes on (or it has ended, or the time is up)."""
+    deadline = time.time() + timeout_s
+    while time.time() < deadline and proc.poll() is None:
+        if done():
+            return
+        time.sleep(0.05)
+
+
+def restore_sigint() -> None:
+    """For a child that is to be sent Ctrl-C: a test run started in the background inherits SIGINT
+    ignored (the shell's rule for background jobs), and Python then installs no KeyboardInterrupt."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 def shared_path(*parts: str) -> Path:

@@ -9,7 +9,6 @@ import re
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +27,7 @@ from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
 from a2do_slam.trajectory import Trajectory
 from a2do_slam.trajectory_io import read_kitti_times, read_trajectory
+from tests.conftest import restore_sigint, wait_until
 
 FRAMES = 30
 
@@ -210,11 +210,7 @@ def test_first_frame_runs_the_drive_from_there_as_a_folder_that_begins_there(dri
 
 def wait_for_lines(proc: subprocess.Popen, path: Path, lines: int, timeout_s: float = 240) -> None:
     """Until the running `proc` has written `lines` lines to `path` (or has ended, or the time is up)."""
-    deadline = time.time() + timeout_s
-    while time.time() < deadline and proc.poll() is None:
-        if path.is_file() and len(path.read_text().splitlines()) >= lines:
-            return
-        time.sleep(0.05)
+    wait_until(proc, lambda: path.is_file() and len(path.read_text().splitlines()) >= lines, timeout_s)
 
 
 def test_sigkill_midway_leaves_readable_outputs(drive, untrained_checkpoint, tmp_path):
@@ -275,9 +271,6 @@ def test_a_run_into_an_earlier_runs_folder_leaves_none_of_that_runs_files(drive,
 def test_ctrl_c_midway_says_so_and_leaves_readable_outputs(drive, untrained_checkpoint, tmp_path):
     out = tmp_path / "interrupted"
     cmd = [sys.executable, "-m", "a2do_slam.cli", "run", str(drive), "--out", str(out), "--set", f"run.checkpoint={untrained_checkpoint}"]
-    # A test run started in the background inherits SIGINT ignored (the shell's rule for background
-    # jobs), and Python then installs no KeyboardInterrupt for it: the child gets it back.
-    restore_sigint = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=restore_sigint)
     kitti = out / "trajectory.kitti.txt"
     wait_for_lines(proc, kitti, 8)
@@ -295,6 +288,29 @@ def test_ctrl_c_midway_says_so_and_leaves_readable_outputs(drive, untrained_chec
     assert int(counted.group(1)) in (done - 1, done)
     assert summarize_recording(out / "run.mcap")["complete"]  # closed on the way out
     assert not (out / "timing.json").exists()
+
+
+def test_ctrl_c_in_a_comparison_stops_its_runs_and_begins_no_other(drive, untrained_checkpoint, tmp_path):
+    out = tmp_path / "report"
+    cmd = [
+        sys.executable, "-m", "a2do_slam.cli", "compare", str(drive), "--out", str(out), "--methods", "fused,a2do-lvio,kiss-icp",
+        "--model", f"lvio={untrained_checkpoint}", "--jobs", "2",
+    ]
+    # A terminal's Ctrl-C goes to every process of the job: the comparison and its workers.
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=restore_sigint, start_new_session=True)
+    runs = out / "runs" / drive.name
+    under_way = [runs / "fused" / "trajectory.kitti.txt", runs / "a2do-lvio" / "trajectory.kitti.txt"]
+    wait_until(proc, lambda: all(p.is_file() and len(p.read_text().splitlines()) >= 4 for p in under_way))
+    assert proc.poll() is None, "the comparison ended before it could be interrupted"
+    os.killpg(proc.pid, signal.SIGINT)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in stderr
+    assert f"interrupted: no report written; the runs so far are in {out / 'runs'}" in stderr
+    for method in ("fused", "a2do-lvio"):
+        last = (runs / method / "run.log").read_text().splitlines()[-1]
+        assert re.search(rf"run stopped: interrupted after \d+ of {FRAMES} frames$", last), last
+    assert not (runs / "kiss-icp" / "run.log").exists()  # handed to a worker, not begun
+    assert not (out / "report.md").exists() and not (out / "metrics.json").exists()
 
 
 @pytest.fixture

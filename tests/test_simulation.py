@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -268,3 +269,26 @@ def test_a_cast_over_several_scenes_keeps_the_nearest_hit():
     hit = both.hit
     assert np.allclose(np.linalg.norm(both.normal[hit], axis=1), 1.0, atol=1e-5)
     assert np.all(np.sum(both.normal[hit] * d[hit], axis=1) <= 1e-6)
+
+
+def test_ctrl_c_while_rendering_leaves_the_drive_there_as_it_was_and_says_so(tmp_path):
+    import json
+    import signal
+    import subprocess
+    import sys
+
+    from tests.conftest import restore_sigint, wait_until
+
+    out = simulate(SCENARIOS["Town01_static_clear_noon"], 3, 1, tmp_path / "drive", workers=1, camera=False)
+    before = {p.name: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+    cmd = [sys.executable, "-m", "a2do_slam.cli", "simulate", "--frames", "400", "--out", str(out), "--no-camera", "--workers", "1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=restore_sigint)
+    partial = tmp_path / "drive.partial" / "velodyne"
+    wait_until(proc, lambda: partial.is_dir() and len(list(partial.iterdir())) >= 5)
+    assert proc.poll() is None, "the render ended before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "Traceback" not in stderr and "wrote" not in stdout
+    assert re.search(rf"interrupted after (\d+) of 400 frames of demo; {out} as it was \(the frames so far in drive.partial", stderr), stderr
+    assert {p.name: p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()} == before
+    assert json.loads((out / "scenario.json").read_text())["frames"] == 3

@@ -209,11 +209,55 @@ def test_two_processes_with_gloo(drives, tmp_path):
     history = json.loads((tmp_path / "run" / "history.json").read_text())
     assert len(history) == 2
     assert (tmp_path / "run" / "last.pt").is_file() and (tmp_path / "run" / "config.yaml").is_file()
+    train_log = (tmp_path / "run" / "train.log").read_text()  # rank 0's alone
+    assert train_log.count("training into") == 1 and train_log.count(": epoch 1: ") == 1 and "2 process(es)" in train_log
+    assert "training finished (last.pt holds epoch 2 of 2)" in train_log.splitlines()[-1]
     # The same command again: one line, and the earlier training's config.yaml as it was.
     written = (tmp_path / "run" / "config.yaml").read_text()
     again = subprocess.run([sys.executable, "-m", "a2do_slam.cli", "train", "--config", str(config_file)], capture_output=True, text=True, timeout=120)
     assert again.returncode != 0 and "holds an earlier training (last.pt): --resume continues it" in again.stderr
     assert "Traceback" not in again.stderr and (tmp_path / "run" / "config.yaml").read_text() == written
+
+
+def test_a_training_stopped_midway_says_where_in_train_log_and_resumes_from_there(drives, tmp_path, monkeypatch):
+    import frontend.train as training
+    from typer.testing import CliRunner
+
+    from a2do_slam.cli import app
+
+    cfg = tiny_config(drives, tmp_path, epochs=2, warmup_epochs=1)
+    config_file = tmp_path / "train.yaml"
+    config_file.write_text(yaml.safe_dump({"training": cfg.model_dump(mode="json")}))
+    validate, calls = training.validate, []
+
+    def ctrl_c_in_the_second_validation(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return validate(*args, **kwargs)
+
+    monkeypatch.setattr(training, "validate", ctrl_c_in_the_second_validation)
+    stopped = CliRunner().invoke(app, ["train", "--config", str(config_file)])
+    where = "interrupted in epoch 2 of 2; last.pt holds epoch 1 (--resume continues from it)"
+    assert stopped.exit_code == 130 and f"{where} ({tmp_path / 'run' / 'train.log'} has the epochs' records)" in stopped.output
+    lines = (tmp_path / "run" / "train.log").read_text().splitlines()
+    assert "training into" in lines[0] and "epochs 2 (warm-up 1)" in lines[0] and "resuming" not in lines[0]
+    assert sum(": epoch 0: {" in line for line in lines) == 1 and not any(": epoch 1: {" in line for line in lines)
+    assert lines[-1].endswith(f"ERROR frontend.train: training stopped: {where}")
+    assert len(json.loads((tmp_path / "run" / "history.json").read_text())) == 1
+    # Resumed: the same log goes on, the second epoch run and the training finished.
+    resumed = CliRunner().invoke(app, ["train", "--config", str(config_file), "--resume"])
+    assert resumed.exit_code == 0, resumed.output
+    more = (tmp_path / "run" / "train.log").read_text().splitlines()
+    assert more[: len(lines)] == lines and "resuming last.pt" in more[len(lines)]
+    assert any(": epoch 1: {" in line for line in more) and "training finished (last.pt holds epoch 2 of 2)" in more[-1]
+    # Started again over it and stopped before an epoch finished: the log says last.pt is the earlier one's.
+    calls.clear()
+    monkeypatch.setattr(training, "validate", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
+    again = CliRunner().invoke(app, ["train", "--config", str(config_file), "--overwrite"])
+    assert again.exit_code == 130 and "interrupted in epoch 1 of 2; last.pt is still the earlier training's" in again.output
+    assert (tmp_path / "run" / "train.log").read_text().count("training into") == 1  # a new training, a new log
+    assert load_checkpoint(tmp_path / "run" / "last.pt")[1]["extra"]["epoch"] == 1
 
 
 def test_the_shipped_model_is_small_and_loaded_by_default():
