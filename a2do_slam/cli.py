@@ -60,7 +60,7 @@ def _dataset_config(kind: str, calib: Optional[Path], gt: Optional[Path], oxts: 
 
 @app.command()
 def info(
-    path: Path = typer.Argument(..., help="A dataset (KITTI odometry sequence, EuRoC, bag or MCAP), a run's run.mcap or its folder."),
+    path: Path = typer.Argument(..., help="A dataset (KITTI odometry sequence, EuRoC, bag or MCAP), a run's run.mcap or its folder, a training's folder."),
     kind: str = typer.Option("auto", help="Reader: auto, kitti, euroc, bag."),
     calib: Optional[Path] = typer.Option(None, help="Calibration file to use instead of the folder's own."),
     gt: Optional[Path] = typer.Option(None, help="Ground-truth trajectory file."),
@@ -69,11 +69,21 @@ def info(
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
     """Summarise a dataset (frames, sensors, image size, points per scan, IMU rate and noise,
-    ground truth), a run's folder (what the run printed at its end, then its recording) or a
-    run's recording (run.mcap: topics, message counts, metadata)."""
+    ground truth), a run's folder (what the run printed at its end, then its recording), a
+    run's recording (run.mcap: topics, message counts, metadata) or a training's folder (its
+    epochs, how it ended, best.pt's epoch)."""
     _setup_logging(verbose)
     if path.is_dir() and (path / "config.yaml").is_file() and (path / "run.log").is_file():
         _info_run_folder(path, as_json)
+        return
+    from a2do_slam.training_folder import format_training_summary, is_training_folder, summarize_training
+
+    if is_training_folder(path):
+        try:
+            summary = summarize_training(path)
+        except A2doError as err:
+            _fail(str(err))
+        typer.echo(json.dumps(summary, indent=2) if as_json else format_training_summary(summary))
         return
     if path.suffix == ".mcap" and path.is_file() and _is_run_recording(path):
         from a2do_slam.recording_reader import format_recording_summary, summarize_recording
@@ -285,7 +295,8 @@ def train_cmd(
     if not resolved.training.train_sequences:
         _fail(f"{config}: training.train_sequences is empty")
     from a2do_slam.logfile import last_message
-    from frontend.train import TRAIN_LOG, check_out_dir, train
+    from a2do_slam.training_folder import TRAIN_LOG
+    from frontend.train import check_out_dir, train
 
     try:
         check_out_dir(resolved.training, resume, overwrite)  # before config.yaml replaces the earlier one's
@@ -297,11 +308,14 @@ def train_cmd(
     try:
         path = train(resolved.training, init=init, resume=resume, overwrite=overwrite)
     except A2doError as err:
+        _plot_training(out_dir)
         _fail(str(err))
     except KeyboardInterrupt:
+        _plot_training(out_dir)
         stopped = last_message(out_dir / TRAIN_LOG) or "training stopped: interrupted"
         typer.echo(f"{stopped.removeprefix('training stopped: ')} ({out_dir / TRAIN_LOG} has the epochs' records)", err=True)
         raise typer.Exit(130)
+    _plot_training(out_dir)
     typer.echo(f"checkpoint: {path}")
     if export is not None:
         from frontend.checkpoint import export_checkpoint
@@ -517,6 +531,24 @@ def run(
     _print_run(summary)
     if plots:
         _print_plots(out)
+
+
+def _plot_training(train_dir: Path) -> None:
+    """The training plot of the epochs done, by rank 0 (torchrun starts this command once per
+    process); a plot that fails is a warning (the checkpoints stand)."""
+    import os
+
+    from a2do_slam.plots import plot_training
+
+    if os.environ.get("RANK", "0") != "0":
+        return
+    try:
+        written = plot_training(train_dir)
+    except (A2doError, OSError, ValueError) as err:
+        typer.echo(f"warning: the training plot not written: {err}", err=True)
+        return
+    if written is not None:
+        typer.echo(f"plot: {written}", err=True)
 
 
 def _interrupted_run(out: Path) -> None:

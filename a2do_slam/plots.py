@@ -1,5 +1,6 @@
 """PNG plots of runs: top-down trajectories against ground truth, error along the path, the
-network's keep decisions over time and the map from above. Each function reads a run folder and returns what it wrote."""
+network's keep decisions over time and the map from above; a training's epochs. Each function
+reads a run's (or a training's) folder and returns what it wrote."""
 
 from __future__ import annotations
 
@@ -205,3 +206,48 @@ RUN_PLOTS = ("trajectories.png", "errors.png", "keep.png", "map_bev.png")
 
 def plot_run(run_dir: Path) -> list[Path]:
     return [p for p in (plot_trajectories(run_dir), plot_errors(run_dir), plot_keep(run_dir), plot_map(run_dir)) if p is not None]
+
+
+def plot_training(train_dir: Path, out_path: Path | None = None) -> Path | None:
+    """A training folder's epochs: the translation errors in training and validation, the keep
+    rates per modality (warm-up epochs shaded), and the validation's sigma coverage against the
+    bands it should lie in; best.pt's epoch marked. None before the first epoch."""
+    from a2do_slam.training_folder import TRAINING_PLOT, summarize_training
+
+    summary = summarize_training(train_dir)
+    history = summary["history"]
+    if not history:
+        return None
+    plt = pyplot()
+    epoch = np.array([h["epoch"] + 1 for h in history])
+    fig, (ax_err, ax_keep, ax_cov) = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+    for ax in (ax_err, ax_keep, ax_cov):
+        for e in epoch[[bool(h.get("warmup")) for h in history]]:
+            ax.axvspan(e - 0.5, e + 0.5, color="0.9", lw=0)
+        ax.grid(alpha=0.3)
+    ax_err.plot(epoch, [h["global_t"] for h in history], "o-", color="tab:blue", label="training, window-composed")
+    ax_err.plot(epoch, [h["local_t"] for h in history], "o--", color="tab:blue", alpha=0.6, label="training, per step")
+    ax_err.plot(epoch, [h["val_global_t"] for h in history], "s-", color="tab:red", label="validation, window-composed")
+    ax_err.plot(epoch, [h["val_local_t"] for h in history], "s--", color="tab:red", alpha=0.6, label="validation, per step")
+    if summary["best_epoch"] is not None:
+        best = history[summary["best_epoch"] - 1]
+        ax_err.plot([summary["best_epoch"]], [best["val_global_t"]], "*", ms=16, color="gold", mec="k", label="best.pt")
+    ax_err.set_yscale("log")
+    ax_err.set_ylabel("translation error (m^2)")
+    ax_err.legend(fontsize=8)
+    for m, color, label in (("lidar", "tab:green", "LiDAR"), ("visual", "tab:orange", "camera"), ("imu", "tab:purple", "IMU")):
+        ax_keep.plot(epoch, [h[f"keep_{m}"] for h in history], "o-", color=color, label=label)
+    ax_keep.set_ylim(-0.05, 1.05)
+    ax_keep.set_ylabel("keep rate (training)")
+    ax_keep.legend(fontsize=8, loc="lower right")
+    ax_cov.axhspan(0.60, 0.76, color="tab:blue", alpha=0.12)
+    ax_cov.axhspan(0.85, 0.99, color="tab:red", alpha=0.12)
+    ax_cov.plot(epoch, [h["coverage_1sigma"] for h in history], "o-", color="tab:blue", label="inside 1 sigma (band 60-76 %)")
+    ax_cov.plot(epoch, [h["coverage_2sigma"] for h in history], "o-", color="tab:red", label="inside 2 sigma (band 85-99 %)")
+    ax_cov.set_ylim(0.4, 1.02)
+    ax_cov.set_ylabel("validation coverage")
+    ax_cov.set_xlabel("epoch (warm-up shaded)")
+    ax_cov.legend(fontsize=8, loc="lower right")
+    planned = f"/{summary['epochs']}" if summary["epochs"] is not None else ""
+    fig.suptitle(f"{Path(train_dir).name}: {len(history)}{planned} epochs, {summary['state']}")
+    return save_figure(fig, Path(out_path or Path(train_dir) / TRAINING_PLOT))

@@ -26,6 +26,7 @@ from a2do_slam.config import DatasetConfig, TrainingConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.errors import ConfigError
 from a2do_slam.logfile import attach_log_file, detach_log_file, write_to_file_only
+from a2do_slam.training_folder import HISTORY, TRAIN_LOG
 from frontend.checkpoint import load_checkpoint, torch_device
 from frontend.data import WindowDataset, lidar_priors, prepare_sequence, rotations_cache_key, step_rotations, true_relative_motions, visual_priors
 from frontend.losses import A2doLoss, LossWeights, window_global_t
@@ -34,8 +35,6 @@ from frontend.prior_sigma import COVERAGE_1SIGMA, RANGE_HELD_SETS, SIGMA_FEATURE
 from frontend.visual_prior import VISUAL_INLIER_SHARE, with_failures
 
 log = logging.getLogger(__name__)
-
-TRAIN_LOG = "train.log"  # in the training folder, beside last.pt and history.json
 MIN_STEPS_PER_SCALE = 50  # validation steps of a kind (prior taken or not) its own translation scale needs
 
 
@@ -323,7 +322,7 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
             {"resumed": ", resuming last.pt", "replaced": ", replacing an earlier training's last.pt as epochs finish", None: ""}[earlier],
         )
         path = _train(cfg, init, resume, progress, rank, world, state)
-        ran = "no epoch left to run" if state.saved_epoch is None else f"last.pt holds epoch {state.saved_epoch + 1} of {cfg.epochs}"
+        ran = "no epoch left to run" if state.saved_epoch is None else f"last.pt holds epoch {state.saved_epoch + 1}/{cfg.epochs}"
         log.info("training finished (%s): %s", ran, path)
         return path
     except (Exception, KeyboardInterrupt) as err:
@@ -342,9 +341,9 @@ class TrainingState:
     saved_epoch: int | None = None  # the latest epoch last.pt holds from this training
 
     def describe(self, epochs: int, earlier: str | None) -> str:
-        where = "before its first epoch" if self.epoch is None else f"in epoch {self.epoch + 1} of {epochs}"
+        where = "before its first epoch" if self.epoch is None else f"in epoch {self.epoch + 1}/{epochs}"
         if self.saved_epoch is not None:
-            held = f"last.pt holds epoch {self.saved_epoch + 1} (--resume continues from it)"
+            held = f"last.pt holds epoch {self.saved_epoch + 1}/{epochs} (--resume continues from it)"
         elif earlier == "resumed":
             held = "last.pt holds the resumed training's latest epoch, as before (--resume continues from it)"
         elif earlier == "replaced":
@@ -451,14 +450,15 @@ def _train(cfg: TrainingConfig, init: Path | None, resume: bool, progress: bool,
             selected = record["val_excess_over_lowest"] <= cfg.best_within_standard_errors * record["val_excess_standard_error"]
         if record["val_global_t"] < lowest_val:
             lowest_val, lowest_window_errors = record["val_global_t"], window_errors
+        record["selected"] = bool(selected)  # written to best.pt
         history.append(record)
         if rank == 0:
-            log.info("epoch %d: %s", epoch, json.dumps(record))
+            log.info("epoch %d/%d: %s", epoch + 1, cfg.epochs, json.dumps(record))  # (history's "epoch" counts from 0)
             _save(ckpt_path, model, loss_fn, opt, epoch, history, cfg, lowest_window_errors)
             state.saved_epoch = epoch
             if selected:
                 _save(best_path, model, loss_fn, opt, epoch, history, cfg, lowest_window_errors)
-                log.info("epoch %d taken as the best so far (validation global_t %.4g m^2, the lowest %.4g): %s", epoch, record["val_global_t"], lowest_val, best_path)
+                log.info("epoch %d/%d taken as the best so far (validation global_t %.4g m^2, the lowest %.4g): %s", epoch + 1, cfg.epochs, record["val_global_t"], lowest_val, best_path)
     if world > 1:
         dist.barrier()
     return best_path if best_path.is_file() else ckpt_path
@@ -472,7 +472,7 @@ def _save(path: Path, model, loss_fn, opt, epoch, history, cfg, lowest_window_er
         "epoch": epoch, "history": history, "optimizer": opt.state_dict(), "loss_state": loss_fn.state_dict(),
         "training_config": cfg.model_dump(mode="json"), "lowest_val_window_global_t": lowest_window_errors,
     })
-    (path.parent / "history.json").write_text(json.dumps(history, indent=1) + "\n")
+    (path.parent / HISTORY).write_text(json.dumps(history, indent=1) + "\n")
 
 
 def calibrate(

@@ -210,8 +210,8 @@ def test_two_processes_with_gloo(drives, tmp_path):
     assert len(history) == 2
     assert (tmp_path / "run" / "last.pt").is_file() and (tmp_path / "run" / "config.yaml").is_file()
     train_log = (tmp_path / "run" / "train.log").read_text()  # rank 0's alone
-    assert train_log.count("training into") == 1 and train_log.count(": epoch 1: ") == 1 and "2 process(es)" in train_log
-    assert "training finished (last.pt holds epoch 2 of 2)" in train_log.splitlines()[-1]
+    assert train_log.count("training into") == 1 and train_log.count(": epoch 2/2: ") == 1 and "2 process(es)" in train_log
+    assert "training finished (last.pt holds epoch 2/2)" in train_log.splitlines()[-1]
     # The same command again: one line, and the earlier training's config.yaml as it was.
     written = (tmp_path / "run" / "config.yaml").read_text()
     again = subprocess.run([sys.executable, "-m", "a2do_slam.cli", "train", "--config", str(config_file)], capture_output=True, text=True, timeout=120)
@@ -238,26 +238,52 @@ def test_a_training_stopped_midway_says_where_in_train_log_and_resumes_from_ther
 
     monkeypatch.setattr(training, "validate", ctrl_c_in_the_second_validation)
     stopped = CliRunner().invoke(app, ["train", "--config", str(config_file)])
-    where = "interrupted in epoch 2 of 2; last.pt holds epoch 1 (--resume continues from it)"
+    where = "interrupted in epoch 2/2; last.pt holds epoch 1/2 (--resume continues from it)"
     assert stopped.exit_code == 130 and f"{where} ({tmp_path / 'run' / 'train.log'} has the epochs' records)" in stopped.output
     lines = (tmp_path / "run" / "train.log").read_text().splitlines()
     assert "training into" in lines[0] and "epochs 2 (warm-up 1)" in lines[0] and "resuming" not in lines[0]
-    assert sum(": epoch 0: {" in line for line in lines) == 1 and not any(": epoch 1: {" in line for line in lines)
+    assert sum(": epoch 1/2: {" in line for line in lines) == 1 and not any(": epoch 2/2: {" in line for line in lines)
     assert lines[-1].endswith(f"ERROR frontend.train: training stopped: {where}")
     assert len(json.loads((tmp_path / "run" / "history.json").read_text())) == 1
+    assert f"plot: {tmp_path / 'run' / 'training.png'}" in stopped.output and (tmp_path / "run" / "training.png").stat().st_size > 10_000
+    info = CliRunner().invoke(app, ["info", str(tmp_path / "run")])
+    assert info.exit_code == 0 and f"a training, 1/2 epochs in history.json; training stopped: {where}" in info.output
     # Resumed: the same log goes on, the second epoch run and the training finished.
     resumed = CliRunner().invoke(app, ["train", "--config", str(config_file), "--resume"])
     assert resumed.exit_code == 0, resumed.output
     more = (tmp_path / "run" / "train.log").read_text().splitlines()
     assert more[: len(lines)] == lines and "resuming last.pt" in more[len(lines)]
-    assert any(": epoch 1: {" in line for line in more) and "training finished (last.pt holds epoch 2 of 2)" in more[-1]
+    assert any(": epoch 2/2: {" in line for line in more) and "training finished (last.pt holds epoch 2/2)" in more[-1]
+    info = CliRunner().invoke(app, ["info", str(tmp_path / "run")]).output.splitlines()
+    best = load_checkpoint(tmp_path / "run" / "best.pt")[1]["extra"]["epoch"] + 1
+    assert info[0].endswith("a training, 2/2 epochs in history.json; finished") and info[1].startswith("epoch  phase")
+    rows = info[2:4]
+    assert rows[0].split()[:2] == ["1", "warm-up"] and rows[1].split()[:2] == ["2", "joint"]
+    assert [row.endswith("<- best.pt") for row in rows] == [best == 1, best == 2] and info[-1].endswith("training.png")
     # Started again over it and stopped before an epoch finished: the log says last.pt is the earlier one's.
     calls.clear()
     monkeypatch.setattr(training, "validate", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
     again = CliRunner().invoke(app, ["train", "--config", str(config_file), "--overwrite"])
-    assert again.exit_code == 130 and "interrupted in epoch 1 of 2; last.pt is still the earlier training's" in again.output
+    assert again.exit_code == 130 and "interrupted in epoch 1/2; last.pt is still the earlier training's" in again.output
     assert (tmp_path / "run" / "train.log").read_text().count("training into") == 1  # a new training, a new log
     assert load_checkpoint(tmp_path / "run" / "last.pt")[1]["extra"]["epoch"] == 1
+
+
+def test_info_on_a_killed_trainings_folder_says_it_did_not_finish_and_names_a_broken_history(tmp_path):
+    from typer.testing import CliRunner
+
+    from a2do_slam.cli import app
+
+    folder = tmp_path / "train"
+    folder.mkdir()
+    (folder / "train.log").write_text("2026-01-01 10:00:00,000 INFO frontend.train: training into train: epochs 8 (warm-up 2), ...\n")
+    (folder / "history.json").write_text("[]\n")
+    killed = CliRunner().invoke(app, ["info", str(folder)])
+    assert killed.exit_code == 0
+    assert killed.output.splitlines() == [f"{folder}: a training, 0 epochs in history.json; not finished (killed, or under way); train.log ends: training into train: epochs 8 (warm-up 2), ..."]
+    (folder / "history.json").write_text('[{"epoch": 0')  # cut short
+    broken = CliRunner().invoke(app, ["info", str(folder)])
+    assert broken.exit_code == 2 and f"error: {folder / 'history.json'}: not JSON" in broken.output
 
 
 def test_the_shipped_model_is_small_and_loaded_by_default():
