@@ -69,7 +69,8 @@ model: $(STAMP)
 # is below the network's own; a step whose road solve failed counts as one without a camera; its
 # road prior takes no corner fainter than the camera's noise; up to 20 failed solves after a kept
 # camera step take that step's translation again. Calibrated again for the floor. The LIO gets
-# the LVIO's forward probe and its sigma, and counts a failed LiDAR alignment as a missing scan.)
+# the LVIO's forward probe and its sigma, counts a failed LiDAR alignment as a missing scan, and
+# has a covariance scale of its own for steps without gyro samples, as the LVIO.)
 INIT = frontend/models/a2do_compact_lvio.pt
 ABLATION_SCHEDULE = --set training.epochs=3 --set training.warmup_epochs=0
 variants: $(STAMP)
@@ -82,6 +83,7 @@ variants: $(STAMP)
 	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_lio.pt frontend/models/a2do_compact_lio.pt --half $(PROBE)
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lio.pt $(PROBE_SIGMA)
 	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_lio.pt frontend/models/a2do_compact_lio.pt --half $(DROP_FAILED_SCANS)
+	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lio.pt --config configs/train_compact_lio.yaml --without-gyro
 	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_vio.pt frontend/models/a2do_compact_vio.pt \
 	  --set visual_prior_rescue=true --set drop_failed_visual_prior=true --set visual_prior_min_corner_eigenvalue=0.0003 \
 	  --set bridge_failed_visual_prior_steps=20

@@ -328,7 +328,8 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
     optimizer state, and all of them together stay under 20 MB. The LVIO and LIO take the LiDAR
     prior's one-neighbour rule beyond 8 m (or the 15000 farthest returns); the VIO, the fused LVIO
     and the ablations the strict rule and every return (`make model`, `make variants`, `make
-    fused`). The LVIO, LIO and fused LVIO count a failed LiDAR alignment as a missing scan."""
+    fused`). The LVIO, LIO and fused LVIO count a failed LiDAR alignment as a missing scan; the LVIO
+    and LIO have a scale of their own for steps without gyro samples."""
     from frontend.checkpoint import SHIPPED_MODEL
 
     models = sorted(SHIPPED_MODEL.parent.glob("a2do_compact_*.pt"))
@@ -354,6 +355,12 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
         # LiDAR (the fused LVIO a failed road solve as one without the camera too, as the VIO).
         assert c.drop_failed_lidar_prior == (probed or fused), path.name
         assert c.drop_failed_visual_prior == (fused or variant == "vio"), path.name
+        # The LVIO and LIO have a covariance scale of their own for steps the scans turn (`make
+        # model`, `make variants`): narrower than the one with the gyro in every degree of freedom.
+        without = blob.get("covariance_scale_without_gyro")
+        assert (without is not None) == probed, path.name
+        if without is not None:
+            assert np.all(np.asarray(without) < np.asarray(blob["covariance_scale"])), path.name
 
 
 def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_it(drives, tmp_path):
