@@ -490,7 +490,10 @@ def _print_run(summary) -> None:
                 continue
             t_rel = "n/a (path under 100 m)" if m["t_rel_pct"] is None else f"{m['t_rel_pct']:.2f} %  r_rel {m['r_rel_deg_per_100m']:.2f} deg/100m"
             cov = m.get("coverage")
-            inside = "" if cov is None else f"  steps' errors inside 1 / 2 sigma {100 * cov['coverage_1sigma']:.0f} / {100 * cov['coverage_2sigma']:.0f} % (Gaussian 68 / 95)"
+            inside = "" if cov is None else (
+                f"  steps' errors inside 1 / 2 sigma {100 * cov['coverage_1sigma']:.0f} / {100 * cov['coverage_2sigma']:.0f} % (Gaussian 68 / 95)"
+                + (f", rotation {100 * cov['rotation_coverage_1sigma']:.0f} / {100 * cov['rotation_coverage_2sigma']:.0f} %" if "rotation_coverage_1sigma" in cov else "")
+            )
             typer.echo(f"  {name:8s} APE {m['ape_rmse_m']:.3f} m  t_rel {t_rel}{inside}")
     typer.echo(f"results: {summary.out_dir}")
 

@@ -259,10 +259,11 @@ def write_report(out_dir: Path, datasets: list[Path], methods: list[str], table3
         tables["Robustness over severity: KITTI t_rel (%)"] = robustness_rows(result, methods, "t_rel_pct")
     if table3 is not None:
         tables["Table III analogue, the network alone: KITTI t_rel (%) / r_rel (deg/100 m); best t_rel in bold"] = table3_rows(table3)
-    calib = [["sequence", "method/source", "1-sigma", "2-sigma", "median sigma (m)", "median error (m)"]]
+    calib = [["sequence", "method/source", "1-sigma", "2-sigma", "median sigma (m)", "median error (m)", "rotation 1- / 2-sigma"]]
     for name, seq in result["sequences"].items():
         for key, c in seq["calibration"].items():
-            calib.append([name, key, f"{100 * c['coverage_1sigma']:.1f} %", f"{100 * c['coverage_2sigma']:.1f} %", f"{c['median_sigma_m']:.4f}", f"{c['median_error_m']:.4f}"])
+            rotation = f"{100 * c['rotation_coverage_1sigma']:.1f} / {100 * c['rotation_coverage_2sigma']:.1f} %" if "rotation_coverage_1sigma" in c else "n/a"
+            calib.append([name, key, f"{100 * c['coverage_1sigma']:.1f} %", f"{100 * c['coverage_2sigma']:.1f} %", f"{c['median_sigma_m']:.4f}", f"{c['median_error_m']:.4f}", rotation])
     crosscheck = [["sequence", "method/source", "motions", "as given", "down-weighted", "dropped"]]
     for name, seq in result["sequences"].items():
         for key, t in seq["crosscheck"].items():

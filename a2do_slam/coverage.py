@@ -1,5 +1,6 @@
 """Whether a source's confidence holds: the share of its per-step relative-translation errors
-(against the ground truth, per axis) inside the 1 and 2 sigma it gave, from a run folder.
+(against the ground truth, per axis) inside the 1 and 2 sigma it gave, from a run folder; and the
+same of its rotation errors (per axis of the error's rotation vector, against its rotation sigma).
 
 Gaussian errors put 68.3 % inside 1 sigma and 95.4 % inside 2; fewer is an overconfident source
 (the smoother trusts it too much), more an underconfident one.
@@ -34,9 +35,17 @@ def coverage(run_dir: Path, source: str) -> dict | None:
             continue
         M_true = geometry.relative(gt[k - 1], gt[k])
         M_est = geometry.relative(est[k - 1], est[k])
-        errors.append(np.abs(geometry.relative(M_true, M_est)[:3, 3]))
-        sigmas.append(np.asarray(sigma[3:]))
+        M_err = geometry.relative(M_true, M_est)
+        errors.append(np.concatenate([np.abs(geometry.so3_log(M_err[:3, :3])), np.abs(M_err[:3, 3])]))
+        sigmas.append(np.asarray(sigma))
     if not errors:
         return None
-    e, s = np.array(errors), np.array(sigmas)  # (steps, 3) each
-    return {"coverage_1sigma": float(np.mean(e <= s)), "coverage_2sigma": float(np.mean(e <= 2 * s)), "median_sigma_m": float(np.median(s)), "median_error_m": float(np.median(e)), "motions": len(e)}
+    e, s = np.array(errors), np.array(sigmas)  # (steps, 6) each: rotation (rad), translation (m)
+    e_t, s_t, e_r, s_r = e[:, 3:], s[:, 3:], e[:, :3], s[:, :3]
+    return {
+        "coverage_1sigma": float(np.mean(e_t <= s_t)), "coverage_2sigma": float(np.mean(e_t <= 2 * s_t)),
+        "median_sigma_m": float(np.median(s_t)), "median_error_m": float(np.median(e_t)),
+        "rotation_coverage_1sigma": float(np.mean(e_r <= s_r)), "rotation_coverage_2sigma": float(np.mean(e_r <= 2 * s_r)),
+        "median_rotation_sigma_rad": float(np.median(s_r)), "median_rotation_error_rad": float(np.median(e_r)),
+        "motions": len(e),
+    }

@@ -115,3 +115,30 @@ def test_reproduces_evo_ape(name, archive):
     ape = metrics.ape_translation(traj_ref, aligned)
     for key in ("rmse", "mean", "median", "std", "min", "max"):
         assert getattr(ape, key) == pytest.approx(evo_stats[key], abs=1e-6), key
+
+
+def test_coverage_counts_rotation_errors_against_the_rotation_sigma(tmp_path):
+    from a2do_slam.coverage import coverage
+    from a2do_slam.trajectory_io import write_trajectory
+
+    # Each step 1 m ahead; the estimate's step turns about z as well, by 0.001, 0.003 and 0.005 rad
+    # in turn; every sigma 0.002 rad (rotation) and 0.01 m (translation).
+    steps, gt, est = 21, [np.eye(4)], [np.eye(4)]
+    for k in range(1, steps + 1):
+        M_true = geometry.make_pose(np.eye(3), np.array([1.0, 0.0, 0.0]))
+        M_err = geometry.make_pose(geometry.so3_exp(np.array([0.0, 0.0, (0.001, 0.003, 0.005)[k % 3]])), np.zeros(3))
+        gt.append(gt[-1] @ M_true)
+        est.append(est[-1] @ M_true @ M_err)
+    stamps = np.arange(steps + 1, dtype=np.int64) * 100_000_000
+    write_trajectory(tmp_path / "ground_truth.tum.txt", Trajectory(np.array(gt), stamps), "tum")
+    write_trajectory(tmp_path / "trajectory_learned.tum.txt", Trajectory(np.array(est), stamps), "tum")
+    rows = [{"sigmas": {}}] + [{"sigmas": {"learned": [0.002] * 3 + [0.01] * 3}}] * steps
+    (tmp_path / "diagnostics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    c = coverage(tmp_path, "learned")
+    assert c["motions"] == steps
+    # x and y never err; z inside 1 sigma on a third of the steps, inside 2 on two thirds.
+    assert c["rotation_coverage_1sigma"] == pytest.approx((2 * steps + steps / 3) / (3 * steps), abs=1e-9)
+    assert c["rotation_coverage_2sigma"] == pytest.approx((2 * steps + 2 * steps / 3) / (3 * steps), abs=1e-9)
+    assert c["median_rotation_error_rad"] == 0.0 and c["median_rotation_sigma_rad"] == 0.002
+    # The turn after each step's translation leaves the relative translations as they are.
+    assert c["coverage_1sigma"] == 1.0 and c["median_error_m"] < 1e-6
