@@ -44,8 +44,9 @@ DROP_FAILED_SCANS = --set drop_failed_lidar_prior=true
 # The shipped model: render the training and validation drives, train the compact LVIO (stage 1),
 # fine-tune it with the LiDAR translation prior (stage 2), export and calibrate it; then give it
 # the forward probe and refit its LiDAR sigma on the degraded drives too (rendered here); a failed
-# LiDAR alignment counts as a missing scan; last, the scale of steps without gyro samples (their
-# rotation the scans') on the validation drives with their IMU left out. Like variants and fused below, it trains from nothing:
+# LiDAR alignment counts as a missing scan; then the scale of steps without gyro samples (their
+# rotation the scans') on the validation drives with their IMU left out; last, the sigma of the
+# gyro's rotation, fitted on the gyro's errors there (the LIO and fused LVIO get it too). Like variants and fused below, it trains from nothing:
 # an earlier training in runs/train/ is replaced (train --overwrite).
 model: $(STAMP)
 	$(VENV)/bin/a2do-slam simulate --suite training --frames 150 --seed 0 --camera-scale 0.5 --out data/sim/training
@@ -61,6 +62,7 @@ model: $(STAMP)
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt $(PROBE_SIGMA)
 	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_lvio.pt frontend/models/a2do_compact_lvio.pt $(DROP_FAILED_SCANS)
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt --config configs/train_compact_lvio_prior.yaml --without-gyro
+	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lvio.pt --config configs/train_compact_lvio_prior.yaml --gyro-rotation-sigma
 
 # The VIO, LIO and ablation models (Table I and III): each fine-tuned for 3 epochs on the same
 # drives (`make model` first), stored in float16, then calibrated. All start from the shipped LVIO
@@ -84,6 +86,7 @@ variants: $(STAMP)
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lio.pt $(PROBE_SIGMA)
 	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_lio.pt frontend/models/a2do_compact_lio.pt --half $(DROP_FAILED_SCANS)
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lio.pt --config configs/train_compact_lio.yaml --without-gyro
+	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_lio.pt --config configs/train_compact_lio.yaml --gyro-rotation-sigma
 	$(VENV)/bin/a2do-slam export frontend/models/a2do_compact_vio.pt frontend/models/a2do_compact_vio.pt \
 	  --set visual_prior_rescue=true --set drop_failed_visual_prior=true --set visual_prior_min_corner_eigenvalue=0.0003 \
 	  --set bridge_failed_visual_prior_steps=20
@@ -119,6 +122,7 @@ fused: $(STAMP)
 	$(VENV)/bin/a2do-slam export runs/train/compact_lvio_fused_filter/best.pt $(FUSED) --half
 	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior.yaml --refit-scale
 	$(VENV)/bin/a2do-slam export $(FUSED) $(FUSED) --half $(DROP_FAILED_SCANS) --set drop_failed_visual_prior=true
+	$(VENV)/bin/a2do-slam calibrate $(FUSED) --config configs/train_compact_lvio_prior.yaml --gyro-rotation-sigma
 
 clean:
 	rm -rf $(VENV) build *.egg-info

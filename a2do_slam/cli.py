@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import sys
 from contextlib import contextmanager
 from pathlib import Path
@@ -367,6 +368,9 @@ def calibrate(
     without_gyro: bool = typer.Option(
         False, "--without-gyro", help="Instead, fit the covariance scale of steps without gyro samples on the validation sequences with their IMU left out.",
     ),
+    gyro_rotation_sigma: bool = typer.Option(
+        False, "--gyro-rotation-sigma", help="Instead, fit the sigma of a step's rotation where it is the gyro's, on the gyro's errors over the validation sequences.",
+    ),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
     """Fit a model's factor inflation (the smoother's covariance over the per-step one) on validation sequences."""
@@ -390,13 +394,18 @@ def calibrate(
         _fail("--sigma-features chooses what --fit-prior-sigma fits the LiDAR's sigma on: give --fit-prior-sigma too")
     if without_gyro and (refit_scale or fit_prior_sigma):
         _fail("--without-gyro fits the scale of steps without gyro samples alone: leave out --refit-scale and --fit-prior-sigma")
+    if gyro_rotation_sigma and (refit_scale or fit_prior_sigma or without_gyro):
+        _fail("--gyro-rotation-sigma fits the gyro's rotation sigma alone: leave out --refit-scale, --fit-prior-sigma and --without-gyro")
     from frontend.train import calibrate as fit
 
     try:
-        scale, own_scale, inflation = fit(model, resolved.training, refit_scale, fit_prior_sigma, tuple(prior) or None, sigma_features, without_gyro)
+        scale, own_scale, inflation = fit(model, resolved.training, refit_scale, fit_prior_sigma, tuple(prior) or None, sigma_features, without_gyro, gyro_rotation_sigma)
     except (A2doError, ValueError) as err:
         _fail(str(err))
     numbers = lambda xs: " ".join(f"{x:.3g}" for x in xs)  # noqa: E731
+    if gyro_rotation_sigma:
+        typer.echo(f"{model}: the gyro's rotation sigma {numbers(math.degrees(x) for x in scale)} deg per axis (x, y, z)")
+        return
     if without_gyro:
         typer.echo(f"{model}: covariance scale without gyro samples {numbers(scale)} (rotation, translation)")
         return

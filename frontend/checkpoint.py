@@ -78,6 +78,18 @@ def set_scale_without_gyro(path: Path | str, covariance_scale: list[float]) -> N
     _atomic_save(blob, Path(path))
 
 
+def set_gyro_rotation_sigma(path: Path | str, sigma_rad: list[float]) -> None:
+    """Give a model file the sigma (3, rad per axis of the body's rotation vector) of a step's
+    rotation where it is the gyro's (frontend.train.calibrate with gyro_rotation_sigma), in place
+    of the network's rotation sigma; weights and the other calibration untouched."""
+    values = [float(x) for x in np.atleast_1d(np.asarray(sigma_rad, dtype=np.float64))]
+    if len(values) != 3 or min(values) <= 0:
+        raise ValueError(f"the gyro's rotation sigma must be 3 positive values (rad), got {sigma_rad}")
+    blob = torch.load(Path(path), map_location="cpu", weights_only=False)
+    blob["gyro_rotation_sigma_rad"] = values
+    _atomic_save(blob, Path(path))
+
+
 def set_prior_sigma(
     path: Path | str, weight: torch.Tensor, bias: torch.Tensor, kind: str = "lidar", feature_set: str | None = None, feature_range: torch.Tensor | None = None,
 ) -> None:
@@ -181,7 +193,7 @@ def export_checkpoint(src: Path | str, dst: Path | str, model_overrides: dict | 
     state_dict = _with_added_priors(blob["state_dict"], A2doConfig.from_dict(config), src)  # the overrides must still describe a model
     state_dict = {k: v.half() if half and v.is_floating_point() and not k.startswith(SIGMA_HEADS) else v for k, v in state_dict.items()}
     out = {"config": config, "state_dict": state_dict, "covariance_scale": blob["covariance_scale"], "extra": extra}
-    for key in ("factor_inflation", "own_translation_scale", "covariance_scale_without_gyro"):
+    for key in ("factor_inflation", "own_translation_scale", "covariance_scale_without_gyro", "gyro_rotation_sigma_rad"):
         if key in blob:
             out[key] = blob[key]
     _atomic_save(out, Path(dst))

@@ -60,7 +60,7 @@ class A2doOdometry:
         context_steps: int = 10, T_body_imu: np.ndarray | None = None, factor_inflation=None, lidar: LidarModel | None = None,
         drop_modalities: tuple[str, ...] = (), camera: CameraIntrinsics | None = None, T_body_cam: np.ndarray | None = None,
         own_translation_scale=None, camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M, level_camera_by_gravity: bool = False,
-        gravity_accel_m_s2: np.ndarray | None = None, covariance_scale_without_gyro=None,
+        gravity_accel_m_s2: np.ndarray | None = None, covariance_scale_without_gyro=None, gyro_rotation_sigma_rad=None,
     ):
         unknown = set(drop_modalities) - set(DROPPABLE)
         if unknown:
@@ -73,6 +73,10 @@ class A2doOdometry:
         # On a step without gyro samples that took the scans' rotation: the scale fitted on such
         # steps (frontend.train.calibrate, without_gyro), where the model file has one.
         self.covariance_scale_without_gyro = None if covariance_scale_without_gyro is None else np.broadcast_to(np.asarray(covariance_scale_without_gyro, np.float64), (6,)).copy()
+        # Where a step's rotation is the gyro's as it is: its sigma per axis, fitted on the gyro's
+        # errors (frontend.train.calibrate, gyro_rotation_sigma), where the model file has one; the
+        # network's rotation sigma reads what the LiDAR and camera see, which the gyro does not.
+        self.gyro_rotation_sigma_rad = None if gyro_rotation_sigma_rad is None else np.asarray(gyro_rotation_sigma_rad, np.float64)
         # Per DoF, times the scale: a Motion's covariance is what the smoother's factor uses, and
         # the network's errors persist from step to step (frontend.train.validate). Ones: per step.
         self.factor_inflation = np.ones(6) if factor_inflation is None else np.asarray(factor_inflation, np.float64)
@@ -169,7 +173,7 @@ class A2doOdometry:
             model, blob.get("covariance_scale", 1.0), device, context_steps=window - 1, T_body_imu=T_body_imu, factor_inflation=inflation, lidar=lidar,
             drop_modalities=drop_modalities, camera=camera, T_body_cam=T_body_cam, own_translation_scale=blob.get("own_translation_scale"),
             camera_height_m=camera_height_m, level_camera_by_gravity=level_camera_by_gravity, gravity_accel_m_s2=gravity_accel_m_s2,
-            covariance_scale_without_gyro=blob.get("covariance_scale_without_gyro"),
+            covariance_scale_without_gyro=blob.get("covariance_scale_without_gyro"), gyro_rotation_sigma_rad=blob.get("gyro_rotation_sigma_rad"),
         )
 
     @property
@@ -351,6 +355,8 @@ class A2doOdometry:
         covariance = np.diag(np.exp(logvar) * self.factor_inflation * scale)  # rotation first, as GTSAM
         if rotation_from == "none":
             covariance[:3, :3] = np.eye(3) * UNKNOWN_ROTATION_SIGMA_RAD**2  # the model's rotation is the gyro's (corrected), and there is none
+        elif rotation_from == "gyro" and self.gyro_rotation_sigma_rad is not None and c.rotation_prior and not c.rotation_correction:
+            covariance[:3, :3] = np.diag(self.gyro_rotation_sigma_rad**2 * self.factor_inflation[:3])  # the gyro's rotation, its own sigma
         keep = out["keep"][0].cpu().numpy()
         keep_prob = out["keep_prob"][0].cpu().numpy()
         diagnostics = {

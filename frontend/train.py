@@ -22,6 +22,7 @@ import torch.distributed as dist
 from torch import nn
 from torch.utils.data import DataLoader, DistributedSampler
 
+from a2do_slam import geometry
 from a2do_slam.config import DatasetConfig, TrainingConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.errors import ConfigError
@@ -29,6 +30,7 @@ from a2do_slam.logfile import attach_log_file, detach_log_file, write_to_file_on
 from a2do_slam.training_folder import HISTORY, TRAIN_LOG
 from frontend.checkpoint import load_checkpoint, torch_device
 from frontend.data import WindowDataset, lidar_priors, prepare_sequence, rotations_cache_key, step_rotations, true_relative_motions, visual_priors
+from frontend.imu_prior import sequence_rotation_priors_and_presence
 from frontend.losses import A2doLoss, LossWeights, window_global_t
 from frontend.model import MODALITIES, A2do, A2doConfig
 from frontend.prior_sigma import COVERAGE_1SIGMA, RANGE_HELD_SETS, SIGMA_FEATURE_SETS, fit_prior_sigma, fit_visual_prior_sigma, sigma_feature_range
@@ -477,7 +479,7 @@ def _save(path: Path, model, loss_fn, opt, epoch, history, cfg, lowest_window_er
 
 def calibrate(
     model_path: Path, cfg: TrainingConfig, refit_scale: bool = False, prior_sigma: bool = False, prior_kinds: tuple[str, ...] | None = None,
-    sigma_features: str | None = None, without_gyro: bool = False,
+    sigma_features: str | None = None, without_gyro: bool = False, gyro_rotation_sigma: bool = False,
 ) -> tuple[list[float], list[float], list[float]]:
     """Fit a model's factor inflation on cfg's validation sequences (as training does after each
     epoch), relative to its covariance scale (or, with refit_scale, to a refitted one), and write
@@ -487,11 +489,21 @@ def calibrate(
     sigma_features names the LiDAR sigma's feature set (frontend.prior_sigma.SIGMA_FEATURE_SETS;
     the model's own when None). without_gyro: instead, the scale of steps without gyro samples
     (their rotation the scans') is fitted on the validation sequences with their IMU left out and
-    written as the model's covariance_scale_without_gyro, the rest of its calibration as it is."""
-    from frontend.checkpoint import load_checkpoint, set_calibration, set_prior_sigma, set_scale_without_gyro
+    written as the model's covariance_scale_without_gyro, the rest of its calibration as it is.
+    gyro_rotation_sigma: instead, the sigma of a step's rotation where it is the gyro's
+    (fit_gyro_rotation_sigma on the validation sequences), written as the model's
+    gyro_rotation_sigma_rad; returned as the first of the three, the other two empty."""
+    from frontend.checkpoint import load_checkpoint, set_calibration, set_gyro_rotation_sigma, set_prior_sigma, set_scale_without_gyro
 
     if without_gyro:
         return _calibrate_without_gyro(model_path, cfg, set_scale_without_gyro)
+    if gyro_rotation_sigma:
+        model, _ = load_checkpoint(model_path, "cpu")
+        if not model.config.rotation_prior or model.config.rotation_correction:
+            raise ConfigError(f"{model_path}: the model does not take the gyro's rotation as it is (rotation_prior true, rotation_correction false), so its rotation sigma is the network's")
+        sigma = fit_gyro_rotation_sigma(cfg.val_sequences)
+        set_gyro_rotation_sigma(model_path, sigma)
+        return sigma, [], []
 
     device = torch_device(cfg.device, "training.device")
     if prior_sigma:
@@ -526,6 +538,32 @@ def calibrate(
     set_calibration(model_path, scale, validation["factor_inflation"], own_scale)
     log.info("validation coverage %.3f / %.3f at 1 / 2 sigma (per axis at 1 sigma %s)", validation["coverage_1sigma"], validation["coverage_2sigma"], validation["coverage_1sigma_axis"])
     return scale, own_scale, validation["factor_inflation"]
+
+
+def gyro_rotation_errors(paths: list[str]) -> np.ndarray:
+    """(steps, 3) the absolute error per axis (rad, the body's rotation vector) of the gyro's
+    rotation on each step with gyro samples of the sequences, against their ground truth."""
+    errors = []
+    for p in paths:
+        seq = open_sequence(p, DatasetConfig())
+        rotations, has_gyro = sequence_rotation_priors_and_presence(seq)  # row i: step i - 1 -> i
+        truth = true_relative_motions(seq)[:, :3]  # row i - 1: step i - 1 -> i
+        for i in np.flatnonzero(has_gyro):
+            R_error = geometry.so3_exp(truth[i - 1].astype(np.float64)).T @ geometry.so3_exp(rotations[i].astype(np.float64))
+            errors.append(np.abs(geometry.so3_log(R_error)))
+    if not errors:
+        raise ConfigError(f"no step with gyro samples in {', '.join(paths)}: nothing to fit the gyro's rotation sigma on")
+    return np.array(errors)
+
+
+def fit_gyro_rotation_sigma(paths: list[str]) -> list[float]:
+    """Per axis, the sigma inside which 68.27 % of the gyro's rotation errors fall (as
+    fit_covariance_scale's coverage fit): the errors are the gyro's noise and bias, the same in fog
+    as at clear noon."""
+    errors = gyro_rotation_errors(paths)
+    sigma = np.quantile(errors, COVERAGE_1SIGMA, axis=0)
+    log.info("the gyro's rotation sigma over %d steps: %s deg per axis", len(errors), np.array2string(np.degrees(sigma), precision=5))
+    return [float(x) for x in sigma]
 
 
 def _calibrate_without_gyro(model_path: Path, cfg: TrainingConfig, write) -> tuple[list[float], list[float], list[float]]:

@@ -361,6 +361,13 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
         assert (without is not None) == probed, path.name
         if without is not None:
             assert np.all(np.asarray(without) < np.asarray(blob["covariance_scale"])), path.name
+        # Where the LiDAR is there (the LVIO, LIO, fused LVIO), the gyro's rotation has a sigma of
+        # its own, fitted on the gyro's errors: the same for each, about 0.018 deg per axis.
+        gyro_sigma = blob.get("gyro_rotation_sigma_rad")
+        assert (gyro_sigma is not None) == (probed or fused), path.name
+        if gyro_sigma is not None:
+            assert c.rotation_prior and not c.rotation_correction, path.name
+            np.testing.assert_allclose(np.degrees(gyro_sigma), 0.0182, rtol=0.05, err_msg=path.name)
 
 
 def test_calibrate_fits_the_inflation_of_summed_errors_and_the_odometry_applies_it(drives, tmp_path):
@@ -728,3 +735,66 @@ def test_calibrate_without_gyro_is_alone_on_the_command_line(tmp_path):
     config.write_text("training:\n  val_sequences: [x]\n")
     result = run_cli("calibrate", model, "--config", config, "--without-gyro", "--refit-scale")
     assert_one_line_error(result, "--without-gyro fits the scale of steps without gyro samples alone")
+
+
+def test_calibrate_fits_the_gyros_rotation_sigma_and_the_odometry_takes_it_where_the_rotation_is_the_gyros(drives, tmp_path):
+    """calibrate with gyro_rotation_sigma: per axis the 68.27th percentile of the gyro's rotation
+    errors on the validation drive, written as the model's gyro_rotation_sigma_rad (export keeps
+    it, nothing else changes); the odometry then gives a step whose rotation is the gyro's that
+    sigma instead of the network's, and a step whose rotation the scans gave the network's."""
+    from frontend.checkpoint import save_checkpoint
+    from frontend.odometry import A2doOdometry
+    from frontend.train import calibrate, gyro_rotation_errors
+
+    cfg = tiny_config(drives, tmp_path, model_overrides={**TINY, "translation_prior": True, "translation_correction": False, "rotation_correction": False})
+    torch.manual_seed(0)
+    path = tmp_path / "model.pt"
+    save_checkpoint(path, A2do(model_config(cfg)), 1.0)
+    before = load_checkpoint(path)[1]
+    sigma, _, _ = calibrate(path, cfg, gyro_rotation_sigma=True)
+    after = load_checkpoint(path)[1]
+    errors = gyro_rotation_errors(cfg.val_sequences)
+    assert len(errors) == 23  # every step of the 24-frame drive but the first
+    np.testing.assert_allclose(sigma, np.quantile(errors, 0.6827, axis=0), rtol=1e-3)
+    assert np.mean(errors <= np.array(sigma)) == pytest.approx(0.6827, abs=0.03)
+    assert after["gyro_rotation_sigma_rad"] == sigma and {k: v for k, v in after.items() if k != "gyro_rotation_sigma_rad"}.keys() == before.keys()
+    assert after["covariance_scale"] == before["covariance_scale"]
+    export_checkpoint(path, tmp_path / "exported.pt")
+    assert load_checkpoint(tmp_path / "exported.pt")[1]["gyro_rotation_sigma_rad"] == sigma
+    corrected = tmp_path / "corrected.pt"
+    save_checkpoint(corrected, A2do(model_config(cfg.model_copy(update={"model_overrides": {**TINY, "translation_prior": True}}))), 1.0)  # corrects the gyro's
+    with pytest.raises(ConfigError, match="does not take the gyro's rotation as it is"):
+        calibrate(corrected, cfg, gyro_rotation_sigma=True)
+    # The odometry: the second step with its gyro samples and without them.
+    seq = open_sequence(drives[1])
+    no_gyro = dataclasses.replace(seq[1], imu=ImuSamples.empty())
+
+    def second_step(frame, model_path):
+        odometry = A2doOdometry.from_checkpoint(model_path, per_step=True, lidar=seq.calibration.lidar)
+        odometry.T_body_imu = seq.calibration.T_body_imu
+        odometry.step(seq[0])
+        return odometry.step(frame)
+
+    without_sigma = tmp_path / "without_gyro_sigma.pt"
+    blob = torch.load(path, weights_only=False)
+    blob.pop("gyro_rotation_sigma_rad")
+    torch.save(blob, without_sigma)
+    gyro_sigma, network_sigma = second_step(seq[1], path), second_step(seq[1], without_sigma)
+    assert gyro_sigma.diagnostics["rotation_from"] == "gyro"
+    np.testing.assert_allclose(np.sqrt(np.diag(gyro_sigma.covariance)[:3]), sigma, rtol=1e-9)
+    np.testing.assert_array_equal(np.diag(gyro_sigma.covariance)[3:], np.diag(network_sigma.covariance)[3:])
+    assert not np.allclose(np.diag(gyro_sigma.covariance)[:3], np.diag(network_sigma.covariance)[:3])
+    scans, scans_network = second_step(no_gyro, path), second_step(no_gyro, without_sigma)
+    assert scans.diagnostics["rotation_from"] == "lidar"
+    np.testing.assert_array_equal(scans.covariance, scans_network.covariance)
+
+
+def test_calibrate_gyro_rotation_sigma_is_alone_on_the_command_line(tmp_path):
+    from tests.test_bad_input import assert_one_line_error, run_cli
+
+    model = tmp_path / "model.pt"
+    model.write_bytes(b"")
+    config = tmp_path / "c.yaml"
+    config.write_text("training:\n  val_sequences: [x]\n")
+    result = run_cli("calibrate", model, "--config", config, "--gyro-rotation-sigma", "--without-gyro")
+    assert_one_line_error(result, "--gyro-rotation-sigma fits the gyro's rotation sigma alone")
