@@ -46,7 +46,7 @@ DROP_FAILED_SCANS = --set drop_failed_lidar_prior=true
 # the forward probe and refit its LiDAR sigma on the degraded drives too (rendered here); a failed
 # LiDAR alignment counts as a missing scan; then the scale of steps without gyro samples (their
 # rotation the scans') on the validation drives with their IMU left out; last, the sigma of the
-# gyro's rotation, fitted on the gyro's errors there (the LIO and fused LVIO get it too). Like variants and fused below, it trains from nothing:
+# gyro's rotation, fitted on the gyro's errors there (the LIO, VIO and fused LVIO get it too). Like variants and fused below, it trains from nothing:
 # an earlier training in runs/train/ is replaced (train --overwrite).
 model: $(STAMP)
 	$(VENV)/bin/a2do-slam simulate --suite training --frames 150 --seed 0 --camera-scale 0.5 --out data/sim/training
@@ -91,6 +91,7 @@ variants: $(STAMP)
 	  --set visual_prior_rescue=true --set drop_failed_visual_prior=true --set visual_prior_min_corner_eigenvalue=0.0003 \
 	  --set bridge_failed_visual_prior_steps=20
 	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_vio.pt --config configs/train_compact_vio.yaml $(PRIOR_SIGMA)
+	$(VENV)/bin/a2do-slam calibrate frontend/models/a2do_compact_vio.pt --config configs/train_compact_vio.yaml --gyro-rotation-sigma
 	for a in base tf sf; do \
 	  $(VENV)/bin/a2do-slam train --overwrite --config configs/train_compact_lvio_prior.yaml --init $(INIT) $(ABLATION_SCHEDULE) \
 	    --set training.ablation=$$a --set training.out_dir=runs/train/compact_lvio_$$a && \

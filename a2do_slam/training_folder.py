@@ -18,12 +18,16 @@ TRAINING_PLOT = "training.png"
 
 
 def is_training_folder(path: Path) -> bool:
-    return Path(path).is_dir() and (Path(path) / TRAIN_LOG).is_file()
+    """A folder `train` wrote into: its train.log, or (a training from before the log) its
+    history.json beside last.pt."""
+    path = Path(path)
+    return path.is_dir() and ((path / TRAIN_LOG).is_file() or ((path / HISTORY).is_file() and (path / "last.pt").is_file()))
 
 
 def summarize_training(train_dir: Path) -> dict:
     """{"folder", "epochs_done", "epochs" (planned; None without config.yaml), "state"
-    ("finished", "stopped" or "unfinished": killed, or still going), "last_line", "best_epoch"
+    ("finished", "stopped", "unfinished": killed, or still going; "no log": a training from
+    before train.log), "last_line", "best_epoch"
     (from 1; None before one was taken), "history"}."""
     train_dir = Path(train_dir)
     history_path = train_dir / HISTORY
@@ -40,6 +44,8 @@ def summarize_training(train_dir: Path) -> dict:
             raise DataError(config_path, f"not YAML ({err})") from err
     line = last_message(train_dir / TRAIN_LOG) or ""
     state = "finished" if line.startswith("training finished") else "stopped" if line.startswith("training stopped") else "unfinished"
+    if not (train_dir / TRAIN_LOG).is_file():
+        state = "no log"
     selected = [h["epoch"] for h in history if h.get("selected")]
     return {
         "folder": str(train_dir), "epochs_done": len(history), "epochs": planned, "state": state, "last_line": line,
@@ -49,7 +55,10 @@ def summarize_training(train_dir: Path) -> dict:
 
 def format_training_summary(summary: dict) -> str:
     planned = f"/{summary['epochs']}" if summary["epochs"] is not None else ""
-    ending = {"finished": "finished", "stopped": summary["last_line"], "unfinished": f"not finished (killed, or under way); train.log ends: {summary['last_line'] or '(empty)'}"}
+    ending = {
+        "finished": "finished", "stopped": summary["last_line"], "unfinished": f"not finished (killed, or under way); train.log ends: {summary['last_line'] or '(empty)'}",
+        "no log": "how it ended is not known (no train.log: it predates them)",
+    }
     lines = [f"{summary['folder']}: a training, {summary['epochs_done']}{planned} epochs in history.json; {ending[summary['state']]}"]
     if summary["history"]:
         lines.append("epoch  phase    tau    train global_t  val global_t (m^2)  val 1/2-sigma  keep LiDAR / camera / IMU")

@@ -281,6 +281,11 @@ def test_info_on_a_killed_trainings_folder_says_it_did_not_finish_and_names_a_br
     killed = CliRunner().invoke(app, ["info", str(folder)])
     assert killed.exit_code == 0
     assert killed.output.splitlines() == [f"{folder}: a training, 0 epochs in history.json; not finished (killed, or under way); train.log ends: training into train: epochs 8 (warm-up 2), ..."]
+    # A training folder from before train.log: told apart by its history beside last.pt.
+    (folder / "train.log").unlink()
+    (folder / "last.pt").write_bytes(b"")
+    old = CliRunner().invoke(app, ["info", str(folder)])
+    assert old.exit_code == 0 and old.output.splitlines() == [f"{folder}: a training, 0 epochs in history.json; how it ended is not known (no train.log: it predates them)"]
     (folder / "history.json").write_text('[{"epoch": 0')  # cut short
     broken = CliRunner().invoke(app, ["info", str(folder)])
     assert broken.exit_code == 2 and f"error: {folder / 'history.json'}: not JSON" in broken.output
@@ -361,10 +366,11 @@ def test_the_shipped_variant_and_ablation_models_match_their_names_and_fit_the_b
         assert (without is not None) == probed, path.name
         if without is not None:
             assert np.all(np.asarray(without) < np.asarray(blob["covariance_scale"])), path.name
-        # Where the LiDAR is there (the LVIO, LIO, fused LVIO), the gyro's rotation has a sigma of
-        # its own, fitted on the gyro's errors: the same for each, about 0.018 deg per axis.
+        # In the models a run takes by default (the LVIO, LIO, VIO, fused LVIO; not the ablations)
+        # the gyro's rotation has a sigma of its own, fitted on the gyro's errors: the same for
+        # each, about 0.018 deg per axis.
         gyro_sigma = blob.get("gyro_rotation_sigma_rad")
-        assert (gyro_sigma is not None) == (probed or fused), path.name
+        assert (gyro_sigma is not None) == (ablation in ("", "fused")), path.name
         if gyro_sigma is not None:
             assert c.rotation_prior and not c.rotation_correction, path.name
             np.testing.assert_allclose(np.degrees(gyro_sigma), 0.0182, rtol=0.05, err_msg=path.name)
@@ -726,15 +732,18 @@ def test_calibrate_without_gyro_fits_the_scale_of_steps_the_scans_turn_and_the_o
     np.testing.assert_array_equal(scaled.T_prev_curr, unscaled.T_prev_curr)
 
 
-def test_calibrate_without_gyro_is_alone_on_the_command_line(tmp_path):
+@pytest.mark.parametrize("flags, message", [
+    (["--without-gyro", "--refit-scale"], "--without-gyro fits the scale of steps without gyro samples alone"),
+    (["--gyro-rotation-sigma", "--without-gyro"], "--gyro-rotation-sigma fits the gyro's rotation sigma alone"),
+])
+def test_calibrates_single_fits_are_alone_on_the_command_line(flags, message, tmp_path):
     from tests.test_bad_input import assert_one_line_error, run_cli
 
     model = tmp_path / "model.pt"
     model.write_bytes(b"")
     config = tmp_path / "c.yaml"
     config.write_text("training:\n  val_sequences: [x]\n")
-    result = run_cli("calibrate", model, "--config", config, "--without-gyro", "--refit-scale")
-    assert_one_line_error(result, "--without-gyro fits the scale of steps without gyro samples alone")
+    assert_one_line_error(run_cli("calibrate", model, "--config", config, *flags), message)
 
 
 def test_calibrate_fits_the_gyros_rotation_sigma_and_the_odometry_takes_it_where_the_rotation_is_the_gyros(drives, tmp_path):
@@ -787,14 +796,3 @@ def test_calibrate_fits_the_gyros_rotation_sigma_and_the_odometry_takes_it_where
     scans, scans_network = second_step(no_gyro, path), second_step(no_gyro, without_sigma)
     assert scans.diagnostics["rotation_from"] == "lidar"
     np.testing.assert_array_equal(scans.covariance, scans_network.covariance)
-
-
-def test_calibrate_gyro_rotation_sigma_is_alone_on_the_command_line(tmp_path):
-    from tests.test_bad_input import assert_one_line_error, run_cli
-
-    model = tmp_path / "model.pt"
-    model.write_bytes(b"")
-    config = tmp_path / "c.yaml"
-    config.write_text("training:\n  val_sequences: [x]\n")
-    result = run_cli("calibrate", model, "--config", config, "--gyro-rotation-sigma", "--without-gyro")
-    assert_one_line_error(result, "--gyro-rotation-sigma fits the gyro's rotation sigma alone")
