@@ -355,7 +355,7 @@ class A2doOdometry:
         covariance = np.diag(np.exp(logvar) * self.factor_inflation * scale)  # rotation first, as GTSAM
         if rotation_from == "none":
             covariance[:3, :3] = np.eye(3) * UNKNOWN_ROTATION_SIGMA_RAD**2  # the model's rotation is the gyro's (corrected), and there is none
-        elif rotation_from == "gyro" and self.gyro_rotation_sigma_rad is not None and c.rotation_prior and not c.rotation_correction:
+        elif rotation_from == "gyro" and self.gyro_rotation_sigma_rad is not None and not c.rotation_correction:
             covariance[:3, :3] = np.diag(self.gyro_rotation_sigma_rad**2 * self.factor_inflation[:3])  # the gyro's rotation, its own sigma
         keep = out["keep"][0].cpu().numpy()
         keep_prob = out["keep_prob"][0].cpu().numpy()
