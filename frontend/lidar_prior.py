@@ -135,14 +135,15 @@ def _project(q: torch.Tensor, proj: ProjectionConfig) -> tuple[torch.Tensor, tor
     """Pixel index (B, P) into the flattened image and whether it falls inside, for points
     q (B, P, 3) in the sensor frame; the same mapping as projection.spherical_projection."""
     H, W = proj.height, proj.width
-    r = (q * q).sum(-1).sqrt().clamp(min=1e-6)
-    yaw = torch.atan2(q[..., 1], q[..., 0])
-    pitch = torch.asin((q[..., 2] / r).clamp(-1.0, 1.0))
+    x, y, z = q.unbind(-1)  # (B, P) each
+    r = (x * x + y * y + z * z).sqrt_().clamp_(min=1e-6)
+    yaw = torch.atan2(y, x)
+    pitch = torch.asin((z / r).clamp_(-1.0, 1.0))
     fov_up, fov_down = np.radians(proj.fov_up_deg), np.radians(proj.fov_down_deg)
     u = torch.floor(0.5 * (1.0 - yaw / np.pi) * W).long() % W
     v = torch.floor((fov_up - pitch) / (fov_up - fov_down) * H).long()
     inside = (v >= 0) & (v < H) & (r > 1e-3)
-    return v.clamp(0, H - 1) * W + u, inside
+    return v.clamp_(0, H - 1) * W + u, inside
 
 
 @torch.no_grad()
@@ -275,11 +276,15 @@ def _associate(
     """Weights (B, P) of the pairs inside the gate, their point-to-plane residuals (B, P) and
     normals (B, P, 3), for current points q (B, P, 3) moved into the previous frame."""
     idx, inside = _project(q, proj)
-    g = torch.gather(table, 1, idx[..., None].expand(-1, -1, 7))  # (B, P, 7)
+    B, HW = table.shape[:2]
+    flat = idx + torch.arange(B, device=idx.device)[:, None] * HW  # (B, P) rows of the batch's tables stacked
+    g = table.reshape(B * HW, 7).index_select(0, flat.flatten()).view(*idx.shape, 7)  # (B, P, 7)
     a, n = g[..., :3], g[..., 3:6]
     d = q - a
-    ok = has_curr & inside & (g[..., 6] > 0) & ((d * d).sum(-1) < cfg.max_point_distance_m**2)
-    r = (n * d).sum(-1)  # (B, P) point-to-plane residual
+    dx, dy, dz = d.unbind(-1)
+    nx, ny, nz = n.unbind(-1)
+    ok = has_curr & inside & (g[..., 6] > 0) & ((dx * dx + dy * dy + dz * dz) < cfg.max_point_distance_m**2)
+    r = nx * dx + ny * dy + nz * dz  # (B, P) point-to-plane residual
     return (ok & (r.abs() < gate)).float(), r, n
 
 

@@ -45,11 +45,13 @@ def spherical_projection(points: np.ndarray, cfg: ProjectionConfig) -> tuple[np.
     fov_up, fov_down = np.radians(cfg.fov_up_deg), np.radians(cfg.fov_down_deg)
     u = np.floor(0.5 * (1.0 - yaw / np.pi) * W).astype(np.int64) % W
     v = np.floor((fov_up - pitch) / (fov_up - fov_down) * H).astype(np.int64)
-    inside = (v >= 0) & (v < H)
-    u, v, xyz, r = u[inside], v[inside], xyz[inside], r[inside]
-    order = np.argsort(-r)  # far first, so the nearest point is written last
-    vertex[v[order], u[order]] = xyz[order]
-    mask[v[order], u[order]] = True
+    inside = np.flatnonzero((v >= 0) & (v < H))
+    order = inside[np.argsort(-r[inside])]  # far first, so the nearest point is written last
+    pixel = v[order] * W + u[order]  # (M,) into the flattened image
+    flat = vertex.reshape(H * W, 3)
+    for axis in range(3):  # one axis at a time: a 1-D scatter, several times faster than one of rows
+        flat[pixel, axis] = xyz[order, axis]
+    mask.reshape(H * W)[pixel] = True
     return vertex, mask
 
 
@@ -70,13 +72,16 @@ def normals_from_vertex(vertex: np.ndarray, mask: np.ndarray, one_sided: bool = 
         down, up = np.where(m_down[..., None], down, vertex), np.where(m_up[..., None], up, vertex)
         m_right = m_left = m_right | m_left
         m_down = m_up = m_down | m_up
-    n = np.cross(right - left, down - up)
-    norm = np.linalg.norm(n, axis=-1, keepdims=True)
-    valid = mask & m_right & m_left & m_down & m_up & (norm[..., 0] > 1e-9)
-    n = np.where(valid[..., None], n / np.maximum(norm, 1e-9), 0.0)
-    flip = np.sum(n * vertex, axis=-1) > 0
-    n[flip] *= -1
-    return n.astype(np.float32)
+    n = np.cross(right - left, down - up)  # (H, W, 3)
+    nx, ny, nz = n[..., 0], n[..., 1], n[..., 2]
+    norm = np.sqrt(nx * nx + ny * ny + nz * nz)  # (H, W)
+    valid = mask & m_right & m_left & m_down & m_up & (norm > 1e-9)
+    n /= np.maximum(norm, 1e-9)[..., None]
+    np.copyto(n, 0.0, where=~valid[..., None])
+    # Towards the sensor: turned where it points away from it (n . p > 0).
+    away = nx * vertex[..., 0] + ny * vertex[..., 1] + nz * vertex[..., 2] > 0
+    n *= np.where(away, np.float32(-1.0), np.float32(1.0))[..., None]
+    return n.astype(np.float32, copy=False)
 
 
 def lidar_tensor(points: np.ndarray | None, cfg: ProjectionConfig) -> tuple[torch.Tensor, torch.Tensor, bool]:
