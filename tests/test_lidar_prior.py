@@ -625,3 +625,82 @@ def test_training_takes_the_scans_rotation_where_the_stream_does_without_a_gyro(
     np.testing.assert_allclose(data["visual_prior"][1:, :3].numpy(), streamed_road, atol=1e-5)
     assert np.abs(streamed_road).max() > 0.05  # the road solve found the motion
     assert rotations_cache_key(sequence_rotation_priors(seq), data["rot_prior"].numpy())  # the camera's cache names these rotations
+
+
+def _plain_projection(points: np.ndarray, cfg: ProjectionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """spherical_projection written plainly: a row scatter of the points sorted far first."""
+    H, W = cfg.height, cfg.width
+    vertex, mask = np.zeros((H, W, 3), np.float32), np.zeros((H, W), bool)
+    xyz = points[:, :3].astype(np.float32)
+    r = np.linalg.norm(xyz, axis=1)
+    keep = (r > 1e-3) & (r < cfg.max_range_m)
+    xyz, r = xyz[keep], r[keep]
+    yaw, pitch = np.arctan2(xyz[:, 1], xyz[:, 0]), np.arcsin(np.clip(xyz[:, 2] / r, -1.0, 1.0))
+    fov_up, fov_down = np.radians(cfg.fov_up_deg), np.radians(cfg.fov_down_deg)
+    u = np.floor(0.5 * (1.0 - yaw / np.pi) * W).astype(np.int64) % W
+    v = np.floor((fov_up - pitch) / (fov_up - fov_down) * H).astype(np.int64)
+    inside = (v >= 0) & (v < H)
+    u, v, xyz, r = u[inside], v[inside], xyz[inside], r[inside]
+    order = np.argsort(-r)
+    vertex[v[order], u[order]] = xyz[order]
+    mask[v[order], u[order]] = True
+    return vertex, mask
+
+
+def _plain_normals(vertex: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """normals_from_vertex (both neighbours each way) written plainly."""
+    right, left = np.roll(vertex, -1, axis=1), np.roll(vertex, 1, axis=1)
+    down, up = np.pad(vertex[1:], ((0, 1), (0, 0), (0, 0))), np.pad(vertex[:-1], ((1, 0), (0, 0), (0, 0)))
+    around = mask & np.roll(mask, -1, axis=1) & np.roll(mask, 1, axis=1) & np.pad(mask[1:], ((0, 1), (0, 0))) & np.pad(mask[:-1], ((1, 0), (0, 0)))
+    n = np.cross(right - left, down - up)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    n = np.where((around & (norm[..., 0] > 1e-9))[..., None], n / np.maximum(norm, 1e-9), 0.0)
+    n[np.sum(n * vertex, axis=-1) > 0] *= -1
+    return n.astype(np.float32)
+
+
+def _plain_association(table, q, has_curr, gate, proj, cfg):
+    """_associate written plainly: a gather of the table's rows and sums over the last axis."""
+    r = (q * q).sum(-1).sqrt().clamp(min=1e-6)
+    yaw, pitch = torch.atan2(q[..., 1], q[..., 0]), torch.asin((q[..., 2] / r).clamp(-1.0, 1.0))
+    fov_up, fov_down = np.radians(proj.fov_up_deg), np.radians(proj.fov_down_deg)
+    u = torch.floor(0.5 * (1.0 - yaw / np.pi) * proj.width).long() % proj.width
+    v = torch.floor((fov_up - pitch) / (fov_up - fov_down) * proj.height).long()
+    inside = (v >= 0) & (v < proj.height) & (r > 1e-3)
+    g = torch.gather(table, 1, (v.clamp(0, proj.height - 1) * proj.width + u)[..., None].expand(-1, -1, 7))
+    d = q - g[..., :3]
+    ok = has_curr & inside & (g[..., 6] > 0) & ((d * d).sum(-1) < cfg.max_point_distance_m**2)
+    residual = (g[..., 3:6] * d).sum(-1)
+    return (ok & (residual.abs() < gate)).float(), residual, g[..., 3:6]
+
+
+def test_the_projections_and_the_association_give_the_bits_of_their_plain_formulation(kitti07):
+    """The projection, the normals and the prior's association are written for speed (a scatter
+    per axis, sums of components, a gather into the flattened table); on two real KITTI scans
+    (120 000 points) at the network's and the prior's resolutions they give exactly what the
+    plain formulation gives, and so do two scans batched (each its own table)."""
+    from frontend.lidar_prior import _associate, _previous_table, _surface_points
+
+    seq = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt")))
+    scans = [seq[0].points, seq[1].points]
+    for proj in (ProjectionConfig(), prior_projection(seq.calibration.lidar)):
+        for points in scans:
+            vertex, mask = spherical_projection(points, proj)
+            plain_vertex, plain_mask = _plain_projection(points, proj)
+            np.testing.assert_array_equal(vertex, plain_vertex)
+            np.testing.assert_array_equal(mask, plain_mask)
+            normal = normals_from_vertex(vertex, mask)
+            np.testing.assert_array_equal(normal, _plain_normals(vertex, mask))
+            assert np.array_equal(np.signbit(normal), np.signbit(_plain_normals(vertex, mask)))
+            assert mask.sum() > 0.3 * mask.size and np.abs(normal).sum(-1).astype(bool).sum() > 0.2 * mask.size
+    proj, cfg = prior_projection(seq.calibration.lidar), LidarPriorConfig()
+    images = [scan_images(points, proj, cfg) for points in scans]
+    vertex_prev = torch.stack([images[0][0], images[1][0]])  # (2, 3, H, W): each scan the other's previous
+    normal_prev = torch.stack([images[0][1], images[1][1]])
+    table = _previous_table(vertex_prev, normal_prev, cfg)
+    p, has_curr = _surface_points(vertex_prev.flip(0), surface_mask(vertex_prev.flip(0), cfg).flatten(1))
+    for shift_m in (0.0, 0.5):
+        q = p + torch.tensor([shift_m, 0.0, 0.0])
+        for fast, plain in zip(_associate(table, q, has_curr, 0.5, proj, cfg), _plain_association(table, q, has_curr, 0.5, proj, cfg)):
+            assert torch.equal(fast, plain)
+        assert _associate(table, q, has_curr, 0.5, proj, cfg)[0].sum(-1).min() > 1000  # pairs inside the gate in both
