@@ -178,7 +178,7 @@ def translation_prior(
             w, r, n = associate(t, gate, rp_used, has_used)
             # Gauss-Newton with a pull towards the start: (sum w n n^T + d I) dt = -(sum w n r + d (t - t0)).
             Hm = torch.einsum("bp,bpi,bpj->bij", w, n, n) + cfg.damping * eye
-            g = torch.einsum("bp,bpi,bp->bi", w, n, r) + cfg.damping * (t - t0)
+            g = torch.bmm(n.transpose(1, 2), (w * r)[..., None])[..., 0] + cfg.damping * (t - t0)  # (B, 3): the einsum bp,bpi,bp->bi
             t = t - torch.linalg.solve(Hm, g[..., None])[..., 0]
         return t
 
@@ -221,7 +221,7 @@ def rotation_from_scans(
         # Gauss-Newton on T <- (Exp(w), dt) T: d r / d(w, dt) = [q x n, n].
         J = torch.cat([torch.cross(q, n, dim=-1), n], dim=-1)  # (B, P, 6)
         H = torch.einsum("bp,bpi,bpj->bij", w, J, J) + damping
-        g = torch.einsum("bp,bpi,bp->bi", w, J, r)
+        g = torch.bmm(J.transpose(1, 2), (w * r)[..., None])[..., 0]  # (B, 6): the einsum bp,bpi,bp->bi
         delta = -torch.linalg.solve(H, g[..., None])[..., 0]  # (B, 6)
         dR = so3_exp(delta[:, :3])  # (B, 3, 3)
         R, t = dR @ R, (dR @ t[..., None])[..., 0] + delta[:, 3:]
