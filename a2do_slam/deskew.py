@@ -26,7 +26,9 @@ def motion_compensate(points_xyz: np.ndarray, times_s: np.ndarray, T_prev_curr: 
     rho = np.linalg.solve(V, T_prev_curr[:3, 3])  # the twist's translation part
     k = omega / theta
     a = s * theta  # (N, 1) rotation angle of each point's motion
-    rotated = p * np.cos(a) + np.cross(k, p) * np.sin(a) + np.outer(p @ k, k) * (1.0 - np.cos(a))
+    cos_a, sin_a = np.cos(a), np.sin(a)
+    k_cross_p = np.stack([k[1] * p[:, 2] - k[2] * p[:, 1], k[2] * p[:, 0] - k[0] * p[:, 2], k[0] * p[:, 1] - k[1] * p[:, 0]], axis=1)  # (N, 3)
+    rotated = p * cos_a + k_cross_p * sin_a + np.outer(p @ k, k) * (1.0 - cos_a)
     wr, wwr = W @ rho, W @ W @ rho
-    translation = s * rho + (1 - np.cos(a)) / theta**2 * wr + (a - np.sin(a)) / theta**3 * wwr  # V(s omega) s rho
+    translation = s * rho + (1 - cos_a) / theta**2 * wr + (a - sin_a) / theta**3 * wwr  # V(s omega) s rho
     return rotated + translation
