@@ -68,16 +68,17 @@ def sigma_factors(reach_m: float | np.ndarray, config: KissIcpConfig) -> np.ndar
 
 def point_to_plane_covariance(
     source_world: np.ndarray, source_local: np.ndarray, R_world_curr: np.ndarray, map_points: np.ndarray,
-    max_distance_m: float, neighbours: int, max_surface_variation: float = 0.0,
+    max_distance_m: float, neighbours: int, max_surface_variation: float = 0.0, workers: int = 1,
 ) -> tuple[np.ndarray, dict]:
     """Covariance (6x6, rotation first) of the registered pose from its point-to-plane fit, over
     the correspondences whose map neighbourhood is a plane (surface variation at most
-    max_surface_variation; 0 takes every one)."""
+    max_surface_variation; 0 takes every one); the neighbour search on `workers` threads (-1:
+    every core; the same neighbours)."""
     # Midpoint splits without shrunk node boxes: half the build time of the default tree on a
     # local map of 100k points, the same exact neighbours.
     tree = cKDTree(map_points, balanced_tree=False, compact_nodes=False)
     k = min(neighbours, len(map_points))
-    dist, idx = tree.query(source_world, k=k, distance_upper_bound=max_distance_m)
+    dist, idx = tree.query(source_world, k=k, distance_upper_bound=max_distance_m, workers=workers)
     if k == 1:
         dist, idx = dist[:, None], idx[:, None]
     inlier = np.isfinite(dist[:, 0]) & np.all(idx < len(map_points), axis=1)
@@ -154,7 +155,7 @@ class KissIcpOdometry:
             cov, diag = point_to_plane_covariance(
                 geometry.transform_points(new_pose, source), source, new_pose[:3, :3],
                 icp.local_map.point_cloud(), 3 * sigma, self.config.covariance_neighbours,
-                self.config.covariance_max_surface_variation,
+                self.config.covariance_max_surface_variation, workers=self.config.max_threads or -1,
             )
             T_prev_curr_lidar = geometry.inverse(icp.last_pose) @ new_pose
             # Into the body frame: T_prev_curr_body = T_body_lidar T_lidar T_lidar_body.
