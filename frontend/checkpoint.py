@@ -31,7 +31,7 @@ def save_checkpoint(
     if factor_inflation is not None:
         blob["factor_inflation"] = [float(x) for x in factor_inflation]
     if own_translation_scale is not None:
-        blob["own_translation_scale"] = _own_scale(own_translation_scale)
+        blob["own_translation_scale"] = _three_positive(own_translation_scale, "own_translation_scale")
     _atomic_save(blob, Path(path))
 
 
@@ -49,11 +49,19 @@ def _scale(covariance_scale) -> float | list[float]:
     return values[0] if len(values) == 1 else values
 
 
-def _own_scale(own_translation_scale) -> list[float]:
-    values = [float(x) for x in np.atleast_1d(np.asarray(own_translation_scale, dtype=np.float64))]
+def _three_positive(given, name: str) -> list[float]:
+    """A model file's entry of 3 positive values (per axis), from whatever array-like was given."""
+    values = [float(x) for x in np.atleast_1d(np.asarray(given, dtype=np.float64))]
     if len(values) != 3 or min(values) <= 0:
-        raise ValueError(f"own_translation_scale must be 3 positive values, got {own_translation_scale}")
+        raise ValueError(f"{name} must be 3 positive values, got {given}")
     return values
+
+
+def _set_entries(path: Path | str, **entries) -> None:
+    """Write these entries into a model file, its weights and other entries untouched."""
+    blob = torch.load(Path(path), map_location="cpu", weights_only=False)
+    blob.update(entries)
+    _atomic_save(blob, Path(path))
 
 
 def set_calibration(path: Path | str, covariance_scale: float | list[float], factor_inflation: list[float], own_translation_scale: list[float] | None = None) -> None:
@@ -61,33 +69,24 @@ def set_calibration(path: Path | str, covariance_scale: float | list[float], fac
     (weights untouched)."""
     if len(factor_inflation) != 6 or min(factor_inflation) < 1.0:
         raise ValueError(f"factor_inflation must be 6 values >= 1, got {factor_inflation}")
-    blob = torch.load(Path(path), map_location="cpu", weights_only=False)
-    blob["covariance_scale"] = _scale(covariance_scale)
-    blob["factor_inflation"] = [float(x) for x in factor_inflation]
+    entries = {"covariance_scale": _scale(covariance_scale), "factor_inflation": [float(x) for x in factor_inflation]}
     if own_translation_scale is not None:
-        blob["own_translation_scale"] = _own_scale(own_translation_scale)
-    _atomic_save(blob, Path(path))
+        entries["own_translation_scale"] = _three_positive(own_translation_scale, "own_translation_scale")
+    _set_entries(path, **entries)
 
 
 def set_scale_without_gyro(path: Path | str, covariance_scale: list[float]) -> None:
     """Give a model file the covariance scale (6, rotation first) of the steps without gyro
     samples, whose rotation (and deskewed translation) the LiDAR's scans give (frontend.train.
     calibrate with without_gyro); weights and the other calibration untouched."""
-    blob = torch.load(Path(path), map_location="cpu", weights_only=False)
-    blob["covariance_scale_without_gyro"] = _scale(covariance_scale)
-    _atomic_save(blob, Path(path))
+    _set_entries(path, covariance_scale_without_gyro=_scale(covariance_scale))
 
 
 def set_gyro_rotation_sigma(path: Path | str, sigma_rad: list[float]) -> None:
     """Give a model file the sigma (3, rad per axis of the body's rotation vector) of a step's
     rotation where it is the gyro's (frontend.train.calibrate with gyro_rotation_sigma), in place
     of the network's rotation sigma; weights and the other calibration untouched."""
-    values = [float(x) for x in np.atleast_1d(np.asarray(sigma_rad, dtype=np.float64))]
-    if len(values) != 3 or min(values) <= 0:
-        raise ValueError(f"the gyro's rotation sigma must be 3 positive values (rad), got {sigma_rad}")
-    blob = torch.load(Path(path), map_location="cpu", weights_only=False)
-    blob["gyro_rotation_sigma_rad"] = values
-    _atomic_save(blob, Path(path))
+    _set_entries(path, gyro_rotation_sigma_rad=_three_positive(sigma_rad, "gyro_rotation_sigma_rad"))
 
 
 def set_prior_sigma(
