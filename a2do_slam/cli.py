@@ -12,7 +12,8 @@ from typing import Optional
 
 import typer
 
-from a2do_slam.errors import A2doError
+from a2do_slam.errors import A2doError, Terminated
+from a2do_slam.signals import raise_on_sigterm, stopped_by
 
 app = typer.Typer(
     add_completion=False,
@@ -41,6 +42,12 @@ def _progress_bar(**kwargs):
 
     with logging_redirect_tqdm(), tqdm(**kwargs) as bar:
         yield bar
+
+
+def _stopped_status(err: KeyboardInterrupt) -> int:
+    """128 + the signal's number, as a shell gives a job the signal ended: 130 for a Ctrl-C,
+    143 for SIGTERM."""
+    return 143 if isinstance(err, Terminated) else 130
 
 
 def _fail(message: str) -> None:
@@ -262,16 +269,16 @@ def simulate(
                 typer.echo(f"{drive_out} exists, kept")
                 continue
             typer.echo(f"{drive_out}: {reason}; rendering it again")
-        path, rendered = None, 0
+        path, rendered, stopped = None, 0, None
         with _progress_bar(total=frames, desc=f"simulate {name}", unit="frame") as bar:
             try:
                 path = run_simulation(SCENARIOS[name], frames, drive_seed, drive_out, progress=bar.update, workers=workers, camera=camera, camera_scale=camera_scale, lidar_sensor=lidar)
-            except KeyboardInterrupt:
-                rendered = bar.n
-        if path is None:  # (interrupted) a drive is moved into place only once whole
+            except KeyboardInterrupt as err:
+                rendered, stopped = bar.n, err
+        if path is None:  # (stopped) a drive is moved into place only once whole
             left = f"; {drive_out} as it was" if drive_out.exists() else f"; nothing written to {drive_out}"
-            typer.echo(f"interrupted after {rendered} of {frames} frames of {name}{left} (the frames so far in {drive_out.name}.partial beside it, rendered again from the start next time)", err=True)
-            raise typer.Exit(130)
+            typer.echo(f"{stopped_by(stopped)} after {rendered} of {frames} frames of {name}{left} (the frames so far in {drive_out.name}.partial beside it, rendered again from the start next time)", err=True)
+            raise typer.Exit(_stopped_status(stopped))
         typer.echo(f"wrote {frames} frames to {path}")
 
 
@@ -311,11 +318,11 @@ def train_cmd(
     except A2doError as err:
         _plot_training(out_dir)
         _fail(str(err))
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
         _plot_training(out_dir)
-        stopped = last_message(out_dir / TRAIN_LOG) or "training stopped: interrupted"
+        stopped = last_message(out_dir / TRAIN_LOG) or f"training stopped: {stopped_by(err)}"
         typer.echo(f"{stopped.removeprefix('training stopped: ')} ({out_dir / TRAIN_LOG} has the epochs' records)", err=True)
-        raise typer.Exit(130)
+        raise typer.Exit(_stopped_status(err))
     _plot_training(out_dir)
     typer.echo(f"checkpoint: {path}")
     if export is not None:
@@ -538,8 +545,8 @@ def run(
         summary = _run_with_progress(data, resolved, out, sequence)
     except A2doError as err:
         _fail(str(err))
-    except KeyboardInterrupt:
-        _interrupted_run(out)
+    except KeyboardInterrupt as err:
+        _stopped_run(out, err)
     _print_run(summary)
     if plots:
         _print_plots(out)
@@ -563,9 +570,9 @@ def _plot_training(train_dir: Path) -> None:
         typer.echo(f"plot: {written}", err=True)
 
 
-def _interrupted_run(out: Path) -> None:
-    typer.echo(f"interrupted: {out} holds the frames done (trajectories, diagnostics, run.mcap; no metrics), run.log says how many", err=True)
-    raise typer.Exit(130)
+def _stopped_run(out: Path, err: KeyboardInterrupt) -> None:
+    typer.echo(f"{stopped_by(err)}: {out} holds the frames done (trajectories, diagnostics, run.mcap; no metrics), run.log says how many", err=True)
+    raise typer.Exit(_stopped_status(err))
 
 
 def _print_plots(out: Path) -> None:
@@ -608,9 +615,9 @@ def compare(
             result = run_compare(data, names, out, base, models, jobs, progress=lambda _: bar.update(1))
     except A2doError as err:
         _fail(str(err))
-    except KeyboardInterrupt:
-        typer.echo(f"interrupted: no report written; the runs so far are in {out / 'runs'} (a run's timing.json says it finished, its run.log where it stopped)", err=True)
-        raise typer.Exit(130)
+    except KeyboardInterrupt as err:
+        typer.echo(f"{stopped_by(err)}: no report written; the runs so far are in {out / 'runs'} (a run's timing.json says it finished, its run.log where it stopped)", err=True)
+        raise typer.Exit(_stopped_status(err))
     for name, seq in result["sequences"].items():
         cells = "  ".join(f"{m} {seq['methods'][m]['ape_rmse_m']:.3f}" if seq["methods"][m]["ape_rmse_m"] is not None else f"{m} n/a" for m in names)
         typer.echo(f"{name}: APE (m) {cells}  best: {seq['best_ape']}")
@@ -693,16 +700,16 @@ def demo(
         try:
             with _progress_bar(total=frames, desc="simulate demo drive", unit="frame") as bar:
                 run_simulation(SCENARIOS["demo"], frames, 0, drive, progress=bar.update)
-        except KeyboardInterrupt:
-            typer.echo(f"interrupted while rendering the demo drive (nothing moved into {drive}; `a2do-slam demo` renders it again)", err=True)
-            raise typer.Exit(130)
+        except KeyboardInterrupt as err:
+            typer.echo(f"{stopped_by(err)} while rendering the demo drive (nothing moved into {drive}; `a2do-slam demo` renders it again)", err=True)
+            raise typer.Exit(_stopped_status(err))
     try:
         resolved = Config()
         summary = _run_with_progress(drive, resolved, out, open_sequence(drive, resolved.dataset))
     except A2doError as err:
         _fail(str(err))
-    except KeyboardInterrupt:
-        _interrupted_run(out)
+    except KeyboardInterrupt as err:
+        _stopped_run(out, err)
     _print_run(summary)
     typer.echo(f"report:  {out / 'metrics.json'}  {out / 'timing.json'}")
     typer.echo(f"MCAP:    {out / 'run.mcap'}  (open it in Foxglove)")
@@ -711,6 +718,7 @@ def demo(
 
 
 def main() -> None:
+    raise_on_sigterm()  # a `kill` stops a command as a Ctrl-C does (its log and files closed)
     app()  # (typer turns a Ctrl-C no command caught into exit status 130)
 
 

@@ -21,6 +21,7 @@ from a2do_slam.coverage import coverage
 from a2do_slam.datasets.registry import reader_kind
 from a2do_slam.errors import A2doError, ConfigError
 from a2do_slam.report import write_json
+from a2do_slam.signals import raise_on_sigterm
 from a2do_slam.trajectory_io import atomic_write_text
 
 log = logging.getLogger(__name__)
@@ -72,9 +73,18 @@ def method_config(base: Config, method: Method, models: dict[str, str]) -> Confi
 _interrupted = None  # in a worker: the comparison's event, set once it is interrupted
 
 
-def _set_interrupted_event(event) -> None:
+def _start_worker(event) -> None:
+    """A worker process's start: the comparison's event, and SIGTERM stopping it as Ctrl-C does."""
     global _interrupted
     _interrupted = event
+    raise_on_sigterm()
+
+
+def _stop_if_interrupted(*_progress) -> None:
+    """A worker's run stops at its next frame once the comparison is stopped (a `kill` of the
+    comparison alone reaches no worker; a terminal's Ctrl-C reaches them all)."""
+    if _interrupted is not None and _interrupted.is_set():
+        raise KeyboardInterrupt
 
 
 def _run_job(data: str, config_yaml: str, out_dir: str) -> tuple[str, str, str | None]:
@@ -94,7 +104,7 @@ def _run_job(data: str, config_yaml: str, out_dir: str) -> tuple[str, str, str |
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
         f.write(config_yaml)
     try:
-        run(data, load_config(f.name), out_dir)
+        run(data, load_config(f.name), out_dir, progress=_stop_if_interrupted)
     except A2doError as err:
         # A method this dataset cannot run (KISS-ICP without a LiDAR): its row says so, the others go on.
         error_file.parent.mkdir(parents=True, exist_ok=True)
@@ -147,14 +157,15 @@ def run_methods(
 
         context = multiprocessing.get_context("spawn")
         interrupted = context.Event()
-        with ProcessPoolExecutor(jobs, mp_context=context, initializer=_set_interrupted_event, initargs=(interrupted,)) as pool:
+        with ProcessPoolExecutor(jobs, mp_context=context, initializer=_start_worker, initargs=(interrupted,)) as pool:
             futures = [pool.submit(_run_job, *t) for t in tasks]
             try:
                 for fut in as_completed(futures):
                     finished(*fut.result())
             except KeyboardInterrupt:
-                # Runs not begun are dropped; those under way stop on their own Ctrl-C (a terminal
-                # sends it to every process of the job) and their run.log says so.
+                # Runs not begun are dropped; those under way stop at their next frame (or on
+                # their own Ctrl-C, which a terminal sends to every process of the job), and
+                # their run.log says so.
                 interrupted.set()
                 pool.shutdown(wait=False, cancel_futures=True)
                 raise

@@ -37,6 +37,7 @@ from a2do_slam.plots import RUN_PLOTS
 from a2do_slam.pointcloud_io import PlyWriter
 from a2do_slam.recording import McapRecorder, NullRecorder
 from a2do_slam.report import write_json
+from a2do_slam.signals import stopped_by
 from a2do_slam.slam import MODE_SOURCES, MODE_USES_IMU, STAGES, SlamSystem
 from a2do_slam.trajectory import Trajectory
 from a2do_slam.trajectory_io import format_kitti_line, format_tum_line, read_trajectory, write_trajectory
@@ -481,7 +482,7 @@ def run(
         return RunSummary(out_dir, len(per_frame), skipped, wall_s, metrics, timing)
     except (Exception, KeyboardInterrupt) as err:
         # run.log says why it ends here (the caller reports it itself, so only the file gets it).
-        why = f"interrupted after {len(per_frame)} of {n_frames} frames" if isinstance(err, KeyboardInterrupt) else f"{type(err).__name__}: {err}"
+        why = f"{stopped_by(err)} after {len(per_frame)} of {n_frames} frames" if isinstance(err, KeyboardInterrupt) else f"{type(err).__name__}: {err}"
         write_to_file_only(handler, log, "run stopped: %s", why)
         raise
     finally:

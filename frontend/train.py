@@ -27,7 +27,9 @@ from a2do_slam.config import DatasetConfig, TrainingConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.errors import ConfigError
 from a2do_slam.logfile import attach_log_file, detach_log_file, write_to_file_only
+from a2do_slam.signals import stopped_by, stops_deferred
 from a2do_slam.training_folder import HISTORY, TRAIN_LOG
+from a2do_slam.trajectory_io import atomic_write_text
 from frontend.checkpoint import load_checkpoint, torch_device
 from frontend.data import WindowDataset, lidar_priors, prepare_sequence, rotations_cache_key, step_rotations, true_relative_motions, visual_priors
 from frontend.imu_prior import sequence_rotation_priors_and_presence
@@ -328,7 +330,7 @@ def train(cfg: TrainingConfig, init: Path | None = None, resume: bool = False, p
         log.info("training finished (%s): %s", ran, path)
         return path
     except (Exception, KeyboardInterrupt) as err:
-        what = "interrupted" if isinstance(err, KeyboardInterrupt) else f"{type(err).__name__}: {err}"
+        what = stopped_by(err) if isinstance(err, KeyboardInterrupt) else f"{type(err).__name__}: {err}"
         write_to_file_only(handler, log, "training stopped: %s", f"{what} {state.describe(cfg.epochs, earlier)}")
         raise
     finally:
@@ -456,11 +458,13 @@ def _train(cfg: TrainingConfig, init: Path | None, resume: bool, progress: bool,
         history.append(record)
         if rank == 0:
             log.info("epoch %d/%d: %s", epoch + 1, cfg.epochs, json.dumps(record))  # (history's "epoch" counts from 0)
-            _save(ckpt_path, model, loss_fn, opt, epoch, history, cfg, lowest_window_errors)
-            state.saved_epoch = epoch
-            if selected:
-                _save(best_path, model, loss_fn, opt, epoch, history, cfg, lowest_window_errors)
-                log.info("epoch %d/%d taken as the best so far (validation global_t %.4g m^2, the lowest %.4g): %s", epoch + 1, cfg.epochs, record["val_global_t"], lowest_val, best_path)
+            # A stop waits for the checkpoints: last.pt, best.pt, history.json and what train.log says of them agree.
+            with stops_deferred():
+                _save(ckpt_path, model, loss_fn, opt, epoch, history, cfg, lowest_window_errors)
+                state.saved_epoch = epoch
+                if selected:
+                    _save(best_path, model, loss_fn, opt, epoch, history, cfg, lowest_window_errors)
+                    log.info("epoch %d/%d taken as the best so far (validation global_t %.4g m^2, the lowest %.4g): %s", epoch + 1, cfg.epochs, record["val_global_t"], lowest_val, best_path)
     if world > 1:
         dist.barrier()
     return best_path if best_path.is_file() else ckpt_path
@@ -474,7 +478,7 @@ def _save(path: Path, model, loss_fn, opt, epoch, history, cfg, lowest_window_er
         "epoch": epoch, "history": history, "optimizer": opt.state_dict(), "loss_state": loss_fn.state_dict(),
         "training_config": cfg.model_dump(mode="json"), "lowest_val_window_global_t": lowest_window_errors,
     })
-    (path.parent / HISTORY).write_text(json.dumps(history, indent=1) + "\n")
+    atomic_write_text(path.parent / HISTORY, json.dumps(history, indent=1) + "\n")
 
 
 def calibrate(

@@ -268,21 +268,22 @@ def test_a_run_into_an_earlier_runs_folder_leaves_none_of_that_runs_files(drive,
     assert (drive / "times.txt").is_file()
 
 
-def test_ctrl_c_midway_says_so_and_leaves_readable_outputs(drive, untrained_checkpoint, tmp_path):
+@pytest.mark.parametrize(("stop", "status", "said"), [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated (SIGTERM)")])
+def test_ctrl_c_or_a_kill_midway_says_so_and_leaves_readable_outputs(stop, status, said, drive, untrained_checkpoint, tmp_path):
     out = tmp_path / "interrupted"
     cmd = [sys.executable, "-m", "a2do_slam.cli", "run", str(drive), "--out", str(out), "--set", f"run.checkpoint={untrained_checkpoint}"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=restore_sigint)
     kitti = out / "trajectory.kitti.txt"
     wait_for_lines(proc, kitti, 8)
     assert proc.poll() is None, "the run ended before it could be interrupted"
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(stop)
     _, stderr = proc.communicate(timeout=120)
-    assert proc.returncode == 130
-    assert "Traceback" not in stderr and f"interrupted: {out} holds the frames done" in stderr
+    assert proc.returncode == status
+    assert "Traceback" not in stderr and f"{said}: {out} holds the frames done" in stderr
     done = len(read_trajectory(kitti, "kitti"))
     assert 8 <= done < FRAMES
     last = (out / "run.log").read_text().splitlines()[-1]
-    counted = re.search(rf"run stopped: interrupted after (\d+) of {FRAMES} frames$", last)
+    counted = re.search(rf"run stopped: {re.escape(said)} after (\d+) of {FRAMES} frames$", last)
     assert counted, last
     # The signal can land between a frame's trajectory line and its count.
     assert int(counted.group(1)) in (done - 1, done)
@@ -311,6 +312,29 @@ def test_ctrl_c_in_a_comparison_stops_its_runs_and_begins_no_other(drive, untrai
         assert re.search(rf"run stopped: interrupted after \d+ of {FRAMES} frames$", last), last
     assert not (runs / "kiss-icp" / "run.log").exists()  # handed to a worker, not begun
     assert not (out / "report.md").exists() and not (out / "metrics.json").exists()
+
+
+def test_a_kill_of_the_comparison_alone_stops_its_runs_under_way(drive, untrained_checkpoint, tmp_path):
+    out = tmp_path / "report"
+    cmd = [
+        sys.executable, "-m", "a2do_slam.cli", "compare", str(drive), "--out", str(out), "--methods", "fused,a2do-lvio,kiss-icp",
+        "--model", f"lvio={untrained_checkpoint}", "--jobs", "2",
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    runs = out / "runs" / drive.name
+    under_way = [runs / "fused" / "trajectory.kitti.txt", runs / "a2do-lvio" / "trajectory.kitti.txt"]
+    wait_until(proc, lambda: all(p.is_file() and len(p.read_text().splitlines()) >= 4 for p in under_way))
+    assert proc.poll() is None, "the comparison ended before it could be stopped"
+    proc.send_signal(signal.SIGTERM)  # the comparison's process only: its workers are not sent it
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 143 and "Traceback" not in stderr, stderr
+    assert f"terminated (SIGTERM): no report written; the runs so far are in {out / 'runs'}" in stderr
+    for method in ("fused", "a2do-lvio"):
+        last = (runs / method / "run.log").read_text().splitlines()[-1]
+        assert re.search(rf"run stopped: interrupted after \d+ of {FRAMES} frames$", last), last
+        assert not (runs / method / "timing.json").exists()
+    assert not (runs / "kiss-icp" / "run.log").exists()
+    assert not (out / "report.md").exists()
 
 
 @pytest.fixture

@@ -224,6 +224,7 @@ def test_a_training_stopped_midway_says_where_in_train_log_and_resumes_from_ther
     from typer.testing import CliRunner
 
     from a2do_slam.cli import app
+    from a2do_slam.errors import Terminated
 
     cfg = tiny_config(drives, tmp_path, epochs=2, warmup_epochs=1)
     config_file = tmp_path / "train.yaml"
@@ -260,13 +261,44 @@ def test_a_training_stopped_midway_says_where_in_train_log_and_resumes_from_ther
     rows = info[2:4]
     assert rows[0].split()[:2] == ["1", "warm-up"] and rows[1].split()[:2] == ["2", "joint"]
     assert [row.endswith("<- best.pt") for row in rows] == [best == 1, best == 2] and info[-1].endswith("training.png")
-    # Started again over it and stopped before an epoch finished: the log says last.pt is the earlier one's.
+    # Started again over it and killed (SIGTERM) before an epoch finished: the log says last.pt is the earlier one's.
     calls.clear()
-    monkeypatch.setattr(training, "validate", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt))
+    monkeypatch.setattr(training, "validate", lambda *a, **k: (_ for _ in ()).throw(Terminated))
     again = CliRunner().invoke(app, ["train", "--config", str(config_file), "--overwrite"])
-    assert again.exit_code == 130 and "interrupted in epoch 1/2; last.pt is still the earlier training's" in again.output
+    assert again.exit_code == 143 and "terminated (SIGTERM) in epoch 1/2; last.pt is still the earlier training's" in again.output
     assert (tmp_path / "run" / "train.log").read_text().count("training into") == 1  # a new training, a new log
     assert load_checkpoint(tmp_path / "run" / "last.pt")[1]["extra"]["epoch"] == 1
+
+
+def test_a_stop_while_the_checkpoints_are_written_waits_for_them(drives, tmp_path, monkeypatch):
+    import os
+    import signal
+
+    import frontend.train as training
+
+    cfg = tiny_config(drives, tmp_path, epochs=2, warmup_epochs=1)
+    save, saves = training._save, []
+
+    def ctrl_c_once_last_pt_is_written(path, *args):
+        save(path, *args)
+        saves.append(path.name)
+        if len(saves) == 1:
+            os.kill(os.getpid(), signal.SIGINT)
+
+    monkeypatch.setattr(training, "_save", ctrl_c_once_last_pt_is_written)
+    # (a test run in the background inherits SIGINT ignored: Ctrl-C's handler set for the test)
+    outside = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            train(cfg, progress=False)
+    finally:
+        signal.signal(signal.SIGINT, outside)
+    # The epoch's files were all written, and train.log says what last.pt holds.
+    assert saves == ["last.pt", "best.pt"]
+    assert load_checkpoint(tmp_path / "run" / "last.pt")[1]["extra"]["epoch"] == 0
+    assert len(json.loads((tmp_path / "run" / "history.json").read_text())) == 1
+    last = (tmp_path / "run" / "train.log").read_text().splitlines()[-1]
+    assert last.endswith("training stopped: interrupted in epoch 1/2; last.pt holds epoch 1/2 (--resume continues from it)"), last
 
 
 def test_info_on_a_killed_trainings_folder_says_it_did_not_finish_and_names_a_broken_history(tmp_path):
