@@ -472,6 +472,7 @@ def _run_with_progress(data: Path, resolved, out: Path, sequence=None):
     if sequence is not None:
         total = len(frame_window(len(sequence), resolved.dataset))
         preflight(resolved, sequence, data)  # a bad model file or device, no standstill: one line, before the bar
+    out.mkdir(parents=True, exist_ok=True)  # (a folder that cannot be made: one line, before the bar)
     with _progress_bar(total=total, desc=f"run {resolved.run.mode}", unit="frame") as bar:
 
         def progress(n: int, info: dict) -> None:
@@ -719,7 +720,16 @@ def demo(
 
 def main() -> None:
     raise_on_sigterm()  # a `kill` stops a command as a Ctrl-C does (its log and files closed)
-    app()  # (typer turns a Ctrl-C no command caught into exit status 130)
+    try:
+        app()  # (typer turns a Ctrl-C no command caught into exit status 130)
+    except OSError as err:
+        # A file or folder the command could not read or write (an --out it may not create, a
+        # full disk): one line, as for bad input; with --verbose the traceback as well.
+        if logging.getLogger().isEnabledFor(logging.INFO):
+            raise
+        where = f"{err.filename}: " if err.filename is not None else ""
+        typer.echo(f"error: {where}{err.strerror or err}", err=True)
+        sys.exit(EXIT_USER_ERROR)
 
 
 if __name__ == "__main__":

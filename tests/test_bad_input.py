@@ -141,6 +141,13 @@ def test_an_unknown_simulated_lidar_is_one_line(tmp_path):
     assert not (tmp_path / "drive").exists()
 
 
+def test_an_out_folder_that_cannot_be_made_is_one_line(tmp_path, kitti07):
+    (tmp_path / "a_file").write_text("")
+    out = tmp_path / "a_file" / "run"
+    result = run_cli("run", kitti07, "--out", out, "--set", "run.mode=icp", "--set", f"dataset.calib_file={kitti07 / 'calib_with_Tr.txt'}")
+    assert_one_line_error(result, f"{tmp_path / 'a_file'}", "Not a directory")
+
+
 def test_non_existent_path(tmp_path):
     assert_one_line_error(run_cli("info", tmp_path / "nowhere"), "nowhere", "no such file or directory")
     assert_one_line_error(
