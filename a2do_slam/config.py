@@ -313,6 +313,9 @@ class RunConfig(Section):
     # Long drives: keep the keyframe scans of the map and of the loop detector in files under
     # RUN_DIR/scans (removed at the end) instead of memory.
     scans_to_disk: bool = False
+    # Frames a worker thread reads (and decodes) ahead of the one being processed; 0: each read
+    # when its turn comes. The frames are the same; timing.json's "read" is then the wait for one.
+    read_ahead_frames: Annotated[int, Field(ge=0)] = 1
 
 
 class Config(Section):

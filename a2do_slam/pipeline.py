@@ -28,6 +28,7 @@ from a2do_slam.datasets.gyro_bias import GyroBiasAtRest, estimate_gyro_bias_at_r
 from a2do_slam.datasets.imu_gaps import ImuGaps, imu_gaps
 from a2do_slam.datasets.imu_noise import SENSORS, ImuNoiseChoice, choose_imu_noise, stream_noise, with_imu_noise
 from a2do_slam.datasets.lidar_fov import ScanElevations, fov_mismatch, scan_elevations
+from a2do_slam.datasets.read_ahead import ReadAhead
 from a2do_slam.datasets.registry import open_sequence
 from a2do_slam.datasets.standstill import find_standstill
 from a2do_slam.errors import ConfigError, DataError, EvaluationError
@@ -444,23 +445,24 @@ def run(
         gt_poses = _gt_poses(sequence)
         skipped = 0
         t_start = time.perf_counter()
-        for i in frames:
-            # Read the frame; a frame that cannot be read is skipped with a warning.
-            t0 = time.perf_counter()
-            try:
-                frame = sequence[i]
-            except DataError as err:
-                log.warning("frame %d skipped: %s", i, err)
-                skipped += 1
-                continue
-            read_s = time.perf_counter() - t0
-            T_gt = gt_poses[i] if gt_poses is not None else None
-            result = system.step(frame, read_s, T_gt)
-            files.append(result.stamp_ns, result.poses)
-            per_frame.append(result.timing_s)
-            diagnostics.write(json.dumps(_frame_diagnostics(result), default=float) + "\n")
-            if progress is not None:
-                progress(1, _progress_info(system, result, T_gt, time.perf_counter() - t_start, len(per_frame)))
+        with ReadAhead(sequence, frames, config.run.read_ahead_frames) as frames_read:
+            for i, read in frames_read:
+                # The frame (read ahead: the wait for it); a frame that cannot be read is skipped with a warning.
+                t0 = time.perf_counter()
+                try:
+                    frame = read.result()
+                except DataError as err:
+                    log.warning("frame %d skipped: %s", i, err)
+                    skipped += 1
+                    continue
+                read_s = time.perf_counter() - t0
+                T_gt = gt_poses[i] if gt_poses is not None else None
+                result = system.step(frame, read_s, T_gt)
+                files.append(result.stamp_ns, result.poses)
+                per_frame.append(result.timing_s)
+                diagnostics.write(json.dumps(_frame_diagnostics(result), default=float) + "\n")
+                if progress is not None:
+                    progress(1, _progress_info(system, result, T_gt, time.perf_counter() - t_start, len(per_frame)))
         wall_s = time.perf_counter() - t_start
         files.close()
         diagnostics.close()

@@ -35,6 +35,7 @@ run:
   write_map: true
   map_colors: false
   scans_to_disk: false
+  read_ahead_frames: 1
 loops:
   enabled: false
   keyframe_every: 5
