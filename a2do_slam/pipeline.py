@@ -450,7 +450,7 @@ def run(
                 # The frame (read ahead: the wait for it); a frame that cannot be read is skipped with a warning.
                 t0 = time.perf_counter()
                 try:
-                    frame = read.result()
+                    frame = read()
                 except DataError as err:
                     log.warning("frame %d skipped: %s", i, err)
                     skipped += 1

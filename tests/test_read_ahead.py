@@ -3,6 +3,7 @@ be read raising at its own turn, and a run skipping it as it did when it read in
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 
 from a2do_slam.config import DatasetConfig, load_config
-from a2do_slam.datasets.read_ahead import ReadAhead
+from a2do_slam.datasets.read_ahead import READER_NICENESS, ReadAhead
 from a2do_slam.datasets.registry import open_sequence
 from a2do_slam.errors import DataError
 from a2do_slam.pipeline import run
@@ -22,7 +23,7 @@ from tests.test_bad_input import make_sequence
 def test_the_frames_read_ahead_are_the_sequences_in_its_order(frames_ahead, kitti07):
     sequence = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt")))
     with ReadAhead(sequence, range(6), frames_ahead) as frames:
-        taken = [(i, read.result()) for i, read in frames]
+        taken = [(i, read()) for i, read in frames]
     assert [i for i, _ in taken] == list(range(6))
     for i, frame in taken:
         plain = sequence[i]
@@ -35,9 +36,11 @@ class _Frames:
 
     def __init__(self):
         self.reads: list[tuple[int, str]] = []
+        self.niceness: list[int] = []  # the reading thread's
 
     def __getitem__(self, i: int) -> int:
         self.reads.append((i, threading.current_thread().name))
+        self.niceness.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
         if i == 2:
             raise DataError("drive/velodyne/000002.bin", "cut short", frame=2)
         return i
@@ -53,16 +56,20 @@ def test_frames_are_read_ahead_in_a_worker_and_a_bad_one_raises_at_its_turn():
                     time.sleep(0.01)
                 assert [r[0] for r in frames.reads] == [0, 1, 2]
             try:
-                taken.append(read.result())
+                taken.append(read())
             except DataError as err:
                 taken.append(str(err))
     assert taken == [0, 1, "drive/velodyne/000002.bin (frame 2): cut short", 3, 4]
     assert all(name.startswith("read-ahead") for _, name in frames.reads)
+    # The worker reads at a lower priority than the loop's (reading in the time the loop leaves).
+    loop_niceness = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    assert set(frames.niceness) == {min(19, loop_niceness + READER_NICENESS)}
     # None ahead: each frame read when taken, in the loop's thread.
     frames = _Frames()
-    with ReadAhead(frames, range(3), 0) as now:
+    with ReadAhead(frames, range(2), 0) as now:
         for i, read in now:
-            assert [r[0] for r in frames.reads] == list(range(i + 1))
+            assert [r[0] for r in frames.reads] == list(range(i))  # (read when asked for)
+            read()
     assert {name for _, name in frames.reads} == {threading.current_thread().name}
 
 
