@@ -35,7 +35,6 @@ class EvaluationError(A2doError):
     """Two trajectories cannot be compared (no overlap, too few poses, ...)."""
 
 
-
 class Terminated(KeyboardInterrupt):
     """The process was sent SIGTERM (`kill`, a job scheduler, torchrun stopping its workers),
     raised as a Ctrl-C is (a2do_slam.signals), so a long job stops the way it does on one."""
