@@ -659,6 +659,9 @@ def benchmark(
         result = write_report(out, datasets, names, table3)
     except A2doError as err:
         _fail(str(err))
+    except KeyboardInterrupt as err:
+        typer.echo(f"{stopped_by(err)}: no report written; the runs so far are in {out / 'runs'} (a run's timing.json says it finished, its run.log where it stopped)", err=True)
+        raise typer.Exit(_stopped_status(err))
     typer.echo(f"{suite}: {len(datasets)} sequences x {len(names)} methods in {time.perf_counter() - t0:.0f} s")
     for name, seq in result["sequences"].items():
         typer.echo(f"  {name}: best {seq['best_ape']}  " + "  ".join(f"{m} {seq['methods'][m]['ape_rmse_m']:.2f} m" for m in names if seq["methods"][m]["ape_rmse_m"] is not None))
