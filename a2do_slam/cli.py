@@ -13,7 +13,7 @@ from typing import Optional
 import typer
 
 from a2do_slam.errors import A2doError, Terminated
-from a2do_slam.signals import raise_on_sigterm, stopped_by
+from a2do_slam.signals import raise_on_sigterm, sigterm_received, stopped_by
 
 app = typer.Typer(
     add_completion=False,
@@ -724,7 +724,12 @@ def demo(
 def main() -> None:
     raise_on_sigterm()  # a `kill` stops a command as a Ctrl-C does (its log and files closed)
     try:
-        app()  # (typer turns a Ctrl-C no command caught into exit status 130)
+        app()
+    except SystemExit as done:
+        # Typer ends a stop no command caught with 130, a Ctrl-C's status: a SIGTERM's is 143.
+        if done.code == 130 and sigterm_received():
+            sys.exit(143)
+        raise
     except OSError as err:
         # A file or folder the command could not read or write (an --out it may not create, a
         # full disk): one line, as for bad input; with --verbose the traceback as well.

@@ -17,16 +17,26 @@ def stopped_by(err: KeyboardInterrupt) -> str:
     return "terminated (SIGTERM)" if isinstance(err, Terminated) else "interrupted"
 
 
+_sigterm_received = False
+
+
+def sigterm_received() -> bool:
+    """Whether raise_on_sigterm's handler has raised Terminated in this process."""
+    return _sigterm_received
+
+
 def raise_on_sigterm() -> None:
     """From now on SIGTERM raises Terminated in this process's main thread, once: a second
     SIGTERM, or one in a process forked from this one, ends the process as it did before."""
     pid = os.getpid()
 
     def handler(signum, frame):
+        global _sigterm_received
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
         if os.getpid() != pid:  # a forked worker (the simulator's renderers): the default end
             os.kill(os.getpid(), signal.SIGTERM)
             return
+        _sigterm_received = True
         raise Terminated()
 
     signal.signal(signal.SIGTERM, handler)

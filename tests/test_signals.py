@@ -58,3 +58,23 @@ def test_a_ctrl_c_inside_a_deferred_section_takes_effect_as_it_ends():
         assert done[-1] == "again"
     finally:
         signal.signal(signal.SIGINT, outside)
+
+
+def test_a_kill_of_a_command_without_its_own_stop_exits_143():
+    code = """
+import sys, time
+from a2do_slam import cli
+
+@cli.app.command("wait-for-test")
+def wait_for_test() -> None:
+    print("waiting", flush=True)
+    time.sleep(60)
+
+sys.argv = ["a2do-slam", "wait-for-test"]
+cli.main()
+"""
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline() == "waiting\n"
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 143 and "Traceback" not in stderr, stderr
