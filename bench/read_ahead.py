@@ -16,11 +16,7 @@ from pathlib import Path
 
 from a2do_slam.config import load_config
 from a2do_slam.pipeline import run
-from a2do_slam.simulation.provenance import render_mismatch
-from a2do_slam.simulation.scenarios import SCENARIOS
-from a2do_slam.simulation.writer import simulate
-
-DRIVE = Path("data/bench/demo-300")
+from bench.run_speed import demo_drive
 
 
 def main() -> None:
@@ -28,14 +24,13 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=150)
     parser.add_argument("--pairs", type=int, default=4)
     args = parser.parse_args()
-    if render_mismatch(DRIVE, 300, seed=0, camera_scale=1.0, camera=True) is not None:
-        simulate(SCENARIOS["demo"], 300, 0, DRIVE)
+    drive = demo_drive(300)
     runs = {0: [], 1: []}
     with tempfile.TemporaryDirectory() as tmp:
         for pair in range(args.pairs):
             for ahead in (0, 1) if pair % 2 == 0 else (1, 0):
                 config = load_config(None, [f"dataset.max_frames={args.frames}", f"run.read_ahead_frames={ahead}"])
-                summary = run(DRIVE, config, Path(tmp) / f"ahead{ahead}-{pair}")
+                summary = run(drive, config, Path(tmp) / f"ahead{ahead}-{pair}")
                 stages = {k: round(v["median"], 1) for k, v in summary.timing["stages_ms"].items()}
                 runs[ahead].append({"fps": summary.timing["fps"], "stages_ms": stages, "ape_learned_m": summary.metrics["sources"]["learned"]["ape_rmse_m"]})
     ratios = [b["fps"] / a["fps"] for a, b in zip(runs[0], runs[1])]

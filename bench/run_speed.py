@@ -21,6 +21,15 @@ from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
 
 
+def demo_drive(frames: int, scenario: str = "demo") -> Path:
+    """The bench drive (full camera resolution) under data/bench/, rendered where it is not
+    there as this simulator renders it."""
+    drive = Path("data/bench") / f"{scenario}-{frames}"
+    if render_mismatch(drive, frames, seed=0, camera_scale=1.0, camera=True) is not None:
+        simulate(SCENARIOS[scenario], frames, 0, drive)
+    return drive
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=300)
@@ -28,9 +37,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", default=None, help="default: the shipped model")
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
-    drive = Path("data/bench") / f"{args.scenario}-{args.frames}"
-    if render_mismatch(drive, args.frames, seed=0, camera_scale=1.0, camera=True) is not None:
-        simulate(SCENARIOS[args.scenario], args.frames, 0, drive)
+    drive = demo_drive(args.frames, args.scenario)
     results = {"frames": args.frames, "scenario": args.scenario}
     common = [f"run.device={args.device}"] + ([f"run.checkpoint={args.checkpoint}"] if args.checkpoint else [])
     with tempfile.TemporaryDirectory() as tmp:
