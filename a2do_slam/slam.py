@@ -90,6 +90,9 @@ class SlamSystem:
         self.loop_detector = loop_detector
         self.loops_accepted = 0
         self._poses: list[np.ndarray] = []  # latest estimate per keyframe, for the loop search
+        # The deskewed scan is made only where something keeps it: the map (run.write_map) or the
+        # loop search (on the demo drive 5.9 ms a frame, and the map's copy 4.5 ms more).
+        self._keeps_scans = config.run.write_map or loop_detector is not None
 
     def step(self, frame: Frame, read_s: float = 0.0, T_world_body_gt: np.ndarray | None = None) -> StepResult:
         timing = {"read": read_s}
@@ -119,7 +122,7 @@ class SlamSystem:
         self._poses.append(T_fused)
         # Loop closure: place recognition, ICP verification, the loop factor.
         t0 = time.perf_counter()
-        points = self._compensated_points(frame, T_fused)
+        points = self._compensated_points(frame, T_fused) if self._keeps_scans else None
         loops = self._close_loops(k, frame, points)
         if any(c.accepted for c in loops):
             T_fused = self.smoother.state.T_world_body

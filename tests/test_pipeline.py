@@ -268,6 +268,24 @@ def test_a_run_into_an_earlier_runs_folder_leaves_none_of_that_runs_files(drive,
     assert (drive / "times.txt").is_file()
 
 
+def test_a_run_without_map_or_loops_keeps_no_scans_and_finds_the_same_trajectory(drive):
+    # With neither the map nor the loop search, no scan is deskewed or kept; the poses are unchanged.
+    from a2do_slam.pipeline import build_system
+
+    sequence = open_sequence(drive)
+    poses, kept = {}, {}
+    for write_map in (True, False):
+        config = load_config(None, ["run.mode=icp", "kiss_icp.max_threads=1", f"run.write_map={str(write_map).lower()}"])
+        system = build_system(sequence, config, recorder=None)
+        try:
+            poses[write_map] = np.array([system.step(sequence[i]).T_world_body for i in range(8)])
+            kept[write_map] = len(system.keyframe_map)
+        finally:
+            system.close()
+    assert kept == {True: 8, False: 0}
+    np.testing.assert_array_equal(poses[True], poses[False])
+
+
 @pytest.mark.parametrize(("stop", "status", "said"), [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated (SIGTERM)")])
 def test_ctrl_c_or_a_kill_midway_says_so_and_leaves_readable_outputs(stop, status, said, drive, untrained_checkpoint, tmp_path):
     out = tmp_path / "interrupted"
