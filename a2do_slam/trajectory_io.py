@@ -157,8 +157,14 @@ def format_kitti_line(T_world_body: np.ndarray, frame_index: int | None = None) 
 def format_tum_line(stamp_ns: int, T_world_body: np.ndarray) -> str:
     seconds = f"{stamp_ns // NS_PER_S}.{stamp_ns % NS_PER_S:09d}"
     quat_xyzw = geometry.quat_wxyz_to_xyzw(geometry.rotation_to_quat_wxyz(T_world_body[:3, :3]))
-    x, y, z = T_world_body[:3, 3]
-    return f"{seconds} {x:.9f} {y:.9f} {z:.9f} " + " ".join(f"{q:.9f}" for q in quat_xyzw)
+    return f"{seconds} " + " ".join(_decimal9(v) for v in (*T_world_body[:3, 3], *quat_xyzw))
+
+
+def _decimal9(value: float) -> str:
+    """`value` with 9 decimals; one that rounds to zero is 0.000000000 whatever its sign (a
+    coordinate of 1e-16 m, whose sign is rounding noise, does not make a rerun's file differ)."""
+    text = f"{value:.9f}"
+    return "0.000000000" if text == "-0.000000000" else text
 
 
 def write_trajectory(path: Path | str, traj: Trajectory, fmt: str) -> None:

@@ -40,6 +40,13 @@ def test_kitti_with_times(tmp_path):
     np.testing.assert_array_equal(back.stamps_ns, [0, 100_000_000, 200_000_000, 300_000_000, 400_000_000])
 
 
+def test_tum_values_that_round_to_zero_have_no_sign(tmp_path):
+    # A coordinate of -1e-16 m is 0.000000000, not -0.000000000; -4e-9 m keeps its sign.
+    T = geometry.make_pose(np.eye(3), np.array([-1e-16, 1e-16, -4e-9]))
+    write_trajectory(tmp_path / "t.tum.txt", Trajectory(T[None], np.array([0], np.int64)), "tum")
+    assert (tmp_path / "t.tum.txt").read_text().splitlines()[1] == "0.000000000 0.000000000 0.000000000 -0.000000004 0.000000000 0.000000000 0.000000000 1.000000000"
+
+
 def test_parse_seconds_exact():
     assert parse_seconds_ns("1403715273.26214") == 1_403_715_273_262_140_000
     assert parse_seconds_ns("0.103736") == 103_736_000
