@@ -155,7 +155,9 @@ class KissIcpConfig(Section):
     min_range_m: float = 0.0
     max_points_per_voxel: int = 20
     deskew: bool = True
-    max_threads: int = 0  # KISS-ICP's registration and the covariance's neighbour search; 0: every core
+    # KISS-ICP's registration and the covariance's neighbour search; 0: every core. With 1 a rerun
+    # writes the fused trajectory byte for byte; with more its last digit can move (python -m bench.reruns).
+    max_threads: int = 0
     # The point-to-plane covariance is optimistic (errors of neighbouring points correlate): on the
     # real KITTI 07 snippet the mean of error^2 / predicted variance over its 9 motions and 6 DoF
     # is 5.5 (measured with scale 1; see the README), hence 5.
