@@ -16,6 +16,7 @@ import numpy as np
 
 from a2do_slam import geometry
 from a2do_slam.config import Config
+from a2do_slam.deskew import motion_compensate
 from a2do_slam.recording import NullRecorder
 from a2do_slam.types import Calibration, Frame, Motion
 
@@ -90,9 +91,6 @@ class SlamSystem:
         self.loop_detector = loop_detector
         self.loops_accepted = 0
         self._poses: list[np.ndarray] = []  # latest estimate per keyframe, for the loop search
-        # The deskewed scan is made only where something keeps it: the map (run.write_map) or the
-        # loop search (on the demo drive 5.9 ms a frame, and the map's copy 4.5 ms more).
-        self._keeps_scans = config.run.write_map or loop_detector is not None
 
     def step(self, frame: Frame, read_s: float = 0.0, T_world_body_gt: np.ndarray | None = None) -> StepResult:
         timing = {"read": read_s}
@@ -122,7 +120,8 @@ class SlamSystem:
         self._poses.append(T_fused)
         # Loop closure: place recognition, ICP verification, the loop factor.
         t0 = time.perf_counter()
-        points = self._compensated_points(frame, T_fused) if self._keeps_scans else None
+        sweep = self._sweep_motion(frame)
+        points = self._compensated_points(frame, sweep) if self.loop_detector is not None else None
         loops = self._close_loops(k, frame, points)
         if any(c.accepted for c in loops):
             T_fused = self.smoother.state.T_world_body
@@ -134,8 +133,8 @@ class SlamSystem:
             self.T_world_gt = T_fused @ geometry.inverse(T_world_body_gt)
         # Keep the keyframe's scan for the map.
         t0 = time.perf_counter()
-        if points is not None:
-            self._add_to_map(k, frame, points)
+        if self.config.run.write_map and frame.points is not None and len(frame.points):
+            self._add_to_map(k, frame, sweep, points)
         timing["map"] = time.perf_counter() - t0
         # Record poses, sensors and the diagnostics of this frame.
         t0 = time.perf_counter()
@@ -165,29 +164,35 @@ class SlamSystem:
             else:
                 t["as_given"] += 1
 
-    def _compensated_points(self, frame: Frame, T_fused: np.ndarray) -> np.ndarray | None:
+    def _sweep_motion(self, frame: Frame) -> tuple[np.ndarray, float] | None:
+        """The fused motion over the frame interval and its length (s), by which the frame's sweep
+        is deskewed; None where the frame has no per-point times or no keyframe came before."""
+        times = frame.point_times_s
+        if frame.points is None or times is None or len(times) != len(frame.points) or len(self._poses) < 2:
+            return None
+        T_prev_curr = geometry.relative(self._poses[-2], self._poses[-1])
+        return T_prev_curr, (self.stamps_ns[-1] - self.stamps_ns[-2]) * 1e-9
+
+    def _compensated_points(self, frame: Frame, sweep: tuple[np.ndarray, float] | None) -> np.ndarray | None:
         """The scan at the frame's stamp, each point moved back by the fused motion over its
-        time in the sweep (when the frame has per-point times), for the loop search and the map."""
+        time in the sweep (where `sweep` gives that motion), for the loop search."""
         if frame.points is None or len(frame.points) == 0:
             return None
         xyz = frame.points[:, :3]
-        times = frame.point_times_s
-        if times is None or len(times) != len(xyz) or len(self._poses) < 2:
-            return xyz
-        from a2do_slam.deskew import motion_compensate
+        return xyz if sweep is None else motion_compensate(xyz, frame.point_times_s, *sweep)
 
-        T_prev_curr = geometry.relative(self._poses[-2], T_fused)
-        dt_s = (self.stamps_ns[-1] - self.stamps_ns[-2]) * 1e-9
-        return motion_compensate(xyz, times, T_prev_curr, dt_s)
-
-    def _add_to_map(self, k: int, frame: Frame, points_xyz: np.ndarray) -> None:
-        """The keyframe's scan; with run.map_colors only the points the camera sees, coloured."""
+    def _add_to_map(self, k: int, frame: Frame, sweep: tuple[np.ndarray, float] | None, points_xyz: np.ndarray | None) -> None:
+        """The keyframe's scan, its voxels' centroids deskewed; with run.map_colors only the points
+        the camera sees, coloured (the whole scan deskewed first, or `points_xyz` where the loop
+        search had it so)."""
         cal = self.calibration
         if not self.config.run.map_colors:
-            self.keyframe_map.add(k, points_xyz)
+            deskew = None if sweep is None else (lambda xyz, times_s: motion_compensate(xyz, times_s, *sweep))
+            self.keyframe_map.add(k, frame.points[:, :3], point_times_s=frame.point_times_s, deskew=deskew)
         elif frame.image is not None and cal.camera is not None and cal.T_body_cam is not None:
             from backend.mapping import camera_colors
 
+            points_xyz = points_xyz if points_xyz is not None else self._compensated_points(frame, sweep)
             seen, rgb = camera_colors(points_xyz, frame.image, cal.T_body_cam, cal.camera.K)
             self.keyframe_map.add(k, points_xyz[seen], rgb)
 

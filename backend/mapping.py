@@ -4,7 +4,7 @@ with them the next time it is built."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -16,10 +16,13 @@ def voxel_downsample(points_xyz: np.ndarray, voxel_m: float, values: np.ndarray 
     """One point per occupied voxel (the centroid), and the mean of `values` (N, C) per voxel."""
     if len(points_xyz) == 0:
         return points_xyz.reshape(0, 3), None if values is None else values.reshape(0, values.shape[1])
-    accumulator = VoxelAccumulator(voxel_m, 3 + (0 if values is None else values.shape[1]))
-    accumulator.add(points_xyz, values)
-    means = accumulator.means()
-    return means[:, :3], None if values is None else means[:, 3:]
+    # One scan at once: VoxelAccumulator's sums and means without its merging (the same bits).
+    keys, inverse, counts = np.unique(voxel_keys(points_xyz, voxel_m), return_inverse=True, return_counts=True)
+
+    def means(columns: np.ndarray) -> np.ndarray:
+        return np.stack([np.bincount(inverse, column, len(keys)) for column in columns.T], axis=1) / counts[:, None]
+
+    return means(points_xyz), None if values is None else means(values)
 
 
 def voxel_keys(points_xyz: np.ndarray, voxel_m: float) -> np.ndarray:
@@ -83,15 +86,27 @@ class KeyframeMap:
     def __len__(self) -> int:
         return len(self.store)
 
-    def add(self, keyframe: int, points_xyz_body: np.ndarray, colors_rgb: np.ndarray | None = None) -> None:
+    def add(
+        self, keyframe: int, points_xyz_body: np.ndarray, colors_rgb: np.ndarray | None = None,
+        point_times_s: np.ndarray | None = None, deskew: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    ) -> None:
+        """The keyframe's scan (N, 3+) in its body frame, cut at max_range_m and kept as the
+        centroids of its scan_voxel_m voxels (with their mean colours (N, 3)). Given the points'
+        times in the sweep (N,) and `deskew` (points (M, 3), times (M,) -> the points at the
+        scan's stamp), each centroid is deskewed at its points' mean time: the centroid of the
+        deskewed points to first order in the motion, for a few of the points' cost."""
         if points_xyz_body is None or len(points_xyz_body) == 0:
             return
         xyz = np.asarray(points_xyz_body[:, :3], dtype=np.float64)
         keep = np.linalg.norm(xyz, axis=1) <= self.max_range_m
-        xyz = xyz[keep]
-        colors = None if colors_rgb is None else np.asarray(colors_rgb, dtype=np.float64)[keep]
-        xyz, colors = voxel_downsample(xyz, self.scan_voxel_m, colors)
-        self.store.put(keyframe, xyz if colors is None else np.hstack([xyz, colors]))
+        values = [] if colors_rgb is None else [np.asarray(colors_rgb, dtype=np.float64)[keep]]
+        timed = point_times_s is not None and deskew is not None
+        if timed:
+            values.append(np.asarray(point_times_s, dtype=np.float64)[keep, None])
+        xyz, means = voxel_downsample(xyz[keep], self.scan_voxel_m, np.hstack(values) if values else None)
+        if timed:
+            xyz, means = deskew(xyz, means[:, -1]), means[:, :-1]
+        self.store.put(keyframe, xyz if colors_rgb is None else np.hstack([xyz, means]))
 
     def tiles(self, poses_T_world_body: dict[int, np.ndarray] | np.ndarray, voxel_m: float, tile_m: float = 200.0) -> Iterator[tuple[np.ndarray, np.ndarray | None]]:
         """The map tile by tile (square ground tiles of about `tile_m`, aligned with the voxel

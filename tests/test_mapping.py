@@ -67,6 +67,26 @@ def test_map_tiles_split_no_voxel_and_cover_the_map():
     np.testing.assert_allclose(np.sort(xyz, axis=0), np.sort(expected, axis=0), atol=1e-9)
 
 
+@pytest.mark.parametrize(("yaw_rad", "atol_m"), [(0.0, 1e-5), (0.02, 0.01)])
+def test_map_deskews_each_voxel_at_its_mean_time_as_the_mean_of_its_deskewed_points(yaw_rad, atol_m):
+    # A sweep of 0.1 s driving 1.2 m: a voxel's centroid deskewed at its points' mean time is the
+    # mean of its deskewed points, exactly for a translation, to a few mm with a turn of 0.02 rad.
+    from a2do_slam.deskew import motion_compensate
+
+    rng = np.random.default_rng(3)
+    xyz = np.column_stack([rng.uniform(-30, 30, (60000, 2)), rng.normal(-1.7, 0.05, 60000)])  # a road, 4 points a voxel
+    times_s = rng.uniform(0.0, 0.1, len(xyz))
+    T_prev_curr = geometry.make_pose(geometry.so3_exp(np.array([0.0, 0.0, yaw_rad])), np.array([1.2, 0.05, 0.0]))
+    keyframe_map = KeyframeMap(scan_voxel_m=0.5, max_range_m=60.0)
+    keyframe_map.add(0, xyz, point_times_s=times_s, deskew=lambda p, t: motion_compensate(p, t, T_prev_curr, 0.1))
+    # The same voxels (those of the points as measured), each the mean of its points deskewed.
+    _, expected = voxel_downsample(xyz, 0.5, motion_compensate(xyz, times_s, T_prev_curr, 0.1))
+    kept = keyframe_map.store.get(0).astype(np.float64)
+    assert kept.shape == expected.shape
+    np.testing.assert_allclose(kept, expected, rtol=0, atol=atol_m)
+    assert np.abs(kept - voxel_downsample(xyz, 0.5)[0]).max() > 0.5  # the motion did move them
+
+
 def test_motion_compensation_puts_a_sweep_back_at_its_stamp():
     """A static scene swept over 0.1 s while driving 1.2 m and turning 3 degrees: each point seen
     from where the sensor was at its own time comes back to where the sensor was at the stamp."""

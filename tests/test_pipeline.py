@@ -283,7 +283,9 @@ def test_a_run_without_map_or_loops_keeps_no_scans_and_finds_the_same_trajectory
         finally:
             system.close()
     assert kept == {True: 8, False: 0}
-    np.testing.assert_array_equal(poses[True], poses[False])
+    # To rounding: TBB's thread count is the first KISS-ICP's of the process, which in the suite
+    # can be every core (the last bits then move from run to run, bench.reruns).
+    np.testing.assert_allclose(poses[True], poses[False], rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize(("stop", "status", "said"), [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated (SIGTERM)")])
