@@ -121,7 +121,8 @@ class SlamSystem:
         # Loop closure: place recognition, ICP verification, the loop factor.
         t0 = time.perf_counter()
         sweep = self._sweep_motion(frame)
-        points = self._compensated_points(frame, sweep) if self.loop_detector is not None else None
+        describes = self.loop_detector is not None and self.loop_detector.describes_next()
+        points = self._compensated_points(frame, sweep) if describes else None
         loops = self._close_loops(k, frame, points)
         if any(c.accepted for c in loops):
             T_fused = self.smoother.state.T_world_body

@@ -125,6 +125,11 @@ class LoopDetector:
         self._seen = 0
         self._verified: list[LoopCandidate] = []  # recent loops that passed ICP, for the cycle check
 
+    def describes_next(self) -> bool:
+        """Whether the next add_keyframe describes its keyframe (every keyframe_every-th) and so
+        reads its scan; the others need none."""
+        return self._seen % self.config.keyframe_every == 0
+
     def add_keyframe(self, k: int, stamp_ns: int, points_xyz_body: np.ndarray | None, poses_T_world_body: dict[int, np.ndarray] | np.ndarray) -> list[LoopCandidate]:
         """Describe keyframe k (when due) and look for a loop to an older one. `poses_T_world_body`
         gives the current estimates by keyframe index. Returns this keyframe's candidates."""

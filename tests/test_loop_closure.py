@@ -166,3 +166,17 @@ def test_one_consistent_loop_suffices_when_configured():
     detector = LoopDetector(LoopClosureConfig(enabled=True, min_consistent_loops=1))
     decided = detector.confirm(_verified(50, 0, geometry.relative(gt[0], gt[50])), gt)
     assert decided[0].accepted and decided[0].reason == "accepted"
+
+
+def test_describes_next_says_which_keyframes_read_their_scan():
+    # Every third keyframe is described; describes_next says so before each, and the others
+    # need no scan (the run deskews one only for those).
+    detector = LoopDetector(LoopClosureConfig(enabled=True, keyframe_every=3))
+    rng = np.random.default_rng(0)
+    poses = np.array([geometry.make_pose(np.eye(3), [2.0 * k, 0.0, 0.0]) for k in range(10)])
+    said = []
+    for k in range(10):
+        said.append(detector.describes_next())
+        detector.add_keyframe(k, k * 100_000_000, rng.uniform(-20, 20, (2000, 3)) if said[-1] else None, poses)
+    assert said == [k % 3 == 0 for k in range(10)]
+    assert detector._keys == [0, 3, 6, 9]
