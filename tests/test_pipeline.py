@@ -342,18 +342,24 @@ def test_a_kill_of_the_comparison_alone_stops_its_runs_under_way(drive, untraine
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     runs = out / "runs" / drive.name
+    # Sent once both runs have begun: the fused one (the slowest) is then always under way; the
+    # network's alone may finish first, and its worker then begin KISS-ICP's run.
     under_way = [runs / "fused" / "trajectory.kitti.txt", runs / "a2do-lvio" / "trajectory.kitti.txt"]
-    wait_until(proc, lambda: all(p.is_file() and len(p.read_text().splitlines()) >= 4 for p in under_way))
+    wait_until(proc, lambda: all(p.is_file() and p.read_text().strip() for p in under_way))
     assert proc.poll() is None, "the comparison ended before it could be stopped"
     proc.send_signal(signal.SIGTERM)  # the comparison's process only: its workers are not sent it
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 143 and "Traceback" not in stderr, stderr
     assert f"terminated (SIGTERM): no report written; the runs so far are in {out / 'runs'}" in stderr
-    for method in ("fused", "a2do-lvio"):
-        last = (runs / method / "run.log").read_text().splitlines()[-1]
-        assert re.search(rf"run stopped: interrupted after \d+ of {FRAMES} frames$", last), last
-        assert not (runs / method / "timing.json").exists()
-    assert not (runs / "kiss-icp" / "run.log").exists()
+    stopped = rf"run stopped: interrupted after \d+ of {FRAMES} frames$"
+    last = (runs / "fused" / "run.log").read_text().splitlines()[-1]
+    assert re.search(stopped, last), last
+    assert not (runs / "fused" / "timing.json").exists()
+    for method in ("a2do-lvio", "kiss-icp"):
+        # Each other run stopped too, or had finished before the signal, or never began.
+        if (runs / method / "run.log").exists() and not (runs / method / "timing.json").exists():
+            last = (runs / method / "run.log").read_text().splitlines()[-1]
+            assert re.search(stopped, last), (method, last)
     assert not (out / "report.md").exists()
 
 
