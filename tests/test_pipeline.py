@@ -320,8 +320,10 @@ def test_ctrl_c_in_a_comparison_stops_its_runs_and_begins_no_other(drive, untrai
     # A terminal's Ctrl-C goes to every process of the job: the comparison and its workers.
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=restore_sigint, start_new_session=True)
     runs = out / "runs" / drive.name
+    # Sent as soon as both runs have begun (their first lines), before the network's alone, the
+    # quicker, can finish and its worker begin the third.
     under_way = [runs / "fused" / "trajectory.kitti.txt", runs / "a2do-lvio" / "trajectory.kitti.txt"]
-    wait_until(proc, lambda: all(p.is_file() and len(p.read_text().splitlines()) >= 4 for p in under_way))
+    wait_until(proc, lambda: all(p.is_file() and p.read_text().strip() for p in under_way))
     assert proc.poll() is None, "the comparison ended before it could be interrupted"
     os.killpg(proc.pid, signal.SIGINT)
     _, stderr = proc.communicate(timeout=120)
