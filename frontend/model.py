@@ -549,7 +549,7 @@ class A2do(nn.Module):
 
     def step(
         self, feats: torch.Tensor, present: torch.Tensor, state=None, forced_keep: torch.Tensor | None = None, rot_prior: torch.Tensor | None = None,
-        lidar_prior: torch.Tensor | None = None, visual_prior: torch.Tensor | None = None,
+        lidar_prior: torch.Tensor | None = None, visual_prior: torch.Tensor | None = None, state_only: bool = False,
     ) -> dict:
         """One decoder step from features (B, M, D), with present (B, M) marking modalities the
         frame actually has. state: the decoder LSTM (h, c) or None. forced_keep (B, M): decisions
@@ -558,7 +558,8 @@ class A2do(nn.Module):
         lidar_prior (B, PRIOR_WIDTH): the LiDAR's translation and its quality (frontend.lidar_prior;
         the first PRIOR_FEATURES columns will do for a model whose sigma reads only the alignment),
         required when config.uses_translation_prior. visual_prior (B, 7): the camera's translation
-        and its quality (frontend.visual_prior), required when config.uses_visual_prior."""
+        and its quality (frontend.visual_prior), required when config.uses_visual_prior. state_only:
+        only {"state": ...}, without the heads and priors (a streaming window's earlier steps)."""
         B, M, D = feats.shape
         c = self.config
         if c.rotation_prior and rot_prior is None:
@@ -598,6 +599,8 @@ class A2do(nn.Module):
         else:
             keep_ratio = torch.ones(B, device=feats.device)
         out, state = self.decoder(x.reshape(B, 1, M * D), state)
+        if state_only:
+            return {"state": state}
         h = out[:, 0]
         pose = self.pose_head(h)  # (B, 6): rotation vector (rad), translation (m)
         logvar = self.logvar_head(h).clamp(-16.0, 6.0)  # (B, 6), same order

@@ -316,9 +316,11 @@ class A2doOdometry:
         self._context.append((self.model.encode(vertex, normal, rgb, imu), present, rot_prior, lidar_prior, visual_prior))
         self._context = self._context[-self.context_steps :]
         state = state_before = None
-        for feats, present_k, rot_prior_k, lidar_prior_k, visual_prior_k in self._context:
+        for k, (feats, present_k, rot_prior_k, lidar_prior_k, visual_prior_k) in enumerate(self._context):
+            # The window from its oldest step; only the last step's outputs are read.
+            last = k == len(self._context) - 1
             state_before = state
-            out = self.model.step(feats, present_k, state, rot_prior=rot_prior_k, lidar_prior=lidar_prior_k, visual_prior=visual_prior_k)
+            out = self.model.step(feats, present_k, state, rot_prior=rot_prior_k, lidar_prior=lidar_prior_k, visual_prior=visual_prior_k, state_only=not last)
             state = out["state"]
         # A camera the filter kept, dropped all the same where the step without it has the smaller sigma.
         vetoed = False

@@ -279,6 +279,23 @@ def test_streaming_step_equals_the_last_step_of_a_training_window():
     np.testing.assert_allclose(geometry.so3_log(T[:3, :3]), pose[:3], atol=1e-5)
 
 
+def test_a_state_only_step_gives_the_full_steps_state_and_nothing_else():
+    # A streaming window's earlier steps skip the heads and priors: the same state.
+    torch.manual_seed(0)
+    cfg = A2doConfig.compact(**TINY)
+    model = A2do(cfg).eval()
+    x = {k: v[:, 0] for k, v in batch(cfg).items()}  # one step: (B, ...)
+    with torch.no_grad():
+        feats = model.encode(x["vertex"], x["normal"], x["rgb"], x["imu"])
+        present = torch.ones(feats.shape[0], feats.shape[1])
+        rot_prior = torch.full((feats.shape[0], 3), 0.01)
+        full = model.step(feats, present, rot_prior=rot_prior)
+        short = model.step(feats, present, rot_prior=rot_prior, state_only=True)
+    assert set(short) == {"state"}
+    for a, b in zip(full["state"], short["state"]):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
 @pytest.mark.parametrize("variant,unused", [("vio", ("vertex", "normal")), ("lio", ("rgb",))])
 def test_a_variant_ignores_its_unused_sensor(variant, unused):
     """No information of the unused sensor reaches the features, not even through the token fusion."""
