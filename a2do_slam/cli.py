@@ -484,6 +484,9 @@ def _run_with_progress(data: Path, resolved, out: Path, sequence=None):
 
 def _print_run(summary) -> None:
     typer.echo(f"{summary.frames} frames in {summary.wall_s:.1f} s ({summary.timing['fps']:.1f} frames/s), {summary.skipped_frames} skipped")
+    stages = summary.timing.get("stages_ms")
+    if stages:
+        typer.echo("  a frame's stages (median): " + ", ".join(f"{name} {t['median']:.1f}" for name, t in stages.items()) + " ms")
     at_rest = summary.timing.get("gyro_bias_at_rest")
     if at_rest:
         typer.echo(

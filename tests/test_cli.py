@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 
@@ -77,4 +78,5 @@ def test_run_prints_the_gyro_bias_it_removed(tmp_path, euroc_micro):
     assert result.returncode == 0, result.stderr
     assert "gyro bias at rest: 4.63 deg/s over the first 0.5 s (a standstill by dataset.gyro_bias_at_rest_s), removed (the fused path moved 0.0" in result.stdout
     assert "plots:" not in result.stdout and not list((tmp_path / "run").glob("*.png"))
+    assert re.search(r"\n  a frame's stages \(median\): read [\d.]+, learned [\d.]+, smoother [\d.]+, loops [\d.]+, map [\d.]+, record [\d.]+ ms\n", result.stdout), result.stdout
     assert "IMU white noise from its samples (more than twice the calibration's): gyro 0.0026 rad/s/sqrt(Hz) (standstill), accelerometer 0.034 m/s^2/sqrt(Hz) (standstill)" in result.stdout
