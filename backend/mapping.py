@@ -93,8 +93,8 @@ class KeyframeMap:
         """The keyframe's scan (N, 3+) in its body frame, cut at max_range_m and kept as the
         centroids of its scan_voxel_m voxels (with their mean colours (N, 3)). Given the points'
         times in the sweep (N,) and `deskew` (points (M, 3), times (M,) -> the points at the
-        scan's stamp), each centroid is deskewed at its points' mean time: the centroid of the
-        deskewed points to first order in the motion, for a few of the points' cost."""
+        scan's stamp), each centroid is deskewed at its points' mean time: to first order in the
+        motion the centroid of the deskewed points, at the cost of deskewing a few thousand."""
         if points_xyz_body is None or len(points_xyz_body) == 0:
             return
         xyz = np.asarray(points_xyz_body[:, :3], dtype=np.float64)
