@@ -202,6 +202,7 @@ def collect(out_dir: Path, datasets: list[Path], methods: list[str]) -> dict:
                 if cov is not None:
                     seq["calibration"][f"{m}/{source}"] = cov
             timing = json.loads((run_dir / "timing.json").read_text()) if (run_dir / "timing.json").is_file() else {}
+            seq["methods"][m]["fps"] = timing.get("fps")
             for source, tally in timing.get("crosscheck", {}).items():
                 seq["crosscheck"][f"{m}/{source}"] = tally
         ranked = [m for m in methods if seq["methods"][m]["ape_rmse_m"] is not None]
@@ -214,11 +215,11 @@ def _fmt(v, digits=3) -> str:
     return "n/a" if v is None else f"{v:.{digits}f}"
 
 
-def _table(result: dict, methods: list[str], key: str, digits: int = 3) -> list[list[str]]:
+def _table(result: dict, methods: list[str], key: str, digits: int = 3, best_is=min) -> list[list[str]]:
     rows = [["sequence"] + methods]
     for name, seq in result["sequences"].items():
-        values = [seq["methods"][m][key] for m in methods]
-        best = min((v for v in values if v is not None), default=None)
+        values = [seq["methods"][m].get(key) for m in methods]
+        best = best_is((v for v in values if v is not None), default=None)
         rows.append([name] + [("**" + _fmt(v, digits) + "**") if v is not None and v == best else _fmt(v, digits) for v in values])
     return rows
 
@@ -240,6 +241,7 @@ def _html_table(rows: list[list[str]]) -> str:
     return f"<table><tr>{head}</tr>{body}</table>"
 
 
+SPEED_NOTE = "with `--jobs` above 1 the runs shared the cores"
 CROSSCHECK_NOTE = (
     "How each run's cross-check took each odometry source's motions against the others and the IMU's prediction: "
     "as given, down-weighted (its covariance inflated) or dropped. No ground truth is needed."
@@ -263,6 +265,7 @@ def write_report(out_dir: Path, datasets: list[Path], methods: list[str], table3
         "KITTI t_rel (%)": _table(result, methods, "t_rel_pct", 2),
         "KITTI r_rel (deg/100 m)": _table(result, methods, "r_rel_deg_per_100m", 2),
         "RPE per frame, translation (m)": _table(result, methods, "rpe_trans_m", 4),
+        f"Frames per second of each run (timing.json; {SPEED_NOTE}); fastest in bold": _table(result, methods, "fps", 1, best_is=max),
     }
     severity = robustness_rows(result, methods)
     if severity is not None:

@@ -61,6 +61,11 @@ def test_report_files_tables_and_plots(report, drives):
         assert {k: v for k, v in saved["sequences"][name]["crosscheck"].items() if k.startswith("fused/")} == {f"fused/{s}": t for s, t in timing["crosscheck"].items()}
     assert "## Cross-check" in md and "| clear | fused/learned |" in md and "<h2>Cross-check</h2>" in html
     assert saved["sequences"]["clear"]["best_ape"] in METHODS
+    # Each run's frame rate, as its timing.json has it, the fastest in bold.
+    fps = {m: json.loads((out / "runs" / "clear" / m / "timing.json").read_text())["fps"] for m in METHODS}
+    assert {m: saved["sequences"]["clear"]["methods"][m]["fps"] for m in METHODS} == fps
+    row = next(line for line in md.split("## Frames per second")[1].splitlines() if line.startswith("| clear |"))
+    assert row == "| clear | " + " | ".join(f"**{v:.1f}**" if v == max(fps.values()) else f"{v:.1f}" for v in fps.values()) + " |"
 
 
 def test_report_numbers_equal_evaluate(report, drives):
