@@ -1,6 +1,7 @@
 """Whether the same run, repeated, writes the same trajectories: the default hybrid mode on the
-demo drive (its first frames), each run in a fresh process (TBB's thread count is fixed by the first KISS-ICP of a
-process), with KISS-ICP on every core (`kiss_icp.max_threads: 0`, the default) and on one.
+demo drive (its first frames), each run in a fresh process (TBB's thread count is fixed by the
+first KISS-ICP of a process), with KISS-ICP on every core (`kiss_icp.max_threads: 0`, the
+default) and on one.
 Per trajectory file: how many of the reruns wrote the first run's bytes, and the largest
 difference of any value (KITTI files, 10 significant digits); each run's frames per second.
 Prints JSON (about 4 min).

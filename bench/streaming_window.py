@@ -19,16 +19,7 @@ from a2do_slam import pipeline
 from a2do_slam.config import load_config
 from a2do_slam.datasets import open_sequence
 from bench.run_speed import demo_drive
-
-
-def run_window(model, context: list, state_only: bool) -> dict:
-    """The window's last step's outputs; with state_only, the earlier steps give their state alone."""
-    state = out = None
-    for k, (feats, present, rot_prior, lidar_prior, visual_prior) in enumerate(context):
-        last = k == len(context) - 1
-        out = model.step(feats, present, state, rot_prior=rot_prior, lidar_prior=lidar_prior, visual_prior=visual_prior, state_only=state_only and not last)
-        state = out["state"]
-    return out
+from frontend.odometry import decode_window
 
 
 @torch.no_grad()
@@ -41,13 +32,13 @@ def main() -> None:
     for i in range(40):
         odometry.step(sequence[i])
     context, model = odometry._context, odometry.model
-    every, last_only = run_window(model, context, False), run_window(model, context, True)
+    every, last_only = decode_window(model, context, False)[0], decode_window(model, context, True)[0]
     same = all(torch.equal(every[key], last_only[key]) for key in ("pose", "logvar", "keep", "prior_taken"))
     times_s: dict[bool, list[float]] = {False: [], True: []}
     for _ in range(args.repeats):
         for state_only in (False, True):
             t0 = time.perf_counter()
-            run_window(model, context, state_only)
+            decode_window(model, context, state_only)
             times_s[state_only].append(time.perf_counter() - t0)
     print(json.dumps({
         "window_steps": len(context), "repeats": args.repeats, "same_outputs": same,

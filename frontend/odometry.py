@@ -52,6 +52,19 @@ DROPPABLE = {"lidar": "points", "visual": "image"}  # modality -> the Frame fiel
 UNKNOWN_ROTATION_SIGMA_RAD = 0.5
 
 
+def decode_window(model: A2do, context: list[tuple], state_only: bool = True) -> tuple[dict, tuple | None]:
+    """The decoder over a window of (feats, present, rot_prior, lidar_prior, visual_prior) steps
+    from a zero state, as training's windows run: the last step's outputs and the state before
+    it. With state_only the earlier steps give their state alone (no one reads their heads)."""
+    state = state_before = out = None
+    for k, (feats, present, rot_prior, lidar_prior, visual_prior) in enumerate(context):
+        last = k == len(context) - 1
+        state_before = state
+        out = model.step(feats, present, state, rot_prior=rot_prior, lidar_prior=lidar_prior, visual_prior=visual_prior, state_only=state_only and not last)
+        state = out["state"]
+    return out, state_before
+
+
 class A2doOdometry:
     name = SOURCE_NAME
 
@@ -315,13 +328,8 @@ class A2doOdometry:
                 present[0, MODALITIES.index("visual")] = 0.0  # a failed road solve: no camera this step
         self._context.append((self.model.encode(vertex, normal, rgb, imu), present, rot_prior, lidar_prior, visual_prior))
         self._context = self._context[-self.context_steps :]
-        state = state_before = None
-        for k, (feats, present_k, rot_prior_k, lidar_prior_k, visual_prior_k) in enumerate(self._context):
-            # The window from its oldest step; only the last step's outputs are read.
-            last = k == len(self._context) - 1
-            state_before = state
-            out = self.model.step(feats, present_k, state, rot_prior=rot_prior_k, lidar_prior=lidar_prior_k, visual_prior=visual_prior_k, state_only=not last)
-            state = out["state"]
+        out, state_before = decode_window(self.model, self._context)
+        feats, present_k, rot_prior_k, lidar_prior_k, visual_prior_k = self._context[-1]
         # A camera the filter kept, dropped all the same where the step without it has the smaller sigma.
         vetoed = False
         if c.visual_prior_veto and bool(out["keep"][0, 1] > 0.5) and bool(out["prior_taken"][0] > 0.5):
