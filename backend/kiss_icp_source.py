@@ -74,9 +74,9 @@ def point_to_plane_covariance(
     the correspondences whose map neighbourhood is a plane (surface variation at most
     max_surface_variation; 0 takes every one); the neighbour search on `workers` threads (-1:
     every core; the same neighbours)."""
-    # Midpoint splits without shrunk node boxes: half the build time of the default tree on a
-    # local map of 100k points, the same exact neighbours.
-    tree = cKDTree(map_points, balanced_tree=False, compact_nodes=False)
+    # Midpoint splits without shrunk node boxes, 64 points a leaf: two fifths of the default
+    # tree's build time on a local map of 76k points, the same exact neighbours (bench.icp_covariance_tree).
+    tree = cKDTree(map_points, leafsize=64, balanced_tree=False, compact_nodes=False)
     k = min(neighbours, len(map_points))
     dist, idx = tree.query(source_world, k=k, distance_upper_bound=max_distance_m, workers=workers)
     if k == 1:

@@ -6,12 +6,14 @@ import logging
 
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from a2do_slam import geometry
 from a2do_slam.config import DatasetConfig, KissIcpConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.point_to_plane import surface_variation
 from a2do_slam.types import Frame
+from backend import kiss_icp_source
 from backend.kiss_icp_source import KissIcpOdometry, point_to_plane_covariance
 
 
@@ -156,6 +158,17 @@ def test_only_planes_constrain_the_fit():
     assert sigma_planes[3] > 0.1 and sigma_planes[3] > 50 * sigma_every[3]
     assert sigma_planes[3] > 100 * sigma_planes[4]
     assert sigma_planes[5] == pytest.approx(sigma_every[5], rel=0.5)
+
+
+def test_the_covariance_tree_finds_the_neighbours_of_scipys_default_tree(monkeypatch):
+    # The tree is built for speed (midpoint splits, bigger leaves); its exact neighbours, and so
+    # the covariance, must be those of the default tree.
+    map_points, scan = _corridor(clutter_points=400)
+    fast = point_to_plane_covariance(scan, scan, np.eye(3), map_points, 1.0, 8)
+    monkeypatch.setattr(kiss_icp_source, "cKDTree", lambda points, **options: cKDTree(points))
+    default = point_to_plane_covariance(scan, scan, np.eye(3), map_points, 1.0, 8)
+    assert fast[1] == default[1] and fast[1]["inliers"] > 1000
+    np.testing.assert_array_equal(fast[0], default[0])
 
 
 def test_an_unconstrained_direction_gets_a_huge_variance_not_zero():
