@@ -150,18 +150,19 @@ def _project(q: torch.Tensor, proj: ProjectionConfig) -> tuple[torch.Tensor, tor
 def translation_prior(
     vertex_prev: torch.Tensor, normal_prev: torch.Tensor, vertex_curr: torch.Tensor, R_prev_curr: torch.Tensor,
     t_start: torch.Tensor | None = None, proj: ProjectionConfig | None = None, cfg: LidarPriorConfig = LidarPriorConfig(),
+    inputs: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Translation t (B, 3) of T_prev_curr (metres) and quality (B, SOLVE_QUALITY).
 
     vertex_prev, normal_prev, vertex_curr: (B, 3, H, W) in metres (zeros where empty);
-    R_prev_curr: (B, 3, 3) the rotation taken as known; t_start: (B, 3) where to start (zeros).
+    R_prev_curr: (B, 3, 3) the rotation taken as known; t_start: (B, 3) where to start (zeros);
+    inputs: their alignment_inputs where the caller has them already (None: built here).
     """
     B, _, H, W = vertex_prev.shape
     proj = proj or ProjectionConfig(height=H, width=W)
     if (proj.height, proj.width) != (H, W):
         raise ValueError(f"vertex images are {H}x{W} but the projection is {proj.height}x{proj.width}")
-    table = _previous_table(vertex_prev, normal_prev, cfg)
-    has_surface = surface_mask(vertex_curr, cfg).flatten(1)  # (B, HW)
+    table, has_surface = inputs or alignment_inputs(vertex_prev, normal_prev, vertex_curr, cfg)
     seen_share, reach_m = scan_extent(vertex_curr, has_surface)
     p, has_curr = _surface_points(vertex_curr, has_surface)
     rp = p @ R_prev_curr.float().transpose(1, 2)  # (B, P, 3) rotated into the previous frame
@@ -204,14 +205,14 @@ def translation_prior(
 @torch.no_grad()
 def rotation_from_scans(
     vertex_prev: torch.Tensor, normal_prev: torch.Tensor, vertex_curr: torch.Tensor, R_start: torch.Tensor, t_start: torch.Tensor,
-    proj: ProjectionConfig, cfg: LidarPriorConfig = LidarPriorConfig(),
+    proj: ProjectionConfig, cfg: LidarPriorConfig = LidarPriorConfig(), inputs: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """R_prev_curr (B, 3, 3) from the scans alone, for a step without gyro samples: projective
     point-to-plane alignment in all six degrees of freedom (the translation's association, gates
     and iterations), from R_start (B, 3, 3) and t_start (B, 3); the translation it finds is left to
-    translation_prior, which solves it again with this rotation. Images as translation_prior's."""
-    table = _previous_table(vertex_prev, normal_prev, cfg)
-    p, has_curr = _surface_points(vertex_curr, surface_mask(vertex_curr, cfg).flatten(1))  # (B, P, 3), (B, P)
+    translation_prior, which solves it again with this rotation. Images and inputs as translation_prior's."""
+    table, has_surface = inputs or alignment_inputs(vertex_prev, normal_prev, vertex_curr, cfg)
+    p, has_curr = _surface_points(vertex_curr, has_surface)  # (B, P, 3), (B, P)
     p, has_curr = p[:, ::ROTATION_POINT_STRIDE], has_curr[:, ::ROTATION_POINT_STRIDE]
     R, t = R_start.float().clone(), t_start.float().clone()
     damping = cfg.damping * torch.eye(6, device=p.device)
@@ -241,6 +242,13 @@ def gyro_with_scans_yaw(rotvec_gyro: np.ndarray, rotvec_scans: np.ndarray) -> np
     R_gyro = geometry.so3_exp(np.asarray(rotvec_gyro, np.float64))
     yaw = geometry.so3_log(R_gyro.T @ geometry.so3_exp(np.asarray(rotvec_scans, np.float64)))[2]
     return geometry.so3_log(R_gyro @ geometry.so3_exp(np.array([0.0, 0.0, yaw])))
+
+
+def alignment_inputs(vertex_prev: torch.Tensor, normal_prev: torch.Tensor, vertex_curr: torch.Tensor, cfg: LidarPriorConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """What an alignment of a scan pair reads, built once for a step that solves the rotation and
+    then the translation: the previous scan's table (B, HW, 7) and the current scan's surface
+    pixels (B, HW), from (B, 3, H, W) images."""
+    return _previous_table(vertex_prev, normal_prev, cfg), surface_mask(vertex_curr, cfg).flatten(1)
 
 
 def _previous_table(vertex_prev: torch.Tensor, normal_prev: torch.Tensor, cfg: LidarPriorConfig) -> torch.Tensor:
@@ -378,13 +386,13 @@ class LidarTranslationPrior:
         rotvec_gyro = np.asarray(rotvec_gyro, np.float64)
         if self.cfg.rotation == "gyro":
             return self.step(points, rotvec_gyro), rotvec_gyro, "gyro"
-        current, rotvec = self._scans_rotation(points, point_times_s, dt_s, rotvec_gyro)
+        current, rotvec, inputs = self._scans_rotation(points, point_times_s, dt_s, rotvec_gyro)
         source = "lidar"
         if rotvec is not None and self.cfg.rotation == "scans_yaw":
             rotvec, source = gyro_with_scans_yaw(rotvec_gyro, rotvec), "gyro_lidar_yaw"
         if rotvec is None or rotation_between_deg(rotvec_gyro, rotvec) > SCANS_ROTATION_GATE_DEG:
             rotvec, source = rotvec_gyro, "gyro"
-        return self._step(current, rotvec), rotvec, source
+        return self._step(current, rotvec, inputs), rotvec, source
 
     def step_without_gyro(
         self, points: np.ndarray | None, point_times_s: np.ndarray | None = None, dt_s: float = 0.0,
@@ -395,34 +403,38 @@ class LidarTranslationPrior:
         points' times (s from the stamp) and the step's length, the scan is first deskewed by the
         previous step's motion: a sweep taken while driving is sheared, and the shear reads as a
         turn (0.003 deg a step of yaw on a held-out drive; 0.0003 deskewed)."""
-        current, rotvec = self._scans_rotation(points, point_times_s, dt_s, self._rotvec_prev)
-        return self._step(current, np.zeros(3) if rotvec is None else rotvec), rotvec
+        current, rotvec, inputs = self._scans_rotation(points, point_times_s, dt_s, self._rotvec_prev)
+        return self._step(current, np.zeros(3) if rotvec is None else rotvec, inputs), rotvec
 
     def _scans_rotation(
         self, points: np.ndarray | None, point_times_s: np.ndarray | None, dt_s: float, rotvec_start: np.ndarray,
-    ) -> tuple[tuple[torch.Tensor, torch.Tensor] | None, np.ndarray | None]:
+    ) -> tuple[tuple[torch.Tensor, torch.Tensor] | None, np.ndarray | None, tuple[torch.Tensor, torch.Tensor] | None]:
         """The current scan's images, its sweep first deskewed by the start rotation and the
-        previous step's translation, and the rotation the scans give from that start (None where
-        either scan is missing)."""
+        previous step's translation, the rotation the scans give from that start and the
+        alignment's inputs, for the translation's solve to read again (both None where either
+        scan is missing)."""
         if points is not None and point_times_s is not None and len(point_times_s) == len(points) and self._prev is not None and dt_s > 0:
             T_prev_curr = geometry.make_pose(geometry.so3_exp(rotvec_start), self._t_prev[0].double().numpy())
             xyz = motion_compensate(points[:, :3], point_times_s, T_prev_curr, dt_s)
             points = np.concatenate([xyz, points[:, 3:]], axis=1).astype(points.dtype)
         current = scan_images(points, self.proj, self.cfg)
         if self._prev is None or current is None:
-            return current, None
+            return current, None, None
         R_start = torch.from_numpy(geometry.so3_exp(rotvec_start))[None].float()
-        R = rotation_from_scans(self._prev[0][None], self._prev[1][None], current[0][None], R_start, self._t_prev, self.proj, self.cfg)
-        return current, geometry.so3_log(R[0].double().numpy())
+        inputs = alignment_inputs(self._prev[0][None], self._prev[1][None], current[0][None], self.cfg)
+        R = rotation_from_scans(self._prev[0][None], self._prev[1][None], current[0][None], R_start, self._t_prev, self.proj, self.cfg, inputs)
+        return current, geometry.so3_log(R[0].double().numpy()), inputs
 
-    def _step(self, current: tuple[torch.Tensor, torch.Tensor] | None, rotvec_prev_curr: np.ndarray) -> np.ndarray:
+    def _step(
+        self, current: tuple[torch.Tensor, torch.Tensor] | None, rotvec_prev_curr: np.ndarray, inputs: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> np.ndarray:
         prev, self._prev = self._prev, current
         row = np.zeros(PRIOR_WIDTH, np.float32)
         if prev is None or current is None:
             self._t_prev = torch.zeros(1, 3)
         else:
             R = torch.from_numpy(geometry.so3_exp(np.asarray(rotvec_prev_curr, np.float64)))[None].float()
-            t, quality = translation_prior(prev[0][None], prev[1][None], current[0][None], R, self._t_prev, self.proj, self.cfg)
+            t, quality = translation_prior(prev[0][None], prev[1][None], current[0][None], R, self._t_prev, self.proj, self.cfg, inputs)
             self._t_prev = t
             row[: 3 + SOLVE_QUALITY] = torch.cat([t[0], quality[0]]).numpy()
         self._rotvec_prev = np.asarray(rotvec_prev_curr, np.float64)

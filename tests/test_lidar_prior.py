@@ -12,6 +12,7 @@ import torch
 
 from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
+from a2do_slam.geometry import so3_exp, so3_log
 from a2do_slam.simulation.conditions import Conditions
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
@@ -19,9 +20,10 @@ from a2do_slam.types import LidarModel
 from frontend.checkpoint import save_checkpoint
 from frontend.data import prepare_sequence, true_relative_motions
 from frontend.imu_prior import sequence_rotation_priors
+from frontend import lidar_prior as lidar_prior_module
 from frontend.lidar_prior import (
-    INLIER_SHARE, PRIOR_WIDTH, QUALITY_COLUMN, QUALITY_NAMES, LidarPriorConfig, LidarTranslationPrior, beyond_min_range, prior_projection, scan_images,
-    sequence_lidar_priors, start_ages, surface_mask, translation_prior,
+    INLIER_SHARE, PRIOR_WIDTH, QUALITY_COLUMN, QUALITY_NAMES, LidarPriorConfig, LidarTranslationPrior, alignment_inputs, beyond_min_range,
+    prior_projection, rotation_from_scans, scan_images, sequence_lidar_priors, start_ages, surface_mask, translation_prior,
 )
 from frontend.model import A2do, A2doConfig
 from frontend.odometry import A2doOdometry
@@ -73,6 +75,26 @@ def test_without_a_gyro_the_scans_give_the_rotation_of_real_kitti_steps(kitti07,
     assert np.degrees(np.linalg.norm(truth[:, :3], axis=1)).min() > 0.3  # the steps turn
     assert max(rotation_errors_deg) < 0.05, rotation_errors_deg
     assert max(translation_errors_m) < 0.02, translation_errors_m
+
+
+def test_a_step_without_a_gyro_builds_the_alignments_inputs_once_for_both_solves(kitti07, monkeypatch):
+    """The rotation's and the translation's solves of a step without gyro samples read one
+    alignment_inputs, and give the bits they give each building its own."""
+    seq = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt")))
+    prior = LidarTranslationPrior(seq.calibration.lidar)
+    prior.step_without_gyro(seq[0].points)
+    previous, current = prior._prev, scan_images(seq[1].points, prior.proj, prior.cfg)
+    built = []
+    monkeypatch.setattr(lidar_prior_module, "alignment_inputs", lambda *args: built.append(1) or alignment_inputs(*args))
+    row, rotvec = prior.step_without_gyro(seq[1].points)
+    assert len(built) == 1
+    # Each solve on its own, as before the inputs were shared.
+    R = rotation_from_scans(previous[0][None], previous[1][None], current[0][None], torch.eye(3)[None], torch.zeros(1, 3), prior.proj, prior.cfg)
+    np.testing.assert_array_equal(rotvec, so3_log(R[0].double().numpy()))
+    R_step = torch.from_numpy(so3_exp(rotvec))[None].float()  # the rotation as the step hands it on
+    t, quality = translation_prior(previous[0][None], previous[1][None], current[0][None], R_step, torch.zeros(1, 3), prior.proj, prior.cfg)
+    assert len(built) == 3
+    np.testing.assert_array_equal(row[: 3 + quality.shape[1]], torch.cat([t[0], quality[0]]).numpy())
 
 
 def test_without_a_gyro_a_sweep_with_point_times_is_deskewed_by_the_previous_steps_motion(foggy_drive):
