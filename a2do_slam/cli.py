@@ -484,9 +484,12 @@ def _run_with_progress(data: Path, resolved, out: Path, sequence=None):
 
 def _print_run(summary) -> None:
     typer.echo(f"{summary.frames} frames in {summary.wall_s:.1f} s ({summary.timing['fps']:.1f} frames/s), {summary.skipped_frames} skipped")
-    stages = summary.timing.get("stages_ms")
+    stages = dict(summary.timing.get("stages_ms") or {})
+    if len(summary.timing.get("sources", [])) < 2:
+        stages.pop("odometry", None)  # its one source's time again
     if stages:
-        typer.echo("  a frame's stages (median): " + ", ".join(f"{name} {t['median']:.1f}" for name, t in stages.items()) + " ms")
+        named = {"odometry": "learned and icp together"} if "odometry" in stages else {}
+        typer.echo("  a frame's stages (median): " + ", ".join(f"{named.get(name, name)} {t['median']:.1f}" for name, t in stages.items()) + " ms")
     at_rest = summary.timing.get("gyro_bias_at_rest")
     if at_rest:
         typer.echo(

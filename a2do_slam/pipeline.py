@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import platform
 import time
 from collections.abc import Callable
@@ -39,7 +40,8 @@ from a2do_slam.pointcloud_io import PlyWriter
 from a2do_slam.recording import McapRecorder, NullRecorder
 from a2do_slam.report import write_json
 from a2do_slam.signals import stopped_by
-from a2do_slam.slam import MODE_SOURCES, MODE_USES_IMU, STAGES, SlamSystem
+from a2do_slam.source_worker import SourceWorker
+from a2do_slam.slam import FRAME_STAGES, MODE_SOURCES, MODE_USES_IMU, STAGES, SlamSystem
 from a2do_slam.trajectory import Trajectory
 from a2do_slam.trajectory_io import format_kitti_line, format_tum_line, read_trajectory, write_trajectory
 from a2do_slam.types import LidarModel, Sequence
@@ -142,32 +144,51 @@ def build_sources(sequence: Sequence, config: Config, at_rest: GyroBiasAtRest | 
     check_mode(config, sequence)
     sources = []
     names = MODE_SOURCES[config.run.mode]
-    if "learned" in names:
-        from frontend.checkpoint import torch_device
-        from frontend.odometry import A2doOdometry
+    # KISS-ICP first: its worker process gets ready while the network loads.
+    icp = _kiss_icp_source(sequence, config) if "icp" in names else None
+    try:
+        if "learned" in names:
+            sources.append(_learned_source(sequence, config, at_rest))
+    except BaseException:
+        if isinstance(icp, SourceWorker):
+            icp.close()
+        raise
+    return sources + ([icp] if icp is not None else [])
 
-        path, cal = checkpoint_path(config, sequence), sequence.calibration
-        if not config.run.checkpoint and not sequence.has_lidar:
-            log.info("%s has no LiDAR: the learned odometry is the shipped VIO (%s)", sequence.name, path.name)
-        sources.append(A2doOdometry.from_checkpoint(
-            path, device=torch_device(config.run.device), T_body_imu=cal.T_body_imu, per_step=not config.run.learned_factor_inflation,
-            lidar=cal.lidar, camera=cal.camera, T_body_cam=cal.T_body_cam, camera_height_m=config.dataset.camera_height_m,
-            level_camera_by_gravity=level_camera(sequence, frame_window(len(sequence), config.dataset), config.dataset, at_rest),
-            gravity_accel_m_s2=None if at_rest is None else at_rest.accel_m_s2,
-        ))
-        c = sources[-1].model.config
-        if c.uses["lidar"] and not sequence.has_lidar:
-            log.warning("%s has no LiDAR, and %s (%s) takes its translation from one: its own without it runs off (the VIO is the model for it)", sequence.name, path.name, c.variant.upper())
-        if c.uses_visual_prior and not c.fuse_priors and (cal.camera is None or cal.T_body_cam is None):
-            missing = "camera intrinsics (a calibration YAML's camera: or a CameraInfo topic)" if cal.camera is None else "T_body_cam"
-            raise ConfigError(f"{path.name} takes the camera's translation from the road, and {sequence.name} has no {missing}")
-    if "icp" in names and not sequence.has_lidar:
+
+def _learned_source(sequence: Sequence, config: Config, at_rest: GyroBiasAtRest | None):
+    """The A2DO odometry of the configured (or the shipped) model file."""
+    from frontend.checkpoint import torch_device
+    from frontend.odometry import A2doOdometry
+
+    path, cal = checkpoint_path(config, sequence), sequence.calibration
+    if not config.run.checkpoint and not sequence.has_lidar:
+        log.info("%s has no LiDAR: the learned odometry is the shipped VIO (%s)", sequence.name, path.name)
+    learned = A2doOdometry.from_checkpoint(
+        path, device=torch_device(config.run.device), T_body_imu=cal.T_body_imu, per_step=not config.run.learned_factor_inflation,
+        lidar=cal.lidar, camera=cal.camera, T_body_cam=cal.T_body_cam, camera_height_m=config.dataset.camera_height_m,
+        level_camera_by_gravity=level_camera(sequence, frame_window(len(sequence), config.dataset), config.dataset, at_rest),
+        gravity_accel_m_s2=None if at_rest is None else at_rest.accel_m_s2,
+    )
+    c = learned.model.config
+    if c.uses["lidar"] and not sequence.has_lidar:
+        log.warning("%s has no LiDAR, and %s (%s) takes its translation from one: its own without it runs off (the VIO is the model for it)", sequence.name, path.name, c.variant.upper())
+    if c.uses_visual_prior and not c.fuse_priors and (cal.camera is None or cal.T_body_cam is None):
+        missing = "camera intrinsics (a calibration YAML's camera: or a CameraInfo topic)" if cal.camera is None else "T_body_cam"
+        raise ConfigError(f"{path.name} takes the camera's translation from the road, and {sequence.name} has no {missing}")
+    return learned
+
+
+def _kiss_icp_source(sequence: Sequence, config: Config):
+    """KISS-ICP, in its worker process (kiss_icp.worker_process) or here; None without a LiDAR."""
+    if not sequence.has_lidar:
         log.warning("%s has no LiDAR: mode %s runs without KISS-ICP", sequence.name, config.run.mode)
-    elif "icp" in names:
-        from backend.kiss_icp_source import KissIcpOdometry
+        return None
+    from backend.kiss_icp_source import KissIcpOdometry
 
-        sources.append(KissIcpOdometry(config.kiss_icp))
-    return sources
+    if config.kiss_icp.worker_process:
+        return SourceWorker(KissIcpOdometry, (config.kiss_icp,))
+    return KissIcpOdometry(config.kiss_icp)
 
 
 def level_camera(sequence: Sequence, frames: range, dataset: DatasetConfig, at_rest: GyroBiasAtRest | None) -> bool:
@@ -388,7 +409,7 @@ def _timing_summary(per_frame: list[dict[str, float]], wall_s: float) -> dict:
         values = np.array([t[stage] for t in per_frame if stage in t]) * 1e3
         if values.size:
             out["stages_ms"][stage] = {"mean": float(values.mean()), "median": float(np.median(values)), "p99": float(np.percentile(values, 99)), "total_s": float(values.sum() / 1e3)}
-    totals = np.array([sum(t.values()) for t in per_frame]) * 1e3
+    totals = np.array([sum(t.get(stage, 0.0) for stage in FRAME_STAGES) for t in per_frame]) * 1e3
     if totals.size:
         out["frame_ms"] = {"mean": float(totals.mean()), "median": float(np.median(totals)), "p99": float(np.percentile(totals, 99))}
     return out
@@ -437,9 +458,10 @@ def run(
         sequence = with_imu_noise(sequence, noise.used)
         _log_imu_noise(noise)
     recorder = _recorder(config, out_dir, sequence)
-    system, per_frame = None, []
+    system, per_frame, threads_before = None, [], None
     try:
         system = build_system(sequence, config, recorder, out_dir, at_rest)
+        threads_before = leave_a_core_to_workers(system)
         files = _TrajectoryFiles(out_dir, ["fused"] + [s.name for s in system.sources])
         diagnostics = open(out_dir / "diagnostics.jsonl", "w", buffering=1)
         gt_poses = _gt_poses(sequence)
@@ -489,6 +511,10 @@ def run(
         raise
     finally:
         recorder.close()
+        if threads_before is not None:
+            import torch
+
+            torch.set_num_threads(threads_before)
         if system is not None:
             system.close()
             scans_dir = out_dir / "scans"
@@ -527,6 +553,29 @@ def _frame_diagnostics(result) -> dict:
         "correlations": {name: upper_correlations(m.covariance) for name, m in result.motions.items()},
         "crosscheck": result.crosscheck, "timing_s": result.timing_s, "events": result.events, "loops": result.loops,
     }
+
+
+def usable_cores() -> int:
+    """The cores this process may run on (its affinity where the system tells it)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def leave_a_core_to_workers(system: SlamSystem) -> int | None:
+    """Where a source registers in a worker process beside the learned step and torch's threads
+    take every core, one core fewer for torch during the run (both on every core slow each other
+    down more than they gain); returns the thread count to restore, else None."""
+    if not any(isinstance(s, SourceWorker) for s in system.sources) or not any(s.name == "learned" for s in system.sources):
+        return None
+    import torch
+
+    cores, threads = usable_cores(), torch.get_num_threads()
+    if cores < 2 or threads < cores:
+        return None
+    torch.set_num_threads(cores - 1)
+    log.info("torch takes %d of %d cores' threads while %s registers in its worker process", cores - 1, cores, ", ".join(s.name for s in system.sources if isinstance(s, SourceWorker)))
+    return threads
 
 
 def _progress_info(system: SlamSystem, result, T_gt, elapsed_s: float, frames: int) -> dict:

@@ -1,7 +1,7 @@
 """The per-frame SLAM step: one frame in, the fused pose and everything said about it out.
 
-read frame -> learned odometry -> KISS-ICP -> cross-check + smoother update -> loop closure ->
-map -> record.
+read frame -> learned odometry beside KISS-ICP (in its worker process, kiss_icp.worker_process)
+-> cross-check + smoother update -> loop closure -> map -> record.
 The runner (`a2do_slam.pipeline`) iterates a dataset around it; this module knows nothing of
 files or progress bars.
 """
@@ -18,6 +18,7 @@ from a2do_slam import geometry
 from a2do_slam.config import Config
 from a2do_slam.deskew import motion_compensate
 from a2do_slam.recording import NullRecorder
+from a2do_slam.source_worker import InProcess, SourceWorker
 from a2do_slam.types import Calibration, Frame, Motion
 
 log = logging.getLogger(__name__)
@@ -30,7 +31,10 @@ MODE_SOURCES = {
     "imu_learned_icp": ("learned", "icp"),
 }
 MODE_USES_IMU = {"imu": True, "learned": False, "icp": False, "imu_learned": True, "imu_learned_icp": True}
-STAGES = ("read", "learned", "icp", "smoother", "loops", "map", "record")
+STAGES = ("read", "learned", "icp", "odometry", "smoother", "loops", "map", "record")
+# A frame's time: its stages one after the other (the odometry's wall time holds its sources',
+# which can run side by side).
+FRAME_STAGES = ("read", "odometry", "smoother", "loops", "map", "record")
 
 
 @dataclass
@@ -78,6 +82,7 @@ class SlamSystem:
         self.calibration = calibration
         self.config = config
         self.sources = sources
+        self._steppers = [s if isinstance(s, SourceWorker) else InProcess(s) for s in sources]
         self.smoother = smoother
         self.keyframe_map = keyframe_map
         self.recorder = recorder or NullRecorder()
@@ -96,18 +101,22 @@ class SlamSystem:
         timing = {"read": read_s}
         motions: dict[str, Motion] = {}
         previous_stamp = self.stamps_ns[-1] if self.stamps_ns else None
-        for source in self.sources:
-            # Learned odometry, then KISS-ICP: each gives the motion since the frame it saw last.
-            t0 = time.perf_counter()
+        t_odometry = time.perf_counter()
+        # Every source takes the frame (one in a worker process starts on it at once), then each in
+        # step order, learned odometry then KISS-ICP, gives the motion since the frame it saw last.
+        for source in self._steppers:
+            source.submit(frame)
+        for source in self._steppers:
             source_last = source.last_stamp_ns
-            motion = source.step(frame)
-            timing[source.name] = time.perf_counter() - t0
+            motion = source.collect()
+            timing[source.name] = source.compute_s
             if motion is not None and source_last != previous_stamp:
                 log.warning("frame %d: %s motion spans from %s, not the previous keyframe; not used", frame.index, source.name, source_last)
                 self.motions_dropped += 1
                 motion = None
             if motion is not None:
                 motions[source.name] = motion
+        timing["odometry"] = time.perf_counter() - t_odometry
         # Cross-check and smoother update (IMU preintegration, iSAM2 with only the new factors).
         t0 = time.perf_counter()
         self.smoother.add_imu(frame.imu)
@@ -198,7 +207,10 @@ class SlamSystem:
             self.keyframe_map.add(k, points_xyz[seen], rgb)
 
     def close(self) -> None:
-        """Release the scan stores (their files, when on disk, are working files: removed)."""
+        """End the sources' worker processes; release the scan stores (their files, when on disk,
+        are working files: removed)."""
+        for source in self._steppers:
+            source.close()
         self.keyframe_map.store.close(delete=True)
         if self.loop_detector is not None:
             self.loop_detector.store.close(delete=True)

@@ -141,6 +141,7 @@ kiss_icp:
   max_points_per_voxel: 20
   deskew: true
   max_threads: 0
+  worker_process: true
   covariance_scale: 5.0
   covariance_neighbours: 8
   covariance_max_surface_variation: 0.0
