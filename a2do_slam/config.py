@@ -159,7 +159,8 @@ class KissIcpConfig(Section):
     # writes the fused trajectory byte for byte; with more its last digit can move (python -m bench.reruns).
     max_threads: int = 0
     # Register in a worker process, beside the learned step (KISS-ICP's C++ holds the GIL, so a
-    # thread would not run alongside): the same motions (a2do_slam.source_worker; python -m bench.run_speed).
+    # thread would not run alongside); the same motions (a2do_slam.source_worker; python -m
+    # bench.source_worker). Without the learned step KISS-ICP runs in the run's process.
     worker_process: bool = True
     # The point-to-plane covariance is optimistic (errors of neighbouring points correlate): on the
     # real KITTI 07 snippet the mean of error^2 / predicted variance over its 9 motions and 6 DoF

@@ -145,7 +145,7 @@ def build_sources(sequence: Sequence, config: Config, at_rest: GyroBiasAtRest | 
     sources = []
     names = MODE_SOURCES[config.run.mode]
     # KISS-ICP first: its worker process gets ready while the network loads.
-    icp = _kiss_icp_source(sequence, config) if "icp" in names else None
+    icp = _kiss_icp_source(sequence, config, beside_learned="learned" in names) if "icp" in names else None
     try:
         if "learned" in names:
             sources.append(_learned_source(sequence, config, at_rest))
@@ -179,14 +179,16 @@ def _learned_source(sequence: Sequence, config: Config, at_rest: GyroBiasAtRest 
     return learned
 
 
-def _kiss_icp_source(sequence: Sequence, config: Config):
-    """KISS-ICP, in its worker process (kiss_icp.worker_process) or here; None without a LiDAR."""
+def _kiss_icp_source(sequence: Sequence, config: Config, beside_learned: bool):
+    """KISS-ICP, in its worker process where it runs beside the learned step
+    (kiss_icp.worker_process), else here; None without a LiDAR."""
     if not sequence.has_lidar:
         log.warning("%s has no LiDAR: mode %s runs without KISS-ICP", sequence.name, config.run.mode)
         return None
     from backend.kiss_icp_source import KissIcpOdometry
 
-    if config.kiss_icp.worker_process:
+    # Alone, KISS-ICP has nothing to overlap, and sending its scan would cost it 5 ms a frame.
+    if config.kiss_icp.worker_process and beside_learned:
         return SourceWorker(KissIcpOdometry, (config.kiss_icp,))
     return KissIcpOdometry(config.kiss_icp)
 

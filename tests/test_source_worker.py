@@ -183,3 +183,17 @@ def kitti07_run_config(kitti07, oxts07, kitti_gt_poses) -> list[str]:
         f"dataset.calib_file={kitti07 / 'calib_with_Tr.txt'}", f"dataset.oxts_dir={oxts07}", f"dataset.gt_file={kitti_gt_poses / '07.txt'}",
         "run.record_mcap=false", "run.write_map=false", "kiss_icp.max_threads=1",
     ]
+
+
+def test_kiss_icp_has_its_worker_only_beside_the_learned_step(kitti07, kitti07_run_config, untrained_checkpoint):
+    from a2do_slam.pipeline import build_sources
+
+    config = load_config(None, kitti07_run_config + [f"run.checkpoint={untrained_checkpoint}"])
+    sequence = open_sequence(kitti07, config.dataset)
+    alone = build_sources(sequence, config.model_copy(update={"run": config.run.model_copy(update={"mode": "icp"})}))
+    assert [type(s) for s in alone] == [KissIcpOdometry]
+    both = build_sources(sequence, config)
+    try:
+        assert [s.name for s in both] == ["learned", "icp"] and isinstance(both[1], SourceWorker)
+    finally:
+        both[1].close()
