@@ -1,6 +1,7 @@
 """Speed of the whole run: the default hybrid mode (IMU + learned + KISS-ICP, MCAP recording on)
-against KISS-ICP alone on the same simulated frames, with per-stage times. The learned frontend
-runs at its shipped size (reported). Prints JSON.
+against KISS-ICP alone on the same simulated frames, with per-stage times; and the default with
+KISS-ICP in the run's process instead of its worker (kiss_icp.worker_process: false). The learned
+frontend runs at its shipped size (reported). Prints JSON.
 
     .venv/bin/python -m bench.run_speed [--frames 300] [--checkpoint PATH]
 
@@ -41,7 +42,11 @@ def main() -> None:
     results = {"frames": args.frames, "scenario": args.scenario}
     common = [f"run.device={args.device}"] + ([f"run.checkpoint={args.checkpoint}"] if args.checkpoint else [])
     with tempfile.TemporaryDirectory() as tmp:
-        for name, overrides in (("kiss_icp_only", ["run.mode=icp", "run.record_mcap=false", "run.write_map=false"]), ("default", [])):
+        runs = (
+            ("kiss_icp_only", ["run.mode=icp", "run.record_mcap=false", "run.write_map=false"]), ("default", []),
+            ("default_kiss_icp_in_process", ["kiss_icp.worker_process=false"]),
+        )
+        for name, overrides in runs:
             summary = run(drive, load_config(None, common + overrides), Path(tmp) / name)
             t = summary.timing
             results[name] = {
@@ -50,6 +55,7 @@ def main() -> None:
                 "ape_rmse_m": {s: m.get("ape_rmse_m") for s, m in summary.metrics["sources"].items()},
             }
     results["default_over_kiss_time_ratio"] = results["kiss_icp_only"]["fps"] / results["default"]["fps"]
+    results["in_process_over_kiss_time_ratio"] = results["kiss_icp_only"]["fps"] / results["default_kiss_icp_in_process"]["fps"]
     print(json.dumps(results, indent=2))
 
 
