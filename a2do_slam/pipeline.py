@@ -40,8 +40,8 @@ from a2do_slam.pointcloud_io import PlyWriter
 from a2do_slam.recording import McapRecorder, NullRecorder
 from a2do_slam.report import write_json
 from a2do_slam.signals import stopped_by
-from a2do_slam.source_worker import SourceWorker
 from a2do_slam.slam import FRAME_STAGES, MODE_SOURCES, MODE_USES_IMU, STAGES, SlamSystem
+from a2do_slam.source_worker import SourceWorker
 from a2do_slam.trajectory import Trajectory
 from a2do_slam.trajectory_io import format_kitti_line, format_tum_line, read_trajectory, write_trajectory
 from a2do_slam.types import LidarModel, Sequence
@@ -142,18 +142,16 @@ def build_sources(sequence: Sequence, config: Config, at_rest: GyroBiasAtRest | 
     """The odometry sources the mode asks for, in step order (learned first); `at_rest` the
     standstill the run found (the direction of gravity it gives)."""
     check_mode(config, sequence)
-    sources = []
     names = MODE_SOURCES[config.run.mode]
     # KISS-ICP first: its worker process gets ready while the network loads.
     icp = _kiss_icp_source(sequence, config, beside_learned="learned" in names) if "icp" in names else None
     try:
-        if "learned" in names:
-            sources.append(_learned_source(sequence, config, at_rest))
+        learned = _learned_source(sequence, config, at_rest) if "learned" in names else None
     except BaseException:
         if isinstance(icp, SourceWorker):
             icp.close()
         raise
-    return sources + ([icp] if icp is not None else [])
+    return [source for source in (learned, icp) if source is not None]
 
 
 def _learned_source(sequence: Sequence, config: Config, at_rest: GyroBiasAtRest | None):
