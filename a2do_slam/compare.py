@@ -105,6 +105,13 @@ def _run_job(data: str, config_yaml: str, out_dir: str) -> tuple[str, str, str |
         f.write(config_yaml)
     try:
         run(data, load_config(f.name), out_dir, progress=_stop_if_interrupted)
+    except KeyboardInterrupt:
+        # A terminal's Ctrl-C reaches the workers as well as the comparison, which may hear it
+        # later (where the signal lands on another of its threads, only when a run returns): the
+        # worker says so itself, so that it begins none of the runs queued for it.
+        if _interrupted is not None:
+            _interrupted.set()
+        raise
     except A2doError as err:
         # A method this dataset cannot run (KISS-ICP without a LiDAR): its row says so, the others go on.
         error_file.parent.mkdir(parents=True, exist_ok=True)
