@@ -461,7 +461,7 @@ def run(
     system, per_frame, threads_before = None, [], None
     try:
         system = build_system(sequence, config, recorder, out_dir, at_rest)
-        threads_before = leave_a_core_to_workers(system)
+        threads_before = share_cores_with_workers(system)
         files = _TrajectoryFiles(out_dir, ["fused"] + [s.name for s in system.sources])
         diagnostics = open(out_dir / "diagnostics.jsonl", "w", buffering=1)
         gt_poses = _gt_poses(sequence)
@@ -562,10 +562,11 @@ def usable_cores() -> int:
     return os.cpu_count() or 1
 
 
-def leave_a_core_to_workers(system: SlamSystem) -> int | None:
+def share_cores_with_workers(system: SlamSystem) -> int | None:
     """Where a source registers in a worker process beside the learned step and torch's threads
-    take every core, one core fewer for torch during the run (both on every core slow each other
-    down more than they gain); returns the thread count to restore, else None."""
+    take every core, half of them (at least one) for torch during the run: with both on every
+    core they slow each other down more than they gain (measured on two cores, where torch then
+    takes one); returns the thread count to restore, else None."""
     if not any(isinstance(s, SourceWorker) for s in system.sources) or not any(s.name == "learned" for s in system.sources):
         return None
     import torch
@@ -573,8 +574,8 @@ def leave_a_core_to_workers(system: SlamSystem) -> int | None:
     cores, threads = usable_cores(), torch.get_num_threads()
     if cores < 2 or threads < cores:
         return None
-    torch.set_num_threads(cores - 1)
-    log.info("torch takes %d of %d cores' threads while %s registers in its worker process", cores - 1, cores, ", ".join(s.name for s in system.sources if isinstance(s, SourceWorker)))
+    torch.set_num_threads(cores // 2)
+    log.info("torch takes %d of %d cores' threads while %s registers in its worker process", cores // 2, cores, ", ".join(s.name for s in system.sources if isinstance(s, SourceWorker)))
     return threads
 
 

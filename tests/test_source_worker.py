@@ -171,8 +171,8 @@ def test_run_with_kiss_icp_in_its_worker_writes_the_same_trajectories(tmp_path, 
             assert torch.get_num_threads() == cores
     finally:
         torch.set_num_threads(threads)
-    # Beside the worker, torch leaves it a core (where there are two or more).
-    assert threads_in_run == {"true": max(cores - 1, 1), "false": cores}
+    # Beside the worker, torch takes half the cores (where there are two or more).
+    assert threads_in_run == {"true": max(cores // 2, 1), "false": cores}
     for name in ("trajectory_icp.kitti.txt", "trajectory_learned.kitti.txt", "trajectory.tum.txt"):
         assert (tmp_path / "true" / name).read_bytes() == (tmp_path / "false" / name).read_bytes(), name
 
