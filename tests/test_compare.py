@@ -284,3 +284,26 @@ def test_a_path_no_reader_knows_is_one_line_before_any_run(tmp_path, euroc_micro
     result = run_cli("compare", euroc_micro, tmp_path / "drives", "--methods", "fused", "--out", tmp_path / "report")
     assert_one_line_error(result, "drives: no reader recognises this layout")
     assert not (tmp_path / "report").exists()
+
+
+def test_a_worker_whose_run_a_ctrl_c_stopped_begins_no_other(tmp_path, monkeypatch):
+    # The comparison may hear a Ctrl-C only when a run returns (where the signal lands on another
+    # of its threads): the worker that heard it sets the comparison's event itself.
+    import threading
+
+    from a2do_slam import compare as compare_module
+    from a2do_slam import pipeline
+    from a2do_slam.config import dump_config
+
+    event = threading.Event()
+    monkeypatch.setattr(compare_module, "_interrupted", event)
+
+    def interrupted_run(*_args, **_kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pipeline, "run", interrupted_run)
+    with pytest.raises(KeyboardInterrupt):
+        compare_module._run_job("drive", dump_config(load_config(None)), str(tmp_path / "first"))
+    assert event.is_set()
+    # The next run queued for this worker is not begun.
+    assert compare_module._run_job("drive", dump_config(load_config(None)), str(tmp_path / "second"))[2] == "not begun: the comparison was interrupted"

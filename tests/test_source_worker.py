@@ -47,9 +47,9 @@ def test_worker_gives_the_motions_of_the_source_here(seq07):
     try:
         assert worker.name == "icp" and worker.last_stamp_ns is None
         for frame in seq07.frames:
-            expected = here.step(frame)
             # Submitted first, collected later: the worker registers while this process works.
             worker.submit(frame)
+            expected = here.step(frame)
             got = worker.collect()
             assert worker.last_stamp_ns == here.last_stamp_ns == frame.stamp_ns
             assert worker.compute_s > 0
