@@ -63,7 +63,7 @@ def _serve(conn, factory, args: tuple, level: int) -> None:
     try:
         source = factory(*args)
     except Exception as err:
-        _send(conn, ("error", f"{type(err).__name__}: {err}", traceback.format_exc(), collect.take()))
+        _send(conn, _failure(err, collect))
         return
     if not _send(conn, ("ready", source.name, None, collect.take())):
         return
@@ -78,10 +78,15 @@ def _serve(conn, factory, args: tuple, level: int) -> None:
         try:
             motion = source.step(frame)
         except Exception as err:
-            _send(conn, ("error", f"{type(err).__name__}: {err}", traceback.format_exc(), collect.take()))
+            _send(conn, _failure(err, collect))
             return
         if not _send(conn, ("ok", motion, (source.last_stamp_ns, time.perf_counter() - t0), collect.take())):
             return
+
+
+def _failure(err: Exception, collect: _Collect) -> tuple:
+    """The message that says the worker failed: the error, its traceback and the records so far."""
+    return ("error", f"{type(err).__name__}: {err}", traceback.format_exc(), collect.take())
 
 
 def _send(conn, message) -> bool:
