@@ -488,8 +488,8 @@ def _print_run(summary) -> None:
     if len(summary.timing.get("sources", [])) < 2:
         stages.pop("odometry", None)  # its one source's time again
     if stages:
-        named = {"odometry": "learned and icp together"} if "odometry" in stages else {}
-        typer.echo("  a frame's stages (median): " + ", ".join(f"{named.get(name, name)} {t['median']:.1f}" for name, t in stages.items()) + " ms")
+        label = {"odometry": "learned and icp together"}
+        typer.echo("  a frame's stages (median): " + ", ".join(f"{label.get(name, name)} {t['median']:.1f}" for name, t in stages.items()) + " ms")
     at_rest = summary.timing.get("gyro_bias_at_rest")
     if at_rest:
         typer.echo(
