@@ -44,7 +44,7 @@ from a2do_slam.slam import FRAME_STAGES, MODE_SOURCES, MODE_USES_IMU, STAGES, Sl
 from a2do_slam.source_worker import SourceWorker
 from a2do_slam.trajectory import Trajectory
 from a2do_slam.trajectory_io import format_kitti_line, format_tum_line, read_trajectory, write_trajectory
-from a2do_slam.types import LidarModel, Sequence
+from a2do_slam.types import Frame, LidarModel, Sequence
 
 log = logging.getLogger(__name__)
 
@@ -465,21 +465,17 @@ def run(
         files = _TrajectoryFiles(out_dir, ["fused"] + [s.name for s in system.sources])
         diagnostics = open(out_dir / "diagnostics.jsonl", "w", buffering=1)
         gt_poses = _gt_poses(sequence)
-        skipped = 0
         t_start = time.perf_counter()
         with ReadAhead(sequence, frames, config.run.read_ahead_frames) as frames_read:
-            for i, read in frames_read:
-                # The frame (read ahead: the wait for it); a frame that cannot be read is skipped with a warning.
-                t0 = time.perf_counter()
-                try:
-                    frame = read()
-                except DataError as err:
-                    log.warning("frame %d skipped: %s", i, err)
-                    skipped += 1
-                    continue
-                read_s = time.perf_counter() - t0
+            readable = _ReadableFrames(frames_read)
+            upcoming = readable.next()
+            while upcoming is not None:
+                # The frame, and the one after it, which a source in a worker process starts on
+                # while this one goes through the smoother, the map and the recording.
+                i, frame, read_s = upcoming
+                upcoming = readable.next()
                 T_gt = gt_poses[i] if gt_poses is not None else None
-                result = system.step(frame, read_s, T_gt)
+                result = system.step(frame, read_s, T_gt, next_frame=None if upcoming is None else upcoming[1])
                 files.append(result.stamp_ns, result.poses)
                 per_frame.append(result.timing_s)
                 diagnostics.write(json.dumps(_frame_diagnostics(result), default=float) + "\n")
@@ -488,6 +484,7 @@ def run(
         wall_s = time.perf_counter() - t_start
         files.close()
         diagnostics.close()
+        skipped = readable.skipped
         log.info("processed %d frames (%d skipped) in %.1f s", len(per_frame), skipped, wall_s)
         trajectories = _finish(system, sequence, config, out_dir, recorder)
         if at_rest is not None:
@@ -521,6 +518,28 @@ def run(
             if scans_dir.is_dir() and not any(scans_dir.iterdir()):
                 scans_dir.rmdir()
         detach_log_file(handler)
+
+
+class _ReadableFrames:
+    """The frames read ahead that can be read, in order, each with the time the loop waited for it;
+    a frame that cannot be read is skipped with a warning and counted."""
+
+    def __init__(self, frames_read: ReadAhead):
+        self._frames_read = iter(frames_read)
+        self.skipped = 0
+
+    def next(self) -> tuple[int, Frame, float] | None:
+        """The next readable frame as (index, frame, read_s); None after the last."""
+        for i, read in self._frames_read:
+            t0 = time.perf_counter()
+            try:
+                frame = read()
+            except DataError as err:
+                log.warning("frame %d skipped: %s", i, err)
+                self.skipped += 1
+                continue
+            return i, frame, time.perf_counter() - t0
+        return None
 
 
 def upper_correlations(covariance: np.ndarray) -> list[float]:

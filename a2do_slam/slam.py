@@ -1,7 +1,8 @@
 """The per-frame SLAM step: one frame in, the fused pose and everything said about it out.
 
 read frame -> learned odometry beside KISS-ICP (in its worker process, kiss_icp.worker_process)
--> cross-check + smoother update -> loop closure -> map -> record.
+-> cross-check + smoother update -> loop closure -> map -> record. Given the next frame, a source
+in a worker process starts on it right after this frame's odometry.
 The runner (`a2do_slam.pipeline`) iterates a dataset around it; this module knows nothing of
 files or progress bars.
 """
@@ -97,15 +98,21 @@ class SlamSystem:
         self.loops_accepted = 0
         self._poses: list[np.ndarray] = []  # latest estimate per keyframe, for the loop search
 
-    def step(self, frame: Frame, read_s: float = 0.0, T_world_body_gt: np.ndarray | None = None) -> StepResult:
+    def step(
+        self, frame: Frame, read_s: float = 0.0, T_world_body_gt: np.ndarray | None = None, next_frame: Frame | None = None,
+    ) -> StepResult:
+        """One frame through the system; `next_frame`, where given, is the frame the next step
+        takes, sent to the sources in a worker process as soon as this frame's odometry is in."""
         timing = {"read": read_s}
         motions: dict[str, Motion] = {}
         previous_stamp = self.stamps_ns[-1] if self.stamps_ns else None
         t_odometry = time.perf_counter()
-        # Every source takes the frame (one in a worker process starts on it at once), then each in
-        # step order, learned odometry then KISS-ICP, gives the motion since the frame it saw last.
+        # Every source takes the frame (one in a worker process starts on it at once, or had it from
+        # the step before), then each in step order, learned odometry then KISS-ICP, gives the
+        # motion since the frame it saw last.
         for source in self._steppers:
-            source.submit(frame)
+            if source.pending_index != frame.index:
+                source.submit(frame)
         for source in self._steppers:
             source_last = source.last_stamp_ns
             motion = source.collect()
@@ -117,6 +124,10 @@ class SlamSystem:
             if motion is not None:
                 motions[source.name] = motion
         timing["odometry"] = time.perf_counter() - t_odometry
+        # A source in a worker process starts on the next frame beside this one's remaining stages.
+        if next_frame is not None:
+            for source in self._steppers:
+                source.submit_ahead(next_frame)
         # Cross-check and smoother update (IMU preintegration, iSAM2 with only the new factors).
         t0 = time.perf_counter()
         self.smoother.add_imu(frame.imu)

@@ -12,7 +12,8 @@ decides how to stop.
 
 Every source the system steps offers `submit(frame)` then `collect() -> Motion | None`;
 `InProcess` gives a source stepped here that interface, so the system submits every frame first
-and collects in source order.
+and collects in source order. `submit_ahead(frame)` submits the next frame while this process
+still works on the current one (a worker starts on it; a source stepped here waits for its turn).
 """
 
 from __future__ import annotations
@@ -141,6 +142,13 @@ class SourceWorker:
             raise SourceWorkerError(f"{self.name} worker: frame {frame.index} could not be sent ({err}); the worker exited with {self._process.poll()}") from err
         self._pending = frame.index
 
+    submit_ahead = submit
+
+    @property
+    def pending_index(self) -> int | None:
+        """The index of the frame submitted and not yet collected."""
+        return self._pending
+
     def collect(self) -> Motion | None:
         """The submitted frame's motion (None where the source gave none), once the worker has it."""
         if self._pending is None:
@@ -205,6 +213,13 @@ class InProcess:
 
     def submit(self, frame: Frame) -> None:
         self._frame = frame
+
+    def submit_ahead(self, frame: Frame) -> None:
+        """Nothing to start early: the source steps on its frame at collect, in this process."""
+
+    @property
+    def pending_index(self) -> int | None:
+        return None if self._frame is None else self._frame.index
 
     def collect(self) -> Motion | None:
         frame, self._frame = self._frame, None

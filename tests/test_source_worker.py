@@ -143,6 +143,47 @@ def test_collect_needs_a_submitted_frame_and_one_at_a_time(seq07):
         worker.close()
 
 
+def test_system_sends_the_next_frame_to_the_worker_once_and_in_order(kitti07, kitti07_run_config, untrained_checkpoint):
+    from a2do_slam.pipeline import build_system
+    from a2do_slam.recording import NullRecorder
+
+    config = load_config(None, kitti07_run_config + [f"run.checkpoint={untrained_checkpoint}"])
+    sequence = open_sequence(kitti07, config.dataset)
+    frames = list(sequence.frames)
+    system = build_system(sequence, config, NullRecorder())
+    learned, icp = system._steppers
+    try:
+        system.step(frames[0], next_frame=frames[1])
+        # KISS-ICP's worker has the next frame; the learned step, here, takes it at its turn.
+        assert icp.pending_index == 1 and learned.pending_index is None
+        result = system.step(frames[1])
+        assert icp.pending_index is None and set(result.motions) == {"learned", "icp"}
+        assert result.motions["icp"].stamp_ns == frames[1].stamp_ns
+        system.step(frames[2], next_frame=frames[3])
+        # A step on another frame than the one sent ahead is refused, not given frame 3's motion.
+        with pytest.raises(SourceWorkerError, match="frame 4 submitted before frame 3 was collected"):
+            system.step(frames[4])
+    finally:
+        system.close()
+
+
+def test_run_with_the_worker_skips_an_unreadable_frame_as_in_process(tmp_path, kitti07, kitti07_run_config, untrained_checkpoint):
+    from a2do_slam.pipeline import run
+    from tests.test_bad_input import make_sequence
+
+    seq = make_sequence(tmp_path, kitti07, n=8)
+    bad = seq / "image_2" / "000004.png"
+    bad.unlink()
+    bad.write_bytes(b"not a png")
+    for worker in ("true", "false"):
+        config = load_config(None, kitti07_run_config + [f"run.checkpoint={untrained_checkpoint}", f"kiss_icp.worker_process={worker}"])
+        summary = run(seq, config, tmp_path / worker)
+        assert summary.frames == 7 and summary.skipped_frames == 1
+    # The frame after the unreadable one was the one sent ahead: the same motions either way.
+    for name in ("trajectory_icp.kitti.txt", "trajectory_learned.kitti.txt"):
+        assert (tmp_path / "true" / name).read_bytes() == (tmp_path / "false" / name).read_bytes(), name
+
+
 def test_in_process_source_is_stepped_at_collect(seq07):
     frame = next(iter(seq07.frames))
     stepped = InProcess(FailsAtThirdFrame())
@@ -150,6 +191,9 @@ def test_in_process_source_is_stepped_at_collect(seq07):
     assert stepped.source.steps == 0  # nothing done before collect
     assert stepped.collect() is None and stepped.source.steps == 1
     assert stepped.name == "failing" and stepped.last_stamp_ns == frame.stamp_ns
+    # Nothing starts ahead here: the next frame waits for its own submit.
+    stepped.submit_ahead(frame)
+    assert stepped.pending_index is None and stepped.source.steps == 1
 
 
 def test_run_with_kiss_icp_in_its_worker_writes_the_same_trajectories(tmp_path, kitti07, kitti07_run_config, untrained_checkpoint):
