@@ -95,6 +95,7 @@ class Smoother:
         self.loops: list[tuple[int, int, np.ndarray, np.ndarray, str | None, float]] = []
         self._last: SmootherState | None = None
         self._last_motion = np.eye(4)
+        self._imu_gap_keyframes = 0  # keyframes in a row without IMU samples, up to the last
         self._pending_sigmas: np.ndarray | None = None
 
     @property
@@ -127,10 +128,12 @@ class Smoother:
         self._frozen.update(poses_T_world_body)
         self._first_live = max(self._first_live, max(poses_T_world_body) + 1)
 
-    def _event(self, kind: str, **details) -> dict:
+    def _event(self, kind: str, quiet: bool = False, **details) -> dict:
+        """Record an event; logged as a warning, or for the debug log only where `quiet` (the same
+        event again at the next keyframe)."""
         event = {"kind": kind, "keyframe": len(self.stamps_ns), **details}
         self.events.append(event)
-        log.warning("smoother: %s %s", kind, details)
+        (log.debug if quiet else log.warning)("smoother: %s %s", kind, details)
         return event
 
     # --- inputs -------------------------------------------------------------------------------
@@ -387,9 +390,14 @@ class Smoother:
             if nav_pred is not None:
                 graph.add(gtsam.CombinedImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k), self._integrator.pim))
                 values.insert(V(k), nav_pred.velocity())
+                if self._imu_gap_keyframes > 1:
+                    log.info("smoother: IMU samples again at keyframe %d, after %d keyframes without", k, self._imu_gap_keyframes)
+                self._imu_gap_keyframes = 0
             else:
-                # No IMU samples for this keyframe: keep velocity and bias continuous, loosely.
-                self._event("imu_gap", stamp_ns=int(stamp_ns))
+                # No IMU samples for this keyframe: keep velocity and bias continuous, loosely
+                # (a warning at the first keyframe of a stretch without samples).
+                self._event("imu_gap", quiet=self._imu_gap_keyframes > 0, stamp_ns=int(stamp_ns))
+                self._imu_gap_keyframes += 1
                 dt_s = (stamp_ns - prev.stamp_ns) * 1e-9
                 graph.add(gtsam.BetweenFactorVector(V(k - 1), V(k), np.zeros(3), gtsam.noiseModel.Isotropic.Sigma(3, c.imu_gap_velocity_sigma_m_s)))
                 rw = self.calibration.imu_noise

@@ -58,6 +58,11 @@ def oxts07() -> Path:
 
 
 @pytest.fixture
+def oxts00() -> Path:
+    return shared_path("kitti_raw_oxts", "2011_10_03_drive_0027_oxts")
+
+
+@pytest.fixture
 def kitti_gt_poses() -> Path:
     return shared_path("kitti_odometry_poses", "poses")
 

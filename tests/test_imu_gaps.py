@@ -39,6 +39,10 @@ def test_a_hole_in_a_100_hz_stream_is_one_gap_and_a_whole_stream_none():
     assert imu_gaps(stream(np.sort(jittered)), int(jittered.min()), int(jittered.max())) is None
     late = imu_gaps(stream(stamps_ns[stamps_ns >= 500 * MS]), 0, int(stamps_ns[-1]))
     assert late.count == 1 and late.longest_after_s == 0.0 and late.longest_s == pytest.approx(0.5)
+    # A window with fewer than three samples of its own (a stretch whose samples were dropped)
+    # takes the whole stream's interval: one gap over it.
+    emptied = imu_gaps(stream(holed), 3_100 * MS, 4_100 * MS)
+    assert emptied.count == 1 and emptied.median_interval_s == pytest.approx(0.01) and emptied.longest_s == pytest.approx(1.0)
 
 
 def test_a_run_over_a_stream_with_a_gap_warns_of_it_and_info_lists_it(euroc_micro, tmp_path, caplog):

@@ -144,3 +144,59 @@ def test_images_alone_run_with_the_vio_and_an_imu_needs_tr_to_be_placed(kitti07,
     assert summarize_sequence(open_sequence(images, with_tr))["body"] == "calibration"  # the Velodyne's, without scans
     assert learned_ape("cam0") < 1.0
     assert learned_ape("velodyne", f"dataset.calib_file={kitti07 / 'calib_with_Tr.txt'}", f"dataset.oxts_dir={oxts07}") < 0.2
+
+
+def test_oxts_gyro_that_disagrees_with_its_attitude_is_dropped():
+    """A 10 Hz stream turning at 0.2 rad/s about z, its gyro the attitude's own rate: nothing is
+    flagged; with 0.15 rad/s (8.6 deg/s) added to wx over records 40-49 those records and the
+    windows reaching them are, and the samples far from them are kept."""
+    from a2do_slam.datasets import oxts
+
+    n = 100
+    stamps_ns = np.arange(n, dtype=np.int64) * 100_000_000
+    t_s = stamps_ns * 1e-9
+    roll_pitch_yaw = np.stack([np.zeros(n), np.zeros(n), 0.2 * t_s], axis=1)
+    gyro = np.tile([0.0, 0.0, 0.2], (n, 1))
+    agreeing_deg = oxts.gyro_disagreement_deg(stamps_ns, gyro, roll_pitch_yaw)
+    assert np.nanmax(agreeing_deg) < 1e-3  # arccos of a trace: about 1e-6 deg is its precision
+    assert not oxts.faulty_gyro_records(stamps_ns, agreeing_deg).any()
+    gyro[40:50, 0] += 0.15
+    faulty = oxts.faulty_gyro_records(stamps_ns, oxts.gyro_disagreement_deg(stamps_ns, gyro, roll_pitch_yaw))
+    assert faulty[40:50].all()
+    assert not faulty[:25].any() and not faulty[65:].any()
+    imu = oxts.ImuSamples(stamps_ns, gyro, np.tile([0.0, 0.0, 9.81], (n, 1)))
+    kept = oxts.attach_oxts_clock(imu, np.arange(n), stamps_ns, faulty=faulty)
+    assert len(kept) == n - int(faulty.sum()) and not np.isin(stamps_ns[40:50], kept.stamps_ns).any()
+
+
+def test_kitti00_oxts_gyro_transient_is_dropped(oxts00, oxts07, caplog):
+    """The OXTS of KITTI 00's drive starts with wx and wy at 10-11 deg/s, falling to 0 over 1.4 s,
+    while its roll and pitch barely change: its first 18 records are dropped with a warning that
+    names the folder (and four stretches further on); KITTI 07's drive keeps every record."""
+    from a2do_slam.datasets import oxts
+
+    with caplog.at_level("WARNING", logger="a2do_slam.datasets.oxts"):
+        _, records, faulty = oxts.read_oxts(oxts00)
+    assert faulty[:18].all() and not faulty[18:30].any()
+    assert 50 < faulty.sum() < 200
+    assert "2011_10_03_drive_0027_oxts" in caplog.text and "0-17" in caplog.text
+    assert not oxts.read_oxts(oxts07)[2].any()
+
+
+def test_kitti00_with_its_oxts_runs_without_the_faulty_gyro(kitti00, oxts00, tmp_path):
+    """The default run on KITTI 00's first 10 frames with its OXTS: fused APE 0.008 m, the run
+    without the OXTS's as well; with the gyro's transient taken (before it was dropped) the learned
+    rotation erred 0.5-1.4 deg a step, the cross-check dropped KISS-ICP in 8 of 9 steps and the
+    fused APE was 0.097 m. The stretch without samples is warned of once by the smoother."""
+    import json
+
+    from a2do_slam.config import load_config
+    from a2do_slam.pipeline import run
+
+    config = load_config(None, [f"dataset.calib_file={kitti00 / 'calib_with_Tr.txt'}", f"dataset.oxts_dir={oxts00}", "run.record_mcap=false", "run.write_map=false"])
+    run(kitti00, config, tmp_path / "run")
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert metrics["sources"]["fused"]["ape_rmse_m"] < 0.03
+    log_text = (tmp_path / "run" / "run.log").read_text()
+    assert "1 gap in the IMU stream" in log_text  # the dropped records, said where the run's log has it
+    assert log_text.count("smoother: imu_gap") == 1  # its 9 keyframes without samples, warned of once

@@ -40,15 +40,14 @@ class ImuGaps:
 
 def imu_gaps(imu: ImuSamples | None, first_ns: int, last_ns: int) -> ImuGaps | None:
     """The gaps among the samples from first_ns to last_ns (those edges included: a stream that
-    begins late or ends early counts as gaps there); None where there are none or too few
-    samples to tell the usual interval."""
+    begins late or ends early counts as gaps there); the usual interval is the median over those
+    samples, or over the whole stream where fewer than three lie inside (a stretch with its
+    samples dropped). None where there are none or the stream is too short to tell the interval."""
     if imu is None or len(imu) < 3:
         return None
     inside = imu.stamps_ns[(imu.stamps_ns >= first_ns) & (imu.stamps_ns <= last_ns)]
-    if len(inside) < 3:
-        return None
     intervals_ns = np.diff(np.concatenate([[first_ns], inside, [last_ns]]))  # (n + 1,)
-    median_ns = float(np.median(np.diff(inside)))
+    median_ns = float(np.median(np.diff(inside if len(inside) >= 3 else imu.stamps_ns)))
     gap = intervals_ns > GAP_FACTOR * median_ns
     if not gap.any():
         return None

@@ -200,8 +200,8 @@ class KittiSequence(Sequence):
 
     def _read_imu(self, root: Path, config: DatasetConfig, all_stamps_ns: np.ndarray) -> ImuSamples | None:
         if config.oxts_dir is not None:
-            imu, records = oxts.read_oxts(Path(config.oxts_dir))
-            return oxts.attach_oxts_clock(imu, records, all_stamps_ns)
+            imu, records, faulty = oxts.read_oxts(Path(config.oxts_dir))
+            return oxts.attach_oxts_clock(imu, records, all_stamps_ns, faulty=faulty)
         if (root / "imu.csv").is_file():
             return read_imu_csv(root / "imu.csv")
         return None

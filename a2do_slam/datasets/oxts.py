@@ -3,6 +3,11 @@
 Each record has 30 numbers (see KITTI's dataformat.txt). The IMU frame is the OXTS vehicle frame
 (x forward, y left, z up): accelerations ax, ay, az and angular rates wx, wy, wz are measured in it.
 The af/al/au and wf/wl/wu columns are in a levelled frame and are not used as IMU measurements.
+
+The gyro is checked against the OXTS's own attitude (roll, pitch, yaw: the INS's solution, aided by
+GPS): where the two rotations over GYRO_CHECK_WINDOW_S differ by more than GYRO_CHECK_MAX_DEG,
+the records of that window are dropped with a warning, and the run takes those steps' rotation
+from the scans as where the stream has a gap.
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from a2do_slam import geometry
 from a2do_slam.errors import DataError
 from a2do_slam.types import ImuSamples
 
@@ -23,6 +29,16 @@ OXTS_FIELDS = 30
 COL_VF, COL_VL, COL_VU = 8, 9, 10
 COL_AX, COL_AY, COL_AZ = 11, 12, 13
 COL_WX, COL_WY, COL_WZ = 17, 18, 19
+COL_ROLL, COL_PITCH, COL_YAW = 3, 4, 5
+
+# Over any second the gyro's rotation and the attitude's agree to 1.5 deg at most on the drive of
+# KITTI 07 (2011_09_30_drive_0027; median 0.20 over its 1096 windows). The drive of KITTI 00
+# (2011_10_03_drive_0027) starts with wx and wy at 10-11 deg/s, falling to 0 over 1.4 s, while
+# its roll and pitch change by under 0.6 deg/s: 11.6 deg apart over its first second; 53 of its
+# 4534 windows are over 4 deg, in five stretches (104 records). Against the ground truth its gyro
+# errs 0.46 deg in a median step that touches them (1.5 deg in the first), 0.11 in the others'.
+GYRO_CHECK_WINDOW_S = 1.0
+GYRO_CHECK_MAX_DEG = 4.0
 
 # KITTI raw calib_imu_to_velo.txt (2011_09_26; reported the same for the other dates):
 # X_velo = R X_imu + T.
@@ -68,8 +84,9 @@ def read_calib_imu_to_velo(path: Path) -> np.ndarray:
     return T
 
 
-def read_oxts(path: Path | str) -> tuple[ImuSamples, np.ndarray]:
-    """All OXTS records as ImuSamples (absolute stamps) plus the record index of each sample.
+def read_oxts(path: Path | str) -> tuple[ImuSamples, np.ndarray, np.ndarray]:
+    """All OXTS records as ImuSamples (absolute stamps), the record index of each sample, and
+    which samples' gyro disagrees with the attitude (faulty_gyro_records; bool, warned of here).
 
     Records with a stamp not after the previous one are skipped with a warning.
     """
@@ -108,7 +125,73 @@ def read_oxts(path: Path | str) -> tuple[ImuSamples, np.ndarray]:
         accel_m_s2=rows[:, [COL_AX, COL_AY, COL_AZ]],
         reference_velocity_m_s=rows[:, [COL_VF, COL_VL, COL_VU]],
     )
-    return imu, records
+    disagreement_deg = gyro_disagreement_deg(imu.stamps_ns, imu.gyro_rad_s, rows[:, [COL_ROLL, COL_PITCH, COL_YAW]])
+    faulty = faulty_gyro_records(imu.stamps_ns, disagreement_deg)
+    if faulty.any():
+        log.warning(
+            "%s: the gyro's rotation over %g s differs from the OXTS's own attitude by up to %.1f deg (over %g deg) in %d of %d records (%s): "
+            "their samples are dropped, and those steps take their rotation from the scans",
+            oxts_dir / "data", GYRO_CHECK_WINDOW_S, np.nanmax(disagreement_deg), GYRO_CHECK_MAX_DEG, int(faulty.sum()), len(faulty), _ranges(records[faulty]),
+        )
+    return imu, records, faulty
+
+
+def attitude_rotations(roll_pitch_yaw_rad: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) R_world_imu = Rz(yaw) Ry(pitch) Rx(roll) of the OXTS's attitude (N, 3)."""
+    roll, pitch, yaw = np.asarray(roll_pitch_yaw_rad, np.float64).T
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    return np.stack([
+        np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], axis=-1),
+        np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], axis=-1),
+        np.stack([-sp, cp * sr, cp * cr], axis=-1),
+    ], axis=1)
+
+
+def gyro_disagreement_deg(stamps_ns: np.ndarray, gyro_rad_s: np.ndarray, roll_pitch_yaw_rad: np.ndarray, window_s: float = GYRO_CHECK_WINDOW_S) -> np.ndarray:
+    """(N,) for the window that starts at each record and ends at the first record window_s or
+    more later: the angle (deg) between the gyro's rotation over it (each interval at the mean of
+    its two samples) and the attitude's, NaN where the stream ends first."""
+    n = len(stamps_ns)
+    out = np.full(n, np.nan)
+    if n < 2:
+        return out
+    R_world_imu = attitude_rotations(roll_pitch_yaw_rad)
+    # The gyro's rotation from the first record to each one: G[i] (3, 3).
+    dt_s = np.diff(np.asarray(stamps_ns, np.int64)) * 1e-9  # (N - 1,)
+    G = np.empty((n, 3, 3))
+    G[0] = np.eye(3)
+    for i, (w0, w1, dt) in enumerate(zip(gyro_rad_s[:-1], gyro_rad_s[1:], dt_s)):
+        G[i + 1] = G[i] @ geometry.so3_exp(0.5 * (w0 + w1) * dt)
+    ends = np.searchsorted(stamps_ns, np.asarray(stamps_ns, np.int64) + int(round(window_s * 1e9)))  # (N,) first record at or after each start + window
+    inside = ends < n
+    starts, ends = np.nonzero(inside)[0], ends[inside]
+    gyro = np.einsum("nji,njk->nik", G[starts], G[ends])  # G_start^T G_end
+    attitude = np.einsum("nji,njk->nik", R_world_imu[starts], R_world_imu[ends])
+    cos = (np.einsum("nji,nji->n", attitude, gyro) - 1.0) / 2.0  # trace(attitude^T gyro)
+    out[starts] = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return out
+
+
+def faulty_gyro_records(stamps_ns: np.ndarray, disagreement_deg: np.ndarray) -> np.ndarray:
+    """(N,) bool: the records inside a window whose gyro and attitude disagree by more than
+    GYRO_CHECK_MAX_DEG, from gyro_disagreement_deg's (N,) angles."""
+    ends = np.searchsorted(stamps_ns, np.asarray(stamps_ns, np.int64) + int(round(GYRO_CHECK_WINDOW_S * 1e9)))
+    faulty = np.zeros(len(stamps_ns), bool)
+    for start in np.nonzero(disagreement_deg > GYRO_CHECK_MAX_DEG)[0]:
+        faulty[start : ends[start] + 1] = True
+    return faulty
+
+
+def _ranges(values: np.ndarray, most: int = 5) -> str:
+    """'0-15, 1958-1970, ...' of sorted integers."""
+    runs: list[list[int]] = []
+    for v in values.tolist():
+        if runs and v == runs[-1][1] + 1:
+            runs[-1][1] = v
+        else:
+            runs.append([v, v])
+    text = ", ".join(f"{a}-{b}" if a != b else f"{a}" for a, b in runs[:most])
+    return text + (f" and {len(runs) - most} more stretches" if len(runs) > most else "")
 
 
 def oxts_T_velo_imu(path: Path) -> np.ndarray:
@@ -121,13 +204,15 @@ def oxts_T_velo_imu(path: Path) -> np.ndarray:
     return DEFAULT_T_VELO_IMU.copy()
 
 
-def attach_oxts_clock(imu: ImuSamples, records: np.ndarray, frame_stamps_ns: np.ndarray, first_record: int = 0) -> ImuSamples:
+def attach_oxts_clock(
+    imu: ImuSamples, records: np.ndarray, frame_stamps_ns: np.ndarray, first_record: int = 0, faulty: np.ndarray | None = None,
+) -> ImuSamples:
     """Move OXTS stamps into a sequence's clock; record `first_record` is the sequence's frame 0.
 
     The 10 Hz "synced" OXTS has one record per frame by construction, while its own stamps jitter
     by a few ms against times.txt; there, record first_record + i takes frame i's stamp (records past
     the last frame keep their own spacing). Any other stream (the 100 Hz extract) is shifted by one
-    clock offset.
+    clock offset. The samples `faulty` (N,) bool marks (read_oxts's) are left out once stamped.
     """
     if first_record not in set(records.tolist()):
         raise DataError("oxts", f"record {first_record} (the sequence's frame 0) is missing")
@@ -150,6 +235,9 @@ def attach_oxts_clock(imu: ImuSamples, records: np.ndarray, frame_stamps_ns: np.
         if not keep.all():
             log.warning("oxts: %d records out of order after syncing to the frame clock; skipped", int((~keep).sum()))
         shifted = stamps
-        return ImuSamples(shifted[keep], imu.gyro_rad_s[keep], imu.accel_m_s2[keep],
-                          None if imu.reference_velocity_m_s is None else imu.reference_velocity_m_s[keep])
-    return ImuSamples(shifted, imu.gyro_rad_s, imu.accel_m_s2, imu.reference_velocity_m_s)
+    else:
+        keep = np.ones(len(imu), bool)
+    if faulty is not None:
+        keep &= ~np.asarray(faulty, bool)
+    stamped = ImuSamples(shifted, imu.gyro_rad_s, imu.accel_m_s2, imu.reference_velocity_m_s)
+    return stamped if keep.all() else stamped.select(keep)
