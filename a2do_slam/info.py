@@ -184,7 +184,12 @@ def format_summary(summary: dict) -> str:
                 line = f"none ({still['reason']})"
             lines.append(f"  standstill at the start: {line} (dataset.gyro_bias_at_rest_s: auto)")
     else:
-        rotation = "from the LiDAR's scans" if s["sensors"]["lidar"] else "from nothing (no LiDAR either: its rotation sigma is set wide)"
+        if s["sensors"]["lidar"]:
+            rotation = "from the LiDAR's scans"
+        elif s["sensors"]["camera"]:
+            rotation = "from the camera (tracked corners; at night or in dense fog often none, and then its rotation sigma is set wide)"
+        else:
+            rotation = "from nothing (no LiDAR or camera either: its rotation sigma is set wide)"
         lines.append(f"  imu: none; the learned odometry, whose rotation is the gyro's, takes it {rotation}")
     if s["ground_truth"]:
         g = s["ground_truth"]

@@ -42,6 +42,7 @@ from frontend.network_frame import body_is_camera, motion_to_body, R_body_networ
 from frontend.projection import ProjectionConfig, frame_inputs
 from frontend.visual_prior import QUALITY_NAMES as VISUAL_QUALITY_NAMES
 from frontend.visual_prior import DEFAULT_CAMERA_HEIGHT_M, VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VisualTranslationPrior
+from frontend.visual_rotation import CameraRotation
 
 log = logging.getLogger(__name__)
 
@@ -141,11 +142,15 @@ class A2doOdometry:
         it, the camera prior's geometry (None: not known yet)."""
         self.R_body_net = R_body_net
         self.visual_prior = None
+        self.camera_rotation = None
         if R_body_net is None:
             return
         T_net_body = np.eye(4)
         T_net_body[:3, :3] = R_body_net.T
         self.T_net_imu = T_net_body if self.T_body_imu is None else T_net_body @ self.T_body_imu
+        if self.model.config.rotation_prior and self.camera is not None and self.T_body_cam is not None:
+            # For a step with neither gyro samples nor a LiDAR alignment: the camera's rotation.
+            self.camera_rotation = CameraRotation(self.camera, T_net_body @ self.T_body_cam)
         if self.model.config.uses_visual_prior and self.camera is not None and self.T_body_cam is not None:
             # A camera body has the camera's height over the road; a LiDAR body the model's own.
             height_m = self.camera_height_m if self.camera_body else None
@@ -203,6 +208,8 @@ class A2doOdometry:
             self.lidar_prior.reset()
         if self.visual_prior is not None:
             self.visual_prior.reset()
+        if self.camera_rotation is not None:
+            self.camera_rotation.reset()
 
     def _rescue_camera(self, out: dict, visual_prior: torch.Tensor, pose: np.ndarray, logvar: np.ndarray) -> bool:
         """On a step whose translation is the network's own: put the camera's translation and its
@@ -266,9 +273,11 @@ class A2doOdometry:
         self._rotation_warned.add(rotation_from)
         if rotation_from == "lidar":
             log.warning("frame %d: no gyro samples for the step: the learned odometry takes its rotation from the LiDAR's scans (point-to-plane, all six degrees of freedom) on such steps", frame_index)
+        elif rotation_from == "camera":
+            log.warning("frame %d: no gyro samples and no LiDAR alignment for the step: the learned odometry takes its rotation from the camera (the essential matrix of tracked corners) on such steps", frame_index)
         else:
             log.warning(
-                "frame %d: no gyro samples and no LiDAR alignment for the step: the learned odometry has no rotation there (its sigma set to %g rad) on such steps",
+                "frame %d: no gyro samples, no LiDAR alignment and no camera rotation for the step: the learned odometry has no rotation there (its sigma set to %g rad) on such steps",
                 frame_index, UNKNOWN_ROTATION_SIGMA_RAD,
             )
 
@@ -288,6 +297,8 @@ class A2doOdometry:
                 self.lidar_prior.step(frame.points, np.zeros(3))  # keeps the scan for the next step
             if self.visual_prior is not None:
                 self.visual_prior.step(frame.image, np.zeros(3))  # keeps the image
+            if self.camera_rotation is not None:
+                self.camera_rotation.step(frame.image, solve=False)
             return None
         d = self.device
         # Stack previous and current frames on channels: (1, 6, H, W); IMU (1, 2, S, 6).
@@ -312,6 +323,11 @@ class A2doOdometry:
             if c.drop_failed_lidar_prior and not bool(lidar_prior[0, LIDAR_INLIER_SHARE] > 0):
                 present = present.clone()
                 present[0, MODALITIES.index("lidar")] = 0.0  # a failed alignment: no LiDAR this step
+        if self.camera_rotation is not None:
+            # Neither the gyro nor the scans gave a rotation: the camera's (each image kept for the next step).
+            camera_rotvec = self.camera_rotation.step(frame.image, solve=rotation_from == "none")
+            if camera_rotvec is not None:
+                rotvec, rotation_from = camera_rotvec, "camera"
         if not c.rotation_prior:
             rotation_from = "network"  # a model that predicts the rotation itself (the prior only aligns the scans)
         if not from_gyro:
@@ -367,6 +383,9 @@ class A2doOdometry:
             covariance[:3, :3] = np.eye(3) * UNKNOWN_ROTATION_SIGMA_RAD**2  # the model's rotation is the gyro's (corrected), and there is none
         elif rotation_from == "gyro" and self.gyro_rotation_sigma_rad is not None and not c.rotation_correction:
             covariance[:3, :3] = np.diag(self.gyro_rotation_sigma_rad**2 * self.factor_inflation[:3])  # the gyro's rotation, its own sigma
+        elif rotation_from == "camera" and not c.rotation_correction:
+            inflation = np.sqrt(self.factor_inflation[:3])
+            covariance[:3, :3] = inflation[:, None] * self.camera_rotation.covariance() * inflation[None, :]  # the camera's rotation, its sigma
         keep = out["keep"][0].cpu().numpy()
         keep_prob = out["keep_prob"][0].cpu().numpy()
         diagnostics = {
@@ -380,6 +399,8 @@ class A2doOdometry:
             "present": {m: bool(present[0, i] > 0.5) for i, m in enumerate(MODALITIES)},
             "rotation_from": rotation_from,
         }
+        if rotation_from == "camera":  # the corners the camera's rotation came from
+            diagnostics["camera_rotation"] = dict(self.camera_rotation.last_quality)
         if "lidar_weight" in out:  # per axis, the LiDAR prior's share of a translation fused with the camera's
             diagnostics["lidar_weight"] = out["lidar_weight"][0].double().cpu().numpy().tolist()
         if lidar_prior is not None:  # what the LiDAR alignment alone gave, and how well it fitted

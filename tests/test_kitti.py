@@ -116,8 +116,9 @@ def test_images_alone_run_with_the_vio_and_an_imu_needs_tr_to_be_placed(kitti07,
     """A KITTI folder of images without its velodyne/: with calib_with_Tr.txt and the OXTS the body
     is still the Velodyne's frame and the shipped VIO runs there (learned APE 0.06 m over the first
     10 frames); with a calib.txt without Tr an IMU cannot be placed (a DataError naming the file);
-    without an IMU the body is cam0 and the network runs in a car's frame at it (0.43 m; 2.07 m when
-    it ran in cam0's own axes; the car moves 1.04 m)."""
+    without an IMU the body is cam0 and the network runs in a car's frame at it, its rotation the
+    camera's (0.064 m; 0.42 m without a rotation, 2.07 m when it ran in cam0's own axes; the car
+    moves 1.04 m)."""
     import json
 
     from a2do_slam.config import load_config
@@ -142,7 +143,7 @@ def test_images_alone_run_with_the_vio_and_an_imu_needs_tr_to_be_placed(kitti07,
     assert summarize_sequence(open_sequence(images, DatasetConfig()))["body"] == "camera"  # cam0
     with_tr = DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt"))
     assert summarize_sequence(open_sequence(images, with_tr))["body"] == "calibration"  # the Velodyne's, without scans
-    assert learned_ape("cam0") < 1.0
+    assert learned_ape("cam0") < 0.2
     assert learned_ape("velodyne", f"dataset.calib_file={kitti07 / 'calib_with_Tr.txt'}", f"dataset.oxts_dir={oxts07}") < 0.2
 
 

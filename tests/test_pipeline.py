@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -405,15 +406,37 @@ def test_kitti07_without_its_oxts_takes_the_learned_rotation_from_the_scans(kitt
     assert "  imu: none; the learned odometry, whose rotation is the gyro's, takes it from the LiDAR's scans" in summary_text
 
 
-def test_without_a_gyro_and_a_lidar_the_learned_rotation_is_unknown_to_the_smoother(kitti07, tmp_path, caplog):
-    # KITTI 07's images alone: the VIO's rotation is the gyro's, and nothing else gives one.
+def test_without_a_gyro_and_a_lidar_the_learned_rotation_is_the_cameras(kitti07, kitti_gt_poses, tmp_path, caplog):
+    # KITTI 07's images alone: the VIO's rotation is the gyro's, and the camera gives it instead
+    # (learned APE 0.053 m; 0.285 m before, with no rotation at all).
     images = tmp_path / "images"
     images.mkdir()
     for name in ("image_2", "times.txt"):
         (images / name).symlink_to(kitti07 / name)
     (images / "calib.txt").symlink_to(kitti07 / "calib_with_Tr.txt")
+    overrides = ["run.mode=learned", "run.record_mcap=false", "run.write_map=false"]
+    summary = run(images, load_config(None, overrides + [f"dataset.gt_file={kitti_gt_poses / '07.txt'}"]), tmp_path / "run")
+    assert "no gyro samples and no LiDAR alignment for the step: the learned odometry takes its rotation from the camera" in caplog.text
+    rows = [json.loads(line) for line in (tmp_path / "run" / "diagnostics.jsonl").read_text().splitlines()][1:]
+    assert {r["learned"]["rotation_from"] for r in rows} == {"camera"}
+    assert all(r["learned"]["camera_rotation"]["inliers"] > 900 for r in rows)
+    assert all(max(r["sigmas"]["learned"][:3]) < 0.01 for r in rows)  # the camera's sigma, not the unknown rotation's
+    assert summary.metrics["sources"]["learned"]["ape_rmse_m"] < 0.15
+    from a2do_slam.info import format_summary, summarize_sequence
+
+    assert "  imu: none; the learned odometry, whose rotation is the gyro's, takes it from the camera" in format_summary(summarize_sequence(open_sequence(images)))
+
+
+def test_without_a_gyro_a_lidar_and_a_camera_rotation_the_learned_rotation_is_unknown_to_the_smoother(kitti07, tmp_path, caplog):
+    # Black images: nothing to track, so no rotation at all, and a sigma that says so.
+    images = tmp_path / "black"
+    (images / "image_2").mkdir(parents=True)
+    for i in range(4):
+        cv2.imwrite(str(images / "image_2" / f"{i:06d}.png"), np.zeros((376, 1241, 3), np.uint8))
+    (images / "times.txt").write_text("".join(f"{0.1 * i:.6e}\n" for i in range(4)))
+    (images / "calib.txt").symlink_to(kitti07 / "calib_with_Tr.txt")
     run(images, load_config(None, ["run.mode=learned", "run.record_mcap=false", "run.write_map=false"]), tmp_path / "run")
-    assert "no gyro samples and no LiDAR alignment for the step: the learned odometry has no rotation there (its sigma set to 0.5 rad)" in caplog.text
+    assert "no gyro samples, no LiDAR alignment and no camera rotation for the step: the learned odometry has no rotation there (its sigma set to 0.5 rad)" in caplog.text
     rows = [json.loads(line) for line in (tmp_path / "run" / "diagnostics.jsonl").read_text().splitlines()][1:]
     assert {r["learned"]["rotation_from"] for r in rows} == {"none"}
     assert all(r["sigmas"]["learned"][:3] == pytest.approx([0.5, 0.5, 0.5]) for r in rows)
