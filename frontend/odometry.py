@@ -42,7 +42,7 @@ from frontend.network_frame import body_is_camera, motion_to_body, R_body_networ
 from frontend.projection import ProjectionConfig, frame_inputs
 from frontend.visual_prior import QUALITY_NAMES as VISUAL_QUALITY_NAMES
 from frontend.visual_prior import DEFAULT_CAMERA_HEIGHT_M, VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VisualTranslationPrior
-from frontend.visual_rotation import CameraRotation
+from frontend.visual_rotation import CAMERA_ROTATION_SIGMA_RAD, CameraRotation
 
 log = logging.getLogger(__name__)
 
@@ -337,7 +337,8 @@ class A2doOdometry:
         if c.uses_visual_prior and self.visual_prior is None:  # an LVIO that fuses, without camera geometry: the LiDAR's alone
             visual_prior = torch.zeros(1, VISUAL_PRIOR_FEATURES, device=d)
         if self.visual_prior is not None:
-            visual_prior = torch.from_numpy(self.visual_prior.step(frame.image, rotvec))[None].to(d)  # (1, 7)
+            rotation_sigma = CAMERA_ROTATION_SIGMA_RAD if rotation_from == "camera" else None  # the camera's rotation: its error into the road solve too
+            visual_prior = torch.from_numpy(self.visual_prior.step(frame.image, rotvec, rotation_sigma))[None].to(d)  # (1, 7)
             failed_solve = c.drop_failed_visual_prior and not bool(visual_prior[0, VISUAL_INLIER_SHARE] > 0)
             if failed_solve:
                 present = present.clone()
@@ -384,8 +385,10 @@ class A2doOdometry:
         elif rotation_from == "gyro" and self.gyro_rotation_sigma_rad is not None and not c.rotation_correction:
             covariance[:3, :3] = np.diag(self.gyro_rotation_sigma_rad**2 * self.factor_inflation[:3])  # the gyro's rotation, its own sigma
         elif rotation_from == "camera" and not c.rotation_correction:
-            inflation = np.sqrt(self.factor_inflation[:3])
-            covariance[:3, :3] = inflation[:, None] * self.camera_rotation.covariance() * inflation[None, :]  # the camera's rotation, its sigma
+            inflation = np.sqrt(self.factor_inflation)
+            covariance[:3, :3] = inflation[:3, None] * self.camera_rotation.covariance() * inflation[None, :3]  # the camera's rotation, its sigma
+            if prior_taken and self.visual_prior is not None:  # the road's translation, solved with that rotation: its error too
+                covariance[3:, 3:] += inflation[3:, None] * self.visual_prior.last_rotation_covariance * inflation[None, 3:]
         keep = out["keep"][0].cpu().numpy()
         keep_prob = out["keep_prob"][0].cpu().numpy()
         diagnostics = {

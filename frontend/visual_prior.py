@@ -67,6 +67,41 @@ def _skew(v: np.ndarray) -> np.ndarray:
     return np.stack([z, -v[:, 2], v[:, 1], v[:, 2], z, -v[:, 0], -v[:, 1], v[:, 0], z], axis=1).reshape(-1, 3, 3)
 
 
+def _road_system(rays_curr: np.ndarray, X_prev: np.ndarray, R_prev_curr_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(A (N, 3, 3), b (N, 3)) of the translation's equations A t = b, one block per road point:
+    X_curr = R^T (X_prev - t) lies on the current ray, [x_curr]_x R^T t = [x_curr]_x R^T X_prev."""
+    A = _skew(rays_curr) @ R_prev_curr_cam.T  # (N, 3, 3), rank 2 each
+    return A, np.einsum("nij,nj->ni", A, X_prev)
+
+
+def _road_points(pixels_prev: np.ndarray, pixels_curr: np.ndarray, K: np.ndarray, n_cam: np.ndarray, height_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The current rays (N, 3), the previous corners on the road plane (N, 3) and which lie ahead on it (N,)."""
+    K_inv = np.linalg.inv(K)
+    rays_prev = np.c_[pixels_prev, np.ones(len(pixels_prev))] @ K_inv.T  # (N, 3), z = 1
+    rays_curr = np.c_[pixels_curr, np.ones(len(pixels_curr))] @ K_inv.T
+    down = rays_prev @ n_cam
+    on_road = down > 0.05
+    return rays_curr, rays_prev * (height_m / np.where(on_road, down, 1.0))[:, None], on_road
+
+
+def translation_shift_per_rotation_sigma(
+    pixels_prev: np.ndarray, pixels_curr: np.ndarray, R_prev_curr_cam: np.ndarray, K: np.ndarray, n_cam: np.ndarray, height_m: float,
+    inliers: np.ndarray, sigma_rad_cam: np.ndarray,
+) -> np.ndarray:
+    """(3, 3): row k, the change of ground_translation's least-squares translation on `inliers`
+    (camera frame) when the rotation it was solved with turns by its sigma about the camera's
+    axis k (sigma_rad_cam (3,), central differences): the Jacobian's columns times the sigma, so
+    that rows.T @ rows is the covariance a rotation known to that sigma brings into the solve."""
+    rays_curr, X_prev, _ = _road_points(pixels_prev[inliers], pixels_curr[inliers], K, n_cam, height_m)
+
+    def solve(R: np.ndarray) -> np.ndarray:
+        A, b = _road_system(rays_curr, X_prev, R)
+        return np.linalg.lstsq(A.reshape(-1, 3), b.reshape(-1), rcond=None)[0]
+
+    turns = [geometry.so3_exp(np.eye(3)[axis] * sigma_rad_cam[axis]) for axis in range(3)]
+    return np.stack([(solve(R_prev_curr_cam @ turn) - solve(R_prev_curr_cam @ turn.T)) / 2.0 for turn in turns])
+
+
 def ground_translation(
     pixels_prev: np.ndarray, pixels_curr: np.ndarray, R_prev_curr_cam: np.ndarray, K: np.ndarray, n_cam: np.ndarray, height_m: float,
     cfg: VisualPriorConfig = VisualPriorConfig(), seed: int = 0,
@@ -78,20 +113,13 @@ def ground_translation(
     unit vector pointing down to it). Returns (t, inlier mask over the N corners, reprojection
     errors in pixels)."""
     n = len(pixels_prev)
-    K_inv = np.linalg.inv(K)
-    rays_prev = np.c_[pixels_prev, np.ones(n)] @ K_inv.T  # (N, 3), z = 1
-    rays_curr = np.c_[pixels_curr, np.ones(n)] @ K_inv.T
-    down = rays_prev @ n_cam
-    on_road = down > 0.05
-    X_prev = rays_prev * (height_m / np.where(on_road, down, 1.0))[:, None]  # (N, 3) on the road plane
+    rays_curr, X_prev, on_road = _road_points(pixels_prev, pixels_curr, K, n_cam, height_m)
     usable = on_road & (X_prev[:, 2] < cfg.max_depth_m)
     errors = np.full(n, np.inf)
     if usable.sum() < cfg.min_inliers:
         return None, np.zeros(n, bool), errors
     Rt = R_prev_curr_cam.T
-    # X_curr = R^T (X_prev - t) lies on the current ray: [x_curr]_x R^T t = [x_curr]_x R^T X_prev.
-    A = _skew(rays_curr) @ Rt  # (N, 3, 3), rank 2 each
-    b = np.einsum("nij,nj->ni", A, X_prev)  # (N, 3)
+    A, b = _road_system(rays_curr, X_prev, R_prev_curr_cam)
 
     def solve(idx: np.ndarray) -> np.ndarray:
         return np.linalg.lstsq(A[idx].reshape(-1, 3), b[idx].reshape(-1), rcond=None)[0]
@@ -159,11 +187,17 @@ class VisualTranslationPrior:
         self.height_m = float(height_m) if height_m is not None else cfg.body_height_m + self.T_body_cam[2, 3]
         self._prev: np.ndarray | None = None
         self._steps = 0
+        self.last_rotation_covariance = np.zeros((3, 3))
 
     def reset(self) -> None:
         self._prev, self._steps = None, 0
 
-    def step(self, image: np.ndarray | None, rotvec_prev_curr: np.ndarray) -> np.ndarray:
+    def step(self, image: np.ndarray | None, rotvec_prev_curr: np.ndarray, rotation_sigma_rad_cam: np.ndarray | None = None) -> np.ndarray:
+        """The row of the step; with rotation_sigma_rad_cam (3,), the sigma of a rotation known
+        less well than the gyro's (the camera's own, per camera axis), last_rotation_covariance
+        (3, 3) is what that rotation's error brings into the translation (body frame; zeros
+        otherwise)."""
+        self.last_rotation_covariance = np.zeros((3, 3))
         out = np.zeros(VISUAL_PRIOR_FEATURES, np.float32)
         current = None if image is None else cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
         prev, self._prev = self._prev, current
@@ -183,6 +217,12 @@ class VisualTranslationPrior:
         # T_body = T_body_cam T_cam T_cam_body: t_body = R_bc t_cam + t_bc - R_body t_bc.
         R_bc, t_bc = self.T_body_cam[:3, :3], self.T_body_cam[:3, 3]
         out[:3] = R_bc @ t_cam + t_bc - R_body @ t_bc
+        if rotation_sigma_rad_cam is not None:
+            # The rotation's error, into t_body: through the road solve (translation_shift_per_rotation_sigma) and the lever arm t_bc.
+            rows_cam = translation_shift_per_rotation_sigma(pixels_prev, pixels_curr, R_cam, self.K, self.n_cam, self.height_m, inliers, rotation_sigma_rad_cam)
+            lever = np.stack([R_bc @ R_cam @ geometry.skew(np.eye(3)[k] * rotation_sigma_rad_cam[k]) @ R_bc.T @ t_bc for k in range(3)])
+            rows_body = rows_cam @ R_bc.T - lever  # (3, 3): row k, t_body's change for axis k
+            self.last_rotation_covariance = rows_body.T @ rows_body
         count = int(inliers.sum())
         out[VISUAL_INLIER_SHARE] = count / tracked
         out[VISUAL_QUALITY_COLUMN["log_inliers"]] = np.log1p(count)

@@ -23,8 +23,8 @@ from frontend.model import A2do, A2doConfig
 from frontend.odometry import A2doOdometry
 from frontend.train import init_weights
 from frontend.visual_prior import (
-    VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VISUAL_QUALITY_COLUMN, VisualPriorConfig, ground_translation, sequence_visual_priors, track_corners,
-    with_failures,
+    VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VISUAL_QUALITY_COLUMN, VisualPriorConfig, ground_translation, translation_shift_per_rotation_sigma,
+    sequence_visual_priors, track_corners, with_failures,
 )
 from tests.conftest import TINY, shared_path
 
@@ -60,6 +60,49 @@ def test_the_ground_plane_solve_recovers_the_translation_and_leaves_out_points_o
     # Too few corners on the road: no answer rather than a guess.
     t_none, _, _ = ground_translation(px_prev[:5], px_curr[:5], R, K, DOWN_CAM, 1.65)
     assert t_none is None
+
+
+def test_a_rotation_known_to_its_sigma_brings_its_error_into_the_road_translation():
+    """The same road scene: a yaw error of sigma (1 mrad here) moves the translation by about
+    the road points' depth times sigma sideways (translation_shift_per_rotation_sigma's row for the
+    camera's y axis, 4-30 m ahead: 19 mm), the change the solve itself shows when given the
+    turned rotation (to 1 mm: that solve picks its inliers again); the rows grow in proportion
+    to the sigma."""
+    rng = np.random.default_rng(4)
+    n = 120
+    X_prev = np.c_[rng.uniform(-6, 6, n), np.full(n, 1.65), rng.uniform(4, 30, n)]
+    R = geometry.so3_exp(np.array([0.0, np.radians(2.0), 0.0]))
+    t = np.array([0.05, 0.0, 1.2])
+    px_prev, px_curr = project(X_prev), project((X_prev - t) @ R)
+    _, inliers, _ = ground_translation(px_prev, px_curr, R, K, DOWN_CAM, 1.65)
+    sigma = np.full(3, 1e-3)
+    rows = translation_shift_per_rotation_sigma(px_prev, px_curr, R, K, DOWN_CAM, 1.65, inliers, sigma)
+    turned = ground_translation(px_prev, px_curr, R @ geometry.so3_exp(np.array([0.0, 1e-3, 0.0])), K, DOWN_CAM, 1.65)[0]
+    np.testing.assert_allclose(rows[1], turned - t, atol=1e-3)
+    assert 0.01 < abs(rows[1][0]) < 0.03  # sideways, metres
+    np.testing.assert_allclose(translation_shift_per_rotation_sigma(px_prev, px_curr, R, K, DOWN_CAM, 1.65, inliers, 2 * sigma), 2 * rows, rtol=1e-3, atol=1e-9)
+
+
+def test_the_stream_says_what_a_camera_rotation_brings_into_its_translation(kitti07):
+    """KITTI 07's first two images, the road prior given the camera's rotation sigma: a positive
+    definite covariance of some centimetres (the road 5-40 m ahead, a sigma of 0.06-0.15 deg);
+    given none (a gyro's rotation), zeros, and the same row."""
+    from frontend.visual_prior import VisualTranslationPrior
+    from frontend.visual_rotation import CAMERA_ROTATION_SIGMA_RAD
+
+    seq = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt"), max_frames=2))
+    rows = []
+    for sigma in (None, CAMERA_ROTATION_SIGMA_RAD):
+        prior = VisualTranslationPrior(seq.calibration.camera, seq.calibration.T_body_cam)
+        prior.step(seq[0].image, np.zeros(3))
+        rows.append(prior.step(seq[1].image, np.zeros(3), sigma))
+        covariance = prior.last_rotation_covariance
+        if sigma is None:
+            assert not covariance.any()
+        else:
+            assert np.linalg.eigvalsh(covariance).min() > 0
+            assert 0.005 < np.sqrt(np.trace(covariance)) < 0.1
+    np.testing.assert_array_equal(rows[0], rows[1])
 
 
 def test_on_real_kitti_images_the_prior_finds_every_step_with_a_scale_error_from_the_road_pitch(kitti07, kitti_gt_poses):
@@ -449,8 +492,8 @@ def test_failed_road_solves_between_good_ones_are_bridged_by_the_last_camera_ste
     failing = {3, 4, 5}
     frame_index = {"i": 0}
 
-    def step(image, rotvec):
-        out = solve(image, rotvec)
+    def step(image, rotvec, rotation_sigma_rad_cam=None):
+        out = solve(image, rotvec, rotation_sigma_rad_cam)
         return np.zeros_like(out) if frame_index["i"] in failing else out
 
     monkeypatch.setattr(odometry.visual_prior, "step", step)
