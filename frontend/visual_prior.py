@@ -162,12 +162,21 @@ def track_corners(gray_prev: np.ndarray, gray_curr: np.ndarray, horizon_row: int
         return np.zeros((0, 2)), np.zeros((0, 2))
     quality = max(cfg.corner_quality, cfg.min_corner_eigenvalue / strongest)
     found = cv2.goodFeaturesToTrack(gray_prev, cfg.corners, quality, cfg.corner_spacing_px, mask=mask)
+    return track_forward_backward(gray_prev, gray_curr, found, cfg.lk_window_px, cfg.lk_levels, cfg.max_forward_backward_px)
+
+
+def track_forward_backward(
+    gray_prev: np.ndarray, gray_curr: np.ndarray, found: np.ndarray | None, window_px: int, levels: int, max_forward_backward_px: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Corners found (M, 1, 2) float32 in the previous image (cv2.goodFeaturesToTrack's, or None)
+    tracked into the current by pyramidal Lucas-Kanade, kept where the track back lands within
+    max_forward_backward_px of where it began: (pixels_prev (N, 2), pixels_curr (N, 2))."""
     if found is None:
         return np.zeros((0, 2)), np.zeros((0, 2))
-    lk = dict(winSize=(cfg.lk_window_px, cfg.lk_window_px), maxLevel=cfg.lk_levels)
+    lk = dict(winSize=(window_px, window_px), maxLevel=levels)
     ahead, ok_ahead, _ = cv2.calcOpticalFlowPyrLK(gray_prev, gray_curr, found, None, **lk)
     back, ok_back, _ = cv2.calcOpticalFlowPyrLK(gray_curr, gray_prev, ahead, None, **lk)
-    good = (ok_ahead[:, 0] == 1) & (ok_back[:, 0] == 1) & (np.linalg.norm(back - found, axis=2)[:, 0] < cfg.max_forward_backward_px)
+    good = (ok_ahead[:, 0] == 1) & (ok_back[:, 0] == 1) & (np.linalg.norm(back - found, axis=2)[:, 0] < max_forward_backward_px)
     return found[good, 0].astype(np.float64), ahead[good, 0].astype(np.float64)
 
 

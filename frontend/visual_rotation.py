@@ -19,6 +19,7 @@ import numpy as np
 
 from a2do_slam import geometry
 from a2do_slam.types import CameraIntrinsics
+from frontend.visual_prior import track_forward_backward
 
 # The rotation's sigma per axis of the camera frame (x right, y down, z forward), rad: the 68.27 %
 # quantile of each axis's error over the 2368 steps of the held-out town's six drives (their
@@ -48,13 +49,7 @@ class CameraRotationConfig:
 def track_all_corners(gray_prev: np.ndarray, gray_curr: np.ndarray, cfg: CameraRotationConfig) -> tuple[np.ndarray, np.ndarray]:
     """Corners anywhere in the previous image tracked into the current: (pixels_prev (N, 2), pixels_curr (N, 2))."""
     found = cv2.goodFeaturesToTrack(gray_prev, cfg.corners, cfg.corner_quality, cfg.corner_spacing_px)
-    if found is None:
-        return np.zeros((0, 2)), np.zeros((0, 2))
-    lk = dict(winSize=(cfg.lk_window_px, cfg.lk_window_px), maxLevel=cfg.lk_levels)
-    ahead, ok_ahead, _ = cv2.calcOpticalFlowPyrLK(gray_prev, gray_curr, found, None, **lk)
-    back, ok_back, _ = cv2.calcOpticalFlowPyrLK(gray_curr, gray_prev, ahead, None, **lk)
-    good = (ok_ahead[:, 0] == 1) & (ok_back[:, 0] == 1) & (np.linalg.norm(back - found, axis=2)[:, 0] < cfg.max_forward_backward_px)
-    return found[good, 0].astype(np.float64), ahead[good, 0].astype(np.float64)
+    return track_forward_backward(gray_prev, gray_curr, found, cfg.lk_window_px, cfg.lk_levels, cfg.max_forward_backward_px)
 
 
 def camera_rotation(gray_prev: np.ndarray, gray_curr: np.ndarray, K: np.ndarray, cfg: CameraRotationConfig = CameraRotationConfig()) -> tuple[np.ndarray | None, int, int]:
