@@ -74,7 +74,7 @@ def main() -> None:
     pooled, step_s, steps = [], [], 0
     for drive in drives:
         result = drive_errors(drive, dataset)
-        out["drives"][drive.name] = summary(result["errors_deg"], result["steps"])
+        out["drives"][str(drive)] = summary(result["errors_deg"], result["steps"])
         pooled.append(result["errors_deg"])
         step_s.append(result["step_s"])
         steps += result["steps"]

@@ -187,7 +187,7 @@ class VisualTranslationPrior:
 
     def __init__(self, camera: CameraIntrinsics, T_body_cam: np.ndarray, cfg: VisualPriorConfig = VisualPriorConfig(), height_m: float | None = None):
         self.cfg = cfg
-        self.K = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
+        self.K = camera.K
         self.horizon_row = int(camera.cy) + cfg.horizon_margin_px
         self.T_body_cam = np.asarray(T_body_cam, np.float64)
         self.R_cam_body = self.T_body_cam[:3, :3].T

@@ -83,7 +83,7 @@ class CameraRotation:
 
     def __init__(self, camera: CameraIntrinsics, T_body_cam: np.ndarray, cfg: CameraRotationConfig = CameraRotationConfig()):
         self.cfg = cfg
-        self.K = np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
+        self.K = camera.K
         self.R_body_cam = np.asarray(T_body_cam, np.float64)[:3, :3]
         self.last_quality: dict[str, int] = {"tracked": 0, "inliers": 0}
         self._prev: np.ndarray | None = None

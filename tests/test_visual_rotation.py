@@ -16,10 +16,6 @@ from a2do_slam.simulation.writer import simulate
 from frontend.visual_rotation import CAMERA_ROTATION_SIGMA_RAD, CameraRotation, camera_rotation
 
 
-def _K(camera) -> np.ndarray:
-    return np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
-
-
 def _gray(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
 
@@ -30,7 +26,7 @@ def test_on_real_kitti_images_the_camera_rotation_is_within_a_tenth_of_a_degree_
     median 0.02), from over 900 tracked corners that the essential matrix keeps."""
     seq = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt")))
     poses_T_w_cam0 = np.loadtxt(kitti_gt_poses / "07.txt")[: len(seq)].reshape(-1, 3, 4)
-    K = _K(seq.calibration.camera)
+    K = seq.calibration.camera.K
     errors_deg = []
     for i in range(1, len(seq)):
         R_cam, tracked, inliers = camera_rotation(_gray(seq[i - 1].image), _gray(seq[i].image), K)
