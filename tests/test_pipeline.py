@@ -321,8 +321,9 @@ def test_ctrl_c_in_a_comparison_stops_its_runs_and_begins_no_other(drive, untrai
     # A terminal's Ctrl-C goes to every process of the job: the comparison and its workers.
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=restore_sigint, start_new_session=True)
     runs = out / "runs" / drive.name
-    # Sent as soon as both runs have begun (their first lines), before the network's alone, the
-    # quicker, can finish and its worker begin the third.
+    # Sent as soon as both runs have begun (their first lines). The network's alone is the
+    # quicker: on a loaded machine it can finish (30 frames in 1.3 s) before the fused run, which
+    # starts KISS-ICP's worker first, has a line, and its worker then begins the third run.
     under_way = [runs / "fused" / "trajectory.kitti.txt", runs / "a2do-lvio" / "trajectory.kitti.txt"]
     wait_until(proc, lambda: all(p.is_file() and p.read_text().strip() for p in under_way))
     assert proc.poll() is None, "the comparison ended before it could be interrupted"
@@ -330,10 +331,17 @@ def test_ctrl_c_in_a_comparison_stops_its_runs_and_begins_no_other(drive, untrai
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 130 and "Traceback" not in stderr
     assert f"interrupted: no report written; the runs so far are in {out / 'runs'}" in stderr
-    for method in ("fused", "a2do-lvio"):
+
+    def stopped(method: str) -> bool:
         last = (runs / method / "run.log").read_text().splitlines()[-1]
-        assert re.search(rf"run stopped: interrupted after \d+ of {FRAMES} frames$", last), last
-    assert not (runs / "kiss-icp" / "run.log").exists()  # handed to a worker, not begun
+        return re.search(rf"run stopped: interrupted after \d+ of {FRAMES} frames$", last) is not None
+
+    assert stopped("fused")
+    if (runs / "a2do-lvio" / "timing.json").exists():  # it finished before the Ctrl-C: the third run was under way, and stopped
+        assert stopped("kiss-icp")
+    else:
+        assert stopped("a2do-lvio")
+        assert not (runs / "kiss-icp" / "run.log").exists()  # handed to a worker, not begun
     assert not (out / "report.md").exists() and not (out / "metrics.json").exists()
 
 
