@@ -96,12 +96,12 @@ class CameraRotation:
         return self.R_body_cam @ np.diag(CAMERA_ROTATION_SIGMA_RAD**2) @ self.R_body_cam.T
 
     def step(self, image: np.ndarray | None, solve: bool = True) -> np.ndarray | None:
-        current = None if image is None else cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY)
-        prev, self._prev = self._prev, current
+        prev, self._prev = self._prev, image  # (RGB, turned grey only for a step that solves)
         self.last_quality = {"tracked": 0, "inliers": 0}
-        if not solve or prev is None or current is None or prev.shape != current.shape:
+        if not solve or prev is None or image is None or prev.shape != image.shape:
             return None
-        R_cam, tracked, inliers = camera_rotation(prev, current, self.K, self.cfg)
+        gray_prev, gray_curr = (cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2GRAY) for rgb in (prev, image))
+        R_cam, tracked, inliers = camera_rotation(gray_prev, gray_curr, self.K, self.cfg)
         self.last_quality = {"tracked": tracked, "inliers": inliers}
         if R_cam is None:
             return None

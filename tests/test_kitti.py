@@ -177,7 +177,7 @@ def test_kitti00_oxts_gyro_transient_is_dropped(oxts00, oxts07, caplog):
     from a2do_slam.datasets import oxts
 
     with caplog.at_level("WARNING", logger="a2do_slam.datasets.oxts"):
-        _, records, faulty = oxts.read_oxts(oxts00)
+        faulty = oxts.read_oxts(oxts00)[2]
     assert faulty[:18].all() and not faulty[18:30].any()
     assert 50 < faulty.sum() < 200
     assert "2011_10_03_drive_0027_oxts" in caplog.text and "0-17" in caplog.text
