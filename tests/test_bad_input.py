@@ -163,11 +163,21 @@ def test_evaluate_writes_nothing_on_bad_input(tmp_path, kitti_gt_poses):
     assert not out.exists()
 
 
-def test_unreadable_image_names_frame(tmp_path, kitti07):
+def test_unreadable_image_names_frame_and_the_frame_runs_on_its_scan(tmp_path, kitti07, caplog):
     seq = make_sequence(tmp_path, kitti07)
     bad = seq / "image_2" / "000002.png"
     bad.unlink()
     bad.write_bytes(b"not a png")
+    sequence = open_sequence(seq, DatasetConfig())
+    with caplog.at_level(logging.WARNING):
+        frame = sequence[2]
+    assert frame.image is None and frame.points is not None and len(frame.points) > 100_000
+    assert "000002.png (frame 2): cannot decode image; the frame runs without the camera" in caplog.text
+    assert sequence[1].image is not None
+    # Without a scan nothing of the frame is left: the error names the file and the frame.
+    for scan in (seq / "velodyne").iterdir():
+        scan.unlink()
+    (seq / "velodyne").rmdir()
     sequence = open_sequence(seq, DatasetConfig())
     with pytest.raises(DataError, match=r"000002.png \(frame 2\): cannot decode image"):
         sequence[2]

@@ -311,3 +311,41 @@ def test_the_named_lidar_sensors_are_the_settings_choices():
 
     choices = typing.get_args(DatasetConfig.model_fields["lidar_sensor"].annotation)
     assert choices == ("auto", *LIDAR_SENSORS)
+
+
+def test_a_message_that_does_not_decode_is_left_out_and_said_once_per_topic(tmp_path, caplog):
+    """A truncated cloud or image among good ones is left out with one warning per topic (the
+    frames go on without it); a topic none of whose messages decodes is an error naming it."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(5)
+    path = tmp_path / "damaged.bag"
+    scans = [rng.uniform(-20, 20, (3000, 4)).astype(np.float32) for _ in range(6)]
+    with BagWriter(path, ros1=True) as w:
+        for k in range(6):
+            s = 1_000_000_000 + k * 100_000_000
+            cloud = w.factory.pointcloud2(s, scans[k])
+            image = w.factory.image(s, np.full((8, 12, 3), 10 * k, np.uint8))
+            if k == 2:
+                cloud = replace(cloud, data=cloud.data[: len(cloud.data) // 2])  # a cut message
+            if k == 4:
+                image = replace(image, data=image.data[:100])
+            w.write("/points", "sensor_msgs/msg/PointCloud2", s, cloud)
+            w.write("/image", "sensor_msgs/msg/Image", s, image)
+    with caplog.at_level(logging.WARNING):
+        seq = open_sequence(path, DatasetConfig())
+    assert len(seq) == 5
+    np.testing.assert_array_equal(seq[2].points, scans[3])  # the cut scan's frame is left out
+    assert seq[3].image is None and seq[2].image[0, 0, 0] == 30 and seq[4].image[0, 0, 0] == 50
+    messages = [r.getMessage() for r in caplog.records]
+    assert any("/points: 1 of 6 messages do not decode and are left out (the first, after 2 that decoded: PointCloud2 data holds" in m for m in messages)
+    assert any("/image: 1 of 6 messages do not decode and are left out (the first, after 4 that decoded: Image data holds 100 bytes" in m for m in messages)
+
+    broken = tmp_path / "broken_jpegs.bag"
+    with BagWriter(broken, ros1=True) as w:
+        for k in range(3):
+            s = 1_000_000_000 + k * 100_000_000
+            jpeg = w.factory.T["sensor_msgs/msg/CompressedImage"](header=w.factory.header(s, "camera"), format="jpeg", data=np.frombuffer(b"not a jpeg", np.uint8))
+            w.write("/camera/compressed", "sensor_msgs/msg/CompressedImage", s, jpeg)
+    with pytest.raises(DataError, match=r"broken_jpegs.bag \(frame 0\): /camera/compressed: no message decodes \(3 tried; the first: CompressedImage does not decode\)"):
+        open_sequence(broken, DatasetConfig())

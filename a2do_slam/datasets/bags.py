@@ -292,6 +292,29 @@ def _lidar_model(path: Path, entry) -> LidarModel:
     return lidar
 
 
+class _Undecodable:
+    """Messages of a topic that do not decode (a truncated cloud, a corrupt JPEG): each is left
+    out of the sequence, and said once per topic; a topic none of whose messages decodes is an
+    error, as it is the format, not one message, that is wrong."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.by_topic: dict[str, list] = {}  # topic -> [count, (index among the decoded, reason) of the first]
+
+    def add(self, topic: str, decoded_before: int, err: MessageError) -> None:
+        self.by_topic.setdefault(topic, [0, (decoded_before, err)])[0] += 1
+
+    def report(self, decoded_by_topic: dict) -> None:
+        for topic, (count, (first, err)) in self.by_topic.items():
+            decoded = decoded_by_topic.get(topic, 0)
+            if decoded == 0:
+                raise DataError(self.path, f"{topic}: no message decodes ({count} tried; the first: {err})", frame=first)
+            log.warning(
+                "%s %s: %d of %d messages do not decode and are left out (the first, after %d that decoded: %s)",
+                self.path, topic, count, count + decoded, first, err,
+            )
+
+
 class BagSequence(Sequence):
     def __init__(self, path: Path, config: DatasetConfig):
         path = Path(path)
@@ -312,6 +335,7 @@ class BagSequence(Sequence):
         wanted = {t for t in (lidar_topic, image_topic, imu_topic, gt_topic) if t} | set(info_topics) | set(tf_topics)
         clouds, images, imu_rows, gt_rows, transforms = [], [], [], [], []
         frame_ids, camera_info = {}, None
+        undecodable = _Undecodable(path)
         for topic, msgtype, record_ns, msg in messages.read(wanted):
             header_ns = stamp_ns(msg.header) if hasattr(msg, "header") else record_ns
             t_ns = record_ns if config.use_record_time else header_ns
@@ -319,7 +343,8 @@ class BagSequence(Sequence):
                 try:
                     points, times, dropped = decode_pointcloud2(msg, config.point_time_unit)
                 except MessageError as err:
-                    raise DataError(path, f"{topic}: {err}", frame=len(clouds)) from None
+                    undecodable.add(topic, len(clouds), err)
+                    continue
                 if dropped:
                     log.warning("%s %s (frame %d): dropped %d non-finite points", path, topic, len(clouds), dropped)
                 clouds.append((t_ns, points, times, dropped))
@@ -328,7 +353,8 @@ class BagSequence(Sequence):
                 try:
                     images.append((t_ns, decode_image(msg, msgtype)))
                 except MessageError as err:
-                    raise DataError(path, f"{topic}: {err}", frame=len(images)) from None
+                    undecodable.add(topic, len(images), err)
+                    continue
                 frame_ids["camera"] = msg.header.frame_id
             elif topic == imu_topic:
                 w, a = msg.angular_velocity, msg.linear_acceleration
@@ -343,6 +369,7 @@ class BagSequence(Sequence):
             elif topic in tf_topics:
                 for tf in msg.transforms:
                     transforms.append((tf.header.frame_id, tf.child_frame_id, transform_to_matrix(tf.transform)))
+        undecodable.report({lidar_topic: len(clouds), image_topic: len(images)})
         reference = clouds if lidar_topic else images
         if not reference:
             raise DataError(path, f"topic {lidar_topic or image_topic} has no readable message")

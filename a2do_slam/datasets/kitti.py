@@ -214,7 +214,12 @@ class KittiSequence(Sequence):
             if self.point_times == "azimuth":
                 frame.point_times_s = point_times_from_azimuth(frame.points, 1.0 / self.calibration.lidar.scan_rate_hz).astype(np.float32)
         if frame_id in self.image_files:
-            frame.image = read_image_rgb(self.image_files[frame_id], frame_id)
+            try:
+                frame.image = read_image_rgb(self.image_files[frame_id], frame_id)
+            except DataError as err:
+                if frame.points is None:
+                    raise  # nothing of the frame is left to run
+                log.warning("%s; the frame runs without the camera", err)
         return frame
 
 

@@ -44,7 +44,10 @@ def decode_pointcloud2(msg, time_unit: str = "auto") -> tuple[np.ndarray, np.nda
         offsets.append(f.offset)
     dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": msg.point_step})
     n = int(msg.width) * int(msg.height)
-    data = np.frombuffer(bytes(msg.data), dtype=dtype, count=n)
+    raw = bytes(msg.data)
+    if len(raw) < n * int(msg.point_step):
+        raise MessageError(f"PointCloud2 data holds {len(raw)} bytes, its {n} points of {msg.point_step} need {n * int(msg.point_step)}")
+    data = np.frombuffer(raw, dtype=dtype, count=n)
     xyz = np.stack([data["x"], data["y"], data["z"]], axis=1).astype(np.float32)
     intensity_name = next((k for k in INTENSITY_FIELD_NAMES if k in fields), None)
     intensity = data[intensity_name].astype(np.float32) if intensity_name else np.zeros(n, np.float32)
@@ -99,7 +102,12 @@ def decode_image(msg, msgtype: str) -> np.ndarray:
     if enc not in channels:
         raise MessageError(f"image encoding '{msg.encoding}' is not supported (8-bit rgb/bgr/mono)")
     c = channels[enc]
-    image = buf.reshape(h, int(msg.step))[:, : w * c].reshape(h, w, c)
+    step = int(msg.step)
+    if step < w * c:
+        raise MessageError(f"Image step {step} is shorter than a row of {w} {msg.encoding} pixels ({w * c} bytes)")
+    if buf.size < h * step:
+        raise MessageError(f"Image data holds {buf.size} bytes, its {h} rows of {step} ({w} {msg.encoding} pixels) need {h * step}")
+    image = buf[: h * step].reshape(h, step)[:, : w * c].reshape(h, w, c)
     if c == 1:
         return cv2.cvtColor(image, cv2.COLOR_GRAY2RGB)
     if enc.startswith("bgr"):
