@@ -42,7 +42,7 @@ from frontend.network_frame import body_is_camera, motion_to_body, R_body_networ
 from frontend.projection import ProjectionConfig, frame_inputs
 from frontend.visual_prior import QUALITY_NAMES as VISUAL_QUALITY_NAMES
 from frontend.visual_prior import DEFAULT_CAMERA_HEIGHT_M, VISUAL_INLIER_SHARE, VISUAL_PRIOR_FEATURES, VisualTranslationPrior
-from frontend.visual_rotation import CAMERA_ROTATION_SIGMA_RAD, CameraRotation
+from frontend.visual_rotation import CameraRotation
 
 log = logging.getLogger(__name__)
 
@@ -337,7 +337,7 @@ class A2doOdometry:
         if c.uses_visual_prior and self.visual_prior is None:  # an LVIO that fuses, without camera geometry: the LiDAR's alone
             visual_prior = torch.zeros(1, VISUAL_PRIOR_FEATURES, device=d)
         if self.visual_prior is not None:
-            rotation_sigma = CAMERA_ROTATION_SIGMA_RAD if rotation_from == "camera" else None  # the camera's rotation: its error into the road solve too
+            rotation_sigma = self.camera_rotation.sigma_rad if rotation_from == "camera" else None  # the camera's rotation: its error into the road solve too
             visual_prior = torch.from_numpy(self.visual_prior.step(frame.image, rotvec, rotation_sigma))[None].to(d)  # (1, 7)
             failed_solve = c.drop_failed_visual_prior and not bool(visual_prior[0, VISUAL_INLIER_SHARE] > 0)
             if failed_solve:

@@ -21,14 +21,22 @@ from a2do_slam import geometry
 from a2do_slam.types import CameraIntrinsics
 from frontend.visual_prior import track_forward_backward
 
-# The rotation's sigma per axis of the camera frame (x right, y down, z forward), rad: the 68.27 %
-# quantile of each axis's error over the 2368 steps of the held-out town's six drives (their
-# cameras at half KITTI's resolution) that gave a rotation (`python -m bench.camera_rotation`:
-# every step by day, 95 % and 100 % of the foggy noons', none of the rainy nights'; the 95.45 %
-# quantiles 0.15 / 0.37 / 0.15 deg, tails heavier than a Gaussian's). On the demo drive at full
-# resolution the 68.27 % quantiles are 0.028 / 0.080 / 0.028 deg; on the real KITTI 07 snippet
-# the errors are smaller still (median 0.016 / 0.015 / 0.033 deg).
-CAMERA_ROTATION_SIGMA_RAD = np.radians([0.055, 0.145, 0.068])
+# The rotation's sigma per axis of the camera frame (x right, y down, z forward) as the flow, in
+# pixels, that a turn by it makes: its angle times the focal length (fy for the turn about x, which
+# moves the image up or down, fx about y, their mean about z), so that a camera of another
+# resolution takes the sigma its pixels give. Fitted on the 2368 steps of the held-out town's six
+# drives that gave a rotation (`python -m bench.camera_rotation`: every step by day, 95 % and 100 %
+# of the foggy noons', none of the rainy nights'), their cameras at half KITTI's resolution (focal
+# 359.3 px): the 68.27 % quantiles of each axis's error, 0.055 / 0.145 / 0.068 deg (the 95.45 %
+# quantiles 0.15 / 0.37 / 0.15 deg, tails heavier than a Gaussian's). So taken, the demo drive's
+# full-resolution camera (718.9 px) gets 0.027 / 0.072 / 0.034 deg, and its errors' 68.27 %
+# quantiles are 0.028 / 0.080 / 0.028 deg.
+CAMERA_ROTATION_SIGMA_PX = np.radians([0.055, 0.145, 0.068]) * 359.3
+
+
+def camera_rotation_sigma_rad(camera: CameraIntrinsics) -> np.ndarray:
+    """(3,) the camera's rotation's sigma about its x, y and z axes, rad."""
+    return CAMERA_ROTATION_SIGMA_PX / np.array([camera.fy, camera.fx, 0.5 * (camera.fx + camera.fy)])
 
 
 @dataclass(frozen=True)
@@ -84,6 +92,7 @@ class CameraRotation:
     def __init__(self, camera: CameraIntrinsics, T_body_cam: np.ndarray, cfg: CameraRotationConfig = CameraRotationConfig()):
         self.cfg = cfg
         self.K = camera.K
+        self.sigma_rad = camera_rotation_sigma_rad(camera)  # (3,) about the camera's axes
         self.R_body_cam = np.asarray(T_body_cam, np.float64)[:3, :3]
         self.last_quality: dict[str, int] = {"tracked": 0, "inliers": 0}
         self._prev: np.ndarray | None = None
@@ -92,8 +101,8 @@ class CameraRotation:
         self._prev = None
 
     def covariance(self) -> np.ndarray:
-        """(3, 3) the rotation's covariance in the body frame (CAMERA_ROTATION_SIGMA_RAD turned into it)."""
-        return self.R_body_cam @ np.diag(CAMERA_ROTATION_SIGMA_RAD**2) @ self.R_body_cam.T
+        """(3, 3) the rotation's covariance in the body frame (its sigma about the camera's axes turned into it)."""
+        return self.R_body_cam @ np.diag(self.sigma_rad**2) @ self.R_body_cam.T
 
     def step(self, image: np.ndarray | None, solve: bool = True) -> np.ndarray | None:
         prev, self._prev = self._prev, image  # (RGB, turned grey only for a step that solves)

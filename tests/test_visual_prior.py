@@ -85,14 +85,14 @@ def test_a_rotation_known_to_its_sigma_brings_its_error_into_the_road_translatio
 
 def test_the_stream_says_what_a_camera_rotation_brings_into_its_translation(kitti07):
     """KITTI 07's first two images, the road prior given the camera's rotation sigma: a positive
-    definite covariance of some centimetres (the road 5-40 m ahead, a sigma of 0.06-0.15 deg);
+    definite covariance of about a centimetre (the road 5-40 m ahead, a sigma of 0.03-0.07 deg);
     given none (a gyro's rotation), zeros, and the same row."""
     from frontend.visual_prior import VisualTranslationPrior
-    from frontend.visual_rotation import CAMERA_ROTATION_SIGMA_RAD
+    from frontend.visual_rotation import camera_rotation_sigma_rad
 
     seq = open_sequence(kitti07, DatasetConfig(calib_file=str(kitti07 / "calib_with_Tr.txt"), max_frames=2))
     rows = []
-    for sigma in (None, CAMERA_ROTATION_SIGMA_RAD):
+    for sigma in (None, camera_rotation_sigma_rad(seq.calibration.camera)):
         prior = VisualTranslationPrior(seq.calibration.camera, seq.calibration.T_body_cam)
         prior.step(seq[0].image, np.zeros(3))
         rows.append(prior.step(seq[1].image, np.zeros(3), sigma))

@@ -13,7 +13,7 @@ from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.simulation.scenarios import SCENARIOS
 from a2do_slam.simulation.writer import simulate
-from frontend.visual_rotation import CAMERA_ROTATION_SIGMA_RAD, CameraRotation, camera_rotation
+from frontend.visual_rotation import CAMERA_ROTATION_SIGMA_PX, CameraRotation, camera_rotation, camera_rotation_sigma_rad
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
@@ -36,6 +36,23 @@ def test_on_real_kitti_images_the_camera_rotation_is_within_a_tenth_of_a_degree_
     errors_deg = np.abs(np.array(errors_deg))
     assert errors_deg.max() < 0.2, errors_deg
     assert np.median(errors_deg) < 0.05
+    # The sigma KITTI's camera (707 px) takes: 25 of the 27 errors inside 1 sigma and all inside 2
+    # measured; the held-out cameras' own (half the focal length) held every one inside 1 sigma.
+    sigma_deg = np.degrees(camera_rotation_sigma_rad(seq.calibration.camera))
+    assert 0.6 < (errors_deg <= sigma_deg).mean() < 0.97
+    assert (errors_deg <= 3 * sigma_deg).all()
+
+
+def test_the_sigma_is_the_same_flow_in_pixels_whatever_the_resolution():
+    from a2do_slam.types import CameraIntrinsics
+
+    half = CameraIntrinsics(fx=359.3, fy=359.3, cx=310.0, cy=94.0, width=620, height=188)
+    full = CameraIntrinsics(fx=718.6, fy=718.6, cx=620.0, cy=188.0, width=1241, height=376)
+    assert np.degrees(camera_rotation_sigma_rad(half)) == pytest.approx([0.055, 0.145, 0.068])  # the fit's cameras
+    assert camera_rotation_sigma_rad(full) == pytest.approx(camera_rotation_sigma_rad(half) / 2)
+    # About x the image moves up or down (fy), about y sideways (fx).
+    tall = CameraIntrinsics(fx=359.3, fy=718.6, cx=310.0, cy=94.0, width=620, height=188)
+    assert camera_rotation_sigma_rad(tall)[:2] == pytest.approx(camera_rotation_sigma_rad(half)[:2] * [0.5, 1.0])
 
 
 @pytest.fixture(scope="module")
@@ -84,4 +101,4 @@ def test_images_with_nothing_to_track_give_no_rotation_and_the_stream_keeps_its_
     assert rotation.step(rgb) == pytest.approx(np.zeros(3), abs=1e-6)  # the same image again: no rotation
     # The sigma, per camera axis, in the body's: the camera's z (forward) is the body's x.
     sigma_body = np.sqrt(np.diag(rotation.covariance()))
-    assert sigma_body == pytest.approx(CAMERA_ROTATION_SIGMA_RAD[[2, 0, 1]])
+    assert sigma_body == pytest.approx((CAMERA_ROTATION_SIGMA_PX / 700.0)[[2, 0, 1]])
