@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -201,3 +203,24 @@ def test_kitti00_with_its_oxts_runs_without_the_faulty_gyro(kitti00, oxts00, tmp
     log_text = (tmp_path / "run" / "run.log").read_text()
     assert "1 gap in the IMU stream" in log_text  # the dropped records, said where the run's log has it
     assert log_text.count("smoother: imu_gap") == 1  # its 9 keyframes without samples, warned of once
+
+
+def test_over_the_whole_kitti_drives_the_gyros_sigma_holds_for_the_oxts(oxts07, oxts00):
+    """The shipped model's sigma for a gyro's step (fitted on the simulated gyro) against the OXTS
+    gyro's errors over the whole drives of KITTI 07 and 00 (bench.kitti_gyro): 58-90 % inside 1
+    sigma per axis and 82-98 % inside 2 measured; the mean of a step's two records, which a
+    record's rate (the mean over the interval that ends at it) does not call for, 21-54 %."""
+    import torch
+
+    from bench.kitti_gyro import drive_figures
+
+    blob = torch.load(Path(__file__).parents[1] / "frontend" / "models" / "a2do_compact_lvio.pt", map_location="cpu", weights_only=False)
+    sigma_rad = np.asarray(blob["gyro_rotation_sigma_rad"], np.float64)
+    for sequence in ("07", "00"):
+        figures = drive_figures(oxts07.parents[1], sequence, sigma_rad)
+        assert figures["steps"] > 1000
+        inside_1, inside_2 = np.array(figures["stream_rule"]["inside_1_sigma"]), np.array(figures["stream_rule"]["inside_2_sigma"])
+        assert (inside_1 > 0.5).all() and (inside_1 < 0.95).all(), (sequence, inside_1)
+        assert (inside_2 > 0.75).all(), (sequence, inside_2)
+        assert (np.array(figures["mean_of_two_records"]["inside_1_sigma"]) < 0.6).all()
+        assert 4e-4 < figures["gyro_noise_density_rad_s_sqrt_hz"] < 2e-3

@@ -1,0 +1,104 @@
+"""The KITTI OXTS gyro's rotation of a step against the ground truth over the whole drives of
+KITTI 00 and 07 (their odometry poses and raw OXTS in ../shared/data; no scans needed): per axis of
+the Velodyne (the body), the 68.27 % and 95.45 % quantiles of its error and the share inside the
+shipped model's sigma for a gyro's step (gyro_rotation_sigma_rad, fitted on the simulated gyro),
+for the rule the run integrates by (each sample held over the interval before it, as GTSAM's
+preintegration does too) and, to compare, the mean of a step's two records; and the gyro's noise
+density that the same rule shows against the OXTS's own attitude. Steps touching a record the
+reader drops (the gyro against the attitude) are left out. Prints JSON.
+
+    .venv/bin/python -m bench.kitti_gyro [--shared ../shared/data] [--model frontend/models/a2do_compact_lvio.pt]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from a2do_slam import geometry
+from a2do_slam.datasets import oxts
+from a2do_slam.datasets.kitti import read_kitti_calib
+from a2do_slam.trajectory_io import read_kitti_times
+from frontend.imu_prior import gyro_rotation_prior
+
+DRIVES = {"00": "2011_10_03_drive_0027_oxts", "07": "2011_09_30_drive_0027_oxts"}
+QUANTILES = {"q68_deg": 0.6827, "q95_deg": 0.9545}
+
+
+def _summary(errors_rad: np.ndarray, sigma_rad: np.ndarray) -> dict:
+    """errors_rad (M, 3) per body axis; sigma_rad (3,)."""
+    magnitude = np.abs(errors_rad)
+    out = {name: np.degrees(np.quantile(magnitude, q, axis=0)).round(4).tolist() for name, q in QUANTILES.items()}
+    out["inside_1_sigma"] = (magnitude <= sigma_rad).mean(axis=0).round(3).tolist()
+    out["inside_2_sigma"] = (magnitude <= 2 * sigma_rad).mean(axis=0).round(3).tolist()
+    return out
+
+
+def oxts_attitude_and_gyro(oxts_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Every record's (roll, pitch, yaw) and (wx, wy, wz), (N, 3) each, in the records' order."""
+    rows = np.array([[float(v) for v in f.read_text().split()] for f in sorted((oxts_dir / "data").glob("*.txt"))])
+    return rows[:, [oxts.COL_ROLL, oxts.COL_PITCH, oxts.COL_YAW]], rows[:, [oxts.COL_WX, oxts.COL_WY, oxts.COL_WZ]]
+
+
+def drive_figures(shared: Path, sequence: str, sigma_rad: np.ndarray) -> dict:
+    root = shared / f"kitti_odometry_seq{sequence}_first10" / "sequences" / sequence
+    T_cam0_velo = np.eye(4)
+    T_cam0_velo[:3, :4] = read_kitti_calib(root / "calib_with_Tr.txt")["Tr"].reshape(3, 4)
+    R_velo_cam0 = T_cam0_velo[:3, :3].T
+    stamps_ns = read_kitti_times(root / "times.txt")
+    poses_T_w_cam0 = np.loadtxt(shared / "kitti_odometry_poses" / "poses" / f"{sequence}.txt").reshape(-1, 3, 4)
+    oxts_dir = shared / "kitti_raw_oxts" / DRIVES[sequence]
+    imu_raw, records, faulty = oxts.read_oxts(oxts_dir)
+    imu = oxts.attach_oxts_clock(imu_raw, records, stamps_ns, faulty=faulty)  # as a run takes it
+    R_velo_imu = oxts.DEFAULT_T_VELO_IMU[:3, :3]
+    held, mean = [], []
+    for i in range(1, min(len(stamps_ns), len(poses_T_w_cam0))):
+        t0, t1 = int(stamps_ns[i - 1]), int(stamps_ns[i])
+        ends = np.searchsorted(imu.stamps_ns, [t0, t1])
+        if ends[1] >= len(imu) or imu.stamps_ns[ends[0]] != t0 or imu.stamps_ns[ends[1]] != t1 or ends[1] != ends[0] + 1:
+            continue  # a record dropped at either end (the synced stream has one per frame)
+        R_true = R_velo_cam0 @ poses_T_w_cam0[i - 1, :, :3].T @ poses_T_w_cam0[i, :, :3] @ R_velo_cam0.T
+        rotvec, _ = gyro_rotation_prior(imu.between(t0, t1), t0, t1, oxts.DEFAULT_T_VELO_IMU)
+        held.append(geometry.so3_log(R_true.T @ geometry.so3_exp(rotvec)))
+        rate_mean = R_velo_imu @ (0.5 * (imu.gyro_rad_s[ends[0]] + imu.gyro_rad_s[ends[1]]))
+        mean.append(geometry.so3_log(R_true.T @ geometry.so3_exp(rate_mean * (t1 - t0) * 1e-9)))
+    # Against the attitude, record to record: each record's rate held over the interval before it.
+    roll_pitch_yaw, gyro = oxts_attitude_and_gyro(oxts_dir)
+    roll_pitch_yaw, gyro = roll_pitch_yaw[records], gyro[records]
+    R_world_imu = oxts.attitude_rotations(roll_pitch_yaw)
+    dt_s = np.diff(imu_raw.stamps_ns) * 1e-9
+    usable = np.nonzero(~faulty[1:] & ~faulty[:-1])[0]
+    against_attitude = np.array([
+        geometry.so3_log((R_world_imu[k].T @ R_world_imu[k + 1]).T @ geometry.so3_exp(gyro[k + 1] * dt_s[k])) for k in usable
+    ])
+    step_sigma_rad = float(np.quantile(np.abs(against_attitude), 0.6827))  # pooled over the axes
+    return {
+        "steps": len(held),
+        "stream_rule": _summary(np.array(held), sigma_rad),
+        "mean_of_two_records": _summary(np.array(mean), sigma_rad),
+        "against_attitude_q68_deg": round(float(np.degrees(step_sigma_rad)), 4),
+        "gyro_noise_density_rad_s_sqrt_hz": round(step_sigma_rad / float(np.sqrt(np.median(dt_s[usable]))), 6),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--shared", type=Path, default=Path("../shared/data"))
+    parser.add_argument("--model", default="frontend/models/a2do_compact_lvio.pt")
+    args = parser.parse_args()
+    logging.basicConfig(level=logging.ERROR)
+    import torch
+
+    sigma_rad = np.asarray(torch.load(args.model, map_location="cpu", weights_only=False)["gyro_rotation_sigma_rad"], np.float64)
+    out = {"bench": "kitti_gyro", "model": args.model, "sigma_deg": np.degrees(sigma_rad).round(4).tolist(), "drives": {}}
+    for sequence in DRIVES:
+        out["drives"][sequence] = drive_figures(args.shared, sequence, sigma_rad)
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
