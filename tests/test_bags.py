@@ -349,3 +349,56 @@ def test_a_message_that_does_not_decode_is_left_out_and_said_once_per_topic(tmp_
             w.write("/camera/compressed", "sensor_msgs/msg/CompressedImage", s, jpeg)
     with pytest.raises(DataError, match=r"broken_jpegs.bag \(frame 0\): /camera/compressed: no message decodes \(3 tried; the first: CompressedImage does not decode\)"):
         open_sequence(broken, DatasetConfig())
+
+
+def test_the_temporary_frame_store_gives_back_what_it_was_given_from_any_thread():
+    from concurrent.futures import ThreadPoolExecutor
+
+    from a2do_slam.datasets.spill import SpillFile
+
+    rng = np.random.default_rng(2)
+    arrays = [rng.normal(size=(1000, 4)).astype(np.float32), np.zeros((0, 4), np.float32), rng.integers(0, 255, (8, 12, 3), dtype=np.uint8), rng.normal(size=777)]
+    spill = SpillFile()
+    keys = [spill.add(a) for a in arrays]
+    assert spill.nbytes == sum(a.nbytes for a in arrays)
+    for k, a in zip(keys, arrays):
+        back = spill[k]
+        np.testing.assert_array_equal(back, a)
+        assert back.dtype == a.dtype and back.flags.writeable
+    spill[keys[0]][:] = 0.0  # a copy: the store keeps its own
+    np.testing.assert_array_equal(spill[keys[0]], arrays[0])
+    with ThreadPoolExecutor(4) as pool:
+        backs = list(pool.map(lambda k: spill[k], [keys[0], keys[2], keys[3]] * 20))
+    for back, a in zip(backs, [arrays[0], arrays[2], arrays[3]] * 20):
+        np.testing.assert_array_equal(back, a)
+    k = spill.add(np.arange(5))  # adding after reading goes on at the end
+    np.testing.assert_array_equal(spill[k], np.arange(5))
+    np.testing.assert_array_equal(spill[keys[3]], arrays[3])
+
+
+def test_an_open_bag_keeps_its_clouds_and_images_out_of_memory(tmp_path):
+    """30 scans of 60 000 points and their images (about 30 MB decoded): opened, the sequence holds
+    under a tenth of that in memory (they are in its temporary file), and gives the frames back."""
+    import tracemalloc
+
+    rng = np.random.default_rng(4)
+    path = tmp_path / "long.bag"
+    scans = []
+    with BagWriter(path, ros1=True) as w:
+        for k in range(30):
+            s = 1_000_000_000 + k * 100_000_000
+            scans.append(rng.uniform(-30, 30, (60_000, 4)).astype(np.float32))
+            w.write("/points", "sensor_msgs/msg/PointCloud2", s, w.factory.pointcloud2(s, scans[-1]))
+            w.write("/image", "sensor_msgs/msg/Image", s, w.factory.image(s, np.full((120, 160, 3), k, np.uint8)))
+    decoded_bytes = sum(scan.nbytes for scan in scans) + 30 * 120 * 160 * 3
+    tracemalloc.start()
+    try:
+        seq = open_sequence(path, DatasetConfig())
+        held, _ = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert held < 0.1 * decoded_bytes, (held, decoded_bytes)
+    assert len(seq) == 30
+    for i in (0, 17, 29):
+        np.testing.assert_array_equal(seq[i].points, scans[i])
+        assert seq[i].image.shape == (120, 160, 3) and seq[i].image[0, 0, 0] == i

@@ -29,6 +29,7 @@ from a2do_slam import geometry
 from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets.imu_noise import KALIBR_NOISE_KEYS
 from a2do_slam.datasets.registry import register_reader
+from a2do_slam.datasets.spill import SpillFile
 from a2do_slam.datasets.ros_messages import (
     MessageError, decode_image, decode_pointcloud2, pose_to_matrix, stamp_ns, transform_to_matrix,
 )
@@ -333,8 +334,11 @@ class BagSequence(Sequence):
         info_topics = [t for t, ty in topics.items() if ty in INFO_TYPES]
         tf_topics = [t for t, ty in topics.items() if ty in TF_TYPES and t == "/tf_static"]
         wanted = {t for t in (lidar_topic, image_topic, imu_topic, gt_topic) if t} | set(info_topics) | set(tf_topics)
+        # Clouds and images go to a temporary file as they are decoded (a long bag's would not fit
+        # in memory); clouds and images hold (stamp, where in it, ...).
+        self._spill = SpillFile()
         clouds, images, imu_rows, gt_rows, transforms = [], [], [], [], []
-        frame_ids, camera_info = {}, None
+        frame_ids, camera_info, image_shape = {}, None, None
         undecodable = _Undecodable(path)
         for topic, msgtype, record_ns, msg in messages.read(wanted):
             header_ns = stamp_ns(msg.header) if hasattr(msg, "header") else record_ns
@@ -347,14 +351,16 @@ class BagSequence(Sequence):
                     continue
                 if dropped:
                     log.warning("%s %s (frame %d): dropped %d non-finite points", path, topic, len(clouds), dropped)
-                clouds.append((t_ns, points, times, dropped))
+                clouds.append((t_ns, self._spill.add(points), None if times is None else self._spill.add(times), dropped))
                 frame_ids["lidar"] = msg.header.frame_id
             elif topic == image_topic:
                 try:
-                    images.append((t_ns, decode_image(msg, msgtype)))
+                    image = decode_image(msg, msgtype)
                 except MessageError as err:
                     undecodable.add(topic, len(images), err)
                     continue
+                images.append((t_ns, self._spill.add(image)))
+                image_shape = image_shape or image.shape
                 frame_ids["camera"] = msg.header.frame_id
             elif topic == imu_topic:
                 w, a = msg.angular_velocity, msg.linear_acceleration
@@ -397,7 +403,7 @@ class BagSequence(Sequence):
         elif gt_rows:
             gt_rows.sort(key=lambda r: r[0])
             gt = Trajectory(np.array([T for _, T in gt_rows]), np.array([t for t, _ in gt_rows], dtype=np.int64))
-        calibration = self._calibration(path, config, lidar_topic is not None, images, frame_ids, transforms, camera_info, imu is not None)
+        calibration = self._calibration(path, config, lidar_topic is not None, image_shape, frame_ids, transforms, camera_info, imu is not None)
         self.source_path = path
         super().__init__(path.stem, calibration, stamps, imu, gt)
 
@@ -415,7 +421,7 @@ class BagSequence(Sequence):
 
     @staticmethod
     def _match_images(images: list, stamps: np.ndarray) -> list:
-        """The image nearest each frame, within half a frame period (else None)."""
+        """Of the (stamp, image) pairs `images`, the image nearest each frame, within half a frame period (else None)."""
         if not images:
             return [None] * len(stamps)
         images = sorted(images, key=lambda r: r[0])
@@ -429,21 +435,22 @@ class BagSequence(Sequence):
         return out
 
     @staticmethod
-    def _calibration(path, config, has_lidar, images, frame_ids, transforms, camera_info, has_imu) -> Calibration:
+    def _calibration(path, config, has_lidar, image_shape, frame_ids, transforms, camera_info, has_imu) -> Calibration:
+        """image_shape: the first image's (None without images)."""
         cal = read_calibration_yaml(Path(config.calib_file)) if config.calib_file else {}
         lookup = _tf_tree(transforms)
         body = frame_ids.get("lidar") if has_lidar else frame_ids.get("camera")
         T_body_imu, T_body_cam = cal.get("T_body_imu"), cal.get("T_body_cam")
         if T_body_imu is None and has_imu and body and frame_ids.get("imu"):
             T_body_imu = np.eye(4) if frame_ids["imu"] == body else lookup(body, frame_ids["imu"])
-        if T_body_cam is None and images and body and frame_ids.get("camera"):
+        if T_body_cam is None and image_shape and body and frame_ids.get("camera"):
             T_body_cam = np.eye(4) if frame_ids["camera"] == body else lookup(body, frame_ids["camera"])
         if has_imu and T_body_imu is None:
             log.warning("%s: no IMU extrinsic in a calibration YAML or /tf_static; the IMU is taken as the body frame", path)
             T_body_imu = np.eye(4)
         camera = cal.get("camera") or camera_info
-        if camera is None and images:
-            h, w = images[0][1].shape[:2]
+        if camera is None and image_shape:
+            h, w = image_shape[:2]
             camera = None
             log.info("%s: no camera intrinsics (calibration YAML or CameraInfo); image size %dx%d", path, w, h)
         lidar = (cal.get("lidar") or PRESETS.get(config.bag_preset, {}).get("lidar") or LidarModel()) if has_lidar else None
@@ -454,10 +461,11 @@ class BagSequence(Sequence):
         return any(img is not None for img in self._images_by_frame)
 
     def _load_frame(self, i: int) -> Frame:
-        frame = Frame(index=i, stamp_ns=int(self.stamps_ns[i]), image=self._images_by_frame[i])
+        image = self._images_by_frame[i]
+        frame = Frame(index=i, stamp_ns=int(self.stamps_ns[i]), image=None if image is None else self._spill[image])
         if self._clouds is not None:
             _, points, times, dropped = self._clouds[i]
-            frame.points, frame.point_times_s, frame.dropped_points = points, times, dropped
+            frame.points, frame.point_times_s, frame.dropped_points = self._spill[points], None if times is None else self._spill[times], dropped
         return frame
 
 
