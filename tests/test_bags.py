@@ -402,3 +402,24 @@ def test_an_open_bag_keeps_its_clouds_and_images_out_of_memory(tmp_path):
     for i in (0, 17, 29):
         np.testing.assert_array_equal(seq[i].points, scans[i])
         assert seq[i].image.shape == (120, 160, 3) and seq[i].image[0, 0, 0] == i
+
+
+def test_a_full_temporary_folder_is_an_error_that_names_it_and_its_setting(tmp_path, monkeypatch):
+    import errno
+
+    from a2do_slam.datasets.spill import SpillFile
+
+    spill = SpillFile(str(tmp_path))
+
+    class FullDisk:
+        def write(self, data):
+            raise OSError(errno.ENOSPC, "No space left on device")
+
+        def tell(self):
+            return 0
+
+    monkeypatch.setattr(spill, "_file", FullDisk())
+    with pytest.raises(OSError) as raised:
+        spill.add(np.ones(10))
+    assert raised.value.filename == str(tmp_path) and raised.value.errno == errno.ENOSPC
+    assert "No space left on device" in str(raised.value) and "TMPDIR" in str(raised.value)

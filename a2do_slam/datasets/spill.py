@@ -19,7 +19,8 @@ class SpillFile:
     thread (positioned reads; the frames-ahead worker reads while the loop runs)."""
 
     def __init__(self, directory: str | None = None):
-        self._file = tempfile.TemporaryFile(dir=directory)
+        self.directory = directory or tempfile.gettempdir()
+        self._file = tempfile.TemporaryFile(dir=self.directory)
         self._entries: list[tuple[int, np.dtype, tuple[int, ...]]] = []  # (offset, dtype, shape)
         self._end = 0
         self._unflushed = False
@@ -31,7 +32,10 @@ class SpillFile:
             if self._file.tell() != self._end:  # a read without pread moved the position
                 self._file.seek(self._end)
             if array.nbytes:
-                self._file.write(memoryview(array.reshape(-1)).cast("B"))
+                try:
+                    self._file.write(memoryview(array.reshape(-1)).cast("B"))
+                except OSError as err:  # a full disk: say where, and what chooses it
+                    raise OSError(err.errno, f"{err.strerror} (a bag's frames are kept in a temporary file there; TMPDIR chooses the folder)", self.directory) from err
             self._entries.append((self._end, array.dtype, array.shape))
             self._end += array.nbytes
             self._unflushed = True
