@@ -44,6 +44,23 @@ def _progress_bar(**kwargs):
         yield bar
 
 
+def _open_dataset(path: Path, config):
+    """open_sequence, with a bar while a bag is read through (a long one takes minutes)."""
+    from a2do_slam.datasets import open_sequence
+    from a2do_slam.datasets.registry import reader_kind
+
+    if reader_kind(path, config) != "bag":
+        return open_sequence(path, config)
+    with _progress_bar(desc=f"read {Path(path).name}", unit="msg", leave=False) as bar:
+
+        def progress(done: int, total: int | None) -> None:
+            if total is not None and bar.total != total:
+                bar.total = total
+            bar.update(done - bar.n)
+
+        return open_sequence(path, config, progress)
+
+
 def _stopped_status(err: KeyboardInterrupt) -> int:
     """128 + the signal's number, as a shell gives a job the signal ended: 130 for a Ctrl-C,
     143 for SIGTERM."""
@@ -102,11 +119,10 @@ def info(
             _fail(str(err))
         typer.echo(json.dumps(summary, indent=2) if as_json else format_recording_summary(summary))
         return
-    from a2do_slam.datasets import open_sequence
     from a2do_slam.info import format_summary, summarize_sequence
 
     try:
-        seq = open_sequence(path, _dataset_config(kind, calib, gt, oxts))
+        seq = _open_dataset(path, _dataset_config(kind, calib, gt, oxts))
         summary = summarize_sequence(seq)
     except A2doError as err:
         _fail(str(err))
@@ -432,7 +448,6 @@ def convert(
 ) -> None:
     """Write a dataset as a ROS 2 bag (MCAP) that ROS tools, Foxglove and our reader open."""
     _setup_logging(verbose)
-    from a2do_slam.datasets import open_sequence
     from a2do_slam.datasets.bag_writer import write_sequence_bag
 
     if storage not in ("mcap", "sqlite3"):
@@ -440,7 +455,7 @@ def convert(
     if out.exists():
         _fail(f"{out}: already exists; choose a new output path")
     try:
-        seq = open_sequence(path, _dataset_config(kind, calib, gt, oxts))
+        seq = _open_dataset(path, _dataset_config(kind, calib, gt, oxts))
         with _progress_bar(total=len(seq), desc="convert", unit="frame") as bar:
             write_sequence_bag(seq, out, storage=storage, progress=bar.update)
     except A2doError as err:
@@ -544,11 +559,10 @@ def run(
     """
     _setup_logging(verbose)
     from a2do_slam.config import load_config
-    from a2do_slam.datasets import open_sequence
 
     try:
         resolved = load_config(config, set_)
-        sequence = open_sequence(data, resolved.dataset)
+        sequence = _open_dataset(data, resolved.dataset)
         summary = _run_with_progress(data, resolved, out, sequence)
     except A2doError as err:
         _fail(str(err))

@@ -423,3 +423,20 @@ def test_a_full_temporary_folder_is_an_error_that_names_it_and_its_setting(tmp_p
         spill.add(np.ones(10))
     assert raised.value.filename == str(tmp_path) and raised.value.errno == errno.ENOSPC
     assert "No space left on device" in str(raised.value) and "TMPDIR" in str(raised.value)
+
+
+def test_opening_a_bag_says_how_far_it_has_read(sim_drive, tmp_path):
+    """progress(done, total) after each message of the topics taken: the bag folder's index gives
+    the total, a plain .mcap file read without one gives none."""
+    source = open_sequence(sim_drive, DatasetConfig())
+    folder = tmp_path / "drive_bag"
+    write_sequence_bag(source, folder, storage="mcap")
+    calls = []
+    seq = open_sequence(folder, DatasetConfig(), progress=lambda done, total: calls.append((done, total)))
+    assert len(seq) == len(source)
+    done, totals = [c[0] for c in calls], {c[1] for c in calls}
+    assert done == list(range(len(calls))) and totals == {len(calls) - 1}  # from (0, total) on
+    assert len(calls) > len(source) * 3  # clouds, images, IMU samples, poses, ...
+    calls.clear()
+    open_sequence(next(folder.glob("*.mcap")), DatasetConfig(), progress=lambda done, total: calls.append((done, total)))
+    assert calls and {c[1] for c in calls} == {None}

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -95,7 +96,7 @@ class _Messages:
                         out[c.topic] = normalize_type(c.msgtype)
         return out
 
-    def _ros1_unindexed(self, path: Path) -> bool:
+    def _ros1_unindexed(self, path: Path, quiet: bool = False) -> bool:
         """A ROS 1 bag whose index cannot be read (cut off before it was closed)."""
         if not (path.is_file() and path.suffix == ".bag"):
             return False
@@ -103,7 +104,8 @@ class _Messages:
             with self._any_reader(path):
                 return False
         except Exception:
-            log.warning("%s: the bag's index is missing or damaged; reading it sequentially", path)
+            if not quiet:
+                log.warning("%s: the bag's index is missing or damaged; reading it sequentially", path)
             return True
 
     @staticmethod
@@ -158,7 +160,29 @@ class _Messages:
             except Exception as err:  # a truncated or corrupt end
                 log.warning("%s: stopped after %d messages, the rest is unreadable (%s)", path, count, type(err).__name__)
 
-    def read(self, topics: set[str]):
+    def read(self, topics: set[str], progress: Callable[[int, int | None], None] | None = None):
+        """The messages of `topics`, every file in turn; progress(done, total) after each
+        (total: the indexes' count, None where a file has none to give)."""
+        total = self._count(topics)
+        done = 0
+        if progress is not None:
+            progress(0, total)
+        for message in self._read(topics):
+            yield message
+            done += 1
+            if progress is not None:
+                progress(done, total)
+
+    def _count(self, topics: set[str]) -> int | None:
+        total = 0
+        for path in self.paths:
+            if _is_plain_mcap(path) or self._ros1_unindexed(path, quiet=True):
+                return None
+            with self._any_reader(path) as reader:
+                total += sum(c.msgcount for c in reader.connections if c.topic in topics)
+        return total
+
+    def _read(self, topics: set[str]):
         for path in self.paths:
             if _is_plain_mcap(path):
                 yield from self._iter_mcap(path, list(topics))
@@ -317,7 +341,8 @@ class _Undecodable:
 
 
 class BagSequence(Sequence):
-    def __init__(self, path: Path, config: DatasetConfig):
+    def __init__(self, path: Path, config: DatasetConfig, progress: Callable[[int, int | None], None] | None = None):
+        """progress(done, total): the messages of the topics taken read so far (registry.open_sequence)."""
         path = Path(path)
         if not _is_bag(path):
             raise DataError(path, "not a ROS 1 .bag, a ROS 2 bag folder (metadata.yaml) or an .mcap file")
@@ -340,7 +365,7 @@ class BagSequence(Sequence):
         clouds, images, imu_rows, gt_rows, transforms = [], [], [], [], []
         frame_ids, camera_info, image_shape = {}, None, None
         undecodable = _Undecodable(path)
-        for topic, msgtype, record_ns, msg in messages.read(wanted):
+        for topic, msgtype, record_ns, msg in messages.read(wanted, progress):
             header_ns = stamp_ns(msg.header) if hasattr(msg, "header") else record_ns
             t_ns = record_ns if config.use_record_time else header_ns
             if topic == lidar_topic:
@@ -470,5 +495,5 @@ class BagSequence(Sequence):
 
 
 @register_reader("bag", _is_bag, "ROS 1 .bag, ROS 2 bag folder or .mcap file")
-def open_bag(path: Path, config: DatasetConfig) -> Sequence:
-    return BagSequence(path, config)
+def open_bag(path: Path, config: DatasetConfig, progress=None) -> Sequence:
+    return BagSequence(path, config, progress)

@@ -148,5 +148,5 @@ def _looks_like_euroc(path: Path) -> bool:
 
 
 @register_reader("euroc", _looks_like_euroc, "EuRoC MAV folder with mav0/")
-def open_euroc(path: Path, config: DatasetConfig) -> Sequence:
-    return EurocSequence(path, config)
+def open_euroc(path: Path, config: DatasetConfig, progress=None) -> Sequence:
+    return EurocSequence(path, config)  # (opens quickly: no progress to tell)

@@ -228,8 +228,8 @@ def _looks_like_kitti(path: Path) -> bool:
 
 
 @register_reader("kitti", _looks_like_kitti, "KITTI odometry folder with velodyne/ or image_2/")
-def open_kitti(path: Path, config: DatasetConfig) -> Sequence:
-    return KittiSequence(path, config)
+def open_kitti(path: Path, config: DatasetConfig, progress=None) -> Sequence:
+    return KittiSequence(path, config)  # (opens quickly: no progress to tell)
 
 
 def _simulated_lidar(root: Path, description: dict | None) -> LidarModel:

@@ -16,7 +16,7 @@ from a2do_slam.types import LIDAR_SENSORS, Sequence
 class Reader:
     name: str
     detect: Callable[[Path], bool]
-    open: Callable[[Path, DatasetConfig], Sequence]
+    open: Callable[..., Sequence]  # (path, config, progress) -> Sequence
     description: str
 
 
@@ -24,9 +24,10 @@ READERS: dict[str, Reader] = {}
 
 
 def register_reader(name: str, detect: Callable[[Path], bool], description: str):
-    """Decorator: register `open(path, config) -> Sequence` under `name`."""
+    """Decorator: register `open(path, config, progress) -> Sequence` under `name` (progress:
+    see open_sequence; a reader that opens quickly ignores it)."""
 
-    def wrap(open_fn: Callable[[Path, DatasetConfig], Sequence]):
+    def wrap(open_fn: Callable[..., Sequence]):
         READERS[name] = Reader(name, detect, open_fn, description)
         return open_fn
 
@@ -56,11 +57,13 @@ def reader_kind(path: Path | str, config: DatasetConfig | None = None) -> str:
     return kind
 
 
-def open_sequence(path: Path | str, config: DatasetConfig | None = None) -> Sequence:
+def open_sequence(path: Path | str, config: DatasetConfig | None = None, progress: Callable[[int, int | None], None] | None = None) -> Sequence:
     """Open the sequence at `path` with the reader named in config (or detected); a LiDAR named
-    in config.lidar_sensor replaces the model the reader found."""
+    in config.lidar_sensor replaces the model the reader found. progress(done, total): how far a
+    reader that goes through the whole container on opening (a bag) is, in messages (total None
+    where the container does not say)."""
     config = config or DatasetConfig()
-    sequence = READERS[reader_kind(path, config)].open(Path(path), config)
+    sequence = READERS[reader_kind(path, config)].open(Path(path), config, progress)
     if config.lidar_sensor != "auto" and sequence.calibration.lidar is not None:
         sequence.calibration = dataclasses.replace(sequence.calibration, lidar=LIDAR_SENSORS[config.lidar_sensor])
     return sequence
