@@ -78,6 +78,7 @@ def test_a_run_reading_ahead_skips_a_frame_it_cannot_read_and_gives_the_same_tra
     bad = seq / "image_2" / "000004.png"
     bad.unlink()
     bad.write_bytes(b"not a png")
+    (seq / "velodyne" / "000004.bin").unlink()  # (with its scan the frame would run without the camera)
     trajectories = {}
     for frames_ahead in (0, 1):
         out = tmp_path / f"ahead{frames_ahead}"
