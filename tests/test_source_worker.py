@@ -175,6 +175,7 @@ def test_run_with_the_worker_skips_an_unreadable_frame_as_in_process(tmp_path, k
     bad = seq / "image_2" / "000004.png"
     bad.unlink()
     bad.write_bytes(b"not a png")
+    (seq / "velodyne" / "000004.bin").unlink()  # (with its scan the frame would run without the camera)
     for worker in ("true", "false"):
         config = load_config(None, kitti07_run_config + [f"run.checkpoint={untrained_checkpoint}", f"kiss_icp.worker_process={worker}"])
         summary = run(seq, config, tmp_path / worker)
