@@ -440,3 +440,29 @@ def test_opening_a_bag_says_how_far_it_has_read(sim_drive, tmp_path):
     calls.clear()
     open_sequence(next(folder.glob("*.mcap")), DatasetConfig(), progress=lambda done, total: calls.append((done, total)))
     assert calls and {c[1] for c in calls} == {None}
+
+
+def test_a_bag_with_max_frames_is_read_only_as_far_as_those_frames(tmp_path):
+    """dataset.max_frames: the first frames, their images and IMU samples as a whole read gives
+    them, from a read that stops about 2 s of record time past them."""
+    rng = np.random.default_rng(6)
+    path = tmp_path / "drive.bag"
+    with BagWriter(path, ros1=True) as w:
+        for k in range(60):  # 6 s at 10 Hz, IMU at 100 Hz
+            s = 1_000_000_000 + k * 100_000_000
+            w.write("/points", "sensor_msgs/msg/PointCloud2", s, w.factory.pointcloud2(s, rng.uniform(-10, 10, (500, 4)).astype(np.float32)))
+            w.write("/image", "sensor_msgs/msg/Image", s + 5_000_000, w.factory.image(s, np.full((8, 12, 3), k, np.uint8)))
+            for j in range(10):
+                t = s + j * 10_000_000
+                w.write("/imu", "sensor_msgs/msg/Imu", t, w.factory.imu(t, [0.01 * k, 0, 0], [0, 0, 9.8]))
+    counts = {}
+    full = open_sequence(path, DatasetConfig(), progress=lambda done, total: counts.__setitem__("full", done))
+    first = open_sequence(path, DatasetConfig(max_frames=5), progress=lambda done, total: counts.__setitem__("first", done))
+    assert len(full) == 60 and len(first) == 5
+    for i in range(5):
+        np.testing.assert_array_equal(first[i].points, full[i].points)
+        np.testing.assert_array_equal(first[i].image, full[i].image)
+        np.testing.assert_array_equal(first[i].imu.stamps_ns, full[i].imu.stamps_ns)
+    assert counts["first"] < 0.5 * counts["full"]
+    # first_frame counts in: the frames up to first_frame + max_frames.
+    assert len(open_sequence(path, DatasetConfig(first_frame=10, max_frames=5))) == 15

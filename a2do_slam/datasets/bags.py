@@ -58,6 +58,9 @@ PRESETS = {
     },
 }
 LIDAR_KEYS = ("beams", "fov_up_deg", "fov_down_deg", "horizontal_resolution", "max_range_m", "scan_rate_hz")
+# With dataset.max_frames a bag is read until this much record time past the first frame not
+# wanted: the last wanted frame's images and IMU samples, recorded a little late, come before it.
+READ_PAST_FRAMES_NS = 2_000_000_000
 
 
 def normalize_type(msgtype: str) -> str:
@@ -365,7 +368,13 @@ class BagSequence(Sequence):
         clouds, images, imu_rows, gt_rows, transforms = [], [], [], [], []
         frame_ids, camera_info, image_shape = {}, None, None
         undecodable = _Undecodable(path)
+        frames_wanted, read_until_ns = config.frames_to_open, None
         for topic, msgtype, record_ns, msg in messages.read(wanted, progress):
+            if read_until_ns is not None and record_ns > read_until_ns:
+                log.info("%s: read up to %.1f s of record time past the first %d frames (dataset.max_frames)", path, READ_PAST_FRAMES_NS * 1e-9, frames_wanted)
+                break
+            if frames_wanted is not None and read_until_ns is None and len(clouds if lidar_topic else images) > frames_wanted:
+                read_until_ns = record_ns + READ_PAST_FRAMES_NS  # a frame past the wanted ones is in
             header_ns = stamp_ns(msg.header) if hasattr(msg, "header") else record_ns
             t_ns = record_ns if config.use_record_time else header_ns
             if topic == lidar_topic:
@@ -410,8 +419,8 @@ class BagSequence(Sequence):
         keep = np.concatenate([[True], np.diff(stamps) > 0])
         if not keep.all():
             log.warning("%s: %d frames with a stamp not after the previous one skipped", path, int((~keep).sum()))
-        reference = [r for r, k in zip(reference, keep) if k]
-        stamps = stamps[keep]
+        reference = [r for r, k in zip(reference, keep) if k][:frames_wanted]
+        stamps = stamps[keep][:frames_wanted]
         self._clouds = reference if lidar_topic else None
         self._images_by_frame = self._match_images(images, stamps) if lidar_topic else [img for _, img in reference]
         imu = None
