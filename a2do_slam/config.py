@@ -47,6 +47,9 @@ class DatasetConfig(Section):
     gt_topic: str | None = None
     use_record_time: bool = False
     point_time_unit: Literal["auto", "s", "ms", "us", "ns"] = "auto"
+    # A bag's clouds and images, decoded as it is opened, stay in memory up to this many MiB and
+    # go to a temporary file (TMPDIR) past it (a long drive's would not fit; datasets.spill).
+    bag_frames_memory_mb: int = Field(1024, ge=0)
     # The camera's height over the road where the body is the camera (no LiDAR): the scale of the
     # learned odometry's road prior. KITTI's cameras and the simulator's are 1.65 m up.
     camera_height_m: float = Field(1.65, gt=0.0)

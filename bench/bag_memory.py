@@ -5,7 +5,7 @@ the frames' decoded bytes, the memory the open sequence holds (Python's and NumP
 tracemalloc) and the peak resident size of the process, the time to open it and each frame's
 median read time.
 
-    .venv/bin/python -m bench.bag_memory [--data data/demo/demo-300]
+    .venv/bin/python -m bench.bag_memory [--data data/demo/demo-300] [--memory-mb 1024]
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from a2do_slam.datasets import open_sequence
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=Path("data/demo/demo-300"))
+    parser.add_argument("--memory-mb", type=int, default=None, help="dataset.bag_frames_memory_mb (default: the config's)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         bag = Path(tmp) / "drive_bag"
@@ -37,7 +38,8 @@ def main() -> None:
         rss_before_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         tracemalloc.start()
         t0 = time.perf_counter()
-        seq = open_sequence(bag, DatasetConfig())
+        config = DatasetConfig() if args.memory_mb is None else DatasetConfig(bag_frames_memory_mb=args.memory_mb)
+        seq = open_sequence(bag, config)
         open_s = time.perf_counter() - t0
         held_bytes, open_peak_bytes = tracemalloc.get_traced_memory()
         tracemalloc.stop()
@@ -48,7 +50,7 @@ def main() -> None:
             read_ms.append((time.perf_counter() - t0) * 1e3)
             decoded_bytes += sum(a.nbytes for a in (frame.points, frame.point_times_s, frame.image) if a is not None)
         print(json.dumps({
-            "bench": "bag_memory", "data": str(args.data), "frames": len(seq), "bag_mb": round(bag_bytes / 1e6, 1),
+            "bench": "bag_memory", "data": str(args.data), "bag_frames_memory_mb": config.bag_frames_memory_mb, "frames": len(seq), "bag_mb": round(bag_bytes / 1e6, 1),
             "decoded_frames_mb": round(decoded_bytes / 1e6, 1), "held_after_open_mb": round(held_bytes / 1e6, 2),
             "peak_while_opening_mb": round(open_peak_bytes / 1e6, 1),
             "max_rss_before_open_mb": round(rss_before_kib / 1024, 1), "max_rss_after_reading_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),

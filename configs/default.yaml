@@ -13,6 +13,7 @@ dataset:
   gt_topic: null
   use_record_time: false
   point_time_unit: auto
+  bag_frames_memory_mb: 1024
   camera_height_m: 1.65
   level_camera_by_gravity: auto
   gyro_bias_at_rest_s: auto

@@ -358,9 +358,9 @@ def test_the_temporary_frame_store_gives_back_what_it_was_given_from_any_thread(
 
     rng = np.random.default_rng(2)
     arrays = [rng.normal(size=(1000, 4)).astype(np.float32), np.zeros((0, 4), np.float32), rng.integers(0, 255, (8, 12, 3), dtype=np.uint8), rng.normal(size=777)]
-    spill = SpillFile()
+    spill = SpillFile(memory_budget_bytes=20_000)  # the first three in memory (16 288 bytes), the last past it in the file
     keys = [spill.add(a) for a in arrays]
-    assert spill.nbytes == sum(a.nbytes for a in arrays)
+    assert spill.memory_bytes == sum(a.nbytes for a in arrays[:3]) and spill.file_bytes == arrays[3].nbytes
     for k, a in zip(keys, arrays):
         back = spill[k]
         np.testing.assert_array_equal(back, a)
@@ -376,9 +376,10 @@ def test_the_temporary_frame_store_gives_back_what_it_was_given_from_any_thread(
     np.testing.assert_array_equal(spill[keys[3]], arrays[3])
 
 
-def test_an_open_bag_keeps_its_clouds_and_images_out_of_memory(tmp_path):
-    """30 scans of 60 000 points and their images (about 30 MB decoded): opened, the sequence holds
-    under a tenth of that in memory (they are in its temporary file), and gives the frames back."""
+def test_an_open_bag_keeps_its_clouds_and_images_in_memory_only_up_to_its_budget(tmp_path):
+    """30 scans of 60 000 points and their images (about 30 MB decoded): opened with no memory for
+    them, the sequence holds under a tenth of that (they are in its temporary file); with 10 MiB,
+    about that; and either gives the frames back."""
     import tracemalloc
 
     rng = np.random.default_rng(4)
@@ -391,17 +392,19 @@ def test_an_open_bag_keeps_its_clouds_and_images_out_of_memory(tmp_path):
             w.write("/points", "sensor_msgs/msg/PointCloud2", s, w.factory.pointcloud2(s, scans[-1]))
             w.write("/image", "sensor_msgs/msg/Image", s, w.factory.image(s, np.full((120, 160, 3), k, np.uint8)))
     decoded_bytes = sum(scan.nbytes for scan in scans) + 30 * 120 * 160 * 3
-    tracemalloc.start()
-    try:
-        seq = open_sequence(path, DatasetConfig())
-        held, _ = tracemalloc.get_traced_memory()
-    finally:
-        tracemalloc.stop()
-    assert held < 0.1 * decoded_bytes, (held, decoded_bytes)
-    assert len(seq) == 30
-    for i in (0, 17, 29):
-        np.testing.assert_array_equal(seq[i].points, scans[i])
-        assert seq[i].image.shape == (120, 160, 3) and seq[i].image[0, 0, 0] == i
+    for budget_mb, most in ((0, 0.1 * decoded_bytes), (10, 10 * 2**20 + 0.1 * decoded_bytes)):
+        tracemalloc.start()
+        try:
+            seq = open_sequence(path, DatasetConfig(bag_frames_memory_mb=budget_mb))
+            held, _ = tracemalloc.get_traced_memory()
+        finally:
+            tracemalloc.stop()
+        assert held < most, (budget_mb, held, decoded_bytes)
+        assert len(seq) == 30
+        for i in (0, 17, 29):
+            np.testing.assert_array_equal(seq[i].points, scans[i])
+            assert seq[i].image.shape == (120, 160, 3) and seq[i].image[0, 0, 0] == i
+    assert held > 8 * 2**20  # the budget is used
 
 
 def test_a_full_temporary_folder_is_an_error_that_names_it_and_its_setting(tmp_path, monkeypatch):
@@ -409,7 +412,7 @@ def test_a_full_temporary_folder_is_an_error_that_names_it_and_its_setting(tmp_p
 
     from a2do_slam.datasets.spill import SpillFile
 
-    spill = SpillFile(str(tmp_path))
+    spill = SpillFile(directory=str(tmp_path))
 
     class FullDisk:
         def write(self, data):

@@ -362,9 +362,9 @@ class BagSequence(Sequence):
         info_topics = [t for t, ty in topics.items() if ty in INFO_TYPES]
         tf_topics = [t for t, ty in topics.items() if ty in TF_TYPES and t == "/tf_static"]
         wanted = {t for t in (lidar_topic, image_topic, imu_topic, gt_topic) if t} | set(info_topics) | set(tf_topics)
-        # Clouds and images go to a temporary file as they are decoded (a long bag's would not fit
-        # in memory); clouds and images hold (stamp, where in it, ...).
-        self._spill = SpillFile()
+        # Clouds and images are stored as they are decoded, past dataset.bag_frames_memory_mb in a
+        # temporary file (a long bag's would not fit in memory); clouds and images hold (stamp, key, ...).
+        self._spill = SpillFile(config.bag_frames_memory_mb * 2**20)
         clouds, images, imu_rows, gt_rows, transforms = [], [], [], [], []
         frame_ids, camera_info, image_shape = {}, None, None
         undecodable = _Undecodable(path)
