@@ -30,10 +30,10 @@ from a2do_slam import geometry
 from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets.imu_noise import KALIBR_NOISE_KEYS
 from a2do_slam.datasets.registry import register_reader
-from a2do_slam.datasets.spill import SpillFile
 from a2do_slam.datasets.ros_messages import (
     MessageError, decode_image, decode_pointcloud2, pose_to_matrix, stamp_ns, transform_to_matrix,
 )
+from a2do_slam.datasets.spill import SpillFile
 from a2do_slam.errors import DataError
 from a2do_slam.trajectory import Trajectory
 from a2do_slam.trajectory_io import read_trajectory
