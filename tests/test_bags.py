@@ -469,3 +469,31 @@ def test_a_bag_with_max_frames_is_read_only_as_far_as_those_frames(tmp_path):
     assert counts["first"] < 0.5 * counts["full"]
     # first_frame counts in: the frames up to first_frame + max_frames.
     assert len(open_sequence(path, DatasetConfig(first_frame=10, max_frames=5))) == 15
+
+
+def test_compressed_images_are_kept_as_they_came_and_one_that_does_not_decode_leaves_its_frame_without_the_camera(tmp_path, caplog):
+    """A bag's PNG images are stored compressed (far under their pixels) and decoded as their frame
+    is read, to the pixels written; the one that is garbage is found then: its frame runs on its
+    scan without the camera, with a warning naming the topic and the frame."""
+    import cv2
+
+    rng = np.random.default_rng(8)
+    path = tmp_path / "png.bag"
+    pictures = []
+    with BagWriter(path, ros1=True) as w:
+        for k in range(6):
+            s = 1_000_000_000 + k * 100_000_000
+            w.write("/points", "sensor_msgs/msg/PointCloud2", s, w.factory.pointcloud2(s, rng.uniform(-10, 10, (500, 4)).astype(np.float32)))
+            pictures.append(np.full((120, 160, 3), 20 * k, np.uint8))
+            data = b"not a png" if k == 3 else cv2.imencode(".png", cv2.cvtColor(pictures[-1], cv2.COLOR_RGB2BGR))[1].tobytes()
+            message = w.factory.T["sensor_msgs/msg/CompressedImage"](header=w.factory.header(s, "camera"), format="png", data=np.frombuffer(data, np.uint8))
+            w.write("/camera/compressed", "sensor_msgs/msg/CompressedImage", s, message)
+    seq = open_sequence(path, DatasetConfig())
+    clouds_bytes = 6 * 500 * 16
+    assert len(seq) == 6 and seq._spill.memory_bytes - clouds_bytes < 0.1 * 6 * pictures[0].nbytes
+    with caplog.at_level(logging.WARNING):
+        frames = [seq[i] for i in range(6)]
+    for k in (0, 1, 2, 4, 5):
+        np.testing.assert_array_equal(frames[k].image, pictures[k])
+    assert frames[3].image is None and frames[3].points is not None
+    assert "/camera/compressed (frame 3): CompressedImage does not decode; the frame runs without the camera" in caplog.text

@@ -31,7 +31,7 @@ from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets.imu_noise import KALIBR_NOISE_KEYS
 from a2do_slam.datasets.registry import register_reader
 from a2do_slam.datasets.ros_messages import (
-    MessageError, decode_image, decode_pointcloud2, pose_to_matrix, stamp_ns, transform_to_matrix,
+    MessageError, decode_compressed_image, decode_image, decode_pointcloud2, pose_to_matrix, stamp_ns, transform_to_matrix,
 )
 from a2do_slam.datasets.spill import SpillFile
 from a2do_slam.errors import DataError
@@ -364,7 +364,11 @@ class BagSequence(Sequence):
         wanted = {t for t in (lidar_topic, image_topic, imu_topic, gt_topic) if t} | set(info_topics) | set(tf_topics)
         # Clouds and images are stored as they are decoded, past dataset.bag_frames_memory_mb in a
         # temporary file (a long bag's would not fit in memory); clouds and images hold (stamp, key, ...).
+        # Compressed images are stored as they came (a JPEG is a tenth of its pixels or less) and
+        # decoded when their frame is read; the first is decoded here, for the image's size.
         self._spill = SpillFile(config.bag_frames_memory_mb * 2**20)
+        self._image_topic = image_topic
+        self._images_compressed = image_topic is not None and topics[image_topic].endswith("CompressedImage")
         clouds, images, imu_rows, gt_rows, transforms = [], [], [], [], []
         frame_ids, camera_info, image_shape = {}, None, None
         undecodable = _Undecodable(path)
@@ -389,12 +393,17 @@ class BagSequence(Sequence):
                 frame_ids["lidar"] = msg.header.frame_id
             elif topic == image_topic:
                 try:
-                    image = decode_image(msg, msgtype)
+                    if self._images_compressed:
+                        if image_shape is None:  # the first that decodes
+                            image_shape = decode_image(msg, msgtype).shape
+                        stored = np.frombuffer(bytes(msg.data), np.uint8)
+                    else:
+                        stored = decode_image(msg, msgtype)
+                        image_shape = image_shape or stored.shape
                 except MessageError as err:
                     undecodable.add(topic, len(images), err)
                     continue
-                images.append((t_ns, self._spill.add(image)))
-                image_shape = image_shape or image.shape
+                images.append((t_ns, self._spill.add(stored)))
                 frame_ids["camera"] = msg.header.frame_id
             elif topic == imu_topic:
                 w, a = msg.angular_velocity, msg.linear_acceleration
@@ -495,11 +504,21 @@ class BagSequence(Sequence):
         return any(img is not None for img in self._images_by_frame)
 
     def _load_frame(self, i: int) -> Frame:
-        image = self._images_by_frame[i]
-        frame = Frame(index=i, stamp_ns=int(self.stamps_ns[i]), image=None if image is None else self._spill[image])
+        frame = Frame(index=i, stamp_ns=int(self.stamps_ns[i]))
         if self._clouds is not None:
             _, points, times, dropped = self._clouds[i]
             frame.points, frame.point_times_s, frame.dropped_points = self._spill[points], None if times is None else self._spill[times], dropped
+        image = self._images_by_frame[i]
+        if image is not None:
+            frame.image = self._spill[image]
+            if self._images_compressed:
+                try:
+                    frame.image = decode_compressed_image(frame.image)
+                except MessageError as err:
+                    if frame.points is None:
+                        raise DataError(self.source_path, f"{self._image_topic}: {err}", frame=i) from None  # nothing of the frame is left to run
+                    log.warning("%s %s (frame %d): %s; the frame runs without the camera", self.source_path, self._image_topic, i, err)
+                    frame.image = None
         return frame
 
 

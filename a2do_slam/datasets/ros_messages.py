@@ -89,13 +89,18 @@ def per_point_times_s(raw: np.ndarray, header_stamp_ns: int, unit: str = "auto")
     return (values * scale).astype(np.float32)
 
 
+def decode_compressed_image(data) -> np.ndarray:
+    """(H, W, 3) uint8 RGB from a CompressedImage's data (JPEG, PNG: whatever OpenCV reads)."""
+    image = cv2.imdecode(np.frombuffer(bytes(data), np.uint8), cv2.IMREAD_COLOR)
+    if image is None:
+        raise MessageError("CompressedImage does not decode")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
 def decode_image(msg, msgtype: str) -> np.ndarray:
     """(H, W, 3) uint8 RGB from sensor_msgs/Image or CompressedImage."""
     if msgtype.endswith("CompressedImage"):
-        image = cv2.imdecode(np.frombuffer(bytes(msg.data), np.uint8), cv2.IMREAD_COLOR)
-        if image is None:
-            raise MessageError("CompressedImage does not decode")
-        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+        return decode_compressed_image(msg.data)
     h, w, enc = int(msg.height), int(msg.width), msg.encoding.lower()
     buf = np.frombuffer(bytes(msg.data), np.uint8)
     channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "8uc1": 1, "8uc3": 3}
