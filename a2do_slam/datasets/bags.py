@@ -364,7 +364,7 @@ class BagSequence(Sequence):
         wanted = {t for t in (lidar_topic, image_topic, imu_topic, gt_topic) if t} | set(info_topics) | set(tf_topics)
         # Clouds and images are stored as they are decoded, past dataset.bag_frames_memory_mb in a
         # temporary file (a long bag's would not fit in memory); clouds and images hold (stamp, key, ...).
-        # Compressed images are stored as they came (a JPEG is a tenth of its pixels or less) and
+        # Compressed images are stored as they came (a JPEG is far smaller than its pixels) and
         # decoded when their frame is read; the first is decoded here, for the image's size.
         self._spill = SpillFile(config.bag_frames_memory_mb * 2**20)
         self._image_topic = image_topic
