@@ -21,7 +21,7 @@ import numpy as np
 from a2do_slam import geometry
 from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
-from frontend.visual_rotation import CAMERA_ROTATION_SIGMA_PX, CameraRotation
+from frontend.visual_rotation import CAMERA_ROTATION_SIGMA_PX, CameraRotation, rotation_flow_px_per_rad
 
 HELDOUT = Path("data/sim/heldout")
 QUANTILES = {"q68_deg": 0.6827, "q95_deg": 0.9545}
@@ -48,8 +48,7 @@ def drive_errors(path: Path, dataset: DatasetConfig) -> dict:
         # The error in the camera's axes: R_cam_body (R_true^T R_est) R_body_cam.
         R_error = geometry.relative(poses[i - 1], poses[i])[:3, :3].T @ geometry.so3_exp(rotvec)
         errors_deg.append(np.degrees(geometry.so3_log(R_cam_body @ R_error @ R_cam_body.T)))
-    # The flow a turn about each camera axis makes, px per rad: fy about x, fx about y, their mean about z.
-    px_per_rad = np.array([cal.camera.fy, cal.camera.fx, 0.5 * (cal.camera.fx + cal.camera.fy)])
+    px_per_rad = rotation_flow_px_per_rad(cal.camera)
     return {"errors_deg": np.array(errors_deg).reshape(-1, 3), "steps": steps, "step_s": np.array(step_s), "px_per_rad": px_per_rad}
 
 

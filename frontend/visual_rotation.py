@@ -34,9 +34,14 @@ from frontend.visual_prior import track_forward_backward
 CAMERA_ROTATION_SIGMA_PX = np.radians([0.055, 0.145, 0.068]) * 359.3
 
 
+def rotation_flow_px_per_rad(camera: CameraIntrinsics) -> np.ndarray:
+    """(3,) the flow in pixels a turn by one radian about the camera's x, y and z axes makes."""
+    return np.array([camera.fy, camera.fx, 0.5 * (camera.fx + camera.fy)])
+
+
 def camera_rotation_sigma_rad(camera: CameraIntrinsics) -> np.ndarray:
     """(3,) the camera's rotation's sigma about its x, y and z axes, rad."""
-    return CAMERA_ROTATION_SIGMA_PX / np.array([camera.fy, camera.fx, 0.5 * (camera.fx + camera.fy)])
+    return CAMERA_ROTATION_SIGMA_PX / rotation_flow_px_per_rad(camera)
 
 
 @dataclass(frozen=True)
