@@ -44,22 +44,26 @@ def decode_pointcloud2(msg, time_unit: str = "auto") -> tuple[np.ndarray, np.nda
         offsets.append(f.offset)
     dtype = np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": msg.point_step})
     n = int(msg.width) * int(msg.height)
-    raw = bytes(msg.data)
-    if len(raw) < n * int(msg.point_step):
-        raise MessageError(f"PointCloud2 data holds {len(raw)} bytes, its {n} points of {msg.point_step} need {n * int(msg.point_step)}")
+    raw = msg.data if isinstance(msg.data, (bytes, bytearray, np.ndarray)) else bytes(msg.data)  # (read in place, not copied)
+    if memoryview(raw).nbytes < n * int(msg.point_step):
+        raise MessageError(f"PointCloud2 data holds {memoryview(raw).nbytes} bytes, its {n} points of {msg.point_step} need {n * int(msg.point_step)}")
     data = np.frombuffer(raw, dtype=dtype, count=n)
-    xyz = np.stack([data["x"], data["y"], data["z"]], axis=1).astype(np.float32)
+    # The points (N, 4) filled field by field from the records: one pass each, one array.
+    points = np.empty((n, 4), np.float32)
+    for column, name in enumerate(("x", "y", "z")):
+        points[:, column] = data[name]
     intensity_name = next((k for k in INTENSITY_FIELD_NAMES if k in fields), None)
-    intensity = data[intensity_name].astype(np.float32) if intensity_name else np.zeros(n, np.float32)
+    points[:, 3] = data[intensity_name] if intensity_name else 0.0
     time_name = next((k for k in TIME_FIELD_NAMES if k in fields), None)
     times = None
     if time_name is not None:
         times = per_point_times_s(data[time_name], stamp_ns(msg.header), time_unit)
-    finite = np.all(np.isfinite(xyz), axis=1)
-    dropped = int((~finite).sum())
-    points = np.concatenate([xyz, intensity[:, None]], axis=1)[finite]
-    if times is not None:
-        times = times[finite]
+    finite = np.isfinite(points[:, :3]).all(axis=1)
+    dropped = int(n - np.count_nonzero(finite))
+    if dropped:
+        points = points[finite]
+        if times is not None:
+            times = times[finite]
     return points, times, dropped
 
 
