@@ -497,3 +497,25 @@ def test_compressed_images_are_kept_as_they_came_and_one_that_does_not_decode_le
         np.testing.assert_array_equal(frames[k].image, pictures[k])
     assert frames[3].image is None and frames[3].points is not None
     assert "/camera/compressed (frame 3): CompressedImage does not decode; the frame runs without the camera" in caplog.text
+
+
+def test_a_big_endian_cloud_decodes_as_its_little_endian_twin():
+    from types import SimpleNamespace
+
+    from a2do_slam.datasets.ros_messages import decode_pointcloud2
+
+    clouds = {}
+    for endian in ("<", ">"):
+        dtype = np.dtype({"names": ["x", "y", "z", "intensity", "t"], "formats": [endian + "f4"] * 4 + [endian + "f8"], "offsets": [0, 4, 8, 16, 24], "itemsize": 32})
+        records = np.zeros(300, dtype)
+        for name, values in zip(dtype.names, np.random.default_rng(9).normal(size=(5, 300))):
+            records[name] = values
+        records["x"][::10] = np.nan
+        fields = [SimpleNamespace(name=n, offset=o, datatype=8 if n == "t" else 7, count=1) for n, o in zip(dtype.names, (0, 4, 8, 16, 24))]
+        msg = SimpleNamespace(height=1, width=300, fields=fields, point_step=32, is_bigendian=endian == ">", data=np.frombuffer(records.tobytes(), np.uint8),
+                              header=SimpleNamespace(stamp=SimpleNamespace(sec=1, nanosec=0)))
+        clouds[endian] = decode_pointcloud2(msg, "s")
+    assert clouds["<"][2] == clouds[">"][2] == 30  # the NaN rows dropped, with their times
+    np.testing.assert_array_equal(clouds["<"][0], clouds[">"][0])
+    np.testing.assert_array_equal(clouds["<"][1], clouds[">"][1])
+    assert clouds["<"][0].shape == (270, 4) and np.isfinite(clouds["<"][0]).all()
