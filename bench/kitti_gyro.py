@@ -2,9 +2,10 @@
 KITTI 00 and 07 (their odometry poses and raw OXTS in ../shared/data; no scans needed): per axis of
 the Velodyne (the body), the 68.27 % and 95.45 % quantiles of its error and the share inside the
 shipped model's sigma for a gyro's step (gyro_rotation_sigma_rad, fitted on the simulated gyro),
-for the rule the run integrates by (each sample held over the interval before it, as GTSAM's
-preintegration does too) and, to compare, the mean of a step's two records; and the gyro's noise
-density that the same rule shows against the OXTS's own attitude. Steps touching a record the
+for the rule the learned step integrates by (each sample held over the interval before it) and
+the smoother's (the mean of each two consecutive samples, backend.imu: at the OXTS's 10 Hz, the mean
+of a step's two records); and the gyro's noise density that the first rule shows against the
+OXTS's own attitude. Steps touching a record the
 reader drops (the gyro against the attitude) are left out. Prints JSON.
 
     .venv/bin/python -m bench.kitti_gyro [--shared ../shared/data] [--model frontend/models/a2do_compact_lvio.pt]
