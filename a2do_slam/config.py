@@ -125,6 +125,12 @@ class SmootherConfig(Section):
     # The trailing window over which the gyro is averaged to take the lever arm's alpha x r out of
     # the accelerometer (backend.imu.ImuIntegrator; 0 leaves it in).
     imu_angular_accel_window_s: Annotated[float, Field(ge=0.0)] = 0.1
+    # How the integrator takes a sample: midpoint, the mean of two consecutive samples over the
+    # interval between them (instantaneous rates: the simulator's, a MEMS IMU's); held, each sample
+    # over the interval before it (rates that are that interval's mean: KITTI's OXTS records, whose
+    # step rotation the mean of two errs three times as much: bench.kitti_gyro); auto, held for an
+    # OXTS stream (dataset.oxts_dir), else midpoint.
+    imu_sample_rule: Literal["auto", "midpoint", "held"] = "auto"
     robust_kernel: Literal["none", "huber", "cauchy"] = "huber"
     robust_k: float = 2.0
     gap_rot_sigma_rad: float = 0.5

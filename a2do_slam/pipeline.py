@@ -229,6 +229,10 @@ def build_system(sequence: Sequence, config: Config, recorder, out_dir: Path | N
     from backend.smoother import Smoother
 
     smoother_config = config.smoother.model_copy(update={"use_imu": config.smoother.use_imu and MODE_USES_IMU[config.run.mode]})
+    if smoother_config.imu_sample_rule == "auto":  # an OXTS's records are their interval's mean rates
+        smoother_config = smoother_config.model_copy(update={"imu_sample_rule": "held" if config.dataset.oxts_dir is not None else "midpoint"})
+    if smoother_config.use_imu and smoother_config.imu_sample_rule == "held":
+        log.info("the smoother holds each IMU sample over the interval before it (smoother.imu_sample_rule: %s)", config.smoother.imu_sample_rule)
     if smoother_config.use_imu and (sequence.imu is None or len(sequence.imu) == 0):
         if config.run.mode == "imu":
             raise ConfigError(f"mode imu needs an IMU; {sequence.name} has none")

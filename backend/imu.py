@@ -45,8 +45,10 @@ def gravity_aligned_rotation(mean_specific_force_imu: np.ndarray) -> np.ndarray:
 
 
 class ImuIntegrator:
-    """Integrates samples into the current preintegrated measurement (midpoint rule between
-    samples, the last sample held up to a keyframe stamp that falls between samples). Samples that are not finite or not after the last one are skipped with a warning.
+    """Integrates samples into the current preintegrated measurement (`rule` midpoint: the mean
+    of two consecutive samples over the interval between them; held: each sample over the interval
+    before it, for rates that are that interval's mean; either way the last sample held up to a
+    keyframe stamp that falls between samples). Samples that are not finite or not after the last one are skipped with a warning.
 
     An IMU away from the body origin (the params' body_P_sensor) feels the body's angular
     acceleration alpha as alpha x r besides the centripetal w x (w x r). GTSAM takes the
@@ -58,7 +60,10 @@ class ImuIntegrator:
     frame; None: the smoother's default), so that over any stretch alpha integrates to the
     change of that mean and the gyro's white noise does not pile up (0 leaves the term in)."""
 
-    def __init__(self, params: gtsam.PreintegrationCombinedParams, bias: gtsam.imuBias.ConstantBias, angular_accel_window_s: float | None = None):
+    def __init__(self, params: gtsam.PreintegrationCombinedParams, bias: gtsam.imuBias.ConstantBias, angular_accel_window_s: float | None = None, rule: str = "midpoint"):
+        if rule not in ("midpoint", "held"):
+            raise ValueError(f"IMU sample rule: midpoint or held, not {rule!r}")
+        self.rule = rule
         self.pim = gtsam.PreintegratedCombinedMeasurements(params, bias)
         self.last_stamp_ns: int | None = None
         self.last_gyro = None
@@ -89,10 +94,11 @@ class ImuIntegrator:
                 continue
             tangential_imu = self._tangential_accel_imu(stamp, gyro)
             if self.last_stamp_ns is not None and self.last_gyro is not None:
-                # Midpoint rule between consecutive samples (second order in dt).
-                self.pim.integrateMeasurement(
-                    0.5 * (self.last_accel + accel) - tangential_imu, 0.5 * (self.last_gyro + gyro), (stamp - self.last_stamp_ns) * 1e-9
-                )
+                dt_s = (stamp - self.last_stamp_ns) * 1e-9
+                if self.rule == "held":  # the sample is the interval's mean
+                    self.pim.integrateMeasurement(accel - tangential_imu, gyro, dt_s)
+                else:  # midpoint rule between consecutive samples (second order in dt)
+                    self.pim.integrateMeasurement(0.5 * (self.last_accel + accel) - tangential_imu, 0.5 * (self.last_gyro + gyro), dt_s)
             self.last_stamp_ns, self.last_gyro, self.last_accel = stamp, gyro, accel
         if skipped:
             log.warning("IMU: skipped %d samples (non-finite, or stamp not after the previous one)", skipped)

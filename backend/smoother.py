@@ -79,7 +79,8 @@ class Smoother:
         self.calibration = calibration
         self.use_imu = self.config.use_imu and calibration.T_body_imu is not None
         self._params = preintegration_params(calibration.imu_noise, calibration.T_body_imu, self.config) if self.use_imu else None
-        self._integrator = ImuIntegrator(self._params, gtsam.imuBias.ConstantBias(), self.config.imu_angular_accel_window_s) if self.use_imu else None
+        rule = "midpoint" if self.config.imu_sample_rule == "auto" else self.config.imu_sample_rule  # (the run resolves auto from its dataset)
+        self._integrator = ImuIntegrator(self._params, gtsam.imuBias.ConstantBias(), self.config.imu_angular_accel_window_s, rule) if self.use_imu else None
         self._pre_init_accel: list[np.ndarray] = []
         self.isam = self._new_isam()
         self.stamps_ns: list[int] = []

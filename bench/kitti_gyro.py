@@ -2,8 +2,9 @@
 KITTI 00 and 07 (their odometry poses and raw OXTS in ../shared/data; no scans needed): per axis of
 the Velodyne (the body), the 68.27 % and 95.45 % quantiles of its error and the share inside the
 shipped model's sigma for a gyro's step (gyro_rotation_sigma_rad, fitted on the simulated gyro),
-for the rule the learned step integrates by (each sample held over the interval before it) and
-the smoother's (the mean of each two consecutive samples, backend.imu: at the OXTS's 10 Hz, the mean
+for the rule the learned step integrates by (each sample held over the interval before it: the
+smoother's too for an OXTS stream, smoother.imu_sample_rule) and the midpoint rule (the mean of
+each two consecutive samples, the smoother's for instantaneous rates: at the OXTS's 10 Hz, the mean
 of a step's two records); and the gyro's noise density that the first rule shows against the
 OXTS's own attitude. Steps touching a record the
 reader drops (the gyro against the attitude) are left out. Prints JSON.

@@ -121,6 +121,7 @@ smoother:
   prior_bias_accel_sigma_m_s2: 0.1
   imu_integration_sigma: 0.0001
   imu_angular_accel_window_s: 0.1
+  imu_sample_rule: auto
   robust_kernel: huber
   robust_k: 2.0
   gap_rot_sigma_rad: 0.5

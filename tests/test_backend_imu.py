@@ -58,3 +58,27 @@ def test_lever_arm_angular_acceleration_is_taken_out(turning_case):
     noisy_at_origin = velocity_error_rms(turning_case, AT_THE_ORIGIN, ImuNoise(), window_s)
     assert velocity_error_rms(turning_case, T_body_imu, ImuNoise(), window_s) < 1.25 * noisy_at_origin
     assert velocity_error_rms(turning_case, T_body_imu, ImuNoise(), 0.005) > 1.25 * noisy_at_origin
+
+
+def test_the_held_rule_integrates_rates_that_are_their_intervals_means_exactly():
+    """A yaw rate ramping at 0.5 rad/s^2, sampled at 10 Hz as KITTI's OXTS records it (each
+    record the mean rate over the interval that ends at it): holding each sample over the interval
+    before it gives the turn to rounding; the midpoint rule lags it by half a step."""
+    from a2do_slam.types import ImuSamples
+
+    alpha, dt_s = 0.5, 0.1
+    stamps_ns = np.arange(0, 21, dtype=np.int64) * 100_000_000
+    t_s = stamps_ns * 1e-9
+    rates = np.zeros((len(t_s), 3))
+    rates[:, 2] = alpha * (t_s - dt_s / 2)  # the mean of alpha t over (t - dt, t]
+    imu = ImuSamples(stamps_ns, rates, np.tile([0.0, 0.0, 9.81], (len(t_s), 1)))
+    exact_rad = alpha * t_s[-1] ** 2 / 2  # the turn from the first sample's stamp (0) to the last's
+    turns = {}
+    for rule in ("held", "midpoint"):
+        integrator = ImuIntegrator(preintegration_params(ImuNoise(), AT_THE_ORIGIN, SmootherConfig()), gtsam.imuBias.ConstantBias(), 0.0, rule)
+        integrator.add(imu)
+        turns[rule] = float(gtsam.Rot3.Logmap(integrator.pim.deltaRij())[2])
+    assert turns["held"] == pytest.approx(exact_rad, abs=1e-9)
+    assert turns["midpoint"] == pytest.approx(exact_rad - alpha * dt_s * t_s[-1] / 2, abs=1e-9)  # half a step late, at every step
+    with pytest.raises(ValueError, match="midpoint or held"):
+        ImuIntegrator(preintegration_params(ImuNoise(), AT_THE_ORIGIN, SmootherConfig()), gtsam.imuBias.ConstantBias(), 0.0, "trapezoid")

@@ -203,6 +203,7 @@ def test_kitti00_with_its_oxts_runs_without_the_faulty_gyro(kitti00, oxts00, tmp
     log_text = (tmp_path / "run" / "run.log").read_text()
     assert "1 gap in the IMU stream" in log_text  # the dropped records, said where the run's log has it
     assert log_text.count("smoother: imu_gap") == 1  # its 9 keyframes without samples, warned of once
+    assert "the smoother holds each IMU sample over the interval before it (smoother.imu_sample_rule: auto)" in log_text  # an OXTS's records
 
 
 def test_over_the_whole_kitti_drives_the_gyros_sigma_holds_for_the_oxts(oxts07, oxts00):
