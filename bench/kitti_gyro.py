@@ -40,12 +40,6 @@ def _summary(errors_rad: np.ndarray, sigma_rad: np.ndarray) -> dict:
     return out
 
 
-def oxts_attitude_and_gyro(oxts_dir: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Every record's (roll, pitch, yaw) and (wx, wy, wz), (N, 3) each, in the records' order."""
-    rows = np.array([[float(v) for v in f.read_text().split()] for f in sorted((oxts_dir / "data").glob("*.txt"))])
-    return rows[:, [oxts.COL_ROLL, oxts.COL_PITCH, oxts.COL_YAW]], rows[:, [oxts.COL_WX, oxts.COL_WY, oxts.COL_WZ]]
-
-
 def drive_figures(shared: Path, sequence: str, sigma_rad: np.ndarray) -> dict:
     root = shared / f"kitti_odometry_seq{sequence}_first10" / "sequences" / sequence
     T_cam0_velo = np.eye(4)
@@ -69,8 +63,8 @@ def drive_figures(shared: Path, sequence: str, sigma_rad: np.ndarray) -> dict:
         rate_mean = R_velo_imu @ (0.5 * (imu.gyro_rad_s[ends[0]] + imu.gyro_rad_s[ends[1]]))
         mean.append(geometry.so3_log(R_true.T @ geometry.so3_exp(rate_mean * (t1 - t0) * 1e-9)))
     # Against the attitude, record to record: each record's rate held over the interval before it.
-    roll_pitch_yaw, gyro = oxts_attitude_and_gyro(oxts_dir)
-    roll_pitch_yaw, gyro = roll_pitch_yaw[records], gyro[records]
+    rows = oxts.read_oxts_rows(oxts.find_oxts_dir(oxts_dir))[1][records]  # as read_oxts kept them
+    roll_pitch_yaw, gyro = rows[:, [oxts.COL_ROLL, oxts.COL_PITCH, oxts.COL_YAW]], rows[:, [oxts.COL_WX, oxts.COL_WY, oxts.COL_WZ]]
     R_world_imu = oxts.attitude_rotations(roll_pitch_yaw)
     dt_s = np.diff(imu_raw.stamps_ns) * 1e-9
     usable = np.nonzero(~faulty[1:] & ~faulty[:-1])[0]

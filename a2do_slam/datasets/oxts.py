@@ -84,13 +84,9 @@ def read_calib_imu_to_velo(path: Path) -> np.ndarray:
     return T
 
 
-def read_oxts(path: Path | str) -> tuple[ImuSamples, np.ndarray, np.ndarray]:
-    """All OXTS records as ImuSamples (absolute stamps), the record index of each sample, and
-    which samples' gyro disagrees with the attitude (faulty_gyro_records; bool, warned of here).
-
-    Records with a stamp not after the previous one are skipped with a warning.
-    """
-    oxts_dir = find_oxts_dir(Path(path))
+def read_oxts_rows(oxts_dir: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Every record of an OXTS folder (find_oxts_dir's) as it is: stamps (N,) int64 ns and the
+    30 numbers of each (N, 30), in the records' order."""
     stamps_file = oxts_dir / "timestamps.txt"
     stamp_lines = [s for s in stamps_file.read_text().splitlines() if s.strip()]
     files = sorted((oxts_dir / "data").glob("*.txt"))
@@ -109,7 +105,19 @@ def read_oxts(path: Path | str) -> tuple[ImuSamples, np.ndarray, np.ndarray]:
         rows[i] = [float(v) for v in fields]
         if not np.all(np.isfinite(rows[i])):
             raise DataError(file, "NaN or Inf in the record", frame=i)
-    keep = np.ones(len(files), dtype=bool)
+    return stamps_ns, rows
+
+
+def read_oxts(path: Path | str) -> tuple[ImuSamples, np.ndarray, np.ndarray]:
+    """All OXTS records as ImuSamples (absolute stamps), the record index of each sample, and
+    which samples' gyro disagrees with the attitude (faulty_gyro_records; bool, warned of here).
+
+    Records with a stamp not after the previous one are skipped with a warning.
+    """
+    oxts_dir = find_oxts_dir(Path(path))
+    stamps_file = oxts_dir / "timestamps.txt"
+    stamps_ns, rows = read_oxts_rows(oxts_dir)
+    keep = np.ones(len(rows), dtype=bool)
     last = None
     for i, stamp in enumerate(stamps_ns):
         if last is not None and stamp <= last:
