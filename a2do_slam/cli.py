@@ -93,10 +93,12 @@ def info(
     as_json: bool = typer.Option(False, "--json", help="Print JSON."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
-    """Summarise a dataset (frames, sensors, image size, points per scan, IMU rate and noise,
-    ground truth), a run's folder (what the run printed at its end, then its recording), a
-    run's recording (run.mcap: topics, message counts, metadata) or a training's folder (its
-    epochs, how it ended, best.pt's epoch)."""
+    """Summarise a dataset, a run's folder, a run's recording or a training's folder.
+
+    A dataset: frames, sensors, image size, points per scan, IMU rate and noise, ground truth. A
+    run's folder: what the run printed at its end, then its recording. A run's recording
+    (run.mcap): topics, message counts, metadata. A training's folder: its epochs, how it ended,
+    best.pt's epoch."""
     _setup_logging(verbose)
     if path.is_dir() and (path / "config.yaml").is_file() and (path / "run.log").is_file():
         _info_run_folder(path, as_json)
@@ -657,8 +659,10 @@ def benchmark(
     jobs: int = typer.Option(2, help="Runs in parallel (processes)."),
     verbose: bool = typer.Option(False, "--verbose", "-v"),
 ) -> None:
-    """The paper's tables on a suite: APE per condition and method (Table I), the ablations (Table III),
-    the robustness over severity (suite robustness)."""
+    """The paper's tables on a suite: APE per condition and method, ablations, robustness.
+
+    Suite carla-loc-like: APE per condition and method (the paper's Table I) and the ablations
+    (Table III). Suite robustness: the methods over each degradation's severity."""
     _setup_logging(verbose)
     import time
 
