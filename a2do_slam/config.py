@@ -128,7 +128,7 @@ class SmootherConfig(Section):
     # How the integrator takes a sample: midpoint, the mean of two consecutive samples over the
     # interval between them (instantaneous rates: the simulator's, a MEMS IMU's); held, each sample
     # over the interval before it (rates that are that interval's mean: KITTI's OXTS records, whose
-    # step rotation the mean of two errs three times as much: bench.kitti_gyro); auto, held for an
+    # step rotation the mean of two errs three times as much: bench.kitti_oxts); auto, held for an
     # OXTS stream (dataset.oxts_dir), else midpoint.
     imu_sample_rule: Literal["auto", "midpoint", "held"] = "auto"
     robust_kernel: Literal["none", "huber", "cauchy"] = "huber"

@@ -208,12 +208,12 @@ def test_kitti00_with_its_oxts_runs_without_the_faulty_gyro(kitti00, oxts00, tmp
 
 def test_over_the_whole_kitti_drives_the_gyros_sigma_holds_for_the_oxts(oxts07, oxts00):
     """The shipped model's sigma for a gyro's step (fitted on the simulated gyro) against the OXTS
-    gyro's errors over the whole drives of KITTI 07 and 00 (bench.kitti_gyro): 58-90 % inside 1
+    gyro's errors over the whole drives of KITTI 07 and 00 (bench.kitti_oxts): 58-90 % inside 1
     sigma per axis and 82-98 % inside 2 measured; the mean of a step's two records, which a
     record's rate (the mean over the interval that ends at it) does not call for, 21-54 %."""
     import torch
 
-    from bench.kitti_gyro import drive_figures
+    from bench.kitti_oxts import drive_figures
 
     blob = torch.load(Path(__file__).parents[1] / "frontend" / "models" / "a2do_compact_lvio.pt", map_location="cpu", weights_only=False)
     sigma_rad = np.asarray(blob["gyro_rotation_sigma_rad"], np.float64)
@@ -225,3 +225,10 @@ def test_over_the_whole_kitti_drives_the_gyros_sigma_holds_for_the_oxts(oxts07, 
         assert (inside_2 > 0.75).all(), (sequence, inside_2)
         assert (np.array(figures["mean_of_two_records"]["inside_1_sigma"]) < 0.6).all()
         assert 4e-4 < figures["gyro_noise_density_rad_s_sqrt_hz"] < 2e-3
+        # The accelerometer's records are their interval's mean as well: the held rule's change of
+        # velocity over 5 and 10 steps errs less than the mean of two on every axis (measured 8-38 %).
+        for window in ("5_steps", "10_steps"):
+            change = figures["accelerometer_velocity_change"][window]
+            assert (np.array(change["held"]["q68_m_s"]) < np.array(change["midpoint"]["q68_m_s"])).all(), (sequence, window, change)
+            assert abs(change["held"]["gravity_m_s2"] - 9.81) < 0.05
+
