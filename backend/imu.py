@@ -10,9 +10,16 @@ import numpy as np
 
 from a2do_slam import geometry
 from a2do_slam.config import SmootherConfig
+from a2do_slam.datasets.imu_gaps import GAP_FACTOR
 from a2do_slam.types import ImuNoise, ImuSamples
 
 log = logging.getLogger(__name__)
+
+# The stream's usual interval is the median of its last RECENT_INTERVALS (recomputed every
+# MEDIAN_EVERY samples); until MIN_INTERVALS_TO_TELL are seen, no interval is a gap.
+RECENT_INTERVALS = 50
+MEDIAN_EVERY = 10
+MIN_INTERVALS_TO_TELL = 3
 
 
 def preintegration_params(noise: ImuNoise, T_body_imu: np.ndarray, config: SmootherConfig) -> gtsam.PreintegrationCombinedParams:
@@ -50,6 +57,14 @@ class ImuIntegrator:
     before it, for rates that are that interval's mean; either way the last sample held up to a
     keyframe stamp that falls between samples). Samples that are not finite or not after the last one are skipped with a warning.
 
+    A gap in the stream (samples more than GAP_FACTOR times its usual interval apart, as
+    a2do_slam.datasets.imu_gaps tells them, or a keyframe as far past the last sample: a stream
+    that stopped) is not integrated: holding one sample's rates across it would miss a turn or a
+    brake inside it while the preintegration's noise, which grows only with the interval's length,
+    claims it measured them. The keyframe interval a gap falls in is then broken
+    (`interval_broken`; close_interval gives 0 s): its preintegrated measurement covers only part
+    of it.
+
     An IMU away from the body origin (the params' body_P_sensor) feels the body's angular
     acceleration alpha as alpha x r besides the centripetal w x (w x r). GTSAM takes the
     centripetal part out and not the tangential one: on a simulated drive with the KITTI-like
@@ -69,6 +84,12 @@ class ImuIntegrator:
         self.last_gyro = None
         self.last_accel = None
         self.skipped = 0
+        self.interval_broken = False  # a gap fell inside the keyframe interval being integrated
+        self.gaps = 0  # gaps found so far
+        self._last_sample_ns: int | None = None
+        self._recent_intervals_ns: deque[int] = deque(maxlen=RECENT_INTERVALS)
+        self._usual_interval_ns: float | None = None
+        self._intervals_seen = 0
         body_P_sensor = params.getBodyPSensor()
         T_body_imu = np.eye(4) if body_P_sensor is None else body_P_sensor.matrix()
         self._R_body_imu = T_body_imu[:3, :3]
@@ -93,13 +114,16 @@ class ImuIntegrator:
                 skipped += 1
                 continue
             tangential_imu = self._tangential_accel_imu(stamp, gyro)
-            if self.last_stamp_ns is not None and self.last_gyro is not None:
+            if self._last_sample_ns is not None and self._note_interval(stamp - self._last_sample_ns):
+                self._break_interval()  # the stream resumes from this sample
+            elif self.last_stamp_ns is not None and self.last_gyro is not None:
                 dt_s = (stamp - self.last_stamp_ns) * 1e-9
                 if self.rule == "held":  # the sample is the interval's mean
                     self.pim.integrateMeasurement(accel - tangential_imu, gyro, dt_s)
                 else:  # midpoint rule between consecutive samples (second order in dt)
                     self.pim.integrateMeasurement(0.5 * (self.last_accel + accel) - tangential_imu, 0.5 * (self.last_gyro + gyro), dt_s)
             self.last_stamp_ns, self.last_gyro, self.last_accel = stamp, gyro, accel
+            self._last_sample_ns = stamp
         if skipped:
             log.warning("IMU: skipped %d samples (non-finite, or stamp not after the previous one)", skipped)
             self.skipped += skipped
@@ -124,12 +148,34 @@ class ImuIntegrator:
         r = self._r_body_m
         return self._R_body_imu.T @ np.array([a[1] * r[2] - a[2] * r[1], a[2] * r[0] - a[0] * r[2], a[0] * r[1] - a[1] * r[0]])
 
+    def _note_interval(self, interval_ns: int) -> bool:
+        """Take one sample-to-sample interval into the usual one; True where it is a gap."""
+        self._recent_intervals_ns.append(interval_ns)
+        self._intervals_seen += 1
+        seen = self._intervals_seen
+        if seen >= MIN_INTERVALS_TO_TELL and (seen < MEDIAN_EVERY or seen % MEDIAN_EVERY == 0):
+            self._usual_interval_ns = float(np.median(self._recent_intervals_ns))
+        return self._is_gap(interval_ns)
+
+    def _is_gap(self, interval_ns: int) -> bool:
+        return self._usual_interval_ns is not None and interval_ns > GAP_FACTOR * self._usual_interval_ns
+
+    def _break_interval(self) -> None:
+        if not self.interval_broken:
+            self.gaps += 1
+        self.interval_broken = True
+
     def close_interval(self, stamp_ns: int) -> float:
-        """Integrate the held sample up to the keyframe stamp; returns the interval's length (s)."""
+        """Integrate the held sample up to the keyframe stamp; returns the interval's length (s),
+        0 where a gap broke it (or no sample came)."""
         if self.last_stamp_ns is not None and self.last_gyro is not None and stamp_ns > self.last_stamp_ns:
-            self.pim.integrateMeasurement(self.last_accel, self.last_gyro, (stamp_ns - self.last_stamp_ns) * 1e-9)
-            self.last_stamp_ns = stamp_ns
-        return float(self.pim.deltaTij())
+            if self._is_gap(stamp_ns - self._last_sample_ns):
+                self._break_interval()  # the stream stopped: nothing is held past its last sample
+            else:
+                self.pim.integrateMeasurement(self.last_accel, self.last_gyro, (stamp_ns - self.last_stamp_ns) * 1e-9)
+                self.last_stamp_ns = stamp_ns
+        return 0.0 if self.interval_broken else float(self.pim.deltaTij())
 
     def reset(self, bias: gtsam.imuBias.ConstantBias) -> None:
         self.pim.resetIntegrationAndSetBias(bias)
+        self.interval_broken = False

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import logging
 
 import numpy as np
@@ -306,3 +307,52 @@ def test_relinearised_rotations_reach_the_graphs_optimum():
             assert metrics.ape_translation(case.gt, smoother.trajectory()).rmse < 0.8 * odometry_ape_m
     assert errors["relinearised"][0] < 2.0 * errors["relinearised"][1]
     assert errors["default"][0] > 100.0 * errors["default"][1]
+
+
+def _step_rotation_errors_deg(case, trajectory: Trajectory) -> np.ndarray:
+    """(N - 1,) the angle between each estimated step's rotation and the true one."""
+    from a2do_slam import geometry
+
+    poses = trajectory.poses_T_world_body
+    return np.array([
+        np.degrees(geometry.rotation_angle_rad(case.true_motion(k)[:3, :3].T @ geometry.relative(poses[k - 1], poses[k])[:3, :3]))
+        for k in range(1, len(poses))
+    ])
+
+
+def test_a_gap_in_the_imu_stream_is_not_integrated_across(moving_case):
+    """Samples missing for 2 s as the drive turns into a curve, and a stream that stops 10 s before
+    the end: those keyframes take no IMU factor (velocity and bias held loosely, the odometry's
+    motion). Holding the last sample's rates and specific force across them instead (as the
+    smoother did) put the fused APE at 7.38 m, worse than without any IMU (4.99 m); now 3.65 m,
+    with every sample 3.55 m."""
+    case = moving_case
+    stamps_ns = case.gt.stamps_ns
+    true_yaw_deg = np.array([np.degrees(np.arctan2(case.true_motion(k)[1, 0], case.true_motion(k)[0, 0])) for k in range(1, len(stamps_ns))])
+    # The 20 keyframes from `turn` on where the yaw differs most from 20 times the step before
+    # theirs (what holding the rate of that step would give): the drive turning into a curve.
+    held_error_deg = np.array([abs(true_yaw_deg[k : k + 20].sum() - 20 * true_yaw_deg[k - 1]) for k in range(100, len(stamps_ns) - 130)])
+    turn = 100 + int(np.argmax(held_error_deg))
+    gap_ns = (int(stamps_ns[turn]) + 5_000_000, int(stamps_ns[turn + 20]))
+    stop_ns = int(stamps_ns[-100])
+    keep = ((case.imu.stamps_ns < gap_ns[0]) | (case.imu.stamps_ns > gap_ns[1])) & (case.imu.stamps_ns < stop_ns)
+    holed = copy.copy(case)
+    holed.imu = case.imu.select(keep)
+    rng = np.random.default_rng(5)
+    rot_sigma_rad = np.radians(0.05)
+    motions = {k: noisy_motion(case.true_motion(k), rot_sigma_rad, 0.02, rng, "learned") for k in range(1, len(stamps_ns))}
+
+    def fused(case_fed, config=None):
+        smoother = Smoother(case.calibration, config, initial_T_world_body=case.gt.poses_T_world_body[0])
+        run_smoother(case_fed, smoother, lambda k: [motions[k]])
+        return smoother, metrics.ape_translation(case.gt, smoother.trajectory()).rmse
+
+    smoother, ape_holed = fused(holed)
+    gap_keyframes = sorted(e["keyframe"] for e in smoother.events if e["kind"] == "imu_gap")
+    # The 20 keyframes inside the hole and the first after it (whose interval it ends in), then the last 99.
+    assert gap_keyframes == list(range(turn + 1, turn + 22)) + list(range(len(stamps_ns) - 99, len(stamps_ns)))
+    errors_deg = _step_rotation_errors_deg(case, smoother.trajectory())
+    assert errors_deg[turn : turn + 21].max() < 3 * np.degrees(rot_sigma_rad) * np.sqrt(3)
+    _, ape_full = fused(case)
+    _, ape_without_imu = fused(case, SmootherConfig(use_imu=False))
+    assert ape_holed < ape_without_imu and ape_holed < 1.1 * ape_full, (ape_holed, ape_full, ape_without_imu)

@@ -60,7 +60,9 @@ def test_a_run_over_a_stream_with_a_gap_warns_of_it_and_info_lists_it(euroc_micr
     assert gaps.count == 1 and gaps.longest_s == pytest.approx(0.8, abs=0.006)
     assert "1 gap in the IMU stream longer than 5 times its median interval (5.0 ms)" in caplog.text
     run(euroc_micro, load_config(None, ["run.mode=imu", "dataset.max_frames=40"]), tmp_path / "run", sequence=holed)
-    assert "the smoother integrates across each as one step" in (tmp_path / "run" / "run.log").read_text()
+    log_text = (tmp_path / "run" / "run.log").read_text()
+    assert "the smoother takes no IMU factor for a keyframe a gap falls in" in log_text
+    assert "smoother: imu_gap" in log_text  # the keyframes of the hole, as the smoother met them
     info = subprocess.run([sys.executable, "-m", "a2do_slam.cli", "info", str(euroc_micro)], capture_output=True, text=True)
     assert info.returncode == 0 and "imu gaps" not in info.stdout  # the snippet's own stream has none
     # The same folder with the hole in its imu0/data.csv (links to the rest).

@@ -12,6 +12,7 @@ from a2do_slam.config import DatasetConfig
 from a2do_slam.datasets import open_sequence
 from a2do_slam.info import summarize_sequence
 from a2do_slam.trajectory_io import read_trajectory
+from a2do_slam.types import ImuNoise
 
 
 @pytest.fixture
@@ -232,3 +233,15 @@ def test_over_the_whole_kitti_drives_the_gyros_sigma_holds_for_the_oxts(oxts07, 
             assert (np.array(change["held"]["q68_m_s"]) < np.array(change["midpoint"]["q68_m_s"])).all(), (sequence, window, change)
             assert abs(change["held"]["gravity_m_s2"] - 9.81) < 0.05
 
+
+def test_the_smoother_over_kitti_00s_dropped_oxts_records_holds_no_sample_across_them(oxts00):
+    """bench.kitti_oxts_fusion: KITTI 00's whole drive, its OXTS beside a synthetic odometry (the
+    ground truth's steps with 0.03 deg and 2 cm of noise). Holding the last record across the four
+    stretches the OXTS check drops mid-drive put the fused APE at 275 m; now 24.8 m (the odometry
+    alone: 4.6 m). Of the 104 dropped records' keyframes 91 take no IMU factor: the first 18, and
+    in each later stretch all but those up to 5 records past its last record, which hold it."""
+    from bench.kitti_oxts_fusion import drive_figures
+
+    figures = drive_figures(oxts00.parents[1], "00", np.radians(0.03), 0.02, ImuNoise())
+    assert figures["keyframes_without_imu_factor"] == 91
+    assert figures["ape_fused_m"] < 40.0

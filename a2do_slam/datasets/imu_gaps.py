@@ -1,9 +1,9 @@
 """Gaps in an IMU stream: intervals between samples far longer than the stream's usual one.
 
-The smoother integrates across a gap as one step (the midpoint of the samples either side), with
-the noise that interval's length gives; a turn or a brake inside it is not seen. A dropped USB
-packet, a bag recorded with a full queue or a driver restart leaves one; a run warns of them
-before it starts and `info` lists them.
+The smoother does not integrate across a gap (backend.imu.ImuIntegrator finds them by the same
+factor): a keyframe a gap falls in takes no IMU factor, its velocity and bias held loosely from the
+last keyframe's, and its motion is the odometry's. A dropped USB packet, a bag recorded with a full
+queue or a driver restart leaves one; a run warns of them before it starts and `info` lists them.
 """
 
 from __future__ import annotations
