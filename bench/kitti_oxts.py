@@ -84,10 +84,8 @@ def drive_figures(shared: Path, sequence: str, sigma_rad: np.ndarray) -> dict:
         geometry.so3_log((R_world_imu[k].T @ R_world_imu[k + 1]).T @ geometry.so3_exp(gyro[k + 1] * dt_s[k])) for k in usable
     ])
     step_sigma_rad = float(np.quantile(np.abs(against_attitude), 0.6827))  # pooled over the axes
-    usable_steps = np.zeros(len(stamps_ns) - 1, dtype=bool)  # both ends have their record
     at = np.clip(np.searchsorted(imu.stamps_ns, stamps_ns), 0, len(imu) - 1)
     has_record = imu.stamps_ns[at] == stamps_ns
-    usable_steps[:] = has_record[1:] & has_record[:-1]
     T_cam0_imu = T_cam0_velo @ oxts.DEFAULT_T_VELO_IMU
     accelerometer = {
         f"{steps}_steps": _velocity_change_figures(stamps_ns, poses_T_w_cam0, imu.accel_m_s2[at], has_record, T_cam0_imu, R_velo_cam0, steps)
