@@ -311,7 +311,7 @@ def warn_on_imu_gaps(sequence: Sequence, frames: range, config: Config) -> ImuGa
     gaps = imu_gaps(sequence.imu, int(sequence.stamps_ns[frames.start]), int(sequence.stamps_ns[frames.stop - 1]))
     if gaps is not None:
         log.warning(
-            "%s: %s; the smoother takes no IMU factor for a keyframe a gap falls in (velocity and bias held loosely across it), and the learned odometry takes a step without samples its rotation from the scans",
+            "%s: %s; the smoother takes no IMU factor for a keyframe a gap falls in (velocity and bias held loosely across it), and the learned odometry takes such a step's rotation from the scans",
             sequence.name, gaps.describe(),
         )
     return gaps

@@ -10,16 +10,10 @@ import numpy as np
 
 from a2do_slam import geometry
 from a2do_slam.config import SmootherConfig
-from a2do_slam.datasets.imu_gaps import GAP_FACTOR
+from a2do_slam.datasets.imu_gaps import UsualInterval
 from a2do_slam.types import ImuNoise, ImuSamples
 
 log = logging.getLogger(__name__)
-
-# The stream's usual interval is the median of its last RECENT_INTERVALS (recomputed every
-# MEDIAN_EVERY samples); until MIN_INTERVALS_TO_TELL are seen, no interval is a gap.
-RECENT_INTERVALS = 50
-MEDIAN_EVERY = 10
-MIN_INTERVALS_TO_TELL = 3
 
 
 def preintegration_params(noise: ImuNoise, T_body_imu: np.ndarray, config: SmootherConfig) -> gtsam.PreintegrationCombinedParams:
@@ -57,7 +51,7 @@ class ImuIntegrator:
     before it, for rates that are that interval's mean; either way the last sample held up to a
     keyframe stamp that falls between samples). Samples that are not finite or not after the last one are skipped with a warning.
 
-    A gap in the stream (samples more than GAP_FACTOR times its usual interval apart, as
+    A gap in the stream (samples more than imu_gaps.GAP_FACTOR times its usual interval apart, as
     a2do_slam.datasets.imu_gaps tells them, or a keyframe as far past the last sample: a stream
     that stopped) is not integrated: holding one sample's rates across it would miss a turn or a
     brake inside it while the preintegration's noise, which grows only with the interval's length,
@@ -87,9 +81,7 @@ class ImuIntegrator:
         self.interval_broken = False  # a gap fell inside the keyframe interval being integrated
         self.gaps = 0  # gaps found so far
         self._last_sample_ns: int | None = None
-        self._recent_intervals_ns: deque[int] = deque(maxlen=RECENT_INTERVALS)
-        self._usual_interval_ns: float | None = None
-        self._intervals_seen = 0
+        self._usual_interval = UsualInterval()
         body_P_sensor = params.getBodyPSensor()
         T_body_imu = np.eye(4) if body_P_sensor is None else body_P_sensor.matrix()
         self._R_body_imu = T_body_imu[:3, :3]
@@ -150,15 +142,8 @@ class ImuIntegrator:
 
     def _note_interval(self, interval_ns: int) -> bool:
         """Take one sample-to-sample interval into the usual one; True where it is a gap."""
-        self._recent_intervals_ns.append(interval_ns)
-        self._intervals_seen += 1
-        seen = self._intervals_seen
-        if seen >= MIN_INTERVALS_TO_TELL and (seen < MEDIAN_EVERY or seen % MEDIAN_EVERY == 0):
-            self._usual_interval_ns = float(np.median(self._recent_intervals_ns))
-        return self._is_gap(interval_ns)
-
-    def _is_gap(self, interval_ns: int) -> bool:
-        return self._usual_interval_ns is not None and interval_ns > GAP_FACTOR * self._usual_interval_ns
+        self._usual_interval.add(interval_ns)
+        return self._usual_interval.is_gap(interval_ns)
 
     def _break_interval(self) -> None:
         if not self.interval_broken:
@@ -169,7 +154,7 @@ class ImuIntegrator:
         """Integrate the held sample up to the keyframe stamp; returns the interval's length (s),
         0 where a gap broke it (or no sample came)."""
         if self.last_stamp_ns is not None and self.last_gyro is not None and stamp_ns > self.last_stamp_ns:
-            if self._is_gap(stamp_ns - self._last_sample_ns):
+            if self._usual_interval.is_gap(stamp_ns - self._last_sample_ns):
                 self._break_interval()  # the stream stopped: nothing is held past its last sample
             else:
                 self.pim.integrateMeasurement(self.last_accel, self.last_gyro, (stamp_ns - self.last_stamp_ns) * 1e-9)

@@ -5,6 +5,9 @@ samples that arrived since the previous frame (zero-order hold, each sample over
 before it, the last one held to the frame stamp) and expresses the rotation in the body frame.
 A gyro gives rotation over 0.1 s far better than a small network learns it from images; the
 network is left the bias and what the IMU cannot see.
+
+A step with a gap in the stream inside it (StepCoverage) takes no gyro rotation: its samples would
+hold one rate across the gap, a turn inside it unseen.
 """
 
 from __future__ import annotations
@@ -12,7 +15,27 @@ from __future__ import annotations
 import numpy as np
 
 from a2do_slam import geometry
+from a2do_slam.datasets.imu_gaps import UsualInterval
 from a2do_slam.types import ImuSamples, Sequence
+
+
+class StepCoverage:
+    """Whether a step's gyro samples cover it without a gap (a2do_slam.datasets.imu_gaps), fed
+    each frame's samples in turn, frame 0's too: from the previous frame's last sample to the
+    first, between them, and from the last to the frame's stamp."""
+
+    def __init__(self):
+        self._usual = UsualInterval()
+        self._last_ns: int | None = None
+
+    def covers(self, samples_stamps_ns: np.ndarray, stamp_ns: int) -> bool:
+        covered = True
+        for sample_ns in np.asarray(samples_stamps_ns, np.int64).tolist():
+            if self._last_ns is not None:
+                self._usual.add(sample_ns - self._last_ns)
+                covered = covered and not self._usual.is_gap(sample_ns - self._last_ns)
+            self._last_ns = sample_ns
+        return covered and not (self._last_ns is not None and self._usual.is_gap(int(stamp_ns) - self._last_ns))
 
 
 def gyro_rotation_prior(imu: ImuSamples, t0_ns: int, t1_ns: int, R_body_imu: np.ndarray | None) -> tuple[np.ndarray, bool]:
@@ -39,12 +62,16 @@ def sequence_rotation_priors(seq: Sequence) -> np.ndarray:
 
 def sequence_rotation_priors_and_presence(seq: Sequence) -> tuple[np.ndarray, np.ndarray]:
     """The priors of sequence_rotation_priors and (N,) bool whether each step had gyro samples
-    (False for frame 0, for every step without an IMU, and in a gap)."""
+    covering it (False for frame 0, for every step without an IMU, and in a gap: StepCoverage)."""
     priors, present = np.zeros((len(seq), 3), np.float32), np.zeros(len(seq), bool)
     if seq.imu is None:
         return priors, present
     T_body_imu = seq.calibration.T_body_imu
+    coverage = StepCoverage()
+    coverage.covers(seq.imu.between(None, int(seq.stamps_ns[0])).stamps_ns, int(seq.stamps_ns[0]))  # as the stream meets frame 0's
     for i in range(1, len(seq)):
         t0, t1 = int(seq.stamps_ns[i - 1]), int(seq.stamps_ns[i])
-        priors[i], present[i] = gyro_rotation_prior(seq.imu.between(t0, t1), t0, t1, T_body_imu)
+        samples = seq.imu.between(t0, t1)
+        if coverage.covers(samples.stamps_ns, t1):
+            priors[i], present[i] = gyro_rotation_prior(samples, t0, t1, T_body_imu)
     return priors, present

@@ -34,7 +34,7 @@ import torch
 
 from a2do_slam import geometry
 from a2do_slam.types import Calibration, CameraIntrinsics, Frame, LidarModel, Motion
-from frontend.imu_prior import gyro_rotation_prior
+from frontend.imu_prior import StepCoverage, gyro_rotation_prior
 from frontend.lidar_prior import INLIER_SHARE as LIDAR_INLIER_SHARE
 from frontend.lidar_prior import QUALITY_NAMES, LidarTranslationPrior
 from frontend.model import MODALITIES, A2do
@@ -117,6 +117,7 @@ class A2doOdometry:
         self._bridged = 0
         self._held: Frame | None = None  # a camera body's first frame, until its frame is known
         self._rotation_warned: set[str] = set()  # where a step's rotation came from other than the gyro, once warned
+        self._gyro_coverage = StepCoverage()  # where a gap in the stream leaves a step without the gyro's rotation
 
     def _set_geometry(self, camera: CameraIntrinsics | None, T_body_cam: np.ndarray | None, T_body_imu: np.ndarray | None) -> None:
         """The sequence's camera and extrinsics; the network's frame the body's, or, where the body
@@ -201,6 +202,7 @@ class A2doOdometry:
 
     def reset(self) -> None:
         self._prev, self._prev_stamp_ns, self._context = None, None, []
+        self._gyro_coverage = StepCoverage()
         self._camera_step, self._bridged, self._held = None, 0, None
         if self.camera_body and self.level_camera_by_gravity:
             self._use_network_frame(self._initial_network_frame())  # the standstill's, or found again from the next frames' IMU
@@ -266,18 +268,18 @@ class A2doOdometry:
         return dataclasses.replace(motion, T_prev_curr=T_prev_curr, covariance=covariance)
 
     def _say_where_the_rotation_comes_from(self, frame_index: int, rotation_from: str) -> None:
-        """A warning the first time a step without gyro samples (a run without an IMU, or a gap in
-        it) takes its rotation from elsewhere, or has none."""
+        """A warning the first time a step without gyro samples covering it (a run without an IMU, or
+        a gap in it) takes its rotation from elsewhere, or has none."""
         if rotation_from == "network" or rotation_from in self._rotation_warned:
             return
         self._rotation_warned.add(rotation_from)
         if rotation_from == "lidar":
-            log.warning("frame %d: no gyro samples for the step: the learned odometry takes its rotation from the LiDAR's scans (point-to-plane, all six degrees of freedom) on such steps", frame_index)
+            log.warning("frame %d: no gyro samples covering the step: the learned odometry takes its rotation from the LiDAR's scans (point-to-plane, all six degrees of freedom) on such steps", frame_index)
         elif rotation_from == "camera":
-            log.warning("frame %d: no gyro samples and no LiDAR alignment for the step: the learned odometry takes its rotation from the camera (the essential matrix of tracked corners) on such steps", frame_index)
+            log.warning("frame %d: no gyro samples covering the step and no LiDAR alignment: the learned odometry takes its rotation from the camera (the essential matrix of tracked corners) on such steps", frame_index)
         else:
             log.warning(
-                "frame %d: no gyro samples, no LiDAR alignment and no camera rotation for the step: the learned odometry has no rotation there (its sigma set to %g rad) on such steps",
+                "frame %d: no gyro samples covering the step, no LiDAR alignment and no camera rotation: the learned odometry has no rotation there (its sigma set to %g rad) on such steps",
                 frame_index, UNKNOWN_ROTATION_SIGMA_RAD,
             )
 
@@ -290,6 +292,7 @@ class A2doOdometry:
         if self._blank:
             frame = dataclasses.replace(frame, **self._blank)
         current = frame_inputs(frame, self._prev_stamp_ns, self.projection, c.rgb_hw, c.imu_samples, self.T_net_imu[:3, :3])
+        covered_by_gyro = self._gyro_coverage.covers(frame.imu.stamps_ns, int(frame.stamp_ns))
         prev, self._prev = self._prev, current
         step_start_ns, self._prev_stamp_ns = self._prev_stamp_ns, int(frame.stamp_ns)
         if prev is None:
@@ -309,6 +312,9 @@ class A2doOdometry:
         present = (prev["present"] * current["present"])[None].to(d)
         dt_s = (int(frame.stamp_ns) - step_start_ns) * 1e-9
         rotvec, from_gyro = gyro_rotation_prior(frame.imu, step_start_ns, int(frame.stamp_ns), self.T_net_imu)
+        if from_gyro and not covered_by_gyro:
+            # A gap in the stream inside the step: its samples would hold one rate across it.
+            rotvec, from_gyro = np.zeros(3), False
         rotation_from = "gyro" if from_gyro else "none"
         lidar_prior = None
         if self.lidar_prior is not None:

@@ -726,3 +726,43 @@ def test_the_projections_and_the_association_give_the_bits_of_their_plain_formul
         for fast, plain in zip(_associate(table, q, has_curr, 0.5, proj, cfg), _plain_association(table, q, has_curr, 0.5, proj, cfg)):
             assert torch.equal(fast, plain)
         assert _associate(table, q, has_curr, 0.5, proj, cfg)[0].sum(-1).min() > 1000  # pairs inside the gate in both
+
+
+def test_a_step_with_a_gap_in_the_imu_stream_takes_the_scans_rotation(moving_drive):
+    """The 100 Hz samples missing from 30 ms after frame 5 to 20 ms before frame 9: the steps to
+    frames 6-9 take their rotation from the scans, in the stream as in training's priors
+    (sequence_rotation_priors_and_presence); the other steps the gyro's as before. A stream that
+    stops is the same (the last three frames). Before, the steps to 6 and 9 took the gyro's from
+    the samples they had, each held across the rest of the gap: on this gentle curve 0.077 and
+    0.078 deg off, the four steps 0.079 deg on average against 0.049 now."""
+    import copy
+
+    from a2do_slam import geometry
+    from frontend.imu_prior import StepCoverage, sequence_rotation_priors_and_presence
+
+    seq = moving_drive
+    stamps_ns, imu = seq.stamps_ns, seq.imu
+    keep = ((imu.stamps_ns <= stamps_ns[5] + 30_000_000) | (imu.stamps_ns > stamps_ns[9] - 20_000_000)) & (imu.stamps_ns <= stamps_ns[12] + 5_000_000)
+    holed = copy.copy(seq)
+    holed.imu = imu.select(keep)
+    _, present = sequence_rotation_priors_and_presence(holed)
+    expected = np.ones(len(seq), bool)
+    expected[[0, 6, 7, 8, 9, 13, 14, 15]] = False
+    np.testing.assert_array_equal(present, expected)
+    before, _ = sequence_rotation_priors_and_presence(seq)
+    priors, _ = sequence_rotation_priors_and_presence(holed)
+    np.testing.assert_array_equal(priors[expected], before[expected])  # the steps the gap leaves alone: the same bits
+    cfg = A2doConfig.compact(**TINY, ablation="base", variant="lio", translation_prior=True)
+    odometry = A2doOdometry(A2do(cfg).eval(), context_steps=3, lidar=seq.calibration.lidar)
+    odometry.T_body_imu = seq.calibration.T_body_imu
+    motions = [m for m in (odometry.step(f) for f in holed.frames) if m is not None]
+    rotation_from = [m.diagnostics["rotation_from"] for m in motions]
+    assert rotation_from == ["lidar" if not p else "gyro" for p in expected[1:]]
+    truth = true_relative_motions(seq)
+    errors_deg = [np.degrees(geometry.rotation_angle_rad(geometry.so3_exp(truth[i - 1, :3]).T @ motions[i - 1].T_prev_curr[:3, :3])) for i in (6, 7, 8, 9)]
+    assert max(errors_deg) < 0.15 and np.mean(errors_deg) < 0.06, errors_deg  # 0.121 / 0.035 / 0.028 / 0.014 measured
+    # StepCoverage alone: a stream of 10 ms samples with 60 ms missing.
+    coverage = StepCoverage()
+    assert [coverage.covers(np.arange(t, t + 100, 10) * 1_000_000, (t + 100) * 1_000_000) for t in (0, 100)] == [True, True]
+    assert coverage.covers(np.array([200, 210, 220, 290]) * 1_000_000, 300 * 1_000_000) is False
+    assert coverage.covers(np.arange(300, 400, 10) * 1_000_000, 400 * 1_000_000) is True

@@ -401,7 +401,7 @@ def test_kitti07_without_its_oxts_takes_the_learned_rotation_from_the_scans(kitt
     # gyro's, so the scans give it (before: none, the identity each step, APE 0.139 m and 0.121 m fused).
     overrides = [f"dataset.calib_file={kitti07 / 'calib_with_Tr.txt'}", f"dataset.gt_file={kitti_gt_poses / '07.txt'}", "run.record_mcap=false", "run.write_map=false"]
     summary = run(kitti07, load_config(None, overrides + ["run.mode=learned"]), tmp_path / "learned")
-    assert "frame 1: no gyro samples for the step: the learned odometry takes its rotation from the LiDAR's scans" in caplog.text
+    assert "frame 1: no gyro samples covering the step: the learned odometry takes its rotation from the LiDAR's scans" in caplog.text
     rows = [json.loads(line) for line in (tmp_path / "learned" / "diagnostics.jsonl").read_text().splitlines()]
     assert [r["learned"]["rotation_from"] for r in rows[1:]] == ["lidar"] * 9
     assert summary.metrics["sources"]["learned"]["ape_rmse_m"] < 0.03  # 0.007 measured
@@ -424,7 +424,7 @@ def test_without_a_gyro_and_a_lidar_the_learned_rotation_is_the_cameras(kitti07,
     (images / "calib.txt").symlink_to(kitti07 / "calib_with_Tr.txt")
     overrides = ["run.mode=learned", "run.record_mcap=false", "run.write_map=false"]
     summary = run(images, load_config(None, overrides + [f"dataset.gt_file={kitti_gt_poses / '07.txt'}"]), tmp_path / "run")
-    assert "no gyro samples and no LiDAR alignment for the step: the learned odometry takes its rotation from the camera" in caplog.text
+    assert "no gyro samples covering the step and no LiDAR alignment: the learned odometry takes its rotation from the camera" in caplog.text
     rows = [json.loads(line) for line in (tmp_path / "run" / "diagnostics.jsonl").read_text().splitlines()][1:]
     assert {r["learned"]["rotation_from"] for r in rows} == {"camera"}
     assert all(r["learned"]["camera_rotation"]["inliers"] > 900 for r in rows)
@@ -444,7 +444,7 @@ def test_without_a_gyro_a_lidar_and_a_camera_rotation_the_learned_rotation_is_un
     (images / "times.txt").write_text("".join(f"{0.1 * i:.6e}\n" for i in range(4)))
     (images / "calib.txt").symlink_to(kitti07 / "calib_with_Tr.txt")
     run(images, load_config(None, ["run.mode=learned", "run.record_mcap=false", "run.write_map=false"]), tmp_path / "run")
-    assert "no gyro samples, no LiDAR alignment and no camera rotation for the step: the learned odometry has no rotation there (its sigma set to 0.5 rad)" in caplog.text
+    assert "no gyro samples covering the step, no LiDAR alignment and no camera rotation: the learned odometry has no rotation there (its sigma set to 0.5 rad)" in caplog.text
     rows = [json.loads(line) for line in (tmp_path / "run" / "diagnostics.jsonl").read_text().splitlines()][1:]
     assert {r["learned"]["rotation_from"] for r in rows} == {"none"}
     assert all(r["sigmas"]["learned"][:3] == pytest.approx([0.5, 0.5, 0.5]) for r in rows)

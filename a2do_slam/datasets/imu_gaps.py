@@ -8,6 +8,7 @@ queue or a driver restart leaves one; a run warns of them before it starts and `
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -17,6 +18,31 @@ from a2do_slam.types import ImuSamples
 # An interval this many times the stream's median one is a gap (a 100 Hz IMU: over 50 ms; KITTI's
 # 10 Hz OXTS: over 0.5 s).
 GAP_FACTOR = 5.0
+# While streaming, the usual interval is the median of the last RECENT_INTERVALS (recomputed every
+# MEDIAN_EVERY); until MIN_INTERVALS_TO_TELL are seen, no interval is a gap.
+RECENT_INTERVALS = 50
+MEDIAN_EVERY = 10
+MIN_INTERVALS_TO_TELL = 3
+
+
+class UsualInterval:
+    """A stream's usual interval between samples as they come in, and which intervals are gaps
+    (over GAP_FACTOR times it): what the smoother's integrator and the learned step's gyro
+    rotation tell a gap by while a run streams."""
+
+    def __init__(self):
+        self._recent_ns: deque[int] = deque(maxlen=RECENT_INTERVALS)
+        self._seen = 0
+        self.interval_ns: float | None = None
+
+    def add(self, interval_ns: int) -> None:
+        self._recent_ns.append(int(interval_ns))
+        self._seen += 1
+        if self._seen >= MIN_INTERVALS_TO_TELL and (self._seen < MEDIAN_EVERY or self._seen % MEDIAN_EVERY == 0):
+            self.interval_ns = float(np.median(self._recent_ns))
+
+    def is_gap(self, interval_ns: int) -> bool:
+        return self.interval_ns is not None and interval_ns > GAP_FACTOR * self.interval_ns
 
 
 @dataclass(frozen=True)
