@@ -15,6 +15,11 @@ from a2do_slam.types import ImuNoise, ImuSamples
 
 log = logging.getLogger(__name__)
 
+# A stream with a sample on the stamp of this many keyframes in a row is sampled at the keyframes
+# (KITTI's synced OXTS: a record per frame): a keyframe past its last sample lacks its own, and
+# nothing is held to it.
+SYNCED_KEYFRAMES = 5
+
 
 def preintegration_params(noise: ImuNoise, T_body_imu: np.ndarray, config: SmootherConfig) -> gtsam.PreintegrationCombinedParams:
     """Continuous-time densities squared as covariances; the body-sensor transform maps the IMU
@@ -52,8 +57,8 @@ class ImuIntegrator:
     keyframe stamp that falls between samples). Samples that are not finite or not after the last one are skipped with a warning.
 
     A gap in the stream (samples more than imu_gaps.GAP_FACTOR times its usual interval apart, as
-    a2do_slam.datasets.imu_gaps tells them, or a keyframe as far past the last sample: a stream
-    that stopped) is not integrated: holding one sample's rates across it would miss a turn or a
+    a2do_slam.datasets.imu_gaps tells them, a keyframe as far past the last sample: a stream that
+    stopped, or in a stream sampled at the keyframes any keyframe past it) is not integrated: holding one sample's rates across it would miss a turn or a
     brake inside it while the preintegration's noise, which grows only with the interval's length,
     claims it measured them. The keyframe interval a gap falls in is then broken
     (`interval_broken`; close_interval gives 0 s): its preintegrated measurement covers only part
@@ -82,6 +87,7 @@ class ImuIntegrator:
         self.gaps = 0  # gaps found so far
         self._last_sample_ns: int | None = None
         self._usual_interval = UsualInterval()
+        self._keyframes_on_samples = 0  # keyframes in a row with a sample on their stamp
         body_P_sensor = params.getBodyPSensor()
         T_body_imu = np.eye(4) if body_P_sensor is None else body_P_sensor.matrix()
         self._R_body_imu = T_body_imu[:3, :3]
@@ -153,12 +159,16 @@ class ImuIntegrator:
     def close_interval(self, stamp_ns: int) -> float:
         """Integrate the held sample up to the keyframe stamp; returns the interval's length (s),
         0 where a gap broke it (or no sample came)."""
-        if self.last_stamp_ns is not None and self.last_gyro is not None and stamp_ns > self.last_stamp_ns:
-            if self._usual_interval.is_gap(stamp_ns - self._last_sample_ns):
-                self._break_interval()  # the stream stopped: nothing is held past its last sample
+        if self._last_sample_ns is not None and stamp_ns == self._last_sample_ns:
+            self._keyframes_on_samples += 1
+        elif self.last_stamp_ns is not None and self.last_gyro is not None and stamp_ns > self.last_stamp_ns:
+            synced = self._keyframes_on_samples >= SYNCED_KEYFRAMES
+            if synced or self._usual_interval.is_gap(stamp_ns - self._last_sample_ns):
+                self._break_interval()  # this keyframe's sample is missing, or the stream stopped: nothing is held
             else:
                 self.pim.integrateMeasurement(self.last_accel, self.last_gyro, (stamp_ns - self.last_stamp_ns) * 1e-9)
                 self.last_stamp_ns = stamp_ns
+                self._keyframes_on_samples = 0
         return 0.0 if self.interval_broken else float(self.pim.deltaTij())
 
     def reset(self, bias: gtsam.imuBias.ConstantBias) -> None:

@@ -187,6 +187,28 @@ def test_kitti00_oxts_gyro_transient_is_dropped(oxts00, oxts07, caplog):
     assert not oxts.read_oxts(oxts07)[2].any()
 
 
+def test_the_records_the_synced_oxts_interpolated_are_dropped(oxts00, oxts07, caplog):
+    """KITTI 00's synced OXTS fills lost packets by interpolation: 134 records in 9 stretches whose
+    GPS modes are -1, each record's every field on the straight line in time between its
+    neighbours (a gyro rate ramping evenly while the attitude turns at one rate); no measured
+    record is. They are dropped with the gyro check's; KITTI 07's has none."""
+    from a2do_slam.datasets import oxts
+
+    stamps_ns, rows = oxts.read_oxts_rows(oxts.find_oxts_dir(oxts00))
+    interpolated = oxts.interpolated_records(rows)
+    assert interpolated.sum() == 134 and oxts._ranges(np.nonzero(interpolated)[0], most=9).count("-") == 9
+    t_s = (stamps_ns - stamps_ns[0]) * 1e-9
+    columns = [oxts.COL_ROLL, oxts.COL_PITCH, oxts.COL_YAW, oxts.COL_AX, oxts.COL_AY, oxts.COL_AZ, oxts.COL_WX, oxts.COL_WY, oxts.COL_WZ]
+    slopes = np.diff(rows[:, columns], axis=0) / np.diff(t_s)[:, None]  # (N - 1, 9) their rates between records
+    # Record r (1..N-2) on the line through its neighbours: the same rate before and after it.
+    on_a_line = np.all(np.abs(np.diff(slopes, axis=0)) <= 1e-3 * (np.abs(slopes[1:]) + np.abs(slopes[:-1])) + 1e-7, axis=1)
+    np.testing.assert_array_equal(on_a_line, interpolated[1:-1])
+    with caplog.at_level("WARNING", logger="a2do_slam.datasets.oxts"):
+        dropped = oxts.read_oxts(oxts00)[2]
+    assert dropped[interpolated].all() and "134 of 4544 records" in caplog.text and "347-361" in caplog.text
+    assert not oxts.interpolated_records(oxts.read_oxts_rows(oxts.find_oxts_dir(oxts07))[1]).any()
+
+
 def test_kitti00_with_its_oxts_runs_without_the_faulty_gyro(kitti00, oxts00, tmp_path):
     """The default run on KITTI 00's first 10 frames with its OXTS: fused APE 0.008 m, the run
     without the OXTS's as well; with the gyro's transient taken (before it was dropped) the learned
@@ -236,12 +258,12 @@ def test_over_the_whole_kitti_drives_the_gyros_sigma_holds_for_the_oxts(oxts07, 
 
 def test_the_smoother_over_kitti_00s_dropped_oxts_records_holds_no_sample_across_them(oxts00):
     """bench.kitti_oxts_fusion: KITTI 00's whole drive, its OXTS beside a synthetic odometry (the
-    ground truth's steps with 0.03 deg and 2 cm of noise). Holding the last record across the four
-    stretches the OXTS check drops mid-drive put the fused APE at 275 m; now 24.8 m (the odometry
-    alone: 4.6 m). Of the 104 dropped records' keyframes 91 take no IMU factor: the first 18, and
-    in each later stretch all but those up to 5 records past its last record, which hold it."""
+    ground truth's steps with 0.03 deg and 2 cm of noise). Holding the last record across the
+    stretches the reader drops put the fused APE at 275 m, above the odometry alone (4.6 m); now
+    2.8 m: the 171 dropped records' keyframes take no IMU factor, and so does the first after each
+    of the 8 stretches past the first (its record's interval spans the gap)."""
     from bench.kitti_oxts_fusion import drive_figures
 
     figures = drive_figures(oxts00.parents[1], "00", np.radians(0.03), 0.02, ImuNoise())
-    assert figures["keyframes_without_imu_factor"] == 91
-    assert figures["ape_fused_m"] < 40.0
+    assert figures["keyframes_without_imu_factor"] == 171 + 8
+    assert figures["ape_fused_m"] < figures["ape_odometry_alone_m"], figures

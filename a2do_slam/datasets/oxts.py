@@ -30,6 +30,7 @@ COL_VF, COL_VL, COL_VU = 8, 9, 10
 COL_AX, COL_AY, COL_AZ = 11, 12, 13
 COL_WX, COL_WY, COL_WZ = 17, 18, 19
 COL_ROLL, COL_PITCH, COL_YAW = 3, 4, 5
+COL_POSMODE, COL_VELMODE, COL_ORIMODE = 27, 28, 29
 
 # Over any second the gyro's rotation and the attitude's agree to 1.5 deg at most on the drive of
 # KITTI 07 (2011_09_30_drive_0027; median 0.20 over its 1096 windows). The drive of KITTI 00
@@ -108,9 +109,20 @@ def read_oxts_rows(oxts_dir: Path) -> tuple[np.ndarray, np.ndarray]:
     return stamps_ns, rows
 
 
+def interpolated_records(rows: np.ndarray) -> np.ndarray:
+    """(N,) bool: the records of (N, 30) `rows` that the synced data filled in between two measured
+    ones, where an OXTS packet was lost: their GPS modes (posmode, velmode, orimode) are all -1.
+    On KITTI 00's drive 134 records in 9 stretches of 14-16, each exactly those whose every field
+    lies on the straight line in time between the measured records either side (a gyro rate
+    ramping evenly while the attitude turns at one rate: the two 0.15-2 deg apart in 0.1 s); none
+    on KITTI 07's."""
+    return np.all(rows[:, [COL_POSMODE, COL_VELMODE, COL_ORIMODE]] == -1, axis=1)
+
+
 def read_oxts(path: Path | str) -> tuple[ImuSamples, np.ndarray, np.ndarray]:
     """All OXTS records as ImuSamples (absolute stamps), the record index of each sample, and
-    which samples' gyro disagrees with the attitude (faulty_gyro_records; bool, warned of here).
+    which samples are dropped (bool, warned of here): those whose gyro disagrees with the attitude
+    (faulty_gyro_records) and those the synced data interpolated (interpolated_records).
 
     Records with a stamp not after the previous one are skipped with a warning.
     """
@@ -141,7 +153,14 @@ def read_oxts(path: Path | str) -> tuple[ImuSamples, np.ndarray, np.ndarray]:
             "their samples are dropped, and those steps take their rotation from the scans",
             oxts_dir / "data", GYRO_CHECK_WINDOW_S, np.nanmax(disagreement_deg), GYRO_CHECK_MAX_DEG, int(faulty.sum()), len(faulty), _ranges(records[faulty]),
         )
-    return imu, records, faulty
+    interpolated = interpolated_records(rows)
+    if interpolated.any():
+        log.warning(
+            "%s: %d of %d records (%s) were filled in by the synced data's interpolation where an OXTS packet was lost (GPS modes -1), "
+            "not measured: their samples are dropped too",
+            oxts_dir / "data", int(interpolated.sum()), len(interpolated), _ranges(records[interpolated]),
+        )
+    return imu, records, faulty | interpolated
 
 
 def attitude_rotations(roll_pitch_yaw_rad: np.ndarray) -> np.ndarray:
