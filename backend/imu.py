@@ -57,12 +57,12 @@ class ImuIntegrator:
     keyframe stamp that falls between samples). Samples that are not finite or not after the last one are skipped with a warning.
 
     A gap in the stream (samples more than imu_gaps.GAP_FACTOR times its usual interval apart, as
-    a2do_slam.datasets.imu_gaps tells them, a keyframe as far past the last sample: a stream that
-    stopped, or in a stream sampled at the keyframes any keyframe past it) is not integrated: holding one sample's rates across it would miss a turn or a
-    brake inside it while the preintegration's noise, which grows only with the interval's length,
-    claims it measured them. The keyframe interval a gap falls in is then broken
-    (`interval_broken`; close_interval gives 0 s): its preintegrated measurement covers only part
-    of it.
+    a2do_slam.datasets.imu_gaps tells them; a keyframe as far past the last sample, a stream that
+    stopped; in a stream sampled at the keyframes, any keyframe past it) is not integrated:
+    holding one sample's rates across it would miss a turn or a brake inside it while the
+    preintegration's noise, which grows only with the interval's length, claims it measured them.
+    The keyframe interval a gap falls in is then broken (`interval_broken`; close_interval gives
+    0 s): its preintegrated measurement covers only part of it.
 
     An IMU away from the body origin (the params' body_P_sensor) feels the body's angular
     acceleration alpha as alpha x r besides the centripetal w x (w x r). GTSAM takes the
