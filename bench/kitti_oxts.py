@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +36,7 @@ from a2do_slam import geometry
 from a2do_slam.datasets import oxts
 from a2do_slam.datasets.kitti import read_kitti_calib
 from a2do_slam.trajectory_io import read_kitti_times
+from a2do_slam.types import ImuSamples
 from frontend.imu_prior import gyro_rotation_prior
 
 DRIVES = {"00": "2011_10_03_drive_0027_oxts", "07": "2011_09_30_drive_0027_oxts"}
@@ -52,16 +54,41 @@ def _summary(errors_rad: np.ndarray, sigma_rad: np.ndarray) -> dict:
     return out
 
 
-def drive_figures(shared: Path, sequence: str, sigma_rad: np.ndarray) -> dict:
+@dataclass
+class KittiDrive:
+    """A whole KITTI drive as the snippets in ../shared/data give it: no scans, the ground truth
+    and the OXTS records (read_oxts's, `imu` stamped and with the dropped records left out as a
+    run takes them)."""
+
+    T_cam0_velo: np.ndarray  # (4, 4)
+    stamps_ns: np.ndarray  # (N,) the frames' times (times.txt)
+    poses_T_w_cam0: np.ndarray  # (N, 3, 4) the odometry ground truth
+    oxts_dir: Path
+    imu_raw: ImuSamples
+    records: np.ndarray
+    dropped: np.ndarray
+    imu: ImuSamples
+
+
+def load_drive(shared: Path, sequence: str) -> KittiDrive:
     root = shared / f"kitti_odometry_seq{sequence}_first10" / "sequences" / sequence
     T_cam0_velo = np.eye(4)
     T_cam0_velo[:3, :4] = read_kitti_calib(root / "calib_with_Tr.txt")["Tr"].reshape(3, 4)
-    R_velo_cam0 = T_cam0_velo[:3, :3].T
     stamps_ns = read_kitti_times(root / "times.txt")
     poses_T_w_cam0 = np.loadtxt(shared / "kitti_odometry_poses" / "poses" / f"{sequence}.txt").reshape(-1, 3, 4)
+    if len(stamps_ns) != len(poses_T_w_cam0):
+        raise ValueError(f"KITTI {sequence}: {len(stamps_ns)} times for {len(poses_T_w_cam0)} poses")
     oxts_dir = shared / "kitti_raw_oxts" / DRIVES[sequence]
-    imu_raw, records, faulty = oxts.read_oxts(oxts_dir)
-    imu = oxts.attach_oxts_clock(imu_raw, records, stamps_ns, faulty=faulty)  # as a run takes it
+    imu_raw, records, dropped = oxts.read_oxts(oxts_dir)
+    imu = oxts.attach_oxts_clock(imu_raw, records, stamps_ns, faulty=dropped)  # as a run takes it
+    return KittiDrive(T_cam0_velo, stamps_ns, poses_T_w_cam0, oxts_dir, imu_raw, records, dropped, imu)
+
+
+def drive_figures(shared: Path, sequence: str, sigma_rad: np.ndarray) -> dict:
+    drive = load_drive(shared, sequence)
+    T_cam0_velo, stamps_ns, poses_T_w_cam0, imu = drive.T_cam0_velo, drive.stamps_ns, drive.poses_T_w_cam0, drive.imu
+    imu_raw, records, faulty = drive.imu_raw, drive.records, drive.dropped
+    R_velo_cam0 = T_cam0_velo[:3, :3].T
     R_velo_imu = oxts.DEFAULT_T_VELO_IMU[:3, :3]
     held, mean = [], []
     for i in range(1, min(len(stamps_ns), len(poses_T_w_cam0))):
@@ -75,7 +102,7 @@ def drive_figures(shared: Path, sequence: str, sigma_rad: np.ndarray) -> dict:
         rate_mean = R_velo_imu @ (0.5 * (imu.gyro_rad_s[ends[0]] + imu.gyro_rad_s[ends[1]]))
         mean.append(geometry.so3_log(R_true.T @ geometry.so3_exp(rate_mean * (t1 - t0) * 1e-9)))
     # Against the attitude, record to record: each record's rate held over the interval before it.
-    rows = oxts.read_oxts_rows(oxts.find_oxts_dir(oxts_dir))[1][records]  # as read_oxts kept them
+    rows = oxts.read_oxts_rows(oxts.find_oxts_dir(drive.oxts_dir))[1][records]  # as read_oxts kept them
     roll_pitch_yaw, gyro = rows[:, [oxts.COL_ROLL, oxts.COL_PITCH, oxts.COL_YAW]], rows[:, [oxts.COL_WX, oxts.COL_WY, oxts.COL_WZ]]
     R_world_imu = oxts.attitude_rotations(roll_pitch_yaw)
     dt_s = np.diff(imu_raw.stamps_ns) * 1e-9

@@ -20,25 +20,18 @@ import numpy as np
 from a2do_slam import geometry, metrics
 from a2do_slam.config import SmootherConfig
 from a2do_slam.datasets import oxts
-from a2do_slam.datasets.kitti import read_kitti_calib
 from a2do_slam.trajectory import Trajectory
-from a2do_slam.trajectory_io import read_kitti_times
 from a2do_slam.types import Calibration, ImuNoise, Motion
 from backend import noise
 from backend.smoother import Smoother
-from bench.kitti_oxts import DRIVES
+from bench.kitti_oxts import DRIVES, load_drive
 
 
 def drive_figures(shared: Path, sequence: str, rot_sigma_rad: float, trans_sigma_m: float, imu_noise: ImuNoise, seed: int = 3) -> dict:
-    root = shared / f"kitti_odometry_seq{sequence}_first10" / "sequences" / sequence
-    T_cam0_velo = np.eye(4)
-    T_cam0_velo[:3, :4] = read_kitti_calib(root / "calib_with_Tr.txt")["Tr"].reshape(3, 4)
-    poses_T_w_cam0 = np.loadtxt(shared / "kitti_odometry_poses" / "poses" / f"{sequence}.txt").reshape(-1, 3, 4)
-    stamps_ns = read_kitti_times(root / "times.txt")[: len(poses_T_w_cam0)]
-    T_w_velo = np.array([np.vstack([T, [0.0, 0.0, 0.0, 1.0]]) @ T_cam0_velo for T in poses_T_w_cam0[: len(stamps_ns)]])
+    drive = load_drive(shared, sequence)
+    stamps_ns, imu = drive.stamps_ns, drive.imu
+    T_w_velo = np.array([np.vstack([T, [0.0, 0.0, 0.0, 1.0]]) @ drive.T_cam0_velo for T in drive.poses_T_w_cam0])
     traj_ref = Trajectory(T_w_velo, stamps_ns)
-    imu_raw, records, faulty = oxts.read_oxts(shared / "kitti_raw_oxts" / DRIVES[sequence])
-    imu = oxts.attach_oxts_clock(imu_raw, records, stamps_ns, faulty=faulty)  # as a run takes it
     rng = np.random.default_rng(seed)
     covariance = noise.pose_covariance(rot_sigma_rad, trans_sigma_m)
     motions = []
