@@ -16,9 +16,11 @@ from a2do_slam.types import ImuNoise, ImuSamples
 log = logging.getLogger(__name__)
 
 # A stream with a sample on the stamp of this many keyframes in a row is sampled at the keyframes
-# (KITTI's synced OXTS: a record per frame): a keyframe past its last sample lacks its own, and
-# nothing is held to it.
+# (KITTI's synced OXTS, EuRoC's IMU and camera): a keyframe past its last sample lacks its own, and
+# where that leaves SYNCED_MAX_HOLD of its interval or more unmeasured (the OXTS: a record per
+# frame, all of it) nothing is held to it.
 SYNCED_KEYFRAMES = 5
+SYNCED_MAX_HOLD = 0.5
 
 
 def preintegration_params(noise: ImuNoise, T_body_imu: np.ndarray, config: SmootherConfig) -> gtsam.PreintegrationCombinedParams:
@@ -58,7 +60,8 @@ class ImuIntegrator:
 
     A gap in the stream (samples more than imu_gaps.GAP_FACTOR times its usual interval apart, as
     a2do_slam.datasets.imu_gaps tells them; a keyframe as far past the last sample, a stream that
-    stopped; in a stream sampled at the keyframes, any keyframe past it) is not integrated:
+    stopped; in a stream sampled at the keyframes, a keyframe whose own sample is missing and the
+    last one SYNCED_MAX_HOLD of its interval or more before it) is not integrated:
     holding one sample's rates across it would miss a turn or a brake inside it while the
     preintegration's noise, which grows only with the interval's length, claims it measured them.
     The keyframe interval a gap falls in is then broken (`interval_broken`; close_interval gives
@@ -88,6 +91,7 @@ class ImuIntegrator:
         self._last_sample_ns: int | None = None
         self._usual_interval = UsualInterval()
         self._keyframes_on_samples = 0  # keyframes in a row with a sample on their stamp
+        self._last_keyframe_ns: int | None = None
         body_P_sensor = params.getBodyPSensor()
         T_body_imu = np.eye(4) if body_P_sensor is None else body_P_sensor.matrix()
         self._R_body_imu = T_body_imu[:3, :3]
@@ -159,16 +163,20 @@ class ImuIntegrator:
     def close_interval(self, stamp_ns: int) -> float:
         """Integrate the held sample up to the keyframe stamp; returns the interval's length (s),
         0 where a gap broke it (or no sample came)."""
+        previous_keyframe_ns, self._last_keyframe_ns = self._last_keyframe_ns, stamp_ns
         if self._last_sample_ns is not None and stamp_ns == self._last_sample_ns:
             self._keyframes_on_samples += 1
         elif self.last_stamp_ns is not None and self.last_gyro is not None and stamp_ns > self.last_stamp_ns:
-            synced = self._keyframes_on_samples >= SYNCED_KEYFRAMES
-            if synced or self._usual_interval.is_gap(stamp_ns - self._last_sample_ns):
-                self._break_interval()  # this keyframe's sample is missing, or the stream stopped: nothing is held
+            hold_ns = stamp_ns - self._last_sample_ns
+            if self._keyframes_on_samples >= SYNCED_KEYFRAMES:  # its own sample is missing
+                stops = previous_keyframe_ns is not None and hold_ns >= SYNCED_MAX_HOLD * (stamp_ns - previous_keyframe_ns)
+            else:  # a keyframe between two samples, unless the stream stopped
+                stops, self._keyframes_on_samples = self._usual_interval.is_gap(hold_ns), 0
+            if stops:
+                self._break_interval()  # nothing is held past the last sample
             else:
                 self.pim.integrateMeasurement(self.last_accel, self.last_gyro, (stamp_ns - self.last_stamp_ns) * 1e-9)
-                self.last_stamp_ns = stamp_ns
-                self._keyframes_on_samples = 0
+            self.last_stamp_ns = stamp_ns  # the next interval is integrated from this keyframe on
         return 0.0 if self.interval_broken else float(self.pim.deltaTij())
 
     def reset(self, bias: gtsam.imuBias.ConstantBias) -> None:

@@ -8,7 +8,7 @@ import pytest
 
 from a2do_slam import geometry
 from a2do_slam.config import SmootherConfig
-from a2do_slam.types import ImuNoise
+from a2do_slam.types import ImuNoise, ImuSamples
 from backend.imu import ImuIntegrator, preintegration_params
 from tests.sim_backend import make_case
 
@@ -82,3 +82,47 @@ def test_the_held_rule_integrates_rates_that_are_their_intervals_means_exactly()
     assert turns["midpoint"] == pytest.approx(exact_rad - alpha * dt_s * t_s[-1] / 2, abs=1e-9)  # half a step late, at every step
     with pytest.raises(ValueError, match="midpoint or held"):
         ImuIntegrator(preintegration_params(ImuNoise(), AT_THE_ORIGIN, SmootherConfig()), gtsam.imuBias.ConstantBias(), 0.0, "trapezoid")
+
+
+def _intervals_broken(sample_stamps_ms, keyframe_stamps_ms) -> list[bool]:
+    """For each keyframe after the first: whether the integrator found its interval broken by a gap
+    (close_interval 0 s), fed the samples up to it."""
+    return [dt_s == 0.0 for dt_s in _interval_lengths_s(sample_stamps_ms, keyframe_stamps_ms)]
+
+
+def _interval_lengths_s(sample_stamps_ms, keyframe_stamps_ms) -> list[float]:
+    """For each keyframe after the first: close_interval's length, fed the samples up to it."""
+    integrator = ImuIntegrator(preintegration_params(ImuNoise(), AT_THE_ORIGIN, SmootherConfig()), gtsam.imuBias.ConstantBias(), 0.0, "held")
+    samples_ns = np.asarray(sample_stamps_ms, np.int64) * 1_000_000
+    out = []
+    for k, stamp_ns in enumerate(np.asarray(keyframe_stamps_ms, np.int64) * 1_000_000):
+        inside = samples_ns[(samples_ns <= stamp_ns) & (samples_ns > (keyframe_stamps_ms[k - 1] * 1_000_000 if k else -1))]
+        n = len(inside)
+        integrator.add(ImuSamples(inside, np.tile([0.0, 0.0, 0.1], (n, 1)), np.tile([0.0, 0.0, 9.81], (n, 1))))
+        dt_s = integrator.close_interval(int(stamp_ns))
+        if k:
+            out.append(dt_s)
+        integrator.reset(gtsam.imuBias.ConstantBias())
+    return out
+
+
+def test_the_integrator_holds_no_sample_across_a_gap():
+    """A gap: samples more than 5 times the usual interval apart, a keyframe as far past the last
+    sample, or in a stream sampled at the keyframes a keyframe without its own sample and half its
+    interval or more unmeasured (KITTI's synced OXTS, a record a frame); a sample or two missing is
+    held across, as before."""
+    keyframes_ms = np.arange(0, 2001, 100)
+    # 100 Hz, keyframes 5 ms between samples: 30 ms missing is held across, 60 ms is a gap (in the
+    # interval it ends in), and a stream that stops is one from the keyframe 50 ms past its last.
+    samples_ms = np.arange(5, 2000, 10)
+    holed = samples_ms[~((samples_ms > 300) & (samples_ms < 330)) & ~((samples_ms > 700) & (samples_ms < 760)) & (samples_ms < 1500)]
+    broken = _intervals_broken(holed, keyframes_ms)
+    assert [k + 1 for k, b in enumerate(broken) if b] == [8] + list(range(16, 21))
+    # Sampled at the keyframes: at 100 Hz a sample missing on a keyframe's stamp is held over its
+    # 10 ms; at 10 Hz (one record a keyframe) the keyframe without its record has nothing measured,
+    # and the next one's record is taken over its own interval alone.
+    samples_ms = np.arange(0, 2001, 10)
+    assert not any(_intervals_broken(samples_ms[samples_ms != 1200], keyframes_ms))
+    records_ms = keyframes_ms[keyframes_ms != 1200]
+    assert [k + 1 for k, b in enumerate(_intervals_broken(records_ms, keyframes_ms)) if b] == [12]
+    assert _interval_lengths_s(records_ms, keyframes_ms)[12] == pytest.approx(0.1)

@@ -324,7 +324,7 @@ def test_a_gap_in_the_imu_stream_is_not_integrated_across(moving_case):
     """Samples missing for 2 s as the drive turns into a curve, and a stream that stops 10 s before
     the end: those keyframes take no IMU factor (velocity and bias held loosely, the odometry's
     motion). Holding the last sample's rates and specific force across them instead (as the
-    smoother did) put the fused APE at 7.38 m, worse than without any IMU (4.99 m); now 3.54 m,
+    smoother did) put the fused APE at 7.38 m, worse than without any IMU (4.99 m); now 3.65 m,
     with every sample 3.55 m."""
     case = moving_case
     stamps_ns = case.gt.stamps_ns
@@ -350,9 +350,8 @@ def test_a_gap_in_the_imu_stream_is_not_integrated_across(moving_case):
     smoother, ape_holed = fused(holed)
     gap_keyframes = sorted(e["keyframe"] for e in smoother.events if e["kind"] == "imu_gap")
     # The 20 keyframes inside the hole and the first after it (whose interval it ends in), then the
-    # last 100 (the samples stop before the first of them: with a sample on every keyframe's stamp
-    # until then, nothing is held to it).
-    assert gap_keyframes == list(range(turn + 1, turn + 22)) + list(range(len(stamps_ns) - 100, len(stamps_ns)))
+    # last 99 (the samples stop 10 ms before the one before them, which holds the last).
+    assert gap_keyframes == list(range(turn + 1, turn + 22)) + list(range(len(stamps_ns) - 99, len(stamps_ns)))
     errors_deg = _step_rotation_errors_deg(case, smoother.trajectory())
     assert errors_deg[turn : turn + 21].max() < 3 * np.degrees(rot_sigma_rad) * np.sqrt(3)
     _, ape_full = fused(case)
