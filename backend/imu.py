@@ -87,7 +87,6 @@ class ImuIntegrator:
         self.last_accel = None
         self.skipped = 0
         self.interval_broken = False  # a gap fell inside the keyframe interval being integrated
-        self.gaps = 0  # gaps found so far
         self._last_sample_ns: int | None = None
         self._usual_interval = UsualInterval()
         self._keyframes_on_samples = 0  # keyframes in a row with a sample on their stamp
@@ -117,7 +116,7 @@ class ImuIntegrator:
                 continue
             tangential_imu = self._tangential_accel_imu(stamp, gyro)
             if self._last_sample_ns is not None and self._note_interval(stamp - self._last_sample_ns):
-                self._break_interval()  # the stream resumes from this sample
+                self.interval_broken = True  # the stream resumes from this sample
             elif self.last_stamp_ns is not None and self.last_gyro is not None:
                 dt_s = (stamp - self.last_stamp_ns) * 1e-9
                 if self.rule == "held":  # the sample is the interval's mean
@@ -155,11 +154,6 @@ class ImuIntegrator:
         self._usual_interval.add(interval_ns)
         return self._usual_interval.is_gap(interval_ns)
 
-    def _break_interval(self) -> None:
-        if not self.interval_broken:
-            self.gaps += 1
-        self.interval_broken = True
-
     def close_interval(self, stamp_ns: int) -> float:
         """Integrate the held sample up to the keyframe stamp; returns the interval's length (s),
         0 where a gap broke it (or no sample came)."""
@@ -173,7 +167,7 @@ class ImuIntegrator:
             else:  # a keyframe between two samples, unless the stream stopped
                 stops, self._keyframes_on_samples = self._usual_interval.is_gap(hold_ns), 0
             if stops:
-                self._break_interval()  # nothing is held past the last sample
+                self.interval_broken = True  # nothing is held past the last sample
             else:
                 self.pim.integrateMeasurement(self.last_accel, self.last_gyro, (stamp_ns - self.last_stamp_ns) * 1e-9)
             self.last_stamp_ns = stamp_ns  # the next interval is integrated from this keyframe on
