@@ -91,7 +91,7 @@ def drive_figures(shared: Path, sequence: str, sigma_rad: np.ndarray) -> dict:
     R_velo_cam0 = T_cam0_velo[:3, :3].T
     R_velo_imu = oxts.DEFAULT_T_VELO_IMU[:3, :3]
     held, mean = [], []
-    for i in range(1, min(len(stamps_ns), len(poses_T_w_cam0))):
+    for i in range(1, len(stamps_ns)):
         t0, t1 = int(stamps_ns[i - 1]), int(stamps_ns[i])
         ends = np.searchsorted(imu.stamps_ns, [t0, t1])
         if ends[1] >= len(imu) or imu.stamps_ns[ends[0]] != t0 or imu.stamps_ns[ends[1]] != t1 or ends[1] != ends[0] + 1:
@@ -114,10 +114,7 @@ def drive_figures(shared: Path, sequence: str, sigma_rad: np.ndarray) -> dict:
     at = np.clip(np.searchsorted(imu.stamps_ns, stamps_ns), 0, len(imu) - 1)
     has_record = imu.stamps_ns[at] == stamps_ns
     T_cam0_imu = T_cam0_velo @ oxts.DEFAULT_T_VELO_IMU
-    accelerometer = {
-        f"{steps}_steps": _velocity_change_figures(stamps_ns, poses_T_w_cam0, imu.accel_m_s2[at], has_record, T_cam0_imu, R_velo_cam0, steps)
-        for steps in VELOCITY_WINDOWS_STEPS
-    }
+    accelerometer = _velocity_change_figures(stamps_ns, poses_T_w_cam0, imu.accel_m_s2[at], has_record, T_cam0_imu, R_velo_cam0)
     return {
         "steps": len(held),
         "stream_rule": _summary(np.array(held), sigma_rad),
@@ -128,21 +125,30 @@ def drive_figures(shared: Path, sequence: str, sigma_rad: np.ndarray) -> dict:
     }
 
 
-def _velocity_change_figures(stamps_ns, poses_T_w_cam0, accel_at_frames, has_record, T_cam0_imu, R_velo_cam0, steps: int) -> dict:
-    """The accelerometer's change of velocity over windows of `steps` frames, held and midpoint,
-    against the ground truth's; accel_at_frames (N, 3) the IMU's record at each frame (has_record)."""
-    n = min(len(stamps_ns), len(poses_T_w_cam0))
-    t_s = (stamps_ns[:n] - stamps_ns[0]) * 1e-9
-    R_w_cam0, t_w_cam0 = poses_T_w_cam0[:n, :, :3], poses_T_w_cam0[:n, :, 3]
+def _velocity_change_figures(stamps_ns, poses_T_w_cam0, accel_at_frames, has_record, T_cam0_imu, R_velo_cam0) -> dict:
+    """The accelerometer's change of velocity over windows of VELOCITY_WINDOWS_STEPS frames, held
+    and midpoint, against the ground truth's; accel_at_frames (N, 3) the IMU's record at each frame
+    (has_record)."""
+    n = len(stamps_ns)
+    t_s = (stamps_ns - stamps_ns[0]) * 1e-9
+    R_w_cam0, t_w_cam0 = poses_T_w_cam0[:, :, :3], poses_T_w_cam0[:, :, 3]
     # Where the IMU is, and its velocity by central differences (N, 3); the ends have none.
     p_w_imu = np.einsum("nij,j->ni", R_w_cam0, T_cam0_imu[:3, 3]) + t_w_cam0
     v_w_imu = np.full((n, 3), np.nan)
     v_w_imu[1:-1] = (p_w_imu[2:] - p_w_imu[:-2]) / (t_s[2:] - t_s[:-2])[:, None]
     # Specific force in the world at each frame, and (held) at the middle of the interval before it.
     R_w_imu = R_w_cam0 @ T_cam0_imu[:3, :3]
-    f_w_at_frame = np.einsum("nij,nj->ni", R_w_imu, accel_at_frames[:n])
+    f_w_at_frame = np.einsum("nij,nj->ni", R_w_imu, accel_at_frames)
     R_w_mid = np.array([R_w_imu[k - 1] @ geometry.so3_exp(0.5 * geometry.so3_log(R_w_imu[k - 1].T @ R_w_imu[k])) for k in range(1, n)])
     f_w_held = np.einsum("nij,nj->ni", R_w_mid, accel_at_frames[1:n])  # (N - 1, 3): interval k-1 -> k
+    R_velo_w = R_velo_cam0 @ R_w_cam0.transpose(0, 2, 1)  # (N, 3, 3) the Velodyne's axes at each frame
+    return {f"{steps}_steps": _velocity_change_errors(t_s, v_w_imu, f_w_at_frame, f_w_held, has_record, R_velo_w, steps) for steps in VELOCITY_WINDOWS_STEPS}
+
+
+def _velocity_change_errors(t_s, v_w_imu, f_w_at_frame, f_w_held, has_record, R_velo_w_at_frame, steps: int) -> dict:
+    """Both rules' errors over the windows of `steps` frames whose every record is there, per
+    Velodyne axis at the window's start (R_velo_w_at_frame (N, 3, 3))."""
+    n = len(t_s)
     errors = {"held": [], "midpoint": []}
     durations_s, R_velo_w = [], []
     for a in range(1, n - 1 - steps):
@@ -154,7 +160,7 @@ def _velocity_change_figures(stamps_ns, poses_T_w_cam0, accel_at_frames, has_rec
         errors["held"].append((f_w_held[a:b] * dt_s).sum(axis=0) - true_dv)
         errors["midpoint"].append((0.5 * (f_w_at_frame[a:b] + f_w_at_frame[a + 1 : b + 1]) * dt_s).sum(axis=0) - true_dv)
         durations_s.append(t_s[b] - t_s[a])
-        R_velo_w.append(R_velo_cam0 @ R_w_cam0[a].T)
+        R_velo_w.append(R_velo_w_at_frame[a])
     durations_s, R_velo_w = np.array(durations_s), np.array(R_velo_w)
     out = {"windows": len(durations_s)}
     for rule, e in errors.items():

@@ -311,10 +311,8 @@ class A2doOdometry:
         imu = torch.stack([prev["imu"], current["imu"]], 0)[None].to(d)
         present = (prev["present"] * current["present"])[None].to(d)
         dt_s = (int(frame.stamp_ns) - step_start_ns) * 1e-9
-        rotvec, from_gyro = gyro_rotation_prior(frame.imu, step_start_ns, int(frame.stamp_ns), self.T_net_imu)
-        if from_gyro and not covered_by_gyro:
-            # A gap in the stream inside the step: its samples would hold one rate across it.
-            rotvec, from_gyro = np.zeros(3), False
+        # A gap in the stream inside the step: its samples would hold one rate across it, and are not taken.
+        rotvec, from_gyro = gyro_rotation_prior(frame.imu, step_start_ns, int(frame.stamp_ns), self.T_net_imu) if covered_by_gyro else (np.zeros(3), False)
         rotation_from = "gyro" if from_gyro else "none"
         lidar_prior = None
         if self.lidar_prior is not None:
